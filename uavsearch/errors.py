@@ -1,0 +1,38 @@
+"""Errors that reach the user as one line, naming the field and the allowed values.
+
+Every layer raises :class:`UserInputError` (or a subclass) for bad input; the CLI turns it into
+``error: <field>: <message>`` on stderr and exit status 2, after nothing has been written.
+"""
+
+from __future__ import annotations
+
+
+class UserInputError(ValueError):
+    """Bad user input: a config value out of range, an unknown name, a malformed file."""
+
+    def __init__(self, field: str, message: str) -> None:
+        self.field = field
+        self.message = message
+        super().__init__(f"{field}: {message}")
+
+
+class DivergenceError(RuntimeError):
+    """A learner produced NaN or inf in a loss or a Q value."""
+
+
+class ResultsError(UserInputError):
+    """A results folder that is missing, empty, corrupt or from another spec."""
+
+
+def from_pydantic(exc: Exception, source: str = "") -> UserInputError:
+    """Turn a pydantic ``ValidationError`` into a one-line :class:`UserInputError`."""
+    errors = getattr(exc, "errors", None)
+    if errors is None:
+        return UserInputError(source or "config", str(exc))
+    first = errors()[0]
+    loc = ".".join(str(p) for p in first.get("loc", ())) or "config"
+    field = f"{source}:{loc}" if source else loc
+    msg = first.get("msg", str(exc))
+    if first.get("type") == "extra_forbidden":
+        msg = "unknown field"
+    return UserInputError(field, msg)
