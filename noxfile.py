@@ -1,0 +1,62 @@
+"""nox sessions: ``nox -s tests`` (default), ``lint``, ``typecheck``, ``slow``, ``bench``, ``figures``.
+
+Every session installs the package with the exact versions of ``constraints.txt``.
+"""
+
+from __future__ import annotations
+
+import nox
+
+nox.options.sessions = ["tests", "lint", "typecheck"]
+nox.options.reuse_existing_virtualenvs = True
+
+PYTHON = "3.11"
+
+
+def _install(session: nox.Session, extras: str = "test") -> None:
+    session.install("-c", "constraints.txt", "-e", f".[{extras}]")
+
+
+@nox.session(python=PYTHON)
+def tests(session: nox.Session) -> None:
+    """The default, fast test suite (what CI runs)."""
+    _install(session)
+    session.run("pytest", "-q", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def slow(session: nox.Session) -> None:
+    """Learning-quality checks: Pendulum thresholds, cooperative game, MA-SD3 vs random."""
+    _install(session)
+    session.run("pytest", "-q", "-m", "slow", *session.posargs)
+
+
+@nox.session(python=PYTHON)
+def lint(session: nox.Session) -> None:
+    """ruff lint and format check."""
+    session.install("-c", "constraints.txt", "ruff")
+    session.run("ruff", "check", "uavsearch", "tests", "benchmarks", "noxfile.py")
+    session.run("ruff", "format", "--check", "uavsearch", "tests", "benchmarks", "noxfile.py")
+
+
+@nox.session(python=PYTHON)
+def typecheck(session: nox.Session) -> None:
+    """mypy on the package."""
+    _install(session, "test,dev")
+    session.run("mypy")
+
+
+@nox.session(python=PYTHON)
+def bench(session: nox.Session) -> None:
+    """Environment, learner-update and Ray-overhead benchmarks; rewrites BENCHMARKS.md."""
+    _install(session, "test,bench")
+    for script in ("bench_env.py", "bench_update.py", "bench_ray.py"):
+        session.run("python", f"benchmarks/{script}")
+    session.run("python", "benchmarks/make_report.py")
+
+
+@nox.session(python=PYTHON)
+def figures(session: nox.Session) -> None:
+    """Reproduce every figure at quick scale (the README's main job)."""
+    _install(session)
+    session.run("uavsearch", "reproduce", "all", "--scale", "quick", *session.posargs)
