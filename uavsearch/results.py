@@ -1,0 +1,678 @@
+"""Parquet results store: the only module that writes Parquet (ARCHITECTURE.md "results").
+
+A results folder is a Hive-partitioned dataset, one part per finished sweep cell::
+
+    <dataset>/algorithm=<a>/part-<cell_id>.parquet    episode rows (EPISODE_SCHEMA, minus
+                                                       the partition column ``algorithm``)
+    <dataset>/_trajectories/part-<cell_id>.parquet    final-eval trajectory (TRAJECTORY_SCHEMA)
+    <dataset>/_maps/part-<cell_id>.parquet            final-eval uncertainty map (MAP_SCHEMA)
+    <dataset>/_failed/<cell_id>.json                  a failed cell (error text + config)
+
+Every part is written to a temp file whose name starts with ``.`` in the same folder, fsynced
+and renamed with ``os.replace``, so a reader never sees half a file and the episode part's
+presence means the cell is finished. Readers (``pandas.read_parquet``, ``pyarrow.dataset``)
+skip names starting with ``.`` or ``_``.
+
+``pandas.read_parquet(dataset)`` loads every episode as one tidy table; the partition column
+``algorithm`` then comes back *categorical* and last. :func:`load` validates every part and
+returns ``algorithm`` as a plain string column in schema order.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import functools
+import json
+import math
+import os
+import re
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from uavsearch.errors import ResultsError
+
+if TYPE_CHECKING:
+    from uavsearch.train import RunConfig, RunResult
+
+SCHEMA_VERSION = 1
+
+#: Key of the uavsearch entry in each part's Parquet key-value metadata (a JSON document).
+METADATA_KEY = b"uavsearch"
+
+PARTITION_COLUMN = "algorithm"
+
+#: One row per episode (ARCHITECTURE.md "Episode row schema").
+EPISODE_SCHEMA = pa.schema(
+    [
+        ("schema_version", pa.int32()),
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("task", pa.string()),
+        ("seed", pa.int64()),
+        ("detection_accuracy", pa.float64()),
+        ("pairs", pa.int64()),
+        ("jammer_power_w", pa.float64()),
+        ("preset", pa.string()),
+        ("scale", pa.string()),
+        ("softmax_beta", pa.float64()),
+        ("episode", pa.int64()),
+        ("phase", pa.string()),
+        ("eval_seed", pa.int64()),
+        ("train_episodes_done", pa.int64()),
+        ("avg_uncertainty", pa.float64()),
+        ("episode_return", pa.float64()),
+        ("slots", pa.int64()),
+        ("mean_slot_duration_s", pa.float64()),
+        ("uav_energy_j", pa.float64()),
+        ("battery_depletions", pa.int64()),
+        ("mean_offload_uav", pa.float64()),
+        ("mean_offload_gv", pa.float64()),
+        ("env_steps", pa.int64()),
+        ("wall_s", pa.float64()),
+        ("config_hash", pa.string()),
+    ]
+)
+
+#: What is stored in an episode part file: the schema without the Hive partition column.
+EPISODE_FILE_SCHEMA = pa.schema([f for f in EPISODE_SCHEMA if f.name != PARTITION_COLUMN])
+
+#: One row per (slot, entity) of the final evaluation's first episode.
+#: entity is "pair" (entity_index = pair k) or "jammer" (entity_index 0, z_m = 0).
+TRAJECTORY_SCHEMA = pa.schema(
+    [
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("seed", pa.int64()),
+        ("eval_seed", pa.int64()),
+        ("slot", pa.int64()),
+        ("entity", pa.string()),
+        ("entity_index", pa.int64()),
+        ("x_m", pa.float64()),
+        ("y_m", pa.float64()),
+        ("z_m", pa.float64()),
+    ]
+)
+
+#: One row per grid cell: the final uncertainty of that same episode.
+MAP_SCHEMA = pa.schema(
+    [
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("seed", pa.int64()),
+        ("eval_seed", pa.int64()),
+        ("row", pa.int64()),
+        ("col", pa.int64()),
+        ("uncertainty", pa.float64()),
+    ]
+)
+
+_PART_RE = re.compile(r"^part-([0-9a-f]{16})\.parquet$")
+_KIND_SCHEMA = {
+    "episodes": EPISODE_FILE_SCHEMA,
+    "trajectories": TRAJECTORY_SCHEMA,
+    "maps": MAP_SCHEMA,
+}
+_SUMMARY_COLUMNS = [
+    "cell_id",
+    "task",
+    "seed",
+    "scale",
+    "preset",
+    "pairs",
+    "detection_accuracy",
+    "jammer_power_w",
+    "softmax_beta",
+    "config_hash",
+    "phase",
+]
+
+
+# ----------------------------------------------------------------------------- writing
+
+
+def write_cell(
+    dataset_dir: str | os.PathLike[str],
+    result: RunResult,
+    cell_meta: Mapping[str, Any] | None = None,
+) -> Path:
+    """Write one finished cell; returns the episode part's path.
+
+    Trajectory and map parts are written first, the episode part last (its presence marks the
+    cell finished), each atomically. Writing a cell again replaces its parts, and a recorded
+    failure of that cell is cleared. ``cell_meta`` (JSON-able, e.g. a sweep id) is stored in the
+    key-value metadata next to the RunConfig JSON, schema version, package versions and git
+    revision.
+    """
+    config = result.config
+    cell_id = config.cell_id()
+    algorithm = config.algorithm
+    _check_name(algorithm, "algorithm")
+    episodes = _table(result.episodes, EPISODE_SCHEMA, "episodes")
+    if len(episodes) == 0:
+        raise ValueError(f"cell {cell_id}: a result without episode rows cannot be written")
+    _check_constant(episodes, "cell_id", cell_id)
+    _check_constant(episodes, "algorithm", algorithm)
+    _check_constant(episodes, "schema_version", SCHEMA_VERSION)
+    episodes = episodes.drop_columns([PARTITION_COLUMN])
+    trajectories = _table(result.trajectories, TRAJECTORY_SCHEMA, "trajectories")
+    maps = _table(result.maps, MAP_SCHEMA, "maps")
+
+    root = Path(dataset_dir)
+    meta = _metadata(config, cell_meta)
+    name = f"part-{cell_id}.parquet"
+    for kind, table in (("trajectories", trajectories), ("maps", maps)):
+        target = root / f"_{kind}" / name
+        if len(table):
+            _atomic_write_table(table, target, {**meta, "kind": kind})
+        else:  # a rewrite without them (gym tasks) must not leave a stale part behind
+            with contextlib.suppress(FileNotFoundError):
+                target.unlink()
+    target = root / f"{PARTITION_COLUMN}={algorithm}" / name
+    _atomic_write_table(episodes, target, {**meta, "kind": "episodes"})
+    clear_failure(root, cell_id)
+    return target
+
+
+def record_failure(
+    dataset_dir: str | os.PathLike[str], cell_id: str, config_json: str, error_text: str
+) -> Path:
+    """Record a failed cell as ``_failed/<cell_id>.json`` (atomic); returns its path."""
+    _check_cell_id(cell_id)
+    record = {
+        "cell_id": cell_id,
+        "config": json.loads(config_json) if config_json else None,
+        "error": error_text,
+        "failed_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+    target = Path(dataset_dir) / "_failed" / f"{cell_id}.json"
+    data = json.dumps(record, indent=2, sort_keys=True).encode()
+    with _atomic_file(target) as handle:
+        handle.write(data)
+    return target
+
+
+def clear_failure(dataset_dir: str | os.PathLike[str], cell_id: str) -> bool:
+    """Remove a cell's failure record; True when there was one."""
+    _check_cell_id(cell_id)
+    try:
+        (Path(dataset_dir) / "_failed" / f"{cell_id}.json").unlink()
+    except FileNotFoundError:
+        return False
+    return True
+
+
+def failed_cells(dataset_dir: str | os.PathLike[str]) -> dict[str, dict[str, Any]]:
+    """Failure records by cell id (unreadable records give ``{"error": <why>}``)."""
+    folder = Path(dataset_dir) / "_failed"
+    out: dict[str, dict[str, Any]] = {}
+    if not folder.is_dir():
+        return out
+    for path in sorted(folder.glob("*.json")):
+        if path.name.startswith("."):
+            continue
+        try:
+            out[path.stem] = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:
+            out[path.stem] = {"cell_id": path.stem, "error": f"unreadable failure record: {exc}"}
+    return out
+
+
+def finished_cells(dataset_dir: str | os.PathLike[str]) -> set[str]:
+    """Cell ids with a complete episode part (parts only appear complete, by atomic rename)."""
+    return {cell_id for cell_id, _ in _episode_parts(Path(dataset_dir))}
+
+
+# ----------------------------------------------------------------------------- reading
+
+
+def load(
+    path: str | os.PathLike[str],
+    strict: bool = True,
+    include: Iterable[str] | None = None,
+) -> pd.DataFrame:
+    """Load and validate every episode part of a results folder into one table.
+
+    Columns are ``EPISODE_SCHEMA`` in order (``algorithm`` a plain string). ``include``: only
+    these cell ids. A path that is not a folder, holds no parts, or holds a corrupt, foreign or
+    other-schema-version part raises :class:`ResultsError` naming the file; with
+    ``strict=False`` bad parts are skipped with a warning (an empty selection still raises).
+    """
+    root = _dataset_root(path)
+    parts = _episode_parts(root)
+    if not parts:
+        raise ResultsError(
+            str(root), "no episode parts (algorithm=<name>/part-<cell_id>.parquet) found"
+        )
+    wanted = None if include is None else set(include)
+    frames = []
+    for cell_id, part in parts:
+        if wanted is not None and cell_id not in wanted:
+            continue
+        try:
+            table = _read_part(part, "episodes", cell_id)
+        except ResultsError as exc:
+            if strict:
+                raise
+            warnings.warn(f"skipping {exc}", stacklevel=2)
+            continue
+        algorithm = part.parent.name.split("=", 1)[1]
+        table = table.append_column(
+            PARTITION_COLUMN, pa.array([algorithm] * len(table), pa.string())
+        )
+        frames.append(table.select(EPISODE_SCHEMA.names))
+    if not frames:
+        what = "no readable episode parts" if wanted is None else "none of the included cells"
+        raise ResultsError(str(root), f"{what} found")
+    return pa.concat_tables(frames).to_pandas()
+
+
+def load_trajectories(path: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame:
+    """All trajectory rows (TRAJECTORY_SCHEMA) of a results folder; empty table if none."""
+    return _load_side(path, "trajectories", TRAJECTORY_SCHEMA, strict)
+
+
+def load_maps(path: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame:
+    """All final uncertainty-map rows (MAP_SCHEMA) of a results folder; empty table if none."""
+    return _load_side(path, "maps", MAP_SCHEMA, strict)
+
+
+def read_metadata(part: str | os.PathLike[str]) -> dict[str, Any]:
+    """The uavsearch key-value metadata of one part (schema version, config, versions)."""
+    path = Path(part)
+    try:
+        raw = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException) as exc:
+        raise ResultsError(str(path), f"not a readable Parquet file ({exc})") from None
+    if METADATA_KEY not in raw:
+        raise ResultsError(str(path), "not a uavsearch results part (no uavsearch metadata)")
+    try:
+        return json.loads(raw[METADATA_KEY])
+    except ValueError:
+        raise ResultsError(str(path), "corrupt uavsearch metadata (not JSON)") from None
+
+
+# ----------------------------------------------------------------------------- summary
+
+
+def summary(
+    dataset_dir: str | os.PathLike[str], expected: Sequence[RunConfig] | None = None
+) -> dict[str, Any]:
+    """Counts of a results folder: cells, seeds per group, episodes, failures, missing cells.
+
+    Groups are (algorithm, task, scale, scenario+learner config), i.e. cells that differ only
+    by seed. ``expected`` (e.g. a spec's cells) adds the list of expected cells not finished.
+    Unreadable parts are listed under ``bad_parts`` instead of raising.
+    """
+    root = _dataset_root(dataset_dir)
+    rows = []
+    bad_parts: list[str] = []
+    for cell_id, part in _episode_parts(root):
+        try:
+            table = _read_part(part, "episodes", cell_id, columns=_SUMMARY_COLUMNS)
+        except ResultsError as exc:
+            bad_parts.append(str(exc))
+            continue
+        frame = table.to_pandas()
+        first = frame.iloc[0]
+        phases = frame["phase"].value_counts()
+        rows.append(
+            {
+                "cell_id": cell_id,
+                "algorithm": part.parent.name.split("=", 1)[1],
+                **{c: first[c] for c in _SUMMARY_COLUMNS if c not in ("cell_id", "phase")},
+                "train_episodes": int(phases.get("train", 0)),
+                "eval_episodes": int(phases.get("eval", 0)),
+            }
+        )
+    groups: dict[tuple, dict[str, Any]] = {}
+    for row in rows:
+        key = (row["algorithm"], row["task"], row["scale"], row["config_hash"])
+        group = groups.setdefault(
+            key,
+            {
+                "algorithm": row["algorithm"],
+                "task": row["task"],
+                "scale": row["scale"],
+                "preset": row["preset"],
+                "pairs": int(row["pairs"]),
+                "detection_accuracy": float(row["detection_accuracy"]),
+                "jammer_power_w": float(row["jammer_power_w"]),
+                "softmax_beta": float(row["softmax_beta"]),
+                "config_hash": row["config_hash"],
+                "seeds": [],
+                "train_episodes": 0,
+                "eval_episodes": 0,
+            },
+        )
+        group["seeds"].append(int(row["seed"]))
+        group["train_episodes"] += row["train_episodes"]
+        group["eval_episodes"] += row["eval_episodes"]
+    group_list = sorted(groups.values(), key=_group_sort_key)
+    for group in group_list:
+        group["seeds"] = sorted(group["seeds"])
+    finished = {row["cell_id"] for row in rows}
+    failed = failed_cells(root)
+    out: dict[str, Any] = {
+        "dataset": str(root),
+        "schema_version": SCHEMA_VERSION,
+        "cells": len(rows),
+        "episodes": {
+            "train": sum(r["train_episodes"] for r in rows),
+            "eval": sum(r["eval_episodes"] for r in rows),
+        },
+        "groups": group_list,
+        "failed": {cid: rec.get("error", "") for cid, rec in failed.items()},
+        "bad_parts": bad_parts,
+        "expected": None,
+        "missing": None,
+    }
+    if expected is not None:
+        expected_ids = {cfg.cell_id(): cfg for cfg in expected}
+        out["expected"] = len(expected_ids)
+        out["missing"] = [
+            {"cell_id": cid, "algorithm": cfg.algorithm, "seed": cfg.seed}
+            for cid, cfg in sorted(expected_ids.items(), key=lambda kv: kv[0])
+            if cid not in finished
+        ]
+    return out
+
+
+def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
+    """A rich table of the per-group counts of :func:`summary`."""
+    from rich.table import Table
+
+    table = Table(title=f"results: {info['dataset']}")
+    for name in ("algorithm", "task", "scenario", "scale", "beta", "seeds", "train ep", "eval ep"):
+        table.add_column(name, justify="right" if name.endswith(("ep", "seeds")) else "left")
+    for group in info["groups"]:
+        table.add_row(
+            group["algorithm"],
+            group["task"],
+            _scenario_text(group),
+            group["scale"],
+            _num(group["softmax_beta"]),
+            f"{len(group['seeds'])} ({_ranges(group['seeds'])})",
+            str(group["train_episodes"]),
+            str(group["eval_episodes"]),
+        )
+    return table
+
+
+def format_summary(info: Mapping[str, Any]) -> str:
+    """Plain-text rendering of :func:`summary` (the CLI prints the rich table + these lines)."""
+    lines = [
+        f"dataset: {info['dataset']}",
+        f"cells: {info['cells']}   episodes: {info['episodes']['train']} train, "
+        f"{info['episodes']['eval']} eval",
+    ]
+    for group in info["groups"]:
+        lines.append(
+            f"  {group['algorithm']:<10} {group['task']:<16} {_scenario_text(group):<28} "
+            f"{group['scale']:<6} seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
+        )
+    lines.append(f"failed: {len(info['failed'])}")
+    for cid, err in sorted(info["failed"].items()):
+        last = err.strip().splitlines()[-1] if err.strip() else ""
+        lines.append(f"  {cid}: {last}")
+    if info["bad_parts"]:
+        lines.append(f"unreadable parts: {len(info['bad_parts'])}")
+        lines.extend(f"  {msg}" for msg in info["bad_parts"])
+    if info["expected"] is not None:
+        lines.append(f"expected: {info['expected']}   missing: {len(info['missing'])}")
+        lines.extend(
+            f"  {m['cell_id']}  {m['algorithm']} seed {m['seed']}" for m in info["missing"][:20]
+        )
+        if len(info["missing"]) > 20:
+            lines.append(f"  ... {len(info['missing']) - 20} more")
+    return "\n".join(lines)
+
+
+# ----------------------------------------------------------------------------- internals
+
+
+def _table(rows: Sequence[Mapping[str, Any]], schema: pa.Schema, what: str) -> pa.Table:
+    names = set(schema.names)
+    for i, row in enumerate(rows):
+        keys = set(row)
+        if keys != names:
+            missing, extra = sorted(names - keys), sorted(keys - names)
+            raise ValueError(f"{what} row {i}: missing columns {missing}, unknown {extra}")
+    return pa.Table.from_pylist(list(rows), schema=schema)
+
+
+def _check_constant(table: pa.Table, column: str, value: Any) -> None:
+    values = set(table.column(column).to_pylist())
+    if values != {value}:
+        raise ValueError(
+            f"episode rows: column {column} is {sorted(map(str, values))}, not {value}"
+        )
+
+
+def _check_name(value: str, what: str) -> None:
+    if not re.fullmatch(r"[A-Za-z0-9_.:-]+", value):
+        raise ValueError(f"{what} {value!r} is not usable as a partition value")
+
+
+def _check_cell_id(cell_id: str) -> None:
+    if not re.fullmatch(r"[0-9a-f]{16}", cell_id):
+        raise ValueError(f"cell id {cell_id!r} is not 16 lowercase hex digits")
+
+
+def _metadata(config: RunConfig, cell_meta: Mapping[str, Any] | None) -> dict[str, Any]:
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "cell_id": config.cell_id(),
+        "algorithm": config.algorithm,
+        "config": json.loads(config.model_dump_json()),
+        "cell_meta": dict(cell_meta or {}),
+        "versions": _package_versions(),
+        "git": _git_revision(),
+        "written_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
+@contextlib.contextmanager
+def _atomic_file(target: Path) -> Iterator[Any]:
+    """Open a ``.``-prefixed temp file next to ``target``; fsync + os.replace on success."""
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    tmp = Path(tmp_name)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+    _fsync_dir(target.parent)
+
+
+def _atomic_write_table(table: pa.Table, target: Path, meta: Mapping[str, Any]) -> None:
+    table = table.replace_schema_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True)})
+    with _atomic_file(target) as handle:
+        pq.write_table(table, handle, compression="zstd")
+
+
+def _fsync_dir(folder: Path) -> None:
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:  # e.g. Windows: directories cannot be opened
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _dataset_root(path: str | os.PathLike[str]) -> Path:
+    root = Path(path)
+    if not root.exists():
+        raise ResultsError(str(root), "no such results folder")
+    if not root.is_dir():
+        raise ResultsError(str(root), "not a folder (give the results folder, not a file)")
+    return root
+
+
+def _episode_parts(root: Path) -> list[tuple[str, Path]]:
+    """(cell_id, path) of every episode part, sorted by path."""
+    out = []
+    if not root.is_dir():
+        return out
+    for folder in sorted(root.glob(f"{PARTITION_COLUMN}=*")):
+        if not folder.is_dir():
+            continue
+        for part in sorted(folder.iterdir()):
+            match = _PART_RE.match(part.name)
+            if match and part.is_file():
+                out.append((match.group(1), part))
+    return out
+
+
+def _read_part(part: Path, kind: str, cell_id: str, columns: list[str] | None = None) -> pa.Table:
+    """Read one part and check it is ours: readable, metadata, schema version, schema, cell."""
+    meta = read_metadata(part)
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise ResultsError(
+            str(part), f"schema version {version}, this uavsearch reads version {SCHEMA_VERSION}"
+        )
+    if meta.get("kind") != kind or meta.get("cell_id") != cell_id:
+        raise ResultsError(
+            str(part),
+            f"holds {meta.get('kind')} of cell {meta.get('cell_id')}, "
+            f"expected {kind} of cell {cell_id}",
+        )
+    if kind == "episodes":
+        algorithm = part.parent.name.split("=", 1)[1]
+        if meta.get("algorithm") != algorithm:
+            raise ResultsError(
+                str(part), f"holds algorithm {meta.get('algorithm')} but lies under {algorithm}"
+            )
+    try:
+        table = pq.read_table(part, columns=columns)
+    except (OSError, pa.ArrowException) as exc:
+        raise ResultsError(str(part), f"not a readable Parquet file ({exc})") from None
+    expected = _KIND_SCHEMA[kind]
+    if columns is not None:
+        expected = pa.schema([expected.field(c) for c in columns])
+    if not table.schema.remove_metadata().equals(expected):
+        raise ResultsError(str(part), f"columns differ from the schema version {SCHEMA_VERSION}")
+    if kind == "episodes" and len(table) == 0:
+        raise ResultsError(str(part), "holds no episode rows")
+    return table.replace_schema_metadata(None)
+
+
+def _load_side(path: str | os.PathLike[str], kind: str, schema: pa.Schema, strict: bool):
+    root = _dataset_root(path)
+    folder = root / f"_{kind}"
+    tables = []
+    if folder.is_dir():
+        for part in sorted(folder.iterdir()):
+            match = _PART_RE.match(part.name)
+            if not match:
+                continue
+            try:
+                tables.append(_read_part(part, kind, match.group(1)))
+            except ResultsError as exc:
+                if strict:
+                    raise
+                warnings.warn(f"skipping {exc}", stacklevel=3)
+    if not tables:
+        return schema.empty_table().to_pandas()
+    return pa.concat_tables(tables).to_pandas()
+
+
+@functools.cache
+def _package_versions() -> dict[str, str]:
+    from importlib import metadata
+
+    out = {}
+    for name in ("uavsearch", "numpy", "torch", "pandas", "pyarrow", "gymnasium", "pydantic"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+@functools.cache
+def _git_revision() -> dict[str, Any]:
+    """The checkout's git revision and dirty flag, or "unknown" outside a git checkout."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
+        )
+        if rev.returncode != 0:
+            return {"revision": "unknown", "dirty": None}
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+        dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+        return {"revision": rev.stdout.strip(), "dirty": dirty}
+    except (OSError, subprocess.SubprocessError):
+        return {"revision": "unknown", "dirty": None}
+
+
+def _group_sort_key(group: Mapping[str, Any]) -> tuple:
+    return (
+        group["algorithm"],
+        group["task"],
+        group["scale"],
+        group["preset"],
+        group["pairs"],
+        _nan_last(group["detection_accuracy"]),
+        _nan_last(group["jammer_power_w"]),
+        _nan_last(group["softmax_beta"]),
+        group["config_hash"],
+    )
+
+
+def _nan_last(x: float) -> tuple[bool, float]:
+    return (math.isnan(x), 0.0 if math.isnan(x) else x)
+
+
+def _scenario_text(group: Mapping[str, Any]) -> str:
+    if group["pairs"] < 0:
+        return "-"
+    return (
+        f"{group['preset']} K={group['pairs']} rho={_num(group['detection_accuracy'])} "
+        f"Pj={_num(group['jammer_power_w'])}W"
+    )
+
+
+def _num(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:g}"
+
+
+def _ranges(values: Sequence[int]) -> str:
+    """[0, 1, 2, 5] -> "0-2,5"."""
+    if not values:
+        return ""
+    spans, start, prev = [], values[0], values[0]
+    for v in values[1:]:
+        if v == prev + 1:
+            prev = v
+            continue
+        spans.append(f"{start}-{prev}" if prev > start else f"{start}")
+        start = prev = v
+    spans.append(f"{start}-{prev}" if prev > start else f"{start}")
+    return ",".join(spans)
