@@ -1,0 +1,37 @@
+"""The simulator layer: ``BatchedSearchEnv`` (numpy core), ``parallel_env`` (PettingZoo) and
+``simulate`` (one baseline episode)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from uavsearch.config import ScenarioConfig
+from uavsearch.env.core import BatchedSearchEnv, StepResult
+
+
+def parallel_env(**scenario_overrides: Any):
+    """PettingZoo ``ParallelEnv`` (B = 1) for ``ScenarioConfig.from_preset(**overrides)``;
+    ``preset=``, ``render_mode=`` and ``scenario=`` (a ready ScenarioConfig) are also accepted."""
+    from uavsearch.env.parallel import SearchParallelEnv
+
+    render_mode = scenario_overrides.pop("render_mode", None)
+    scenario = scenario_overrides.pop("scenario", None)
+    if scenario is None:
+        scenario = ScenarioConfig.from_preset(**scenario_overrides)
+    return SearchParallelEnv(scenario, render_mode=render_mode)
+
+
+def simulate(policy_name: str, scenario: ScenarioConfig, seed: int) -> dict[str, float]:
+    """Run one episode with a baseline policy; ``env.episode_metrics()`` plus ``episode_return``."""
+    from uavsearch.baselines import make_policy  # baselines sit above the env layer
+
+    env = BatchedSearchEnv(scenario, batch_size=1)
+    policy = make_policy(policy_name, env, seed)
+    env.reset([seed])
+    policy.reset([seed])
+    while not env.done[0]:
+        env.step(policy.act(env))
+    return {name: float(value[0]) for name, value in env.episode_metrics().items()}
+
+
+__all__ = ["BatchedSearchEnv", "StepResult", "parallel_env", "simulate"]

@@ -1,0 +1,112 @@
+"""Greedy intelligent jammer (env_model §4, ambiguity resolutions A10, A25).
+
+Leader-follower inside a slot: after the pairs choose their action, the jammer sees the new pair
+positions and every (association, offloading) and moves for tau = max_k t_move at v_J. It picks
+among 17 candidates (stay + 8 compass headings x {0.5, 1.0} v_J tau, clipped to the ground area)
+the one maximising the total transmission delay J(w) = sum_i lambda_i D_i / R_i(w), computed with
+expected fading (g = 1). When J is the same for every candidate (e.g. nobody offloads) it takes a
+full step toward the GBS with the most associated devices, ties broken by the nearest GBS, then the
+lowest index; within one step it goes onto the GBS ground point.
+
+Shapes: B episodes, D = 2K devices (UAVs then GVs), M GBSs, C = 17 candidates.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from uavsearch.config import ScenarioConfig
+
+_HEADINGS = np.array(
+    [[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]], dtype=np.float64
+)
+_HEADINGS /= np.linalg.norm(_HEADINGS, axis=1, keepdims=True)
+#: [17, 2] candidate offsets in units of one full step v_J tau; index 0 = stay.
+CANDIDATE_OFFSETS = np.concatenate([np.zeros((1, 2)), 0.5 * _HEADINGS, _HEADINGS])
+
+
+def interference_w(
+    jammer_xy: np.ndarray, gbs_xy: np.ndarray, cfg: ScenarioConfig, fading: np.ndarray | float = 1.0
+) -> np.ndarray:
+    """Received jamming power P_J h^J at every GBS: ``jammer_xy [..., 2]`` -> ``[..., M]``."""
+    if cfg.jammer == "off" or cfg.jammer_power_w == 0.0:
+        return np.zeros((*jammer_xy.shape[:-1], gbs_xy.shape[0]))
+    d2 = ((jammer_xy[..., None, :] - gbs_xy) ** 2).sum(-1) + cfg.gbs_height_m**2
+    return (
+        cfg.jammer_power_w
+        * cfg.reference_gain_1m
+        * fading
+        * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
+    )
+
+
+def candidates(jammer_xy: np.ndarray, step_m: np.ndarray, area_side_m: float) -> np.ndarray:
+    """[B, 17, 2] candidate positions, clipped to [0, area]^2."""
+    pos = jammer_xy[:, None, :] + step_m[:, None, None] * CANDIDATE_OFFSETS
+    return np.clip(pos, 0.0, area_side_m)
+
+
+def greedy_move(
+    jammer_xy: np.ndarray,
+    tau_s: np.ndarray,
+    signal_w: np.ndarray,
+    device_gbs: np.ndarray,
+    load_bits: np.ndarray,
+    connections: np.ndarray,
+    associated: np.ndarray,
+    cfg: ScenarioConfig,
+) -> np.ndarray:
+    """New jammer position ``[B, 2]``.
+
+    Args:
+        jammer_xy: [B, 2] position at the start of the slot.
+        tau_s: [B] jammer move time max_k t_move.
+        signal_w: [B, D] received power P h of each device at its own GBS (expected fading).
+        device_gbs: [B, D] GBS index of each device.
+        load_bits: [B, D] offloaded bits lambda D (0 for devices that do not transmit).
+        connections: [B, M] number of transmitting devices per GBS.
+        associated: [B, M] number of associated devices per GBS, whatever their lambda.
+    """
+    gbs_xy = np.asarray(cfg.gbs_positions_m, dtype=np.float64)
+    step = cfg.jammer_speed_mps * tau_s  # [B]
+    cand = candidates(jammer_xy, step, cfg.area_side_m)  # [B, C, 2]
+    interference = interference_w(cand, gbs_xy, cfg)  # [B, C, M]
+    per_device = np.take_along_axis(interference, device_gbs[:, None, :], axis=2)  # [B, C, D]
+    eps = np.take_along_axis(connections, device_gbs, axis=1)  # [B, D]
+    sinr = signal_w[:, None, :] / (cfg.noise_power_w + per_device)
+    rate = cfg.bandwidth_hz / np.maximum(eps, 1)[:, None, :] * np.log2(1.0 + sinr)
+    sending = load_bits > 0
+    with np.errstate(divide="ignore"):
+        delay = np.where(sending[:, None, :], load_bits[:, None, :] / rate, 0.0)
+    objective = delay.sum(-1)  # [B, C]
+    best = np.argmax(objective, axis=1)
+    new_xy = cand[np.arange(cand.shape[0]), best]
+    hi, lo = objective.max(1), objective.min(1)
+    tied = (hi - lo) <= 1e-12 * np.maximum(np.abs(hi), 1e-300)
+    if tied.any():
+        new_xy = np.where(tied[:, None], tie_move(jammer_xy, step, associated, gbs_xy), new_xy)
+    return new_xy
+
+
+def tie_move(
+    jammer_xy: np.ndarray, step_m: np.ndarray, associated: np.ndarray, gbs_xy: np.ndarray
+) -> np.ndarray:
+    """Full step toward the GBS with most associated devices (then nearest, then lowest index)."""
+    dist = np.linalg.norm(gbs_xy[None, :, :] - jammer_xy[:, None, :], axis=-1)  # [B, M]
+    score = associated.astype(np.float64) - dist / (1e3 * (1.0 + dist.max()))
+    target = np.argmax(score, axis=1)
+    rows = np.arange(jammer_xy.shape[0])
+    goal = gbs_xy[target]
+    d = dist[rows, target]
+    frac = np.where(d <= step_m, 1.0, step_m / np.maximum(d, 1e-300))
+    return jammer_xy + frac[:, None] * (goal - jammer_xy)
+
+
+def straight_slots_to(
+    start_xy: tuple[float, float], goal_xy: tuple[float, float], cfg: ScenarioConfig
+) -> int:
+    """Straight-move slots (no compute delay) the jammer needs to reach a point."""
+    step = cfg.jammer_speed_mps * cfg.cell_side_m / cfg.horizontal_speed_mps
+    return math.ceil(math.dist(start_xy, goal_xy) / step)
