@@ -1,0 +1,525 @@
+"""Figures from a small synthetic Parquet dataset with known values.
+
+The dataset is written here with pyarrow, in exactly the documented layout (ARCHITECTURE.md
+"Episode row schema", results.py: Hive partitions ``algorithm=<a>/part-<cell_id>.parquet``
+with the ``uavsearch`` key-value metadata, ``_trajectories`` and ``_maps`` folders), so the
+figure code is tested against the contract rather than against the writer.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from scipy import stats as sps
+
+from uavsearch import figures, stats
+from uavsearch.errors import ResultsError, UserInputError
+
+EPISODE_SCHEMA = pa.schema(
+    [
+        ("schema_version", pa.int32()),
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("task", pa.string()),
+        ("seed", pa.int64()),
+        ("detection_accuracy", pa.float64()),
+        ("pairs", pa.int64()),
+        ("jammer_power_w", pa.float64()),
+        ("preset", pa.string()),
+        ("scale", pa.string()),
+        ("softmax_beta", pa.float64()),
+        ("episode", pa.int64()),
+        ("phase", pa.string()),
+        ("eval_seed", pa.int64()),
+        ("train_episodes_done", pa.int64()),
+        ("avg_uncertainty", pa.float64()),
+        ("episode_return", pa.float64()),
+        ("slots", pa.int64()),
+        ("mean_slot_duration_s", pa.float64()),
+        ("uav_energy_j", pa.float64()),
+        ("battery_depletions", pa.int64()),
+        ("mean_offload_uav", pa.float64()),
+        ("mean_offload_gv", pa.float64()),
+        ("env_steps", pa.int64()),
+        ("wall_s", pa.float64()),
+        ("config_hash", pa.string()),
+    ]
+)
+TRAJECTORY_SCHEMA = pa.schema(
+    [
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("seed", pa.int64()),
+        ("eval_seed", pa.int64()),
+        ("slot", pa.int64()),
+        ("entity", pa.string()),
+        ("entity_index", pa.int64()),
+        ("x_m", pa.float64()),
+        ("y_m", pa.float64()),
+        ("z_m", pa.float64()),
+    ]
+)
+MAP_SCHEMA = pa.schema(
+    [
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("seed", pa.int64()),
+        ("eval_seed", pa.int64()),
+        ("ix", pa.int64()),
+        ("iy", pa.int64()),
+        ("uncertainty", pa.float64()),
+    ]
+)
+
+# ----------------------------------------------------------------------------- fakes
+
+
+@dataclass(frozen=True)
+class FakeScenario:
+    detection_accuracy: float = 0.6
+    pairs: int = 4
+    jammer_power_w: float = 0.15
+
+
+@dataclass(frozen=True)
+class FakeCell:
+    """What figures need of a RunConfig: cell_id(), algorithm, seed, scenario axes."""
+
+    algorithm: str
+    seed: int
+    scenario: FakeScenario
+    tag: str = "spec"
+
+    def cell_id(self) -> str:
+        key = f"{self.tag}|{self.algorithm}|{self.seed}|{self.scenario}"
+        return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+BASE = {"ma_sd3": 0.010, "ma_td3": 0.013, "greedy": 0.05, "lawnmower": 0.08}
+SEEDS = {
+    "ma_sd3": [0, 1, 2, 3, 4],
+    "ma_td3": [0, 1, 2],
+    "greedy": [0, 1, 2, 3, 4],
+    "lawnmower": [0, 1, 2, 3, 4, 5],
+}
+ACCURACIES = [0.4, 0.6, 0.8]
+FINAL = 10  # training episodes at the final evaluation
+
+
+def u_final(algorithm: str, x: float, seed: int) -> float:
+    """The known per-seed mean of the final evaluation episodes."""
+    return BASE[algorithm] * math.exp(-5.0 * (x - 0.6)) * (1.0 + 0.1 * seed)
+
+
+def u_curve(algorithm: str, seed: int, done: int) -> float:
+    """Known per-seed eval mean at evaluation point ``done`` (convergence figure)."""
+    return BASE[algorithm] * (1.0 + 0.1 * seed) * (3.0 - 0.2 * done)
+
+
+def _row(cell: FakeCell, phase: str, episode: int, done: int, u: float) -> dict:
+    sc = cell.scenario
+    return {
+        "schema_version": 1,
+        "cell_id": cell.cell_id(),
+        "algorithm": cell.algorithm,
+        "task": "uavsearch",
+        "seed": cell.seed,
+        "detection_accuracy": sc.detection_accuracy,
+        "pairs": sc.pairs,
+        "jammer_power_w": sc.jammer_power_w,
+        "preset": "paper",
+        "scale": "quick",
+        "softmax_beta": 1.0 if "sd3" in cell.algorithm else math.nan,
+        "episode": episode,
+        "phase": phase,
+        "eval_seed": 1_000_000 + episode if phase == "eval" else -1,
+        "train_episodes_done": done,
+        "avg_uncertainty": u,
+        "episode_return": -u,
+        "slots": 120,
+        "mean_slot_duration_s": 2.0,
+        "uav_energy_j": 1e4,
+        "battery_depletions": 0,
+        "mean_offload_uav": 0.5,
+        "mean_offload_gv": 0.5,
+        "env_steps": done * 120,
+        "wall_s": 1.0,
+        "config_hash": "0" * 16,
+    }
+
+
+def _write(path: Path, rows: list[dict], schema: pa.Schema, kind: str, cell: FakeCell) -> None:
+    meta = {
+        "schema_version": 1,
+        "kind": kind,
+        "cell_id": cell.cell_id(),
+        "algorithm": cell.algorithm,
+    }
+    table = pa.Table.from_pylist(rows, schema=schema)
+    if kind == "episodes":
+        table = table.drop_columns(["algorithm"])
+    table = table.replace_schema_metadata({b"uavsearch": json.dumps(meta)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(table, path)
+
+
+def write_cell(root: Path, cell: FakeCell, rows: list[dict]) -> None:
+    name = f"part-{cell.cell_id()}.parquet"
+    _write(root / f"algorithm={cell.algorithm}" / name, rows, EPISODE_SCHEMA, "episodes", cell)
+
+
+def write_sweep_cell(root: Path, cell: FakeCell, u: float) -> None:
+    """Train rows (ignored), an early eval point (ignored), two final eval episodes (mean u)."""
+    rows = []
+    learner = cell.algorithm not in figures.BASELINE_ORDER
+    if learner:
+        rows += [_row(cell, "train", e, e, 100 * u) for e in range(FINAL)]
+        rows += [_row(cell, "eval", e, 5, 10 * u) for e in range(2)]
+    rows += [_row(cell, "eval", 0, FINAL, 0.8 * u), _row(cell, "eval", 1, FINAL, 1.2 * u)]
+    write_cell(root, cell, rows)
+
+
+def accuracy_cells(tag: str = "spec") -> list[FakeCell]:
+    return [
+        FakeCell(a, s, FakeScenario(detection_accuracy=x), tag)
+        for a in BASE
+        for x in ACCURACIES
+        for s in SEEDS[a]
+    ]
+
+
+def convergence_cells() -> list[FakeCell]:
+    return [FakeCell(a, s, FakeScenario(), "conv") for a in BASE for s in SEEDS[a]]
+
+
+def write_accuracy_dataset(root: Path, cells: list[FakeCell] | None = None) -> list[FakeCell]:
+    cells = accuracy_cells() if cells is None else cells
+    for c in cells:
+        write_sweep_cell(root, c, u_final(c.algorithm, c.scenario.detection_accuracy, c.seed))
+    return cells
+
+
+def write_convergence_dataset(root: Path) -> list[FakeCell]:
+    cells = convergence_cells()
+    for c in cells:
+        rows = []
+        points = (0, 5, FINAL) if c.algorithm not in figures.BASELINE_ORDER else (0, 5, FINAL)
+        for done in points:
+            u = u_curve(c.algorithm, c.seed, done)
+            rows += [_row(c, "eval", 0, done, 0.5 * u), _row(c, "eval", 1, done, 1.5 * u)]
+        rows += [_row(c, "train", e, e, 1.0) for e in range(FINAL)]
+        write_cell(root, c, rows)
+        if c.algorithm in ("ma_sd3", "greedy") and c.seed in (0, 1):
+            traj = []
+            for slot in range(4):
+                for k in range(2):
+                    traj.append(
+                        {
+                            "cell_id": c.cell_id(),
+                            "algorithm": c.algorithm,
+                            "seed": c.seed,
+                            "eval_seed": 1_000_000,
+                            "slot": slot,
+                            "entity": "pair",
+                            "entity_index": k,
+                            "x_m": 10.0 + 20 * slot,
+                            "y_m": 10.0 + 150 * k,
+                            "z_m": 50.0 + 5 * slot,
+                        }
+                    )
+                traj.append(
+                    {
+                        "cell_id": c.cell_id(),
+                        "algorithm": c.algorithm,
+                        "seed": c.seed,
+                        "eval_seed": 1_000_000,
+                        "slot": slot,
+                        "entity": "jammer",
+                        "entity_index": 0,
+                        "x_m": 5.0 * slot,
+                        "y_m": 5.0 * slot,
+                        "z_m": 0.0,
+                    }
+                )
+            grid = [
+                {
+                    "cell_id": c.cell_id(),
+                    "algorithm": c.algorithm,
+                    "seed": c.seed,
+                    "eval_seed": 1_000_000,
+                    "ix": q,
+                    "iy": r,
+                    "uncertainty": 0.4 ** ((r + q) % 5 + (c.algorithm == "ma_sd3")),
+                }
+                for r in range(10)
+                for q in range(10)
+            ]
+            name = f"part-{c.cell_id()}.parquet"
+            _write(root / "_trajectories" / name, traj, TRAJECTORY_SCHEMA, "trajectories", c)
+            _write(root / "_maps" / name, grid, MAP_SCHEMA, "maps", c)
+    return cells
+
+
+def reference_bound(pairs: int, detection_accuracy: float) -> float:
+    """env_model §5, interpretation A, written out independently: V = 180 K visits."""
+    q = 1.0 - detection_accuracy
+    v = 180 * pairs
+    m, r = divmod(v, 100)
+    return ((100 - r) * q**m + r * q ** (m + 1)) / 100
+
+
+@pytest.fixture
+def spec_cells(monkeypatch):
+    """Route figures' spec loading to in-memory fake cells keyed by spec file name."""
+    registry: dict[str, list[FakeCell]] = {}
+
+    def fake_load(spec_path, scale):
+        if scale not in ("smoke", "quick", "paper"):
+            raise UserInputError("scale", f"unknown scale {scale!r}; choose smoke, quick, paper")
+        return registry[Path(spec_path).stem]
+
+    monkeypatch.setattr(figures, "load_spec_cells", fake_load)
+    try:
+        from uavsearch.baselines import uncertainty_lower_bound  # noqa: F401
+    except ImportError:  # baselines not landed yet: use the §5 formula written out above
+        monkeypatch.setattr(figures, "_bound", reference_bound)
+    return registry
+
+
+def _spec_file(tmp_path: Path, name: str) -> Path:
+    path = tmp_path / "sweeps" / f"{name}.toml"
+    path.parent.mkdir(exist_ok=True)
+    path.write_text(f'name = "{name}"\n')
+    return path
+
+
+def _independent_ci(values: list[float]) -> tuple[float, float]:
+    res = sps.bootstrap(
+        (np.asarray(values),),
+        np.mean,
+        n_resamples=stats.N_RESAMPLES,
+        method="percentile",
+        confidence_level=0.95,
+        rng=np.random.default_rng(stats.BOOTSTRAP_SEED),
+    )
+    return res.confidence_interval.low, res.confidence_interval.high
+
+
+# ----------------------------------------------------------------------------- tests
+
+
+def test_fixture_schema_matches_results_module():
+    from uavsearch import results
+
+    assert EPISODE_SCHEMA.equals(results.EPISODE_SCHEMA)
+    assert TRAJECTORY_SCHEMA.equals(results.TRAJECTORY_SCHEMA)
+    assert MAP_SCHEMA.equals(results.MAP_SCHEMA)
+
+
+def test_accuracy_figure_plots_the_known_means_and_intervals(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    spec = _spec_file(tmp_path, "accuracy")
+    out = tmp_path / "figs"
+    fig = figures.render("accuracy", root, out, spec, "quick", command="test")
+
+    series = {s["algorithm"]: s for s in fig.data["series"]}
+    assert list(series) == ["ma_sd3", "ma_td3", "greedy", "lawnmower"]
+    for algorithm, s in series.items():
+        assert s["x"] == ACCURACIES
+        for i, x in enumerate(ACCURACIES):
+            per_seed = [u_final(algorithm, x, seed) for seed in SEEDS[algorithm]]
+            assert s["mean"][i] == pytest.approx(np.mean(per_seed), rel=1e-12)
+            low, high = _independent_ci(per_seed)
+            assert s["ci_low"][i] == pytest.approx(low, rel=1e-9)
+            assert s["ci_high"][i] == pytest.approx(high, rel=1e-9)
+            assert s["n_seeds"][i] == len(SEEDS[algorithm])
+            assert s["few_seeds"][i] == (len(SEEDS[algorithm]) < 5)
+    assert fig.data["train_episodes_done"] == [FINAL]
+    assert fig.data["fixed"] == {"pairs": 4, "jammer_power_w": 0.15}
+    # the bound line equals env_model §5 at each accuracy
+    assert fig.data["bound"]["value"] == pytest.approx([reference_bound(4, x) for x in ACCURACIES])
+
+    for ext in ("png", "pdf", "json"):
+        assert (out / f"accuracy.{ext}").stat().st_size > 1000
+    manifest = json.loads((out / "accuracy.json").read_text())
+    assert manifest["data"]["series"][0]["mean"] == series["ma_sd3"]["mean"]
+    assert "MA-TD3@0.4" in manifest["few_seed_groups"]
+    assert "fewer than 5 seeds" in manifest["caption"]
+
+
+def test_bound_uses_baselines_uncertainty_lower_bound():
+    baselines = pytest.importorskip("uavsearch.baselines")
+    for pairs, rho in ((4, 0.3), (4, 0.6), (2, 0.6), (8, 0.9)):
+        assert figures._bound(pairs, rho) == pytest.approx(
+            baselines.uncertainty_lower_bound(pairs, rho)
+        )
+        assert figures._bound(pairs, rho) == pytest.approx(reference_bound(pairs, rho), rel=1e-9)
+
+
+def test_plotted_artists_carry_the_data(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    inputs = figures.load_inputs(root, _spec_file(tmp_path, "accuracy"), "quick")
+    data = figures.sweep_data(inputs.episodes, "accuracy")
+    fig = figures.draw_sweep(data, figures.caption_for(data))
+    ax = fig.axes[0]
+    lines = {line.get_gid(): line for line in ax.get_lines()}
+    expected = [np.mean([u_final("ma_sd3", x, s) for s in SEEDS["ma_sd3"]]) for x in ACCURACIES]
+    np.testing.assert_allclose(lines["mean:ma_sd3"].get_ydata().astype(float), expected, rtol=1e-12)
+    np.testing.assert_allclose(
+        lines["bound"].get_ydata(), [reference_bound(4, x) for x in ACCURACIES]
+    )
+    assert ax.get_yscale() == "log"
+    # few-seed points (ma_td3 has 3 seeds) are drawn hollow
+    hollow = [ln for ln in ax.get_lines() if ln.get_markerfacecolor() == "white"]
+    assert len(hollow) == 1 and len(hollow[0].get_ydata()) == 3
+    legend = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert "MA-TD3 (n=3†)" in legend and "MA-SD3 (n=5)" in legend
+
+
+def test_convergence_figure(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["convergence"] = write_convergence_dataset(root)
+    fig = figures.render(
+        "convergence", root, tmp_path / "figs", _spec_file(tmp_path, "convergence")
+    )
+    series = {s["algorithm"]: s for s in fig.data["series"]}
+    assert set(series) == {"ma_sd3", "ma_td3"}  # baselines are horizontal references
+    for algorithm, s in series.items():
+        assert s["x"] == [0, 5, FINAL]
+        for i, done in enumerate(s["x"]):
+            per_seed = [u_curve(algorithm, seed, done) for seed in SEEDS[algorithm]]
+            assert s["mean"][i] == pytest.approx(np.mean(per_seed), rel=1e-12)
+            assert (s["ci_low"][i], s["ci_high"][i]) == pytest.approx(_independent_ci(per_seed))
+    refs = {b["algorithm"]: b for b in fig.data["baselines"]}
+    assert refs["greedy"]["mean"] == pytest.approx(
+        np.mean([u_curve("greedy", s, FINAL) for s in SEEDS["greedy"]])
+    )
+    assert fig.data["bound"]["value"] == pytest.approx(reference_bound(4, 0.6))
+    assert "Evaluation episodes (2 per seed" in json.loads(fig.manifest.read_text())["caption"]
+
+
+def test_trajectory_figure(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["convergence"] = write_convergence_dataset(root)
+    fig = figures.render("trajectory", root, tmp_path / "figs", _spec_file(tmp_path, "convergence"))
+    panels = fig.data["panels"]
+    assert [p["algorithm"] for p in panels] == ["ma_sd3", "greedy"]
+    assert fig.data["seed"] == 0
+    assert len(panels[0]["pairs"]) == 2 and len(panels[0]["pairs"][0]["xyz"]) == 4
+    assert panels[0]["pairs"][1]["xyz"][3] == [70.0, 160.0, 65.0]
+    grid = np.asarray(panels[1]["uncertainty"])  # [iy, ix]
+    assert grid.shape == (10, 10) and grid[2, 1] == pytest.approx(0.4**3)
+    assert np.asarray(panels[0]["uncertainty"])[0, 1] == pytest.approx(0.4**2)
+    manifest = json.loads(fig.manifest.read_text())
+    kinds = {p["path"].split("/")[0] for p in manifest["parquet_parts"]}
+    assert kinds == {"algorithm=ma_sd3", "algorithm=greedy", "_trajectories", "_maps"}
+    with pytest.raises(UserInputError, match="seed"):
+        figures.render(
+            "trajectory", root, tmp_path / "f2", _spec_file(tmp_path, "convergence"), seed=3
+        )
+    assert not (tmp_path / "f2").exists()
+
+
+def test_manifest_has_every_field(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    spec = _spec_file(tmp_path, "accuracy")
+    fig = figures.render(
+        "accuracy", root, tmp_path / "figs", spec, command="uavsearch figure accuracy"
+    )
+    m = json.loads(fig.manifest.read_text())
+    for key in (
+        "figure",
+        "files",
+        "command",
+        "code_revision",
+        "spec",
+        "scale",
+        "cells",
+        "seeds",
+        "package_versions",
+        "parquet_parts",
+        "statistics",
+        "caption",
+        "data",
+        "bound",
+        "metric",
+        "episodes_used",
+        "missing_cells",
+    ):
+        assert key in m, key
+    assert m["command"] == "uavsearch figure accuracy"
+    assert set(m["code_revision"]) == {"commit", "dirty"}
+    assert m["spec"]["sha256"] == hashlib.sha256(spec.read_bytes()).hexdigest()
+    assert set(m["package_versions"]) == set(figures.MANIFEST_PACKAGES)
+    assert m["statistics"]["bootstrap_seed"] == stats.BOOTSTRAP_SEED
+    assert m["statistics"]["bootstrap_resamples"] == stats.N_RESAMPLES
+    assert m["seeds"]["ma_td3"] == [0, 1, 2]
+    assert len(m["cells"]) == len(spec_cells["accuracy"])
+    assert len(m["parquet_parts"]) == len(spec_cells["accuracy"])
+    part = root / m["parquet_parts"][0]["path"]
+    assert m["parquet_parts"][0]["sha256"] == hashlib.sha256(part.read_bytes()).hexdigest()
+    png = (tmp_path / "figs" / "accuracy.png").read_bytes()
+    assert m["files"]["png"]["sha256"] == hashlib.sha256(png).hexdigest()
+
+
+def test_rendering_twice_gives_identical_bytes(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    spec = _spec_file(tmp_path, "accuracy")
+    a = figures.render("accuracy", root, tmp_path / "a", spec)
+    b = figures.render("accuracy", root, tmp_path / "b", spec)
+    assert a.png.read_bytes() == b.png.read_bytes()
+    assert a.pdf.read_bytes() == b.pdf.read_bytes()
+    assert b"CreationDate" not in a.pdf.read_bytes()
+
+
+def test_only_the_spec_cells_are_used(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    cells = write_accuracy_dataset(root)
+    write_accuracy_dataset(root, accuracy_cells(tag="other"))  # another spec's cells, same folder
+    spec_cells["accuracy"] = cells
+    fig = figures.render("accuracy", root, tmp_path / "figs", _spec_file(tmp_path, "accuracy"))
+    assert fig.data["series"][0]["n_seeds"] == [5, 5, 5]
+
+
+def test_missing_cells_fail_with_a_message_and_write_nothing(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    cells = write_accuracy_dataset(root)
+    spec_cells["accuracy"] = [*cells, FakeCell("ma_sd3", 9, FakeScenario(0.4))]
+    out = tmp_path / "figs"
+    with pytest.raises(ResultsError, match=r"1 of \d+ cells have no results \(ma_sd3 seed 9"):
+        figures.render("accuracy", root, out, _spec_file(tmp_path, "accuracy"))
+    assert not out.exists()
+    fig = figures.render(
+        "accuracy", root, out, _spec_file(tmp_path, "accuracy"), allow_missing=True
+    )
+    assert json.loads(fig.manifest.read_text())["missing_cells"][0]["seed"] == 9
+
+
+def test_other_spec_and_empty_folder_fail(tmp_path, spec_cells):
+    root = tmp_path / "results"
+    write_accuracy_dataset(root, accuracy_cells(tag="other"))
+    spec_cells["accuracy"] = accuracy_cells()
+    out = tmp_path / "figs"
+    with pytest.raises(ResultsError, match="none of the spec's .* another spec or scale"):
+        figures.render("accuracy", root, out, _spec_file(tmp_path, "accuracy"))
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    with pytest.raises(ResultsError, match="is empty"):
+        figures.render("accuracy", empty, out, _spec_file(tmp_path, "accuracy"))
+    with pytest.raises(ResultsError, match="no such directory"):
+        figures.render("accuracy", tmp_path / "nope", out, _spec_file(tmp_path, "accuracy"))
+    with pytest.raises(UserInputError, match="figure"):
+        figures.render("histogram", root, out)
+    assert not out.exists()

@@ -1,0 +1,942 @@
+"""Figures and their provenance manifests, from Parquet results and spec files only.
+
+This is the only module that draws. Each figure selects the cells of its sweep spec at one scale
+(by cell id from ``spec.cells(scale)``), averages the evaluation episodes per seed, and plots
+the mean over seeds with a 95 % bootstrap interval over seeds (:mod:`uavsearch.stats`). Every
+figure is written as PNG and PDF with a JSON manifest next to it; the same inputs give the same
+bytes (fixed style, fixed bootstrap seed, no timestamps in the files).
+
+Figures (``FIGURES``):
+- ``convergence`` (paper Fig. 2): evaluation avg_uncertainty against training episodes done.
+- ``accuracy`` (Fig. 3), ``pairs`` (Fig. 4), ``jammer`` (new): final evaluation avg_uncertainty
+  against the sweep axis, with the baselines and the analytic lower bound.
+- ``trajectory`` (new): 3D paths of the pairs and the jammer over the final uncertainty map of
+  one evaluation episode, ``ma_sd3`` next to ``greedy``.
+
+Shapes: per-seed tables have one row per (algorithm, x, seed); a plotted series holds lists of
+length ``X`` (one entry per x value). Maps are ``[rows, cols]``; paths are ``[slots, 3]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import subprocess
+import textwrap
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+import matplotlib.style
+import numpy as np
+import pandas as pd
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+
+from uavsearch import results, stats
+from uavsearch.errors import ResultsError, UserInputError
+
+FIGURES = ("convergence", "accuracy", "pairs", "jammer", "trajectory")
+SWEEP_FIGURES = ("accuracy", "pairs", "jammer")
+#: figure -> the sweep axis on its x (episode-row column)
+SWEEP_AXES = {"accuracy": "detection_accuracy", "pairs": "pairs", "jammer": "jammer_power_w"}
+#: figure -> the spec it reads by default (``sweeps/<name>.toml``)
+DEFAULT_SPECS = {
+    "convergence": "convergence",
+    "accuracy": "accuracy",
+    "pairs": "pairs",
+    "jammer": "jammer",
+    "trajectory": "convergence",
+}
+AXIS_LABELS = {
+    "detection_accuracy": "target detection accuracy ρ",
+    "pairs": "number of UAV-GV pairs K",
+    "jammer_power_w": "jammer power P_J (W)",
+}
+LEARNER_ORDER = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
+BASELINE_ORDER = ("greedy", "lawnmower", "random")
+LABELS = {
+    "ma_sd3": "MA-SD3",
+    "ma_td3": "MA-TD3",
+    "ma_ddpg": "MA-DDPG",
+    "sd3_joint": "SD3",
+    "ma_sd3_tp": "MA-SD3-TP",
+    "greedy": "greedy",
+    "lawnmower": "lawnmower",
+    "random": "random",
+}
+COLORS = {
+    "ma_sd3": "#d62728",
+    "ma_td3": "#1f77b4",
+    "ma_ddpg": "#2ca02c",
+    "sd3_joint": "#9467bd",
+    "ma_sd3_tp": "#ff7f0e",
+    "greedy": "#555555",
+    "lawnmower": "#8c564b",
+    "random": "#bcbd22",
+}
+METRIC_TEXT = (
+    "avg_uncertainty = mean over the 10×10 cells of the uncertainty u at episode end "
+    "(lower is better)"
+)
+MANIFEST_PACKAGES = (
+    "numpy",
+    "pandas",
+    "torch",
+    "matplotlib",
+    "scipy",
+    "pyarrow",
+    "ray",
+    "uavsearch",
+)
+FEW_SEEDS_MARK = "†"
+_STYLE = {
+    "figure.dpi": 100,
+    "savefig.dpi": 150,
+    "font.family": "DejaVu Sans",
+    "font.size": 9,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "legend.fontsize": 7,
+    "svg.hashsalt": "uavsearch",
+    "pdf.compression": 6,
+}
+
+
+@dataclass
+class FigureInputs:
+    """The selected episode rows of one figure plus what the manifest needs to trace them."""
+
+    results_dir: Path
+    scale: str
+    spec_path: Path | None
+    episodes: pd.DataFrame
+    cells: list[dict[str, Any]]
+    missing: list[dict[str, Any]] = field(default_factory=list)
+
+
+@dataclass
+class RenderedFigure:
+    """Paths of the written files and the plotted data (also in the manifest under "data")."""
+
+    name: str
+    png: Path
+    pdf: Path
+    manifest: Path
+    data: dict[str, Any]
+
+
+# ----------------------------------------------------------------------------- selection
+
+
+def default_spec_path(figure: str) -> Path:
+    """``sweeps/<spec>.toml`` for a figure: in the working directory, else in the checkout."""
+    check_figure(figure)
+    name = f"{DEFAULT_SPECS[figure]}.toml"
+    here = Path("sweeps") / name
+    if here.is_file():
+        return here
+    checkout = Path(__file__).resolve().parents[1] / "sweeps" / name
+    return checkout if checkout.is_file() else here
+
+
+def check_figure(figure: str) -> None:
+    if figure not in FIGURES:
+        raise UserInputError("figure", f"unknown figure {figure!r}; choose one of {FIGURES}")
+
+
+def load_spec_cells(spec_path: Path, scale: str) -> list[Any]:
+    """The RunConfig cells of a spec at ``scale`` (``uavsearch.spec``; validates both)."""
+    from uavsearch.spec import load_spec
+
+    if not Path(spec_path).is_file():
+        raise UserInputError("spec", f"{spec_path} not found; pass --spec sweeps/<name>.toml")
+    return list(load_spec(spec_path).cells(scale))
+
+
+def _describe_cell(cell: Any) -> dict[str, Any]:
+    """Identity of an expected cell (a RunConfig) for messages and manifests."""
+    scenario = getattr(cell, "scenario", None)
+    out: dict[str, Any] = {
+        "cell_id": cell.cell_id(),
+        "algorithm": getattr(cell, "algorithm", "?"),
+        "seed": getattr(cell, "seed", None),
+    }
+    for axis in SWEEP_AXES.values():
+        if scenario is not None and hasattr(scenario, axis):
+            out[axis] = getattr(scenario, axis)
+    return out
+
+
+def select_cells(
+    episodes: pd.DataFrame,
+    expected: Sequence[Any],
+    where: str,
+    allow_missing: bool = False,
+) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
+    """Rows of the expected cells; raise if none match, or (unless allowed) some are missing.
+
+    ``expected``: RunConfig-like objects with ``cell_id()``; ``where`` names the results folder,
+    spec and scale in messages. Returns the rows and the descriptions of missing cells.
+    """
+    if not expected:
+        raise UserInputError("spec", f"{where}: the spec defines no cells at this scale")
+    wanted = {cell.cell_id(): cell for cell in expected}
+    present = set(episodes["cell_id"].unique()) if len(episodes) else set()
+    matched = present & set(wanted)
+    if not matched:
+        raise ResultsError(
+            "results",
+            f"{where}: none of the spec's {len(wanted)} cells are in this folder "
+            f"(it holds {len(present)} other cells: another spec or scale?); "
+            "run `uavsearch sweep` for this spec first",
+        )
+    missing = [_describe_cell(wanted[c]) for c in sorted(set(wanted) - matched)]
+    if missing and not allow_missing:
+        shown = ", ".join(
+            f"{m['algorithm']} seed {m['seed']}"
+            + "".join(f" {k}={m[k]}" for k in SWEEP_AXES.values() if k in m)
+            for m in missing[:5]
+        )
+        more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
+        raise ResultsError(
+            "results",
+            f"{where}: {len(missing)} of {len(wanted)} cells have no results ({shown}{more}); "
+            "finish the sweep (it resumes) or pass --allow-missing",
+        )
+    rows = episodes[episodes["cell_id"].isin(matched)].reset_index(drop=True)
+    return rows, missing
+
+
+def load_inputs(
+    results_dir: str | Path,
+    spec_path: str | Path,
+    scale: str,
+    allow_missing: bool = False,
+) -> FigureInputs:
+    """Validate the folder, spec and scale; load and select the spec's cells."""
+    root = Path(results_dir)
+    if not root.is_dir():
+        raise ResultsError("results", f"{root} is not a results folder (no such directory)")
+    cells = load_spec_cells(Path(spec_path), scale)
+    if not results.finished_cells(root):
+        raise ResultsError(
+            "results",
+            f"{root} is empty: no algorithm=<name>/part-<cell_id>.parquet parts; "
+            "run `uavsearch sweep` or `uavsearch reproduce` first",
+        )
+    where = f"{root} (spec {Path(spec_path).name}, scale {scale})"
+    wanted_ids = [c.cell_id() for c in cells]
+    try:
+        episodes = results.load(root, include=wanted_ids)
+    except ResultsError as exc:
+        if "none of the included cells" in str(exc):
+            episodes = pd.DataFrame({"cell_id": pd.Series([], dtype=str)})
+        else:
+            raise
+    rows, missing = select_cells(episodes, cells, where, allow_missing)
+    return FigureInputs(root, scale, Path(spec_path), rows, _cell_table(rows), missing)
+
+
+def _cell_table(rows: pd.DataFrame) -> list[dict[str, Any]]:
+    """One entry per used cell: id, algorithm, seed and sweep-axis values."""
+    cols = ["cell_id", "algorithm", "seed", *SWEEP_AXES.values()]
+    first = rows[cols].drop_duplicates("cell_id").sort_values(["algorithm", "seed", "cell_id"])
+    return [
+        {
+            "cell_id": r.cell_id,
+            "algorithm": r.algorithm,
+            "seed": int(r.seed),
+            "detection_accuracy": float(r.detection_accuracy),
+            "pairs": int(r.pairs),
+            "jammer_power_w": float(r.jammer_power_w),
+        }
+        for r in first.itertuples()
+    ]
+
+
+def final_eval_rows(episodes: pd.DataFrame) -> pd.DataFrame:
+    """Evaluation rows at each cell's last evaluation point (the end of training)."""
+    evals = episodes[episodes["phase"] == "eval"]
+    no_eval = sorted(set(episodes["cell_id"]) - set(evals["cell_id"]))
+    if no_eval:
+        raise ResultsError(
+            "results", f"cell(s) {', '.join(no_eval[:5])} have no evaluation episodes"
+        )
+    last = evals.groupby("cell_id")["train_episodes_done"].transform("max")
+    return evals[evals["train_episodes_done"] == last].reset_index(drop=True)
+
+
+def _ordered(algorithms: Sequence[str]) -> list[str]:
+    known = [a for a in (*LEARNER_ORDER, *BASELINE_ORDER) if a in set(algorithms)]
+    return known + sorted(set(algorithms) - set(known))
+
+
+def _is_baseline(algorithm: str) -> bool:
+    return algorithm in BASELINE_ORDER
+
+
+def _single_value(rows: pd.DataFrame, column: str, figure: str) -> float:
+    values = sorted(rows[column].unique())
+    if len(values) != 1:
+        raise ResultsError(
+            "spec",
+            f"the {figure} figure needs one {column} across its cells, found {values}",
+        )
+    return values[0]
+
+
+# ----------------------------------------------------------------------------- data
+
+
+def _bound(pairs: int, detection_accuracy: float) -> float:
+    from uavsearch.baselines import uncertainty_lower_bound
+
+    return float(uncertainty_lower_bound(int(pairs), float(detection_accuracy)))
+
+
+def _series(table: pd.DataFrame, x_column: str, algorithm: str) -> dict[str, Any]:
+    part = table[table["algorithm"] == algorithm].sort_values(x_column)
+    return {
+        "algorithm": algorithm,
+        "label": LABELS.get(algorithm, algorithm),
+        "x": [_plain(v) for v in part[x_column]],
+        "mean": [float(v) for v in part["mean"]],
+        "ci_low": [float(v) for v in part["ci_low"]],
+        "ci_high": [float(v) for v in part["ci_high"]],
+        "n_seeds": [int(v) for v in part["n_seeds"]],
+        "few_seeds": [bool(v) for v in part["few_seeds"]],
+        "seeds": [list(v) for v in part["seeds"]],
+    }
+
+
+def _plain(v: Any) -> float | int:
+    return int(v) if isinstance(v, (int, np.integer)) else float(v)
+
+
+def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
+    """Plotted numbers of a sweep figure: one series per algorithm, the bound at each x."""
+    axis = SWEEP_AXES[figure]
+    final = final_eval_rows(episodes)
+    per_seed = stats.seed_means(final, by=["algorithm", axis])
+    table = stats.summarize(per_seed, by=["algorithm", axis])
+    xs = sorted(final[axis].unique())
+    fixed = {c: _single_value(final, c, figure) for c in SWEEP_AXES.values() if c != axis}
+    bound = []
+    for x in xs:
+        point = {**fixed, axis: x}
+        bound.append(_bound(point["pairs"], point["detection_accuracy"]))
+    algorithms = _ordered(final["algorithm"].unique())
+    eval_episodes = per_seed.groupby("algorithm")["episodes"].max().to_dict()
+    return {
+        "figure": figure,
+        "x_axis": axis,
+        "fixed": {k: _plain(v) for k, v in fixed.items()},
+        "x": [_plain(x) for x in xs],
+        "series": [_series(table, axis, a) for a in algorithms],
+        "bound": {"x": [_plain(x) for x in xs], "value": bound},
+        "train_episodes_done": sorted({int(v) for v in final["train_episodes_done"]}),
+        "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
+    }
+
+
+def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
+    """Eval avg_uncertainty per evaluation point for learners; final values for baselines."""
+    evals = episodes[episodes["phase"] == "eval"]
+    if evals.empty:
+        raise ResultsError("results", "the convergence cells have no evaluation episodes")
+    algorithms = _ordered(evals["algorithm"].unique())
+    learners = [a for a in algorithms if not _is_baseline(a)]
+    baselines = [a for a in algorithms if _is_baseline(a)]
+    per_point = stats.seed_means(
+        evals[evals["algorithm"].isin(learners)], by=["algorithm", "train_episodes_done"]
+    )
+    table = stats.summarize(per_point, by=["algorithm", "train_episodes_done"])
+    final = final_eval_rows(episodes)
+    base_table = stats.summarize(
+        stats.seed_means(final[final["algorithm"].isin(baselines)], by=["algorithm"]),
+        by=["algorithm"],
+    )
+    fixed = {c: _single_value(episodes, c, "convergence") for c in SWEEP_AXES.values()}
+    baseline_refs = []
+    for row in base_table.itertuples():
+        baseline_refs.append(
+            {
+                "algorithm": row.algorithm,
+                "label": LABELS.get(row.algorithm, row.algorithm),
+                "mean": float(row.mean),
+                "ci_low": float(row.ci_low),
+                "ci_high": float(row.ci_high),
+                "n_seeds": int(row.n_seeds),
+                "few_seeds": bool(row.few_seeds),
+                "seeds": list(row.seeds),
+            }
+        )
+    eval_episodes = per_point.groupby("algorithm")["episodes"].max().to_dict()
+    return {
+        "figure": "convergence",
+        "x_axis": "train_episodes_done",
+        "fixed": {k: _plain(v) for k, v in fixed.items()},
+        "series": [_series(table, "train_episodes_done", a) for a in learners],
+        "baselines": baseline_refs,
+        "bound": {"value": _bound(fixed["pairs"], fixed["detection_accuracy"])},
+        "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
+    }
+
+
+def trajectory_data(
+    trajectories: pd.DataFrame,
+    maps: pd.DataFrame,
+    cells: Sequence[dict[str, Any]],
+    algorithms: Sequence[str] = ("ma_sd3", "greedy"),
+    seed: int | None = None,
+) -> dict[str, Any]:
+    """Paths and final map of one evaluation episode per algorithm (lowest common seed)."""
+    by_algo: dict[str, dict[int, str]] = {}
+    for cell in cells:
+        by_algo.setdefault(cell["algorithm"], {})[cell["seed"]] = cell["cell_id"]
+    absent = [a for a in algorithms if a not in by_algo]
+    if absent:
+        raise ResultsError(
+            "results", f"the trajectory figure needs cells of {absent} in the convergence spec"
+        )
+    common = sorted(set.intersection(*(set(by_algo[a]) for a in algorithms)))
+    if seed is not None:
+        if seed not in common:
+            raise UserInputError(
+                "seed", f"{seed} has no cell for all of {list(algorithms)}; choose one of {common}"
+            )
+        common = [seed]
+    if not common:
+        raise ResultsError("results", f"no seed has cells for all of {list(algorithms)}")
+    chosen = common[0]
+    panels = []
+    for algorithm in algorithms:
+        cell_id = by_algo[algorithm][chosen]
+        traj = trajectories[trajectories["cell_id"] == cell_id]
+        grid = maps[maps["cell_id"] == cell_id]
+        if traj.empty or grid.empty:
+            raise ResultsError(
+                "results",
+                f"cell {cell_id} ({algorithm} seed {chosen}) has no _trajectories/_maps part; "
+                "it was written without the final-evaluation trajectory",
+            )
+        n_y, n_x = int(grid["iy"].max()) + 1, int(grid["ix"].max()) + 1
+        uncertainty = np.full((n_y, n_x), np.nan)  # [iy, ix]: rows along y, columns along x
+        uncertainty[grid["iy"].to_numpy(), grid["ix"].to_numpy()] = grid["uncertainty"]
+        pairs = []
+        for k, path in traj[traj["entity"] == "pair"].groupby("entity_index", sort=True):
+            path = path.sort_values("slot")
+            pairs.append({"index": int(k), "xyz": path[["x_m", "y_m", "z_m"]].to_numpy().tolist()})
+        jam = traj[traj["entity"] == "jammer"].sort_values("slot")
+        panels.append(
+            {
+                "algorithm": algorithm,
+                "label": LABELS.get(algorithm, algorithm),
+                "cell_id": cell_id,
+                "seed": chosen,
+                "eval_seed": int(traj["eval_seed"].iloc[0]),
+                "slots": int(traj["slot"].max()) + 1,
+                "uncertainty": uncertainty.tolist(),
+                "avg_uncertainty": float(np.nanmean(uncertainty)),
+                "pairs": pairs,
+                "jammer_xy": jam[["x_m", "y_m"]].to_numpy().tolist(),
+            }
+        )
+    return {"figure": "trajectory", "seed": chosen, "panels": panels}
+
+
+# ----------------------------------------------------------------------------- captions
+
+
+def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
+    """'seeds per algorithm' text and the list of flagged (algorithm, x) groups."""
+    parts, flagged = [], []
+    for s in series:
+        counts = s["n_seeds"] if isinstance(s["n_seeds"], list) else [s["n_seeds"]]
+        lo, hi = min(counts), max(counts)
+        parts.append(f"{s['label']} {lo}" if lo == hi else f"{s['label']} {lo}-{hi}")
+        flags = s["few_seeds"] if isinstance(s["few_seeds"], list) else [s["few_seeds"]]
+        xs = s.get("x", [None] * len(flags))
+        flagged += [
+            f"{s['label']}@{x}" if x is not None else s["label"]
+            for x, f in zip(xs, flags, strict=True)
+            if f
+        ]
+    return ", ".join(parts), flagged
+
+
+def _interval_text() -> str:
+    d = stats.method_description()
+    return (
+        f"mean over seeds of the per-seed mean; {d['interval']}, {d['bootstrap_resamples']} "
+        f"resamples, bootstrap seed {d['bootstrap_seed']}"
+    )
+
+
+def caption_for(data: dict[str, Any]) -> str:
+    """The caption drawn under the figure and stored in the manifest."""
+    figure = data["figure"]
+    fixed = data.get("fixed", {})
+    fixed_text = ", ".join(f"{k}={v}" for k, v in fixed.items())
+    if figure == "trajectory":
+        panels = data["panels"]
+        return (
+            f"Paths of the pairs (3D, altitude z) and of the jammer (ground, red dashed; dotted: ground tracks of the pairs) in evaluation "
+            f"episode eval_seed={panels[0]['eval_seed']} after training (deterministic policy), "
+            f"seed {data['seed']}, drawn over the final uncertainty map u (log colour scale). "
+            + "; ".join(f"{p['label']}: avg_uncertainty {p['avg_uncertainty']:.3g}" for p in panels)
+            + ". One episode of one seed: an illustration, not a statistic."
+        )
+    series = list(data["series"]) + list(data.get("baselines", []))
+    seeds_text, flagged = _seed_note(series)
+    eval_eps = data["eval_episodes_per_seed"]
+    eval_text = f"{min(eval_eps.values())}" if eval_eps else "?"
+    if eval_eps and min(eval_eps.values()) != max(eval_eps.values()):
+        eval_text = f"{min(eval_eps.values())}-{max(eval_eps.values())}"
+    if figure == "convergence":
+        what = (
+            f"Evaluation episodes ({eval_text} per seed at each evaluation point, deterministic "
+            "policy, fixed eval seeds) against training episodes completed; training episodes "
+            "(with exploration) are not plotted. Lines: learners; dashed: baselines (final "
+            "evaluation); dotted: analytic lower bound (env_model §5)"
+        )
+    else:
+        done = data["train_episodes_done"]
+        what = (
+            f"Final evaluation ({eval_text} evaluation episodes per seed, deterministic policy, "
+            f"fixed eval seeds, after {', '.join(map(str, done))} training episodes; baselines "
+            "evaluate only). Dotted: analytic lower bound (env_model §5) at each x"
+        )
+    flag_text = (
+        f" {FEW_SEEDS_MARK} fewer than {stats.FEW_SEEDS} seeds (hollow markers): "
+        + ", ".join(flagged[:12])
+        + (f" +{len(flagged) - 12} more" if len(flagged) > 12 else "")
+        + "."
+        if flagged
+        else f" Every point has at least {stats.FEW_SEEDS} seeds."
+    )
+    return (
+        f"{METRIC_TEXT}. {what}; {fixed_text}. Statistic: {_interval_text()}. "
+        f"Seeds: {seeds_text}.{flag_text}"
+    )
+
+
+# ----------------------------------------------------------------------------- drawing
+
+
+def _new_figure(width: float, height: float, caption: str) -> tuple[Figure, float]:
+    """A figure with room for a wrapped caption under the axes; returns it and the bottom."""
+    lines = textwrap.wrap(caption, width=int(width * 17))
+    fig = Figure(figsize=(width, height + 0.13 * len(lines)))
+    bottom = (0.13 * len(lines) + 0.55) / (height + 0.13 * len(lines))
+    fig.text(0.01, 0.005, "\n".join(lines), ha="left", va="bottom", fontsize=6.5, wrap=False)
+    return fig, bottom
+
+
+def _yerr(series: dict[str, Any]) -> np.ndarray:
+    mean = np.asarray(series["mean"])
+    low = np.nan_to_num(mean - np.asarray(series["ci_low"]), nan=0.0)
+    high = np.nan_to_num(np.asarray(series["ci_high"]) - mean, nan=0.0)
+    return np.vstack([low, high])
+
+
+def _label(series: dict[str, Any]) -> str:
+    counts = series["n_seeds"] if isinstance(series["n_seeds"], list) else [series["n_seeds"]]
+    mark = FEW_SEEDS_MARK if min(counts) < stats.FEW_SEEDS else ""
+    n = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}"
+    return f"{series['label']} (n={n}{mark})"
+
+
+def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
+    """Final avg_uncertainty against the sweep axis: error bars = 95 % CI over seeds."""
+    fig, bottom = _new_figure(6.4, 4.4, caption)
+    ax = fig.add_axes((0.1, bottom, 0.62, 0.93 - bottom))
+    xs = np.asarray(data["x"], dtype=float)
+    span = float(xs.max() - xs.min()) if xs.size > 1 else 1.0
+    n = len(data["series"])
+    for i, s in enumerate(data["series"]):
+        x = np.asarray(s["x"], dtype=float) + (i - (n - 1) / 2) * 0.012 * span  # dodge
+        color = COLORS.get(s["algorithm"], "black")
+        style = "--" if _is_baseline(s["algorithm"]) else "-"
+        container = ax.errorbar(
+            x,
+            s["mean"],
+            yerr=_yerr(s),
+            color=color,
+            linestyle=style,
+            marker="o",
+            markersize=4,
+            capsize=2.5,
+            linewidth=1.3,
+            label=_label(s),
+            gid=f"series:{s['algorithm']}",
+        )
+        few = np.asarray(s["few_seeds"], dtype=bool)
+        if few.any():
+            ax.plot(
+                x[few],
+                np.asarray(s["mean"])[few],
+                linestyle="none",
+                marker="o",
+                markersize=4,
+                markerfacecolor="white",
+                markeredgecolor=color,
+                zorder=5,
+            )
+        container.lines[0].set_gid(f"mean:{s['algorithm']}")
+    ax.plot(
+        data["bound"]["x"],
+        data["bound"]["value"],
+        color="black",
+        linestyle=":",
+        marker="x",
+        markersize=4,
+        label="lower bound (§5)",
+        gid="bound",
+    )
+    ax.set_yscale("log")
+    ax.set_xlabel(AXIS_LABELS[data["x_axis"]])
+    ax.set_ylabel("final average uncertainty (eval)")
+    if data["x_axis"] == "pairs":
+        ax.set_xticks(data["x"])
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    titles = {"accuracy": "Fig. 3", "pairs": "Fig. 4", "jammer": "new"}
+    ax.set_title(
+        f"average uncertainty vs {AXIS_LABELS[data['x_axis']]} ({titles[data['figure']]})",
+        fontsize=9,
+    )
+    return fig
+
+
+def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
+    """Eval avg_uncertainty against training episodes: band = 95 % CI over seeds."""
+    fig, bottom = _new_figure(6.4, 4.4, caption)
+    ax = fig.add_axes((0.1, bottom, 0.62, 0.93 - bottom))
+    for s in data["series"]:
+        color = COLORS.get(s["algorithm"], "black")
+        x = np.asarray(s["x"], dtype=float)
+        mean = np.asarray(s["mean"])
+        low = np.where(np.isnan(s["ci_low"]), mean, s["ci_low"])
+        high = np.where(np.isnan(s["ci_high"]), mean, s["ci_high"])
+        ax.fill_between(
+            x, low, high, color=color, alpha=0.2, linewidth=0, gid=f"band:{s['algorithm']}"
+        )
+        ax.plot(x, mean, color=color, linewidth=1.4, label=_label(s), gid=f"mean:{s['algorithm']}")
+        few = np.asarray(s["few_seeds"], dtype=bool)
+        if few.any():
+            ax.plot(
+                x[few],
+                mean[few],
+                linestyle="none",
+                marker="o",
+                markersize=3,
+                markerfacecolor="white",
+                markeredgecolor=color,
+            )
+    for b in data["baselines"]:
+        color = COLORS.get(b["algorithm"], "gray")
+        ax.axhline(
+            b["mean"],
+            color=color,
+            linestyle="--",
+            linewidth=1.1,
+            label=_label(b),
+            gid=f"mean:{b['algorithm']}",
+        )
+        if not math.isnan(b["ci_low"]):
+            ax.axhspan(b["ci_low"], b["ci_high"], color=color, alpha=0.1, linewidth=0)
+    ax.axhline(
+        data["bound"]["value"],
+        color="black",
+        linestyle=":",
+        linewidth=1.2,
+        label="lower bound (§5)",
+        gid="bound",
+    )
+    ax.set_yscale("log")
+    ax.set_xlabel("training episodes completed")
+    ax.set_ylabel("average uncertainty (eval)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    ax.set_title("convergence: average uncertainty during training (Fig. 2)", fontsize=9)
+    return fig
+
+
+def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
+    """Side-by-side 3D paths over the final uncertainty map (log colour scale)."""
+    panels = data["panels"]
+    fig, bottom = _new_figure(4.2 * len(panels) + 0.8, 4.4, caption)
+    maps = [np.asarray(p["uncertainty"], dtype=float) for p in panels]
+    positive = np.concatenate([m[m > 0] for m in maps]) if maps else np.array([1.0])
+    vmin = float(positive.min()) if positive.size else 1e-6
+    norm = LogNorm(vmin=min(vmin, 0.99), vmax=1.0)
+    cmap = matplotlib.colormaps["viridis"]
+    width = 0.84 / len(panels)
+    for i, (panel, grid) in enumerate(zip(panels, maps, strict=True)):
+        ax = fig.add_axes((0.02 + i * width, bottom, width, 0.95 - bottom), projection="3d")
+        ax.computed_zorder = False  # draw paths above the map, in call order
+        n_y, n_x = grid.shape
+        cell_m = 20.0  # 200 m / 10 cells (env_model §1)
+        gx, gy = np.meshgrid(np.arange(n_x + 1) * cell_m, np.arange(n_y + 1) * cell_m)
+        colors = cmap(norm(np.clip(grid, norm.vmin, 1.0)))
+        ax.plot_surface(
+            gx,
+            gy,
+            np.zeros_like(gx),
+            facecolors=colors,
+            shade=False,
+            rstride=1,
+            cstride=1,
+            linewidth=0,
+            antialiased=False,
+            zorder=0,
+        )
+        for pair in panel["pairs"]:
+            xyz = np.asarray(pair["xyz"], dtype=float)  # [slots, 3]
+            line = ax.plot(
+                xyz[:, 0],
+                xyz[:, 1],
+                xyz[:, 2],
+                linewidth=1.3,
+                zorder=4,
+                label=f"pair {pair['index']}",
+                gid=f"pair:{panel['algorithm']}:{pair['index']}",
+            )
+            color = line[0].get_color()
+            ax.plot(
+                xyz[:, 0],
+                xyz[:, 1],
+                np.zeros(len(xyz)),
+                color=color,
+                linewidth=0.6,
+                linestyle=":",
+                zorder=3,
+            )  # ground track
+            ax.scatter(*xyz[0], marker="o", s=12, color=color, zorder=5)
+        jam = np.asarray(panel["jammer_xy"], dtype=float)  # [slots, 2]
+        if jam.size:
+            ax.plot(
+                jam[:, 0],
+                jam[:, 1],
+                np.zeros(len(jam)),
+                color="red",
+                linewidth=1.6,
+                linestyle="--",
+                zorder=6,
+                label="jammer",
+                gid=f"jammer:{panel['algorithm']}",
+            )
+            ax.scatter(jam[-1, 0], jam[-1, 1], 0.0, marker="x", s=20, color="red", zorder=6)
+        ax.set_xlabel("x (m)", fontsize=7)
+        ax.set_ylabel("y (m)", fontsize=7)
+        ax.set_zlabel("z (m)", fontsize=7)
+        ax.tick_params(labelsize=6)
+        ax.set_title(
+            f"{panel['label']}: avg_uncertainty {panel['avg_uncertainty']:.3g}", fontsize=8
+        )
+        ax.view_init(elev=32, azim=-60)
+        if i == 0:
+            ax.legend(loc="upper left", fontsize=6)
+    cax = fig.add_axes((0.9, bottom + 0.1, 0.02, 0.7 - bottom))
+    from matplotlib.cm import ScalarMappable
+
+    fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), cax=cax, label="final uncertainty u")
+    return fig
+
+
+# ----------------------------------------------------------------------------- provenance
+
+
+def sha256_file(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def package_versions() -> dict[str, str]:
+    out = {}
+    for name in MANIFEST_PACKAGES:
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def code_revision() -> dict[str, Any]:
+    """``git rev-parse HEAD`` of the checkout and whether tracked files differ from it."""
+    here = Path(__file__).resolve().parent
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
+        )
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    if rev.returncode != 0:
+        return {"commit": None, "dirty": None}
+    return {"commit": rev.stdout.strip(), "dirty": bool(status.stdout.strip())}
+
+
+def parquet_parts(
+    results_dir: Path, cells: Sequence[dict[str, Any]], side: bool = False
+) -> list[dict[str, str]]:
+    """sha256 of each Parquet part read for ``cells`` (episodes; plus trajectories and maps)."""
+    paths = []
+    for cell in cells:
+        name = f"part-{cell['cell_id']}.parquet"
+        paths.append(results_dir / f"{results.PARTITION_COLUMN}={cell['algorithm']}" / name)
+        if side:
+            paths += [results_dir / "_trajectories" / name, results_dir / "_maps" / name]
+    return [
+        {"path": p.relative_to(results_dir).as_posix(), "sha256": sha256_file(p)}
+        for p in sorted(paths)
+        if p.is_file()
+    ]
+
+
+def build_manifest(
+    name: str,
+    inputs: FigureInputs,
+    data: dict[str, Any],
+    caption: str,
+    files: dict[str, bytes],
+    command: str,
+    used_cell_ids: Sequence[str] | None = None,
+) -> dict[str, Any]:
+    """Every field a reader needs to trace a figure back to code, spec, data and statistic."""
+    used = set(used_cell_ids) if used_cell_ids is not None else {c["cell_id"] for c in inputs.cells}
+    cells = [c for c in inputs.cells if c["cell_id"] in used]
+    seeds: dict[str, list[int]] = {}
+    for c in cells:
+        seeds.setdefault(c["algorithm"], []).append(c["seed"])
+    spec = None
+    if inputs.spec_path is not None:
+        spec = {"path": str(inputs.spec_path), "sha256": sha256_file(inputs.spec_path)}
+    flagged = _seed_note(list(data.get("series", [])) + list(data.get("baselines", [])))[1]
+    return {
+        "figure": name,
+        "files": {
+            ext: {"path": f"{name}.{ext}", "sha256": hashlib.sha256(blob).hexdigest()}
+            for ext, blob in files.items()
+        },
+        "command": command,
+        "code_revision": code_revision(),
+        "spec": spec,
+        "scale": inputs.scale,
+        "results_dir": str(inputs.results_dir),
+        "metric": METRIC_TEXT,
+        "episodes_used": (
+            "one evaluation episode (illustration)"
+            if name == "trajectory"
+            else "evaluation episodes at each evaluation point"
+            if name == "convergence"
+            else "evaluation episodes at the end of training"
+        ),
+        "cells": cells,
+        "seeds": {a: sorted(set(s)) for a, s in sorted(seeds.items())},
+        "missing_cells": inputs.missing,
+        "few_seed_groups": flagged,
+        "package_versions": package_versions(),
+        "parquet_parts": parquet_parts(inputs.results_dir, cells, side=name == "trajectory"),
+        "statistics": stats.method_description(),
+        "bound": {
+            "function": "uavsearch.baselines.uncertainty_lower_bound(pairs, detection_accuracy)",
+            "definition": "env_model §5: mean over cells of the smallest reachable uncertainty "
+            "with K pairs visiting one cell per slot for at most 180 slots",
+            **(data.get("bound") or {}),
+        }
+        if name != "trajectory"
+        else None,
+        "caption": caption,
+        "data": data,
+    }
+
+
+# ----------------------------------------------------------------------------- rendering
+
+
+def _to_bytes(fig: Figure) -> dict[str, bytes]:
+    """PNG and PDF bytes with no timestamps or version strings that would vary."""
+    out = {}
+    for ext, meta in (
+        ("png", {"Software": None}),
+        ("pdf", {"CreationDate": None, "Producer": None, "Creator": None}),
+    ):
+        buf = io.BytesIO()
+        fig.savefig(buf, format=ext, metadata=meta)
+        out[ext] = buf.getvalue()
+    return out
+
+
+def _data_for(
+    name: str, inputs: FigureInputs, seed: int | None
+) -> tuple[dict[str, Any], list[str]]:
+    """The plotted data of figure ``name`` and the cell ids it used."""
+    if name == "convergence":
+        return convergence_data(inputs.episodes), [c["cell_id"] for c in inputs.cells]
+    if name in SWEEP_FIGURES:
+        return sweep_data(inputs.episodes, name), [c["cell_id"] for c in inputs.cells]
+    trajectories = results.load_trajectories(inputs.results_dir)
+    maps = results.load_maps(inputs.results_dir)
+    data = trajectory_data(trajectories, maps, inputs.cells, seed=seed)
+    return data, [p["cell_id"] for p in data["panels"]]
+
+
+_DRAW: dict[str, Callable[[dict[str, Any], str], Figure]] = {
+    "convergence": draw_convergence,
+    "accuracy": draw_sweep,
+    "pairs": draw_sweep,
+    "jammer": draw_sweep,
+    "trajectory": draw_trajectory,
+}
+
+
+def render(
+    name: str,
+    results_dir: str | Path,
+    out_dir: str | Path = "figures",
+    spec_path: str | Path | None = None,
+    scale: str = "quick",
+    command: str = "",
+    allow_missing: bool = False,
+    seed: int | None = None,
+) -> RenderedFigure:
+    """Render figure ``name``: PNG, PDF and ``<name>.json`` in ``out_dir``.
+
+    Everything is validated and drawn in memory first; nothing is written on any error.
+    """
+    check_figure(name)
+    spec = Path(spec_path) if spec_path is not None else default_spec_path(name)
+    inputs = load_inputs(results_dir, spec, scale, allow_missing)
+    with (
+        matplotlib.rc_context(),
+        matplotlib.style.context("default"),
+        matplotlib.rc_context(_STYLE),
+    ):
+        data, used = _data_for(name, inputs, seed)
+        caption = caption_for(data)
+        fig = _DRAW[name](data, caption)
+        blobs = _to_bytes(fig)
+    manifest = build_manifest(name, inputs, data, caption, blobs, command, used)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {ext: out / f"{name}.{ext}" for ext in blobs}
+    for ext, blob in blobs.items():
+        paths[ext].write_bytes(blob)
+    manifest_path = out / f"{name}.json"
+    manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True, allow_nan=True) + "\n")
+    return RenderedFigure(name, paths["png"], paths["pdf"], manifest_path, data)
