@@ -1,0 +1,350 @@
+"""Sweep specs: one TOML file per figure -> a validated :class:`SweepSpec` -> cells per scale.
+
+A spec names the algorithms, the fixed scenario values, the grid axes and one section per scale::
+
+    name = "accuracy"
+    preset = "paper"
+    algorithms = ["ma_sd3", "ma_td3", "greedy"]
+    seeds = 10                       # a count (0..9) or an explicit list [0, 3, 7]
+    [scenario]                       # fixed ScenarioConfig fields
+    pairs = 4
+    [grid]                           # axes: detection_accuracy, pairs, jammer_power_w, softmax_beta
+    detection_accuracy = [0.3, 0.6, 0.9]
+    [scales.smoke]                   # may override seeds, algorithms, grid values, run budget
+    seeds = 1
+    grid.detection_accuracy = [0.3, 0.6]
+    run.budget = 2                   # training episodes
+
+A cell is one ``uavsearch.train.RunConfig`` (algorithm x grid point x seed). By default its run
+budget is ``uavsearch.train.SCALES[scale]`` (via ``RunConfig.from_scale``), so a cell shared by
+two specs (the convergence cell lies inside the accuracy, pairs and jammer grids) has the same
+cell_id and is computed once. Every problem in a file raises
+:class:`~uavsearch.errors.UserInputError` with field ``<file>:<key>`` before anything runs.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    StrictFloat,
+    StrictInt,
+    ValidationError,
+    field_validator,
+)
+
+from uavsearch.agents.config import LearnerConfig
+from uavsearch.config import PRESETS, ScenarioConfig
+from uavsearch.errors import UserInputError
+from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, RunConfig
+
+#: Algorithms a uavsearch sweep may list: the env learners and the non-learning baselines.
+ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS
+#: Learners with a softmax_beta: the only ones a softmax_beta axis may cross.
+SD3_ALGORITHMS: tuple[str, ...] = tuple(a for a in ENV_ALGORITHMS if a in SD3_FAMILY)
+#: RunConfig budget settings a scale section may override (``run.<name>``).
+RUN_OVERRIDES: tuple[str, ...] = ("budget", "eval_every", "eval_episodes", "checkpoint_every")
+#: Grid axes: three ScenarioConfig fields and one LearnerConfig field.
+SCENARIO_AXES: tuple[str, ...] = ("detection_accuracy", "pairs", "jammer_power_w")
+LEARNER_AXES: tuple[str, ...] = ("softmax_beta",)
+AXES: tuple[str, ...] = SCENARIO_AXES + LEARNER_AXES
+
+Number = StrictInt | StrictFloat
+
+
+class ScaleSection(BaseModel):
+    """``[scales.<name>]``: what this scale changes relative to the top level."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    seeds: StrictInt | list[StrictInt] | None = Field(
+        None, description="seed count (0..n-1) or explicit seeds; default: the top-level seeds"
+    )
+    algorithms: list[str] | None = Field(None, description="default: the top-level algorithms")
+    grid: dict[str, list[Number]] = Field(
+        default_factory=dict, description="axis values replacing the top-level grid's"
+    )
+    run: dict[str, StrictInt] = Field(
+        default_factory=dict,
+        description="RunConfig budget overrides: budget (episodes), eval_every, eval_episodes",
+    )
+
+
+class SweepSpec(BaseModel):
+    """One figure's sweep: algorithms x grid x seeds, per scale. Build with :func:`load_spec`."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    name: str = Field(description="short id, e.g. 'accuracy'")
+    description: str = ""
+    preset: str = Field("paper", description="ScenarioConfig preset: paper or extended")
+    algorithms: list[str]
+    seeds: StrictInt | list[StrictInt] | None = None
+    scenario: dict[str, Any] = Field(
+        default_factory=dict, description="fixed ScenarioConfig fields"
+    )
+    grid: dict[str, list[Number]] = Field(default_factory=dict)
+    scales: dict[str, ScaleSection]
+
+    _source: str = PrivateAttr(default="<spec>")
+
+    @field_validator("grid")
+    @classmethod
+    def _known_axes(cls, grid: dict[str, list[Any]]) -> dict[str, list[Any]]:
+        for axis in grid:
+            if axis not in AXES:
+                raise ValueError(f"unknown axis {axis!r}; allowed axes: {', '.join(AXES)}")
+        return grid
+
+    # ------------------------------------------------------------------------- per scale
+    @property
+    def source(self) -> str:
+        """The file this spec was loaded from (used in error messages)."""
+        return self._source
+
+    def scale_names(self) -> list[str]:
+        """Scales this spec defines, in file order."""
+        return list(self.scales)
+
+    def seeds_for(self, scale: str) -> list[int]:
+        """Seeds of ``scale`` (a count n means 0..n-1)."""
+        seeds = self._section(scale).seeds
+        seeds = self.seeds if seeds is None else seeds
+        if seeds is None:  # checked at load; kept for specs built in code
+            raise UserInputError(f"{self.source}:scales.{scale}.seeds", "no seeds given")
+        return list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+
+    def algorithms_for(self, scale: str) -> list[str]:
+        """Algorithms of ``scale``."""
+        section = self._section(scale)
+        return list(self.algorithms if section.algorithms is None else section.algorithms)
+
+    def grid_for(self, scale: str) -> dict[str, list[Any]]:
+        """Axis -> values at ``scale`` (the top-level grid with this scale's overrides)."""
+        return {**self.grid, **self._section(scale).grid}
+
+    def points(self, scale: str) -> list[dict[str, Any]]:
+        """Every grid point at ``scale`` (cartesian product, axes in file order)."""
+        grid = self.grid_for(scale)
+        axes = list(grid)
+        return [
+            dict(zip(axes, values, strict=True)) for values in itertools.product(*grid.values())
+        ]
+
+    def cells(self, scale: str) -> list[RunConfig]:
+        """One RunConfig per (algorithm, grid point, seed) at ``scale``, without duplicates."""
+        section = self._section(scale)
+        out: dict[str, RunConfig] = {}
+        for algorithm in self.algorithms_for(scale):
+            for point in self.points(scale):
+                scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
+                learner = _pick(point, LEARNER_AXES)
+                for seed in self.seeds_for(scale):
+                    cfg = RunConfig.from_scale(
+                        algorithm,
+                        scale,
+                        seed,
+                        preset=self.preset,
+                        **scenario,
+                        **learner,
+                        **section.run,
+                    )
+                    out.setdefault(cfg.cell_id(), cfg)
+        return list(out.values())
+
+    def spec_hash(self) -> str:
+        """Stable 16-hex sha256 of the validated content (not of the file's text)."""
+        canonical = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+    def _section(self, scale: str) -> ScaleSection:
+        if scale not in self.scales:
+            raise UserInputError(
+                "scale",
+                f"{self.source} has no [scales.{scale}] section; allowed: {', '.join(self.scales)}",
+            )
+        return self.scales[scale]
+
+
+def load_spec(path: str | Path) -> SweepSpec:
+    """Read and validate a sweep spec; every problem raises UserInputError naming file and key."""
+    path = Path(path)
+    source = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise UserInputError(source, "no such spec file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UserInputError(source, f"cannot read the spec file ({exc})") from None
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserInputError(source, f"malformed TOML: {exc}") from None
+    return spec_from_dict(raw, source)
+
+
+def spec_from_dict(raw: dict[str, Any], source: str = "<spec>") -> SweepSpec:
+    """Validate an already-parsed spec (``source`` names it in errors)."""
+    try:
+        spec = SweepSpec.model_validate(raw)
+    except ValidationError as exc:
+        raise _spec_error(exc, source) from None
+    spec._source = source
+    _check_semantics(spec, source)
+    return spec
+
+
+# ----------------------------------------------------------------------------- validation
+
+
+def _check_semantics(spec: SweepSpec, source: str) -> None:
+    """Everything pydantic's types cannot say: names, ranges, overlaps, per-scale values."""
+
+    def bad(key: str, message: str) -> None:
+        raise UserInputError(f"{source}:{key}", message)
+
+    if spec.preset not in PRESETS:
+        bad("preset", f"unknown preset {spec.preset!r}; allowed: {', '.join(PRESETS)}")
+    if not spec.scales:
+        bad("scales", f"needs at least one [scales.<name>] section; allowed: {', '.join(SCALES)}")
+    for axis in spec.grid:
+        if axis in spec.scenario:
+            bad(f"scenario.{axis}", "is also a grid axis; give it in one place only")
+    _check_algorithms(spec.algorithms, "algorithms", bad)
+    _check_seeds(spec.seeds, "seeds", bad)
+    _check_axes(spec.grid, "grid", bad)
+    try:
+        ScenarioConfig.from_preset(spec.preset, **spec.scenario)
+    except UserInputError as exc:
+        bad(f"scenario.{exc.field}", exc.message)
+
+    for scale, section in spec.scales.items():
+        where = f"scales.{scale}"
+        if scale not in SCALES:
+            bad(where, f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
+        if section.seeds is None and spec.seeds is None:
+            bad(f"{where}.seeds", "no seeds: give seeds here or at the top level")
+        _check_seeds(section.seeds, f"{where}.seeds", bad)
+        if section.algorithms is not None:
+            _check_algorithms(section.algorithms, f"{where}.algorithms", bad)
+        for axis in section.grid:
+            if axis not in spec.grid:
+                allowed = ", ".join(spec.grid) or "none (the top-level [grid] is empty)"
+                bad(f"{where}.grid.{axis}", f"not an axis of this spec; allowed: {allowed}")
+        _check_axes(section.grid, f"{where}.grid", bad)
+        _check_run_overrides(section.run, f"{where}.run", bad)
+        grid = spec.grid_for(scale)
+        if "softmax_beta" in grid:
+            others = [a for a in spec.algorithms_for(scale) if a not in SD3_ALGORITHMS]
+            if others:
+                bad(
+                    f"{where}.algorithms" if section.algorithms else "algorithms",
+                    f"a softmax_beta axis needs SD3 learners only ({', '.join(SD3_ALGORITHMS)}); "
+                    f"got {', '.join(others)}",
+                )
+        _check_values(spec, scale, where, bad)
+
+
+def _check_algorithms(names: list[str], key: str, bad) -> None:
+    if not names:
+        bad(key, f"needs at least one algorithm; allowed: {', '.join(ALGORITHMS)}")
+    for name in names:
+        if name not in ALGORITHMS:
+            bad(key, f"unknown algorithm {name!r}; allowed: {', '.join(ALGORITHMS)}")
+    if len(set(names)) != len(names):
+        bad(key, "lists an algorithm twice")
+
+
+def _check_seeds(seeds: int | list[int] | None, key: str, bad) -> None:
+    if seeds is None:
+        return
+    if isinstance(seeds, int):
+        if seeds < 1:
+            bad(key, f"a seed count must be >= 1, got {seeds}")
+        return
+    if not seeds:
+        bad(key, "needs at least one seed")
+    if any(s < 0 for s in seeds):
+        bad(key, f"seeds must be >= 0, got {seeds}")
+    if len(set(seeds)) != len(seeds):
+        bad(key, "lists a seed twice")
+
+
+def _check_axes(grid: dict[str, list[Any]], key: str, bad) -> None:
+    for axis, values in grid.items():
+        if not values:
+            bad(f"{key}.{axis}", "needs at least one value")
+        if axis == "pairs" and any(not isinstance(v, int) for v in values):
+            bad(f"{key}.{axis}", f"pairs must be integers, got {values}")
+        if any(not math.isfinite(v) for v in values):
+            bad(f"{key}.{axis}", f"values must be finite numbers, got {values}")
+        if len({float(v) for v in values}) != len(values):
+            bad(f"{key}.{axis}", f"lists a value twice: {values}")
+
+
+def _check_run_overrides(run: dict[str, int], key: str, bad) -> None:
+    for name, value in run.items():
+        if name not in RUN_OVERRIDES:
+            bad(f"{key}.{name}", f"unknown run setting; allowed: {', '.join(RUN_OVERRIDES)}")
+        if value < 1:
+            bad(f"{key}.{name}", f"must be an integer >= 1, got {value}")
+
+
+def _check_values(spec: SweepSpec, scale: str, where: str, bad) -> None:
+    """Every axis value (and every grid point) must build a valid scenario / learner config."""
+    section = spec.scales[scale]
+    grid = spec.grid_for(scale)
+    for axis, values in grid.items():
+        key = f"{where}.grid.{axis}" if axis in section.grid else f"grid.{axis}"
+        for value in values:
+            try:
+                if axis in SCENARIO_AXES:
+                    ScenarioConfig.from_preset(spec.preset, **{**spec.scenario, axis: value})
+                else:
+                    LearnerConfig.from_scale(scale, **{axis: value})
+            except UserInputError as exc:
+                bad(key, f"value {value}: {exc}")
+    for point in spec.points(scale):
+        try:
+            ScenarioConfig.from_preset(
+                spec.preset, **{**spec.scenario, **_pick(point, SCENARIO_AXES)}
+            )
+        except UserInputError as exc:
+            bad(f"{where}.grid", f"grid point {point}: {exc}")
+
+
+def _spec_error(exc: ValidationError, source: str) -> UserInputError:
+    """The first pydantic error as ``<file>:<key>: <message>``, naming the allowed keys."""
+    first = exc.errors()[0]
+    loc = [str(p) for p in first.get("loc", ())]
+    key = ".".join(loc) or "spec"
+    kind = first.get("type", "")
+    if kind == "extra_forbidden":
+        model: type[BaseModel] = (
+            ScaleSection if loc[:1] == ["scales"] and len(loc) >= 3 else SweepSpec
+        )
+        return UserInputError(
+            f"{source}:{key}", f"unknown key; allowed keys: {', '.join(model.model_fields)}"
+        )
+    if kind == "missing":
+        return UserInputError(f"{source}:{key}", "required key is missing")
+    message = str(first.get("msg", exc))
+    message = message.removeprefix("Value error, ")
+    got = first.get("input")
+    if kind != "value_error" and got is not None and not isinstance(got, dict):
+        message = f"{message}, got {got!r}"
+    return UserInputError(f"{source}:{key}", message)
+
+
+def _pick(point: dict[str, Any], axes: tuple[str, ...]) -> dict[str, Any]:
+    return {k: v for k, v in point.items() if k in axes}

@@ -1,0 +1,540 @@
+"""Sweep orchestration: cells -> Ray Tune trials (or a plain loop) -> Parquet parts.
+
+The only module that imports Ray, and only inside :func:`run_cells` (``import ray`` is slow and
+the serial backend does not need it). The Parquet dataset is the ledger: a cell is done when
+``results.finished_cells`` lists it, so a re-launch after Ctrl-C, a SIGKILLed driver or a crashed
+machine runs only what is missing. Tune's own state under ``<results>/_tune/<launch>/`` is for
+scheduling only and is never restored. A partly-done cell resumes from its checkpoint in
+``<results>/_checkpoints/<cell_id>/`` (``train.run`` resumes from a checkpoint dir that holds one).
+
+One trial = one cell: the trainable sets torch's thread count to the trial's CPUs, calls
+``train.run`` with that checkpoint dir and a progress callback that calls ``tune.report`` with a
+few scalars every ``REPORT_EVERY`` episodes, writes the cell with ``results.write_cell`` and
+removes the checkpoint dir. A trial that raises is retried ``max_failures`` times (resuming from
+its checkpoint), then recorded with ``results.record_failure``; the sweep goes on.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import logging
+import os
+import shutil
+import sys
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from uavsearch import results
+from uavsearch.errors import UserInputError
+
+if TYPE_CHECKING:
+    from uavsearch.spec import SweepSpec
+    from uavsearch.train import RunConfig
+
+BACKENDS = ("ray", "serial")
+#: Training episodes between two ``tune.report`` calls (few scalars, not every episode: Tune's
+#: event loop backlogs on frequent reports, framework_anchors §b pitfall 5).
+REPORT_EVERY = 5
+#: Environment for a quiet Tune: no CSV/JSON/TensorBoard logger per trial (we write Parquet).
+_TUNE_ENV = {
+    "TUNE_DISABLE_AUTO_CALLBACK_LOGGERS": "1",
+    "RAY_AIR_NEW_OUTPUT": "0",
+    "RAY_CHDIR_TO_TRIAL_DIR": "0",
+    "RAY_DEDUP_LOGS": "0",
+    "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "1000",
+}
+_PACKAGE_ROOT = str(Path(__file__).resolve().parent.parent)
+
+
+@dataclass
+class SweepSummary:
+    """What one launch did. ``ok`` is True when every requested cell is finished."""
+
+    results_dir: Path
+    backend: str
+    requested: int
+    skipped: int
+    finished: list[str] = field(default_factory=list)
+    failed: dict[str, str] = field(default_factory=dict)
+    incomplete: list[str] = field(default_factory=list)
+    cell_wall_s: dict[str, float] = field(default_factory=dict)
+    wall_s: float = 0.0
+    launch: str = ""
+
+    @property
+    def ok(self) -> bool:
+        """Every requested cell has its Parquet part."""
+        return not self.failed and not self.incomplete
+
+    def format(self) -> str:
+        """A few lines for the terminal."""
+        lines = [
+            f"sweep {self.launch or '(nothing to run)'} [{self.backend}] -> {self.results_dir}",
+            f"cells: {self.requested} requested, {self.skipped} already finished, "
+            f"{len(self.finished)} finished now, {len(self.failed)} failed, "
+            f"{len(self.incomplete)} unfinished; {self.wall_s:.1f} s",
+        ]
+        for cell_id, error in sorted(self.failed.items()):
+            lines.append(f"  failed {cell_id}: {_last_line(error)}")
+        if self.failed:
+            lines.append(f"  (full errors in {self.results_dir / '_failed'}/<cell_id>.json)")
+        if self.incomplete:
+            lines.append("  re-run the same command to resume the unfinished cells")
+        return "\n".join(lines)
+
+
+def run_sweep(
+    spec: SweepSpec, scale: str, results_dir: str | os.PathLike[str], **options: Any
+) -> SweepSummary:
+    """Run every cell of ``spec`` at ``scale`` (see :func:`run_cells` for the options)."""
+    return run_cells(spec.cells(scale), results_dir, **options)
+
+
+def run_cells(
+    cells: Sequence[RunConfig],
+    results_dir: str | os.PathLike[str],
+    *,
+    address: str | None = None,
+    max_concurrent: int | None = None,
+    cpus_per_trial: int = 1,
+    max_failures: int = 1,
+    backend: str = "ray",
+    progress: bool = True,
+) -> SweepSummary:
+    """Run the cells not yet in ``results_dir``; returns what happened.
+
+    ``backend="ray"`` runs one Tune trial per cell: on the cluster at ``address`` if given
+    (``"auto"`` or ``host:port``), else on an embedded local Ray with every core (a Ray already
+    initialised in this process is reused and left running). ``backend="serial"`` runs the same
+    cells in this process, one after another. Options are checked before anything is written.
+    """
+    _check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+    t0 = time.perf_counter()
+    root = Path(results_dir).expanduser().resolve()
+    if root.exists() and not root.is_dir():
+        raise UserInputError("results", f"{root} is a file; give a folder for the results")
+    unique: dict[str, RunConfig] = {}
+    for cfg in cells:
+        unique.setdefault(cfg.cell_id(), cfg)
+    done_before = results.finished_cells(root) if root.is_dir() else set()
+    pending = [cfg for cid, cfg in unique.items() if cid not in done_before]
+    _remove_stale_checkpoints(root, unique.keys() & done_before)
+    summary = SweepSummary(
+        results_dir=root, backend=backend, requested=len(unique), skipped=len(unique) - len(pending)
+    )
+    if pending:
+        summary.launch = _launch_name()
+        tracker = _Progress(len(pending), enabled=progress)
+        if backend == "serial":
+            _run_serial(pending, root, cpus_per_trial, max_failures, tracker, summary)
+        else:
+            _run_ray(
+                pending,
+                root,
+                address,
+                max_concurrent,
+                cpus_per_trial,
+                max_failures,
+                tracker,
+                summary,
+            )
+        with contextlib.suppress(OSError):  # only if empty: partly-done cells keep theirs
+            (root / "_checkpoints").rmdir()
+    summary.wall_s = time.perf_counter() - t0
+    return summary
+
+
+# ----------------------------------------------------------------------------- one cell
+
+
+def run_one_cell(
+    cell_json: str,
+    results_dir: str,
+    cpus: int,
+    report: Callable[[dict[str, Any]], None] | None = None,
+    cell_meta: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run and write one cell (the body of a trial, both backends); returns a few scalars.
+
+    ``results_dir`` must be absolute (a Tune trial may run in another working directory).
+    """
+    from uavsearch import train
+
+    threads = _limit_torch_threads(cpus)
+    cfg = train.RunConfig.model_validate_json(cell_json)
+    cell_id = cfg.cell_id()
+    root = Path(results_dir)
+    checkpoint_dir = root / "_checkpoints" / cell_id
+    t0 = time.perf_counter()
+    callback = _progress_callback(report) if report is not None else None
+    result = train.run(cfg, checkpoint_dir=checkpoint_dir, progress=callback)
+    meta = {**(cell_meta or {}), "torch_threads": threads}
+    results.write_cell(root, result, meta)
+    shutil.rmtree(checkpoint_dir, ignore_errors=True)
+    return {
+        "cell_id": cell_id,
+        "cell_done": 1,
+        "rows": len(result.episodes),
+        "cell_wall_s": time.perf_counter() - t0,
+        "torch_threads": threads,
+    }
+
+
+def _limit_torch_threads(cpus: int) -> int:
+    """torch intra-op threads = the trial's CPUs, inter-op 1 (framework_anchors §b pitfall 4)."""
+    import torch
+
+    torch.set_num_threads(cpus)
+    with contextlib.suppress(RuntimeError):  # only settable before the first parallel op
+        torch.set_num_interop_threads(1)
+    return torch.get_num_threads()
+
+
+def _progress_callback(report: Callable[[dict[str, Any]], None]) -> Callable[[Any], None]:
+    """Adapt ``train.run``'s per-episode :class:`train.Progress` to a report every few episodes."""
+
+    def callback(p: Any) -> None:
+        if p.done % REPORT_EVERY and p.done < p.total:
+            return
+        report(
+            {
+                f"{p.unit}_done": p.done,  # never the key "done": Tune ends a trial on it
+                f"{p.unit}_total": p.total,
+                "env_steps": p.env_steps,
+                f"train_{p.metric}": p.last_train,
+                f"eval_{p.metric}": p.last_eval,
+            }
+        )
+
+    return callback
+
+
+def _tune_trainable(config: dict[str, Any]) -> None:
+    """The Tune function trainable: one cell (config: cell JSON, absolute results dir, cpus)."""
+    from ray import tune
+
+    out = run_one_cell(
+        config["cell"],
+        config["results_dir"],
+        int(config["cpus"]),
+        report=tune.report,
+        cell_meta={"launch": config["launch"]},
+    )
+    tune.report(out)
+
+
+# ----------------------------------------------------------------------------- backends
+
+
+def _run_serial(
+    pending: list[RunConfig],
+    root: Path,
+    cpus: int,
+    max_failures: int,
+    tracker: _Progress,
+    summary: SweepSummary,
+) -> None:
+    """The same cells in this process: retries resume from the cell's checkpoint."""
+    saved_threads = _torch_threads()
+    try:
+        for cfg in pending:
+            cell_id, cell_json = cfg.cell_id(), cfg.model_dump_json()
+            tracker.started(cfg)
+            for attempt in range(max_failures + 1):
+                try:
+                    out = run_one_cell(
+                        cell_json, str(root), cpus, cell_meta={"launch": summary.launch}
+                    )
+                except Exception:  # noqa: BLE001 - any trial error is recorded, the sweep goes on
+                    error = traceback.format_exc()
+                    if attempt < max_failures:
+                        tracker.retrying(cfg, error)
+                        continue
+                    results.record_failure(root, cell_id, cell_json, error)
+                    summary.failed[cell_id] = error
+                    tracker.failed(cfg, error)
+                else:
+                    summary.finished.append(cell_id)
+                    summary.cell_wall_s[cell_id] = out["cell_wall_s"]
+                    tracker.finished(cfg, out["cell_wall_s"])
+                break
+    finally:
+        _restore_torch_threads(saved_threads)
+
+
+def _run_ray(
+    pending: list[RunConfig],
+    root: Path,
+    address: str | None,
+    max_concurrent: int | None,
+    cpus: int,
+    max_failures: int,
+    tracker: _Progress,
+    summary: SweepSummary,
+) -> None:
+    for key, value in _TUNE_ENV.items():
+        os.environ.setdefault(key, value)
+    import ray
+    from ray import tune
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        _init_ray(ray, address)
+    try:
+        cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
+        if cpus > cluster_cpus:
+            raise UserInputError(
+                "cpus_per_trial",
+                f"must be <= the {cluster_cpus} CPUs of the Ray cluster, got {cpus}",
+            )
+        by_json = {cfg.model_dump_json(): cfg for cfg in pending}
+        tuner = tune.Tuner(
+            tune.with_resources(_tune_trainable, {"cpu": cpus}),
+            param_space={
+                "cell": tune.grid_search(list(by_json)),
+                "results_dir": str(root),
+                "cpus": cpus,
+                "launch": summary.launch,
+            },
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=max_concurrent,
+                trial_dirname_creator=_trial_dirname,
+                reuse_actors=False,
+            ),
+            run_config=tune.RunConfig(
+                name=summary.launch,
+                storage_path=str(root / "_tune"),
+                failure_config=tune.FailureConfig(max_failures=max_failures),
+                verbose=0,
+                callbacks=[_tune_callback(tune, tracker, by_json)],
+            ),
+        )
+        with _quiet_tune_logs():
+            grid = tuner.fit()
+        for trial_result in grid:
+            cfg = by_json[trial_result.config["cell"]]
+            cell_id = cfg.cell_id()
+            if trial_result.error is not None:
+                error = str(trial_result.error)
+                results.record_failure(root, cell_id, cfg.model_dump_json(), error)
+                summary.failed[cell_id] = error
+            elif (trial_result.metrics or {}).get("cell_done"):
+                summary.cell_wall_s[cell_id] = float(trial_result.metrics["cell_wall_s"])
+    finally:
+        if started_here:
+            ray.shutdown()
+    finished_now = results.finished_cells(root)
+    for cfg in pending:
+        cell_id = cfg.cell_id()
+        if cell_id in finished_now:
+            summary.finished.append(cell_id)
+            summary.failed.pop(cell_id, None)
+        elif cell_id not in summary.failed:
+            summary.incomplete.append(cell_id)
+
+
+def _init_ray(ray: Any, address: str | None) -> None:
+    """Join ``address`` or start a local Ray with every core; workers can import uavsearch."""
+    path = os.pathsep.join(p for p in (_PACKAGE_ROOT, os.environ.get("PYTHONPATH", "")) if p)
+    runtime_env = {"env_vars": {"PYTHONPATH": path}}
+    options: dict[str, Any] = dict(
+        runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING
+    )
+    if address is None:
+        # a private local cluster: Ray 2.59+ turns token auth on for it and says so at WARNING
+        auth_log = logging.getLogger("ray._private.authentication.authentication_token_setup")
+        level = auth_log.level
+        auth_log.setLevel(logging.ERROR)
+        try:
+            ray.init(num_cpus=_available_cores(), include_dashboard=False, **options)
+        finally:
+            auth_log.setLevel(level)
+        return
+    try:
+        ray.init(address=address, **options)
+    except ConnectionError as exc:
+        raise UserInputError(
+            "address", f"no Ray cluster reachable at {address!r} ({_last_line(str(exc))})"
+        ) from None
+
+
+def _tune_callback(tune: Any, tracker: _Progress, by_json: dict[str, RunConfig]) -> Any:
+    """A Tune callback feeding the progress display (built here: Ray is imported lazily)."""
+
+    class _ProgressCallback(tune.Callback):
+        def on_trial_start(self, iteration, trials, trial, **info):
+            tracker.started(by_json[trial.config["cell"]])
+
+        def on_trial_recover(self, iteration, trials, trial, **info):
+            tracker.retrying(by_json[trial.config["cell"]], _trial_error_text(trial))
+
+        def on_trial_complete(self, iteration, trials, trial, **info):
+            wall = (trial.last_result or {}).get("cell_wall_s", float("nan"))
+            tracker.finished(by_json[trial.config["cell"]], float(wall))
+
+        def on_trial_error(self, iteration, trials, trial, **info):
+            tracker.failed(by_json[trial.config["cell"]], _trial_error_text(trial))
+
+    return _ProgressCallback()
+
+
+def _trial_error_text(trial: Any) -> str:
+    path = getattr(trial, "error_file", None)
+    if path and os.path.exists(path):
+        with contextlib.suppress(OSError):
+            return Path(path).read_text()
+    return str(getattr(trial, "error_msg", "") or "error")
+
+
+def _trial_dirname(trial: Any) -> str:
+    """Short trial folder names (the default embeds the whole config: 'File name too long')."""
+    return str(trial.trial_id)
+
+
+@contextlib.contextmanager
+def _quiet_tune_logs() -> Iterator[None]:
+    """Trial errors are reported by the progress display and the summary, not as tracebacks."""
+    loggers = [logging.getLogger(name) for name in ("ray.tune", "ray.train", "ray.air")]
+    levels = [lg.level for lg in loggers]
+    for lg in loggers:
+        lg.setLevel(logging.CRITICAL)
+    try:
+        yield
+    finally:
+        for lg, level in zip(loggers, levels, strict=True):
+            lg.setLevel(level)
+
+
+# ----------------------------------------------------------------------------- progress
+
+
+class _Progress:
+    """Line log of cells done / running / failed with an ETA, on stderr."""
+
+    def __init__(self, total: int, enabled: bool = True) -> None:
+        self.total = total
+        self.enabled = enabled
+        self.done = 0
+        self.failures = 0
+        self.running: set[str] = set()
+        self.t0 = time.perf_counter()
+
+    def started(self, cfg: RunConfig) -> None:
+        self.running.add(cfg.cell_id())
+        self._line(f"start  {_label(cfg)}")
+
+    def retrying(self, cfg: RunConfig, error: str) -> None:
+        self._line(f"retry  {_label(cfg)}: {_last_line(error)}")
+
+    def finished(self, cfg: RunConfig, wall_s: float) -> None:
+        self.running.discard(cfg.cell_id())
+        self.done += 1
+        self._line(f"done   {_label(cfg)} ({wall_s:.1f} s)")
+
+    def failed(self, cfg: RunConfig, error: str) -> None:
+        self.running.discard(cfg.cell_id())
+        self.failures += 1
+        self._line(f"FAILED {_label(cfg)}: {_last_line(error)}")
+
+    def eta_s(self) -> float | None:
+        """Remaining cells x mean wall time per completed cell so far (None before the first)."""
+        completed = self.done + self.failures
+        if completed == 0:
+            return None
+        return (self.total - completed) * (time.perf_counter() - self.t0) / completed
+
+    def _line(self, text: str) -> None:
+        if not self.enabled:
+            return
+        eta = self.eta_s()
+        eta_text = "?" if eta is None else _duration(eta)
+        status = (
+            f"[{self.done}/{self.total} done, {len(self.running)} running, "
+            f"{self.failures} failed, ETA {eta_text}]"
+        )
+        print(f"{status} {text}", file=sys.stderr, flush=True)
+
+
+def _label(cfg: RunConfig) -> str:
+    s = cfg.scenario
+    text = (
+        f"{cfg.algorithm} seed={cfg.seed} rho={s.detection_accuracy:g} K={s.pairs} "
+        f"PJ={s.jammer_power_w:g}W"
+    )
+    from uavsearch.spec import SD3_ALGORITHMS
+
+    if cfg.algorithm in SD3_ALGORITHMS:
+        text += f" beta={cfg.learner.softmax_beta:g}"
+    return f"{text} [{cfg.cell_id()}]"
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    hours, rest = divmod(seconds, 3600)
+    minutes, secs = divmod(rest, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _check_options(
+    backend: str,
+    max_concurrent: int | None,
+    cpus_per_trial: int,
+    max_failures: int,
+    address: str | None,
+) -> None:
+    if backend not in BACKENDS:
+        raise UserInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if max_concurrent is not None and max_concurrent < 1:
+        raise UserInputError("max_concurrent", f"must be >= 1, got {max_concurrent}")
+    if cpus_per_trial < 1:
+        raise UserInputError("cpus_per_trial", f"must be >= 1, got {cpus_per_trial}")
+    if max_failures < 0:
+        raise UserInputError("max_failures", f"must be >= 0, got {max_failures}")
+    if address is not None and backend == "serial":
+        raise UserInputError("address", "only the ray backend joins a cluster; drop --address")
+    if address is not None and not address.strip():
+        raise UserInputError("address", "must be 'auto' or host:port of a Ray head node")
+
+
+def _available_cores() -> int:
+    with contextlib.suppress(AttributeError):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def _launch_name() -> str:
+    """Unique per launch (reusing a Tune name overwrites its state files, ray #35812)."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S")
+    return f"sweep-{stamp}-{uuid.uuid4().hex[:6]}"
+
+
+def _remove_stale_checkpoints(root: Path, finished: set[str]) -> None:
+    """A driver killed between write_cell and the checkpoint removal leaves one behind."""
+    for cell_id in finished:
+        shutil.rmtree(root / "_checkpoints" / cell_id, ignore_errors=True)
+
+
+def _torch_threads() -> int:
+    import torch
+
+    return torch.get_num_threads()
+
+
+def _restore_torch_threads(threads: int) -> None:
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def _last_line(text: str) -> str:
+    lines = [line.strip() for line in str(text).strip().splitlines() if line.strip()]
+    return lines[-1] if lines else ""
