@@ -101,8 +101,8 @@ def make_result(algorithm: str = "ma_sd3", seed: int = 0, train: int = 3, evals:
             "algorithm": algorithm,
             "seed": seed,
             "eval_seed": 1_000_000,
-            "row": r,
-            "col": c,
+            "ix": c,
+            "iy": r,
             "uncertainty": 0.01 * (10 * r + c),
         }
         for r in range(10)

@@ -102,15 +102,16 @@ TRAJECTORY_SCHEMA = pa.schema(
     ]
 )
 
-#: One row per grid cell: the final uncertainty of that same episode.
+#: One row per grid cell: the final uncertainty of that same episode. ix, iy: 0-based cell
+#: indices along x and y (cell centre at ((ix + 0.5) L_c, (iy + 0.5) L_c)).
 MAP_SCHEMA = pa.schema(
     [
         ("cell_id", pa.string()),
         ("algorithm", pa.string()),
         ("seed", pa.int64()),
         ("eval_seed", pa.int64()),
-        ("row", pa.int64()),
-        ("col", pa.int64()),
+        ("ix", pa.int64()),
+        ("iy", pa.int64()),
         ("uncertainty", pa.float64()),
     ]
 )

@@ -1,0 +1,892 @@
+"""One training run: (algorithm, scenario, seed) -> one row per episode (no Ray here).
+
+Shapes (env layer convention): B episodes in a batch, K pairs (agents), O local observation
+size, S global state size, A action size. ``obs [B,K,O]``, ``state [B,S]``, actions
+``[B,K,A]`` in [-1, 1], ``rewards [B,K]``, ``done [B]``. Training uses one B=1 env; evaluation
+runs all ``eval_episodes`` at once in one ``BatchedSearchEnv(batch_size=eval_episodes)``.
+
+The loop follows the official SD3 ``main.py`` (algorithms.md §a.6): evaluate the untrained
+policy, then per env step act (uniform during the learner's warm-up), step, store, call
+``learner.update()`` once; evaluate every ``eval_every`` training episodes (env steps for
+Gymnasium tasks) and at the end. Baselines run the same schedule with evaluation episodes only.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from uavsearch.agents import (
+    DEVICES,
+    MULTI_AGENT_LEARNERS,
+    SINGLE_AGENT_LEARNERS,
+    TRAJECTORY_ACTION_DIM,
+    EnvSpec,
+    LearnerConfig,
+    make_learner,
+)
+from uavsearch.baselines import BASELINES, make_policy
+from uavsearch.config import PRESETS, ScenarioConfig
+from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
+
+SCHEMA_VERSION = 1  # must equal results.SCHEMA_VERSION (checked in tests)
+
+#: Learners on the uavsearch env (ARCHITECTURE.md "agents").
+ENV_LEARNERS: tuple[str, ...] = MULTI_AGENT_LEARNERS
+#: Single-agent learners for Gymnasium tasks.
+GYM_LEARNERS: tuple[str, ...] = SINGLE_AGENT_LEARNERS
+ENV_ALGORITHMS: tuple[str, ...] = ENV_LEARNERS + tuple(BASELINES)
+ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS + GYM_LEARNERS
+#: Algorithms whose rows carry the SD3 softmax beta (NaN for the others).
+SD3_FAMILY = frozenset({"ma_sd3", "sd3_joint", "ma_sd3_tp", "sd3"})
+
+EVAL_SEED_BASE = 1_000_000
+_TRAIN_SEED_BASE = 1 << 24  # training reset seeds are >= this, so never an eval seed
+CHECKPOINT_NAME = "checkpoint.pt"
+_CHECKPOINT_FORMAT = 1
+
+
+class ScaleBudget(BaseModel):
+    """Run-length defaults of one scale (the learner sizes live in ``LearnerConfig``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    episodes: int = Field(ge=1, description="training episodes (uavsearch)")
+    eval_every: int = Field(ge=1, description="training episodes between evaluations")
+    eval_episodes: int = Field(ge=1, description="evaluation episodes per evaluation")
+    checkpoint_every: int = Field(ge=1, description="training episodes between checkpoints")
+    gym_steps: int = Field(ge=1, description="training env steps (Gymnasium tasks)")
+    gym_eval_every: int = Field(ge=1, description="env steps between evaluations (Gymnasium)")
+    gym_eval_episodes: int = Field(ge=1, description="evaluation episodes (Gymnasium)")
+
+
+#: Per-scale run budgets. ``smoke``: seconds (CI). ``quick``: one learner run in ~15-30 s on one
+#: core, so ~200 runs fit in an hour on 2 cores (measured: benchmarks/results/train_quick.md).
+#: ``paper``: paper-sized (the paper does not state N_e; 2000 episodes).
+SCALES: dict[str, ScaleBudget] = {
+    "smoke": ScaleBudget(
+        episodes=2,
+        eval_every=1,
+        eval_episodes=2,
+        checkpoint_every=1,
+        gym_steps=300,
+        gym_eval_every=150,
+        gym_eval_episodes=1,
+    ),
+    "quick": ScaleBudget(
+        episodes=300,
+        eval_every=50,
+        eval_episodes=4,
+        checkpoint_every=50,
+        gym_steps=5_000,
+        gym_eval_every=1_000,
+        gym_eval_episodes=5,
+    ),
+    "paper": ScaleBudget(
+        episodes=2_000,
+        eval_every=50,
+        eval_episodes=10,
+        checkpoint_every=50,
+        gym_steps=20_000,  # algorithms.md §e: the Pendulum-v1 reference budget
+        gym_eval_every=1_000,
+        gym_eval_episodes=10,
+    ),
+}
+
+Task = str  # "uavsearch" or "gym:<Gymnasium id>"
+
+
+class RunConfig(BaseModel):
+    """One run: algorithm, task, scenario, learner settings, seed and budget.
+
+    ``budget`` is training episodes for ``task="uavsearch"`` and total training env steps for
+    ``gym:<id>`` tasks; ``eval_every`` is in the same unit. Baselines carry no learner
+    (``learner`` is dropped), Gymnasium tasks no scenario. ``device`` and ``checkpoint_every``
+    do not change results and are left out of :meth:`cell_id`.
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    algorithm: str
+    task: Task = "uavsearch"
+    scenario: ScenarioConfig | None = None
+    learner: LearnerConfig | None = None
+    scale: Literal["smoke", "quick", "paper"] = "quick"
+    seed: int = Field(0, ge=0, le=2**31 - 1)
+    budget: int = Field(ge=1, le=10**9)
+    eval_every: int = Field(ge=1, le=10**9)
+    eval_episodes: int = Field(ge=1, le=10_000)
+    checkpoint_every: int = Field(10, ge=1, le=10**9)
+    device: str = "cpu"
+
+    @model_validator(mode="before")
+    @classmethod
+    def _fill_defaults(cls, data: Any) -> Any:
+        if not isinstance(data, Mapping):
+            return data
+        data = dict(data)
+        task, algorithm = data.get("task", "uavsearch"), data.get("algorithm")
+        if task == "uavsearch" and data.get("scenario") is None:
+            data["scenario"] = ScenarioConfig()
+        if isinstance(task, str) and task.startswith("gym:"):
+            data["scenario"] = None  # a Gymnasium task has no uavsearch scenario
+        if algorithm in BASELINES:
+            data["learner"] = None  # baselines have no learner settings
+        elif algorithm in ENV_LEARNERS + GYM_LEARNERS and data.get("learner") is None:
+            data["learner"] = LearnerConfig.from_scale(data.get("scale", "quick"))
+        return data
+
+    @model_validator(mode="after")
+    def _check(self) -> RunConfig:
+        if self.task == "uavsearch":
+            allowed = ENV_ALGORITHMS
+        elif self.task.startswith("gym:"):
+            allowed = GYM_LEARNERS
+            check_gym_id(self.task[4:])
+        else:
+            raise ValueError(
+                f"task: must be 'uavsearch' or 'gym:<Gymnasium id>', got {self.task!r}"
+            )
+        if self.algorithm not in allowed:
+            raise ValueError(
+                f"algorithm: {self.algorithm!r} is not available for task {self.task!r}; "
+                f"allowed: {', '.join(allowed)}"
+            )
+        if self.device not in DEVICES:
+            raise ValueError(f"device: must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        return self
+
+    @property
+    def is_gym(self) -> bool:
+        """True for ``gym:<id>`` tasks (budget and eval_every in env steps)."""
+        return self.task.startswith("gym:")
+
+    @property
+    def is_baseline(self) -> bool:
+        """True for the non-learning policies (random, lawnmower, greedy)."""
+        return self.algorithm in BASELINES
+
+    def cell_id(self) -> str:
+        """Stable 16-hex sha256 of everything that affects the rows (not device/checkpoints)."""
+        payload = self.model_dump(mode="json", exclude={"device", "checkpoint_every"})
+        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+    def config_hash(self) -> str:
+        """16-hex hash of the scenario + learner settings (the ``config_hash`` column)."""
+        payload = {
+            "scenario": None if self.scenario is None else self.scenario.to_dict(),
+            "learner": None if self.learner is None else self.learner.to_dict(),
+        }
+        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+    @classmethod
+    def from_scale(
+        cls,
+        algorithm: str,
+        scale: str = "quick",
+        seed: int = 0,
+        task: str = "uavsearch",
+        *,
+        preset: str = "paper",
+        budget: int | None = None,
+        eval_every: int | None = None,
+        eval_episodes: int | None = None,
+        checkpoint_every: int | None = None,
+        device: str = "cpu",
+        **overrides: Any,
+    ) -> RunConfig:
+        """A run with the per-scale defaults; bad input raises :class:`UserInputError`.
+
+        ``overrides`` are routed by name: ScenarioConfig fields (``pairs``,
+        ``detection_accuracy``, ``jammer_power_w``, ...) to the scenario built from ``preset``,
+        LearnerConfig fields (``softmax_beta``, ``batch_size``, ...) to the learner preset of
+        ``scale``. Learner overrides are ignored for baselines (they have no learner).
+        """
+        if scale not in SCALES:
+            raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
+        if task != "uavsearch" and not (isinstance(task, str) and task.startswith("gym:")):
+            raise UserInputError(
+                "task", f"must be 'uavsearch' or 'gym:<Gymnasium id>', got {task!r}"
+            )
+        gym = task.startswith("gym:")
+        allowed = GYM_LEARNERS if gym else ENV_ALGORITHMS
+        if algorithm not in allowed:
+            raise UserInputError(
+                "algorithm",
+                f"{algorithm!r} is not available for task {task!r}; allowed: {', '.join(allowed)}",
+            )
+        if gym:
+            check_gym_id(task[4:])
+        scenario_kw = {k: v for k, v in overrides.items() if k in ScenarioConfig.model_fields}
+        learner_kw = {k: v for k, v in overrides.items() if k in LearnerConfig.model_fields}
+        unknown = sorted(set(overrides) - set(scenario_kw) - set(learner_kw))
+        if unknown:
+            raise UserInputError(
+                unknown[0], "unknown setting; use a ScenarioConfig or LearnerConfig field name"
+            )
+        if gym and scenario_kw:
+            raise UserInputError(
+                next(iter(scenario_kw)), "scenario settings apply to task 'uavsearch' only"
+            )
+        if gym and preset != "paper":
+            raise UserInputError("preset", "scenario presets apply to task 'uavsearch' only")
+        scale_budget = SCALES[scale]
+        scenario = None if gym else ScenarioConfig.from_preset(preset, **scenario_kw)
+        learner = None
+        if algorithm not in BASELINES:
+            learner = LearnerConfig.from_scale(scale, **learner_kw)
+        gym_default = (
+            scale_budget.gym_steps,
+            scale_budget.gym_eval_every,
+            scale_budget.gym_eval_episodes,
+        )
+        env_default = (scale_budget.episodes, scale_budget.eval_every, scale_budget.eval_episodes)
+        default_budget, default_eval_every, default_eval_episodes = (
+            gym_default if gym else env_default
+        )
+        data = {
+            "algorithm": algorithm,
+            "task": task,
+            "scenario": scenario,
+            "learner": learner,
+            "scale": scale,
+            "seed": seed,
+            "budget": default_budget if budget is None else budget,
+            "eval_every": default_eval_every if eval_every is None else eval_every,
+            "eval_episodes": default_eval_episodes if eval_episodes is None else eval_episodes,
+            "checkpoint_every": (
+                scale_budget.checkpoint_every if checkpoint_every is None else checkpoint_every
+            ),
+            "device": device,
+        }
+        return validate_run_config(data)
+
+
+def validate_run_config(data: Mapping[str, Any]) -> RunConfig:
+    """``RunConfig.model_validate`` with errors as one-line :class:`UserInputError`."""
+    try:
+        return RunConfig.model_validate(dict(data))
+    except ValidationError as exc:
+        raise _run_config_error(exc) from None
+
+
+def check_gym_id(env_id: str) -> None:
+    """Raise :class:`UserInputError` unless ``env_id`` is a registered Gymnasium id."""
+    import gymnasium
+
+    try:
+        gymnasium.spec(env_id)
+    except gymnasium.error.Error as exc:
+        raise UserInputError("task", f"unknown Gymnasium id {env_id!r} ({exc})") from None
+
+
+def infer_preset(scenario: ScenarioConfig) -> str:
+    """``paper`` / ``extended`` if the scenario is that preset with only the sweep axes set,
+    else ``custom`` (the ``preset`` column)."""
+    axes = {
+        "pairs": scenario.pairs,
+        "detection_accuracy": scenario.detection_accuracy,
+        "jammer_power_w": scenario.jammer_power_w,
+    }
+    for name in PRESETS:
+        if ScenarioConfig.from_preset(name, **axes) == scenario:
+            return name
+    return "custom"
+
+
+# ----------------------------------------------------------------------------- results
+
+
+@dataclass
+class RunResult:
+    """What one run produced: its config and rows (see results.EPISODE_SCHEMA etc.)."""
+
+    config: RunConfig
+    episodes: list[dict[str, Any]]
+    trajectories: list[dict[str, Any]] = field(default_factory=list)
+    maps: list[dict[str, Any]] = field(default_factory=list)
+    wall_s: float = 0.0
+    resumed_from: int | None = None  # training episodes already done in the checkpoint used
+
+
+@dataclass(frozen=True)
+class Progress:
+    """Passed to the ``progress`` callback after each training episode (or schedule tick)."""
+
+    algorithm: str
+    seed: int
+    unit: str  # "episodes" (uavsearch) or "steps" (gym)
+    done: int  # episodes or steps done so far
+    total: int
+    train_episodes_done: int
+    env_steps: int
+    steps_per_s: float
+    metric: str  # "avg_uncertainty" (uavsearch) or "episode_return" (gym)
+    last_train: float  # metric of the last training episode (NaN if none)
+    last_eval: float  # mean metric of the last evaluation (NaN if none)
+
+
+ProgressCallback = Callable[[Progress], None]
+
+
+def run(
+    cfg: RunConfig,
+    checkpoint_dir: str | os.PathLike[str] | None = None,
+    progress: ProgressCallback | None = None,
+) -> RunResult:
+    """Run one (algorithm, scenario, seed); resumes from ``checkpoint_dir`` if it holds one.
+
+    A learner's :class:`DivergenceError` is re-raised naming the run and the env step.
+    ``torch.set_num_threads`` is the caller's job.
+    """
+    loop = _GymLoop(cfg) if cfg.is_gym else _EnvLoop(cfg)
+    return loop.run(None if checkpoint_dir is None else Path(checkpoint_dir), progress)
+
+
+# ----------------------------------------------------------------------------- the loops
+
+
+def train_reset_seed(seed: int, episode: int) -> int:
+    """Env reset seed of training episode ``episode`` of run ``seed`` (never an eval seed)."""
+    state = np.random.SeedSequence([seed, episode, 0x7472]).generate_state(1, np.uint32)[0]
+    return _TRAIN_SEED_BASE + int(state) % (2**31 - _TRAIN_SEED_BASE)
+
+
+def eval_seeds(n: int) -> list[int]:
+    """The fixed evaluation env seeds ``1_000_000 + i``."""
+    return [EVAL_SEED_BASE + i for i in range(n)]
+
+
+class _Loop:
+    """Shared bookkeeping: rows, counters, schedule, checkpoints, progress."""
+
+    unit = "episodes"
+    metric = "avg_uncertainty"
+
+    def __init__(self, cfg: RunConfig) -> None:
+        self.cfg = cfg
+        self.cell_id = cfg.cell_id()
+        self.rows: list[dict[str, Any]] = []
+        self.trajectories: list[dict[str, Any]] = []
+        self.maps: list[dict[str, Any]] = []
+        self.train_episodes_done = 0
+        self.env_steps = 0
+        self.eval_episodes_done = 0
+        self.evaluations_done = 0
+        self.finished = False
+        self.wall_offset = 0.0
+        self.t0 = time.perf_counter()
+        self.learner: Any = None
+        self.last_train = math.nan
+        self.last_eval = math.nan
+        self.base = self._base_columns()
+
+    # --- rows ---------------------------------------------------------------------------
+    def _base_columns(self) -> dict[str, Any]:
+        cfg = self.cfg
+        sc = cfg.scenario
+        beta = math.nan
+        if cfg.learner is not None and cfg.algorithm in SD3_FAMILY:
+            beta = float(cfg.learner.softmax_beta)
+        return {
+            "schema_version": SCHEMA_VERSION,
+            "cell_id": self.cell_id,
+            "algorithm": cfg.algorithm,
+            "task": cfg.task,
+            "seed": cfg.seed,
+            "detection_accuracy": math.nan if sc is None else float(sc.detection_accuracy),
+            "pairs": -1 if sc is None else int(sc.pairs),
+            "jammer_power_w": math.nan if sc is None else float(sc.jammer_power_w),
+            "preset": "none" if sc is None else infer_preset(sc),
+            "scale": cfg.scale,
+            "softmax_beta": beta,
+            "config_hash": cfg.config_hash(),
+        }
+
+    def _row(self, phase: str, episode: int, eval_seed: int, metrics: Mapping[str, Any]):
+        return {
+            **self.base,
+            "episode": int(episode),
+            "phase": phase,
+            "eval_seed": int(eval_seed),
+            "train_episodes_done": self.train_episodes_done,
+            "avg_uncertainty": float(metrics["avg_uncertainty"]),
+            "episode_return": float(metrics["episode_return"]),
+            "slots": int(metrics["slots"]),
+            "mean_slot_duration_s": float(metrics["mean_slot_duration_s"]),
+            "uav_energy_j": float(metrics["uav_energy_j"]),
+            "battery_depletions": int(metrics["battery_depletions"]),
+            "mean_offload_uav": float(metrics["mean_offload_uav"]),
+            "mean_offload_gv": float(metrics["mean_offload_gv"]),
+            "env_steps": self.env_steps,
+            "wall_s": self.wall_s(),
+        }
+
+    def wall_s(self) -> float:
+        return self.wall_offset + (time.perf_counter() - self.t0)
+
+    # --- learner ------------------------------------------------------------------------
+    def _update(self) -> None:
+        try:
+            self.learner.update()
+        except DivergenceError as exc:
+            cfg = self.cfg
+            raise DivergenceError(
+                f"run {cfg.algorithm} seed {cfg.seed} (cell {self.cell_id}, task {cfg.task}) "
+                f"diverged at env step {self.env_steps}: {exc}"
+            ) from exc
+
+    # --- checkpoints ----------------------------------------------------------------------
+    def _checkpoint_path(self, folder: Path | None) -> Path | None:
+        return None if folder is None else folder / CHECKPOINT_NAME
+
+    def _save(self, folder: Path | None) -> None:
+        path = self._checkpoint_path(folder)
+        if path is None:
+            return
+        payload = {
+            "format": _CHECKPOINT_FORMAT,
+            "cell_id": self.cell_id,
+            "config": self.cfg.model_dump_json(),
+            "learner": None if self.learner is None else _encode(self.learner.state_dict()),
+            "rows": self.rows,
+            "trajectories": self.trajectories,
+            "maps": self.maps,
+            "counters": {
+                "train_episodes_done": self.train_episodes_done,
+                "env_steps": self.env_steps,
+                "eval_episodes_done": self.eval_episodes_done,
+                "evaluations_done": self.evaluations_done,
+                "finished": self.finished,
+                "wall_s": self.wall_s(),
+            },
+            "rng": {
+                "torch": torch.get_rng_state(),
+            },
+        }
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        try:
+            torch.save(payload, tmp)
+            with open(tmp, "rb") as handle:
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+            raise
+
+    def _load(self, folder: Path | None) -> bool:
+        """Restore from ``folder``'s checkpoint; False if there is none."""
+        path = self._checkpoint_path(folder)
+        if path is None or not path.is_file():
+            return False
+        try:
+            payload = torch.load(path, weights_only=True, map_location="cpu")
+        except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+            raise UserInputError(
+                "checkpoint_dir", f"{path} is not a readable checkpoint ({exc})"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != _CHECKPOINT_FORMAT:
+            raise UserInputError("checkpoint_dir", f"{path} is not a uavsearch run checkpoint")
+        if payload["cell_id"] != self.cell_id:
+            raise UserInputError(
+                "checkpoint_dir",
+                f"{path} holds run {payload['cell_id']}, not {self.cell_id}; use one folder per run",
+            )
+        if self.learner is not None:
+            self.learner.load_state_dict(_decode(payload["learner"]))
+        self.rows = list(payload["rows"])
+        self.trajectories = list(payload["trajectories"])
+        self.maps = list(payload["maps"])
+        counters = payload["counters"]
+        self.train_episodes_done = int(counters["train_episodes_done"])
+        self.env_steps = int(counters["env_steps"])
+        self.eval_episodes_done = int(counters["eval_episodes_done"])
+        self.evaluations_done = int(counters["evaluations_done"])
+        self.finished = bool(counters["finished"])
+        self.wall_offset = float(counters["wall_s"])
+        self.t0 = time.perf_counter()
+        rng = payload["rng"]
+        torch.set_rng_state(rng["torch"])
+        return True
+
+    def _progress(self, callback: ProgressCallback | None, done: int, total: int) -> None:
+        if callback is None:
+            return
+        elapsed = max(self.wall_s(), 1e-9)
+        callback(
+            Progress(
+                algorithm=self.cfg.algorithm,
+                seed=self.cfg.seed,
+                unit=self.unit,
+                done=done,
+                total=total,
+                train_episodes_done=self.train_episodes_done,
+                env_steps=self.env_steps,
+                steps_per_s=self.env_steps / elapsed,
+                metric=self.metric,
+                last_train=self.last_train,
+                last_eval=self.last_eval,
+            )
+        )
+
+    def _result(self, resumed_from: int | None) -> RunResult:
+        return RunResult(
+            config=self.cfg,
+            episodes=self.rows,
+            trajectories=self.trajectories,
+            maps=self.maps,
+            wall_s=self.wall_s(),
+            resumed_from=resumed_from,
+        )
+
+
+class _EnvLoop(_Loop):
+    """The uavsearch env: B=1 training env, batched evaluation env."""
+
+    def __init__(self, cfg: RunConfig) -> None:
+        super().__init__(cfg)
+        from uavsearch.env.core import BatchedSearchEnv
+
+        assert cfg.scenario is not None
+        self.env = None if cfg.is_baseline else BatchedSearchEnv(cfg.scenario, 1)
+        self.eval_env = BatchedSearchEnv(cfg.scenario, cfg.eval_episodes)
+        self.trajectory_only = cfg.algorithm == "ma_sd3_tp"
+        self.policy = None
+        if cfg.is_baseline:
+            self.policy = make_policy(cfg.algorithm, self.eval_env, cfg.seed)
+        else:
+            env = self.env
+            spec = EnvSpec(
+                n_agents=env.n_agents,
+                obs_dim=env.obs_dim,
+                state_dim=env.state_dim,
+                action_dim=TRAJECTORY_ACTION_DIM if self.trajectory_only else env.action_dim,
+            )
+            self.learner = make_learner(cfg.algorithm, spec, cfg.learner, cfg.seed, cfg.device)
+
+    def run(self, checkpoint_dir: Path | None, progress: ProgressCallback | None) -> RunResult:
+        cfg = self.cfg
+        resumed = self._load(checkpoint_dir)
+        resumed_from = self.train_episodes_done if resumed else None
+        if self.finished:
+            return self._result(resumed_from)
+        if self.evaluations_done == 0:
+            self._evaluate(record=False)
+        while self.train_episodes_done < cfg.budget:
+            if not cfg.is_baseline:
+                self._train_episode()
+            self.train_episodes_done += 1
+            done = self.train_episodes_done
+            last = done == cfg.budget
+            if done % cfg.eval_every == 0 or last:
+                self._evaluate(record=last)
+            self.finished = last
+            if done % cfg.checkpoint_every == 0 or last:
+                self._save(checkpoint_dir)
+            self._progress(progress, done, cfg.budget)
+        return self._result(resumed_from)
+
+    def _act(self, obs: np.ndarray, state: np.ndarray, env: Any, explore: bool) -> tuple:
+        """(stored action, env action): the TP learner's [B,K,3] expands to [B,K,7]."""
+        if self.policy is not None:
+            actions = self.policy.act(env)
+            return actions, actions
+        actions = self.learner.act(obs, state, explore=explore)
+        if self.trajectory_only:
+            return actions, env.trajectory_only_actions(actions)
+        return actions, actions
+
+    def _train_episode(self) -> None:
+        env = self.env
+        episode = self.train_episodes_done
+        obs, state = env.reset([train_reset_seed(self.cfg.seed, episode)])
+        while not bool(env.done[0]):
+            stored, executed = self._act(obs, state, env, explore=True)
+            step = env.step(executed)
+            self.learner.store(obs, state, stored, step.rewards, step.obs, step.state, step.done)
+            self.env_steps += 1
+            self._update()
+            obs, state = step.obs, step.state
+        metrics = _scalars(env.episode_metrics(), 0)
+        self.rows.append(self._row("train", episode, -1, metrics))
+        self.last_train = metrics["avg_uncertainty"]
+
+    def _evaluate(self, record: bool) -> None:
+        """``eval_episodes`` deterministic episodes at once; ``record``: trajectory + map."""
+        env = self.eval_env
+        seeds = eval_seeds(self.cfg.eval_episodes)
+        obs, state = env.reset(seeds)
+        if self.policy is not None:
+            self.policy.reset(seeds)
+        trajectory = [self._snapshot_rows(env, 0, seeds[0])] if record else []
+        slot = 0
+        while not bool(np.all(env.done)):
+            first_active = not bool(env.done[0])
+            _, executed = self._act(obs, state, env, explore=False)
+            step = env.step(executed)
+            obs, state = step.obs, step.state
+            # a discarded last slot (complete-or-discard, env_model §6) moves nobody
+            completed = step.info.get("completed")
+            if record and first_active and (completed is None or bool(completed[0])):
+                slot += 1
+                trajectory.append(self._snapshot_rows(env, slot, seeds[0]))
+        metrics = env.episode_metrics()
+        means = []
+        for i, seed in enumerate(seeds):
+            m = _scalars(metrics, i)
+            self.rows.append(self._row("eval", self.eval_episodes_done, seed, m))
+            self.eval_episodes_done += 1
+            means.append(m["avg_uncertainty"])
+        self.last_eval = float(np.mean(means))
+        self.evaluations_done += 1
+        if record:
+            self.trajectories = [row for rows in trajectory for row in rows]
+            self.maps = self._map_rows(env, seeds[0])
+
+    def _snapshot_rows(self, env: Any, slot: int, eval_seed: int) -> list[dict[str, Any]]:
+        snap = env.snapshot()
+        common = {
+            "cell_id": self.cell_id,
+            "algorithm": self.cfg.algorithm,
+            "seed": self.cfg.seed,
+            "eval_seed": eval_seed,
+            "slot": slot,
+        }
+        out = []
+        for k, (x, y, z) in enumerate(np.asarray(snap["pairs_xyz"][0], dtype=np.float64)):
+            out.append(
+                {**common, "entity": "pair", "entity_index": k, "x_m": x, "y_m": y, "z_m": z}
+            )
+        jx, jy = np.asarray(snap["jammer_xy"][0], dtype=np.float64)
+        out.append(
+            {**common, "entity": "jammer", "entity_index": 0, "x_m": jx, "y_m": jy, "z_m": 0.0}
+        )
+        return [
+            {k: (float(v) if isinstance(v, np.floating) else v) for k, v in r.items()} for r in out
+        ]
+
+    def _map_rows(self, env: Any, eval_seed: int) -> list[dict[str, Any]]:
+        grid = np.asarray(env.snapshot()["uncertainty"][0], dtype=np.float64)  # [iy, ix]
+        return [
+            {
+                "cell_id": self.cell_id,
+                "algorithm": self.cfg.algorithm,
+                "seed": self.cfg.seed,
+                "eval_seed": eval_seed,
+                "ix": ix,
+                "iy": iy,
+                "uncertainty": float(grid[iy, ix]),
+            }
+            for iy in range(grid.shape[0])
+            for ix in range(grid.shape[1])
+        ]
+
+
+class _GymLoop(_Loop):
+    """A Gymnasium task with a Box action space: K=1 agent, obs_dim = state_dim."""
+
+    unit = "steps"
+    metric = "episode_return"
+
+    def __init__(self, cfg: RunConfig) -> None:
+        super().__init__(cfg)
+        import gymnasium
+        from gymnasium.spaces import Box
+
+        env_id = cfg.task[4:]
+        self.env = gymnasium.make(env_id)
+        self.eval_env = gymnasium.make(env_id)
+        act_space, obs_space = self.env.action_space, self.env.observation_space
+        if not isinstance(act_space, Box):
+            raise UserInputError(
+                "task", f"{env_id} has a {type(act_space).__name__} action space; only Box works"
+            )
+        if not isinstance(obs_space, Box):
+            raise UserInputError(
+                "task",
+                f"{env_id} has a {type(obs_space).__name__} observation space; only Box works",
+            )
+        self.low = np.asarray(act_space.low, dtype=np.float64).reshape(-1)
+        self.high = np.asarray(act_space.high, dtype=np.float64).reshape(-1)
+        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
+            raise UserInputError("task", f"{env_id}'s action space must have finite bounds")
+        self.action_shape = act_space.shape
+        obs_dim = int(np.prod(obs_space.shape))
+        spec = EnvSpec(n_agents=1, obs_dim=obs_dim, state_dim=obs_dim, action_dim=self.low.size)
+        self.learner = make_learner(cfg.algorithm, spec, cfg.learner, cfg.seed, cfg.device)
+
+    def _to_env(self, action: np.ndarray) -> np.ndarray:
+        """[-1, 1]^A -> the Box bounds."""
+        a = np.clip(np.asarray(action, dtype=np.float64).reshape(-1), -1.0, 1.0)
+        scaled = self.low + (a + 1.0) * 0.5 * (self.high - self.low)
+        return scaled.reshape(self.action_shape).astype(self.env.action_space.dtype)
+
+    @staticmethod
+    def _obs(x: Any) -> tuple[np.ndarray, np.ndarray]:
+        flat = np.asarray(x, dtype=np.float32).reshape(1, -1)
+        return flat[:, None, :], flat  # obs [1,1,O], state [1,O]
+
+    def run(self, checkpoint_dir: Path | None, progress: ProgressCallback | None) -> RunResult:
+        cfg = self.cfg
+        resumed = self._load(checkpoint_dir)
+        resumed_from = self.train_episodes_done if resumed else None
+        if self.finished:
+            return self._result(resumed_from)
+        if self.evaluations_done == 0:
+            self._evaluate()
+        while self.env_steps < cfg.budget:
+            completed = self._train_episode()
+            if completed:
+                self.train_episodes_done += 1
+            if self.env_steps >= cfg.budget:
+                if self.env_steps % cfg.eval_every != 0:
+                    self._evaluate()  # the final evaluation (unless one just ran)
+                self.finished = True
+            if self.finished or self.train_episodes_done % cfg.checkpoint_every == 0:
+                self._save(checkpoint_dir)
+            self._progress(progress, self.env_steps, cfg.budget)
+        return self._result(resumed_from)
+
+    def _train_episode(self) -> bool:
+        """One episode (cut at the step budget); True if it ended by termination/truncation."""
+        cfg = self.cfg
+        episode = self.train_episodes_done
+        raw, _ = self.env.reset(seed=train_reset_seed(cfg.seed, episode))
+        obs, state = self._obs(raw)
+        episode_return, length = 0.0, 0
+        while True:
+            action = self.learner.act(obs, state, explore=True)  # [1,1,A]
+            raw, reward, terminated, truncated, _ = self.env.step(self._to_env(action))
+            next_obs, next_state = self._obs(raw)
+            rewards = np.array([[reward]], dtype=np.float32)
+            # done = true termination only; a time-limit truncation bootstraps (official TD3/SD3)
+            done = np.array([bool(terminated)])
+            self.learner.store(obs, state, action, rewards, next_obs, next_state, done)
+            self.env_steps += 1
+            self._update()
+            episode_return += float(reward)
+            length += 1
+            obs, state = next_obs, next_state
+            if self.env_steps % cfg.eval_every == 0:
+                self._evaluate()
+            if terminated or truncated:
+                break
+            if self.env_steps >= cfg.budget:
+                return False  # the budget cut this episode: no row for a partial episode
+        self.rows.append(self._row("train", episode, -1, _gym_metrics(episode_return, length)))
+        self.last_train = episode_return
+        return True
+
+    def _evaluate(self) -> None:
+        returns = []
+        for seed in eval_seeds(self.cfg.eval_episodes):
+            raw, _ = self.eval_env.reset(seed=seed)
+            obs, state = self._obs(raw)
+            total, length = 0.0, 0
+            while True:
+                action = self.learner.act(obs, state, explore=False)
+                raw, reward, terminated, truncated, _ = self.eval_env.step(self._to_env(action))
+                obs, state = self._obs(raw)
+                total += float(reward)
+                length += 1
+                if terminated or truncated:
+                    break
+            self.rows.append(
+                self._row("eval", self.eval_episodes_done, seed, _gym_metrics(total, length))
+            )
+            self.eval_episodes_done += 1
+            returns.append(total)
+        self.last_eval = float(np.mean(returns))
+        self.evaluations_done += 1
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _gym_metrics(episode_return: float, length: int) -> dict[str, Any]:
+    return {
+        "avg_uncertainty": math.nan,
+        "episode_return": episode_return,
+        "slots": length,
+        "mean_slot_duration_s": math.nan,
+        "uav_energy_j": math.nan,
+        "battery_depletions": -1,
+        "mean_offload_uav": math.nan,
+        "mean_offload_gv": math.nan,
+    }
+
+
+_ENV_METRICS = (
+    "avg_uncertainty",
+    "episode_return",
+    "slots",
+    "mean_slot_duration_s",
+    "uav_energy_j",
+    "battery_depletions",
+    "mean_offload_uav",
+    "mean_offload_gv",
+)
+
+
+def _scalars(metrics: Mapping[str, np.ndarray], i: int) -> dict[str, Any]:
+    """Episode ``i`` of ``env.episode_metrics()`` as Python scalars."""
+    return {name: np.asarray(metrics[name])[i].item() for name in _ENV_METRICS}
+
+
+_NDARRAY_TAG = "__ndarray__"
+
+
+def _encode(obj: Any) -> Any:
+    """numpy arrays -> tagged tensors, numpy scalars -> Python, so weights_only loads work."""
+    if isinstance(obj, np.ndarray):
+        return {_NDARRAY_TAG: torch.from_numpy(np.ascontiguousarray(obj).copy())}
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Mapping):
+        return {k: _encode(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(_encode(v) for v in obj)
+    if isinstance(obj, list):
+        return [_encode(v) for v in obj]
+    return obj
+
+
+def _decode(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        if set(obj) == {_NDARRAY_TAG}:
+            return obj[_NDARRAY_TAG].numpy()
+        return {k: _decode(v) for k, v in obj.items()}
+    if isinstance(obj, tuple):
+        return tuple(_decode(v) for v in obj)
+    if isinstance(obj, list):
+        return [_decode(v) for v in obj]
+    return obj
+
+
+def _run_config_error(exc: ValidationError) -> UserInputError:
+    first = exc.errors()[0]
+    if first.get("type") == "value_error":
+        error = first.get("ctx", {}).get("error")
+        if isinstance(error, UserInputError):
+            return UserInputError(error.field, error.message)
+        msg = str(error if error is not None else first.get("msg", ""))
+        field_name, _, message = msg.partition(": ")
+        if message:
+            return UserInputError(field_name, message)
+    return from_pydantic(exc)
