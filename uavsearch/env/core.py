@@ -112,9 +112,8 @@ class BatchedSearchEnv:
             raise UserInputError(
                 "seeds", f"needs exactly batch_size={self.batch_size} seeds, got {len(seeds)}"
             )
-        cfg, b, k, m, n = self.cfg, self.batch_size, self.n_agents, self.cfg.gbs_count, None
-        n = cfg.cells_per_side
-        s = cfg.max_slots
+        cfg, b, k = self.cfg, self.batch_size, self.n_agents
+        m, n, s = cfg.gbs_count, cfg.cells_per_side, cfg.max_slots
         self.cells = np.broadcast_to(self._start_cells, (b, k, 2)).copy()
         self.altitude_m = np.full((b, k), cfg.initial_altitude_m)
         self.energy_j = np.zeros((b, k))
@@ -155,7 +154,7 @@ class BatchedSearchEnv:
                 f"got {actions.shape}",
             )
         cfg = self.cfg
-        b, k = self.batch_size, self.n_agents
+        b = self.batch_size
         rows = np.arange(b)
         active = ~self.done
         dec = codec.decode(actions, self.cells, self.altitude_m, cfg)

@@ -1,0 +1,72 @@
+"""``uavsearch simulate`` and ``uavsearch bound`` through typer's CliRunner."""
+
+from __future__ import annotations
+
+import pytest
+from typer.testing import CliRunner
+
+from uavsearch.cli import app
+
+runner = CliRunner()
+
+
+def test_simulate_prints_metrics():
+    result = runner.invoke(app, ["simulate", "--policy", "greedy", "--seed", "0"])
+    assert result.exit_code == 0, result.output
+    for text in (
+        "final average uncertainty",
+        "slots",
+        "mean slot duration",
+        "UAV energy",
+        "battery depletions",
+    ):
+        assert text in result.output
+
+
+def test_simulate_with_overrides_and_preset():
+    result = runner.invoke(
+        app,
+        [
+            "simulate",
+            "--policy",
+            "lawnmower",
+            "--pairs",
+            "2",
+            "--detection-accuracy",
+            "0.5",
+            "--jammer-power-w",
+            "0",
+            "--preset",
+            "extended",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "pairs=2" in result.output and "jammer_power_w=0.0" in result.output
+
+
+def test_bound_prints_table_value():
+    result = runner.invoke(app, ["bound", "--detection-accuracy", "0.6", "--pairs", "4"])
+    assert result.exit_code == 0, result.output
+    assert "1.4418e-03" in result.output
+    result = runner.invoke(app, ["bound", "--mean-slot-s", "2.5"])
+    assert "3.17" in result.output
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["simulate", "--pairs", "9"], "error: --pairs: must be in 1..6"),
+        (["simulate", "--policy", "smart"], "error: --policy: must be one of random"),
+        (["simulate", "--detection-accuracy", "1.5"], "error: --detection-accuracy: must be in"),
+        (["simulate", "--jammer-power-w", "-1"], "error: --jammer-power-w: must be >= 0"),
+        (["simulate", "--preset", "huge"], "error: --preset: must be one of paper, extended"),
+        (["simulate", "--episodes", "0"], "error: --episodes: must be >= 1"),
+        (["bound", "--mean-slot-s", "0"], "error: --mean-slot-s: must be > 0"),
+        (["bound", "--pairs", "0"], "error: --pairs: must be an integer >= 1"),
+    ],
+)
+def test_bad_options_exit_2_with_one_line(args, message):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(message), result.output

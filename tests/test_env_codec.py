@@ -1,0 +1,120 @@
+"""Proxy codec: pinned decodings and C2-C5 for arbitrary inputs (hypothesis)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from uavsearch.config import ScenarioConfig
+from uavsearch.env import codec
+
+CFG = ScenarioConfig()
+STRAIGHT = 20 / 15
+DIAGONAL = 20 * np.sqrt(2) / 15
+
+
+def _decode(proxy, cells, alt, cfg=CFG):
+    proxy = np.asarray(proxy, dtype=float).reshape(1, -1, 7)
+    return codec.decode(
+        proxy, np.asarray(cells).reshape(1, -1, 2), np.asarray(alt, float).reshape(1, -1), cfg
+    )
+
+
+@pytest.mark.parametrize(("u", "gbs"), [(-1.0, 0), (-0.01, 0), (0.0, 1), (0.5, 1), (1.0, 1)])
+def test_association_two_gbs(u, gbs):
+    assert codec.association(np.array(u), 2) == gbs
+
+
+def test_association_three_gbs_and_encode_roundtrip():
+    assert codec.association(np.array([-1.0, -0.4, 0.0, 0.4, 1.0]), 3).tolist() == [0, 0, 1, 2, 2]
+    for m in (1, 2, 3, 5):
+        q = np.arange(m)
+        assert codec.association(codec.encode_association(q, m), m).tolist() == q.tolist()
+
+
+def test_offload_is_affine():
+    d = _decode([[0, 0, -1, 0.5, 0, 1, 0]], [[4, 4]], [75])
+    assert d.offload_uav[0, 0] == 0.0
+    assert d.offload_gv[0, 0] == 0.75
+
+
+def test_direction_pinned_cases():
+    # interior, heading north -> N straight
+    d = _decode([[0, 0, 0, 0, 0.0, 1.0, 0]], [[4, 4]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "N"
+    assert d.move_s[0, 0] == pytest.approx(STRAIGHT)
+    assert d.next_cells[0, 0].tolist() == [4, 5]
+    # heading between N and NE, closer to NE
+    d = _decode([[0, 0, 0, 0, 0.6, 1.0, 0]], [[4, 4]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "NE"
+    assert d.move_s[0, 0] == pytest.approx(DIAGONAL)
+    # top edge, heading north: N, NE, NW masked; E and W tie -> first in order (E)
+    d = _decode([[0, 0, 0, 0, 0.0, 1.0, 0]], [[4, 9]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "E"
+    # corner (0, 0), heading south: nearest valid by angle is E
+    d = _decode([[0, 0, 0, 0, 0.0, -1.0, 0]], [[0, 0]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "E"
+    # zero heading -> first valid direction in order, deterministic
+    d = _decode([[0, 0, 0, 0, 0.0, 0.0, 0]], [[4, 4]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "N"
+    d = _decode([[0, 0, 0, 0, 0.0, 0.0, 0]], [[9, 9]], [75])
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "S"
+
+
+def test_direction_encode_roundtrip_in_interior():
+    for i in range(8):
+        h = codec.encode_direction(np.array([i]))
+        proxy = np.concatenate([[0, 0, 0, 0], h[0], [0]])
+        assert _decode([proxy], [[5, 5]], [75]).direction[0, 0] == i
+
+
+def test_altitude_relative_coding_and_clip():
+    d = _decode([[0, 0, 0, 0, 0, 1, 1.0]], [[4, 4]], [60])
+    assert d.next_altitude_m[0, 0] == pytest.approx(60 + 10 * STRAIGHT)
+    d = _decode([[0, 0, 0, 0, 1, 1, -0.5]], [[4, 4]], [60])
+    assert d.next_altitude_m[0, 0] == pytest.approx(60 - 0.5 * 10 * DIAGONAL)
+    d = _decode([[0, 0, 0, 0, 0, 1, 1.0]], [[4, 4]], [95])
+    assert d.next_altitude_m[0, 0] == 100.0
+    d = _decode([[0, 0, 0, 0, 0, 1, -1.0]], [[4, 4]], [52])
+    assert d.next_altitude_m[0, 0] == 50.0
+    u_z = codec.encode_altitude(np.array(70.0), np.array(60.0), np.array(STRAIGHT), CFG)
+    assert u_z == pytest.approx(0.75)
+
+
+def test_nan_and_out_of_range_inputs_are_sanitised():
+    d = _decode([[np.nan, 5.0, -9.0, np.inf, np.nan, np.nan, 7.0]], [[4, 4]], [99])
+    assert d.gbs_uav[0, 0] == 1 and d.gbs_gv[0, 0] == 1  # NaN -> 0 -> upper bin
+    assert d.offload_uav[0, 0] == 0.0 and d.offload_gv[0, 0] == 1.0
+    assert d.next_altitude_m[0, 0] == 100.0
+
+
+finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    proxy=arrays(np.float64, (3, 4, 7), elements=finite_or_not),
+    cells=arrays(np.int64, (3, 4, 2), elements=st.integers(0, 9)),
+    alt=arrays(np.float64, (3, 4), elements=st.floats(50, 100)),
+    gbs_count=st.integers(1, 4),
+)
+def test_decoded_actions_are_always_feasible(proxy, cells, alt, gbs_count):
+    gbs = tuple((20.0 * q + 10, 10.0) for q in range(gbs_count))
+    cfg = CFG.model_copy(update={"gbs_positions_m": gbs})
+    d = codec.decode(proxy, cells, alt, cfg)
+    # C2: moves stay in the grid and are one of the 8 compass moves
+    assert ((d.next_cells >= 0) & (d.next_cells <= 9)).all()
+    step = np.abs(d.next_cells - cells)
+    assert (step.max(-1) == 1).all()
+    # C3: one GBS per device
+    for assoc in (d.gbs_uav, d.gbs_gv):
+        assert ((assoc >= 0) & (assoc < gbs_count)).all()
+    # C4, C5
+    assert ((d.next_altitude_m >= 50) & (d.next_altitude_m <= 100)).all()
+    assert (np.abs(d.next_altitude_m - alt) <= 10 * d.move_s + 1e-9).all()
+    for lam in (d.offload_uav, d.offload_gv):
+        assert ((lam >= 0) & (lam <= 1)).all()
+    np.testing.assert_allclose(d.move_s, np.where(step.sum(-1) == 2, DIAGONAL, STRAIGHT))

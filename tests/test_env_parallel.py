@@ -1,0 +1,78 @@
+"""PettingZoo ParallelEnv wrapper: API test, spaces, state, render, equivalence with the core."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pettingzoo.test import parallel_api_test, parallel_seed_test
+
+from uavsearch.config import ScenarioConfig
+from uavsearch.env import BatchedSearchEnv, parallel_env
+from uavsearch.errors import UserInputError
+
+
+@pytest.mark.parametrize("preset", ["paper", "extended"])
+def test_parallel_api(preset):
+    parallel_api_test(parallel_env(preset=preset), num_cycles=300)
+
+
+def test_parallel_seed():
+    parallel_seed_test(lambda: parallel_env())
+
+
+def test_spaces_and_state():
+    env = parallel_env(pairs=3)
+    obs, infos = env.reset(seed=0)
+    assert env.possible_agents == ["pair_0", "pair_1", "pair_2"]
+    assert set(obs) == set(env.agents) == set(infos)
+    for agent in env.agents:
+        assert env.observation_space(agent).contains(obs[agent])
+        assert env.action_space(agent).shape == (7,)
+        assert env.action_space(agent).low.min() == -1 and env.action_space(agent).high.max() == 1
+    assert env.state().shape == env.state_space.shape == (101 + 12,)
+    assert env.state_space.contains(env.state())
+
+
+def test_matches_the_batched_core():
+    cfg = ScenarioConfig()
+    env = parallel_env(scenario=cfg)
+    core = BatchedSearchEnv(cfg, 1)
+    obs, _ = env.reset(seed=11)
+    ref_obs, _ = core.reset([11])
+    rng = np.random.default_rng(0)
+    ret = 0.0
+    while env.agents:
+        a = rng.uniform(-1, 1, (1, 4, 7)).astype(np.float32)
+        a[..., 2:4] = -1.0
+        for i, agent in enumerate(env.agents):
+            np.testing.assert_array_equal(obs[agent], ref_obs[0, i])
+        obs, rew, term, trunc, _ = env.step({ag: a[0, i] for i, ag in enumerate(env.agents)})
+        out = core.step(a)
+        ref_obs = out.obs
+        ret += sum(rew.values())
+        np.testing.assert_array_equal(env.state(), out.state[0])
+        assert all(v == bool(out.done[0]) for v in term.values()) and not any(trunc.values())
+    assert ret == pytest.approx(float(core.episode_metrics()["episode_return"][0]), rel=1e-5)
+    assert env.episode_metrics()["slots"] == core.episode_metrics()["slots"][0]
+    with pytest.raises(RuntimeError):
+        env.step({})
+
+
+def test_render_rgb_array():
+    env = parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (240, 240, 3) and img.dtype == np.uint8
+    assert (img == [230, 30, 30]).all(-1).any()  # jammer
+    assert (img == [0, 180, 0]).all(-1).sum() > 4 * 100  # four pairs
+    env.step({a: np.zeros(7, np.float32) for a in env.agents})
+    after = env.render()
+    assert not np.array_equal(img, after)
+    assert parallel_env().render() is None
+    with pytest.raises(UserInputError, match="render_mode"):
+        parallel_env(render_mode="human")
+
+
+def test_overrides_are_validated():
+    with pytest.raises(UserInputError, match="pairs"):
+        parallel_env(pairs=9)

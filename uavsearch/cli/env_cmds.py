@@ -1,0 +1,108 @@
+"""``uavsearch simulate`` and ``uavsearch bound``: parsing only, the work is in the env layer."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+
+import numpy as np
+import typer
+
+from uavsearch.cli._common import user_errors
+from uavsearch.errors import UserInputError
+
+_OPTION_FIELDS = {
+    "policy",
+    "preset",
+    "pairs",
+    "detection_accuracy",
+    "jammer_power_w",
+    "mean_slot_s",
+    "mission_time_s",
+    "episodes",
+}
+
+
+@contextlib.contextmanager
+def _as_options() -> Iterator[None]:
+    """Name the command-line option (``--pairs``) instead of the config field (``pairs``)."""
+    try:
+        yield
+    except UserInputError as exc:
+        if exc.field in _OPTION_FIELDS:
+            raise UserInputError("--" + exc.field.replace("_", "-"), exc.message) from None
+        raise
+
+
+def simulate_cmd(
+    policy: str = typer.Option("greedy", help="Baseline policy: random, lawnmower or greedy."),
+    seed: int = typer.Option(0, help="Episode seed (episode i uses seed + i)."),
+    episodes: int = typer.Option(1, help="Number of episodes to average."),
+    preset: str = typer.Option("paper", help="Scenario preset: paper or extended."),
+    pairs: int | None = typer.Option(None, help="Number of UAV-GV pairs (1..6)."),
+    detection_accuracy: float | None = typer.Option(None, help="Detection accuracy in (0, 1)."),
+    jammer_power_w: float | None = typer.Option(None, help="Jammer power [W], >= 0."),
+) -> None:
+    """Run baseline episodes and print the final average uncertainty and slot statistics."""
+    with user_errors(), _as_options():
+        from uavsearch.baselines import BASELINES
+        from uavsearch.config import ScenarioConfig
+        from uavsearch.env import simulate
+
+        if policy not in BASELINES:
+            raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
+        if episodes < 1:
+            raise UserInputError("episodes", f"must be >= 1, got {episodes}")
+        overrides = {
+            name: value
+            for name, value in (
+                ("pairs", pairs),
+                ("detection_accuracy", detection_accuracy),
+                ("jammer_power_w", jammer_power_w),
+            )
+            if value is not None
+        }
+        scenario = ScenarioConfig.from_preset(preset, **overrides)
+        rows = [simulate(policy, scenario, seed + i) for i in range(episodes)]
+        mean = {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
+        typer.echo(
+            f"policy={policy} preset={preset} pairs={scenario.pairs} "
+            f"detection_accuracy={scenario.detection_accuracy} "
+            f"jammer_power_w={scenario.jammer_power_w} episodes={episodes} seed={seed}"
+        )
+        typer.echo(f"final average uncertainty: {mean['avg_uncertainty']:.4f}")
+        typer.echo(f"slots: {mean['slots']:.1f}")
+        typer.echo(f"mean slot duration [s]: {mean['mean_slot_duration_s']:.3f}")
+        typer.echo(f"UAV energy [J] (mean over UAVs): {mean['uav_energy_j']:.0f}")
+        typer.echo(f"battery depletions: {mean['battery_depletions']:.2f}")
+        typer.echo(f"episode return: {mean['episode_return']:.3f}")
+
+
+def bound_cmd(
+    detection_accuracy: float = typer.Option(0.6, help="Detection accuracy in (0, 1)."),
+    pairs: int = typer.Option(4, help="Number of UAV-GV pairs."),
+    mean_slot_s: float | None = typer.Option(
+        None, help="Mean slot length [s]; default: the 180-slot cap (all straight, no delay)."
+    ),
+    mission_time_s: float = typer.Option(240.0, help="Mission time [s]."),
+) -> None:
+    """Print the analytic lower bound on the final average uncertainty (env_model §5)."""
+    with user_errors(), _as_options():
+        from uavsearch.baselines import uncertainty_lower_bound
+
+        joint = uncertainty_lower_bound(pairs, detection_accuracy, mean_slot_s, mission_time_s)
+        two = uncertainty_lower_bound(
+            pairs, detection_accuracy, mean_slot_s, mission_time_s, joint_detection=False
+        )
+        typer.echo(
+            f"pairs={pairs} detection_accuracy={detection_accuracy} "
+            f"mean_slot_s={mean_slot_s if mean_slot_s is not None else 'min'}"
+        )
+        typer.echo(f"lower bound on average uncertainty (A, joint detection): {joint:.4e}")
+        typer.echo(f"lower bound, two independent detections (B): {two:.4e}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``simulate`` and ``bound`` to the app."""
+    app.command("simulate")(simulate_cmd)
+    app.command("bound")(bound_cmd)

@@ -1,0 +1,141 @@
+"""PettingZoo ``ParallelEnv`` over ``BatchedSearchEnv`` with B = 1.
+
+Agents ``pair_0..pair_{K-1}``; observation spaces ``Box(0, 1, (obs_dim,))``, action spaces
+``Box(-1, 1, (7,))`` (proxy actions, codec.py); ``state()`` is the global state for centralized
+critics. All agents terminate together when the episode ends (complete-or-discard, A8); there is
+no truncation. ``render_mode="rgb_array"`` draws the uncertainty map (dark = uncertain), the pairs
+(green; light green once the UAV battery is exhausted), the GBSs (blue) and the jammer (red) into
+an RGB ``uint8`` array with numpy only.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from uavsearch.config import ScenarioConfig
+from uavsearch.env.core import BatchedSearchEnv
+from uavsearch.errors import UserInputError
+
+_CELL_PX = 24
+
+
+class SearchParallelEnv(ParallelEnv):
+    """The UAV-GV search as a PettingZoo parallel environment (one episode at a time)."""
+
+    metadata = {"render_modes": ["rgb_array"], "name": "uavsearch_v0", "is_parallelizable": True}
+
+    def __init__(self, scenario: ScenarioConfig | None = None, render_mode: str | None = None):
+        if render_mode not in (None, "rgb_array"):
+            raise UserInputError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
+        self.scenario = scenario if scenario is not None else ScenarioConfig()
+        self.render_mode = render_mode
+        self.core = BatchedSearchEnv(self.scenario, batch_size=1)
+        k = self.core.n_agents
+        self.possible_agents = [f"pair_{i}" for i in range(k)]
+        self.agents: list[str] = []
+        self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        obs_space = spaces.Box(0.0, 1.0, (self.core.obs_dim,), np.float32)
+        act_space = spaces.Box(-1.0, 1.0, (self.core.action_dim,), np.float32)
+        self.observation_spaces = {a: obs_space for a in self.possible_agents}
+        self.action_spaces = {a: act_space for a in self.possible_agents}
+        self.state_space = spaces.Box(0.0, 1.0, (self.core.state_dim,), np.float32)
+        self._seeds = np.random.default_rng()
+        self._actions = np.zeros((1, k, self.core.action_dim))
+        self._state = np.zeros(self.core.state_dim, np.float32)
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self.action_spaces[agent]
+
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
+        """New episode; ``seed`` seeds it and the seeds of later unseeded resets."""
+        if seed is not None:
+            self._seeds = np.random.default_rng(seed)
+            episode_seed = int(seed)
+        else:
+            episode_seed = int(self._seeds.integers(2**31 - 1))
+        obs, state = self.core.reset([episode_seed])
+        self.agents = list(self.possible_agents)
+        self._state = state[0]
+        return self._obs_dict(obs[0]), {a: {} for a in self.agents}
+
+    def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
+        """One slot for all pairs; a missing agent's action counts as the zero proxy."""
+        if not self.agents:
+            raise RuntimeError("episode is over: call reset()")
+        acts = self._actions
+        acts[...] = 0.0
+        for agent, action in actions.items():
+            acts[0, self._index[agent]] = action
+        out = self.core.step(acts)
+        self._state = out.state[0]
+        done = bool(out.done[0])
+        rewards = out.rewards[0].tolist()
+        info = {"slot_s": float(out.info["slot_s"][0])}
+        agents = self.agents
+        obs = self._obs_dict(out.obs[0])
+        result = (
+            obs,
+            {a: rewards[self._index[a]] for a in agents},
+            dict.fromkeys(agents, done),
+            dict.fromkeys(agents, False),
+            {a: info for a in agents},
+        )
+        if done:
+            self.agents = []
+        return result
+
+    def _obs_dict(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        return {a: obs[self._index[a]] for a in self.agents}
+
+    def state(self) -> np.ndarray:
+        """Global state [state_dim] float32 (core.py documents the layout)."""
+        return self._state
+
+    def episode_metrics(self) -> dict[str, float]:
+        """``BatchedSearchEnv.episode_metrics()`` of the current episode."""
+        return {k: float(v[0]) for k, v in self.core.episode_metrics().items()}
+
+    def render(self) -> np.ndarray | None:
+        """RGB array [N*24, N*24, 3] uint8 (row 0 = north edge), or None without a render mode."""
+        if self.render_mode is None:
+            return None
+        return render_rgb(self.core, 0)
+
+    def close(self) -> None:
+        pass
+
+
+def _block(img: np.ndarray, x_m: float, y_m: float, cfg: ScenarioConfig, half: int, rgb) -> None:
+    px = _CELL_PX * cfg.cells_per_side
+    cx = int(round(x_m / cfg.area_side_m * (px - 1)))
+    cy = int(round((1.0 - y_m / cfg.area_side_m) * (px - 1)))
+    img[max(cy - half, 0) : cy + half + 1, max(cx - half, 0) : cx + half + 1] = rgb
+
+
+def render_rgb(core: BatchedSearchEnv, episode: int = 0) -> np.ndarray:
+    """Draw episode ``episode`` of a batched env as an RGB uint8 image (north up)."""
+    cfg = core.cfg
+    snap = core.snapshot()
+    u = snap["uncertainty"][episode][::-1]  # row 0 = largest y (north)
+    gray = (255.0 * (1.0 - u)).astype(np.uint8)
+    img = np.repeat(np.repeat(gray, _CELL_PX, axis=0), _CELL_PX, axis=1)
+    img = np.stack([img] * 3, axis=-1)
+    img[::_CELL_PX, :] = 128
+    img[:, ::_CELL_PX] = 128
+    for gx, gy in cfg.gbs_positions_m:
+        _block(img, gx, gy, cfg, 5, (40, 90, 255))
+    alive = core.uav_alive[episode]
+    for k, (x, y, _z) in enumerate(snap["pairs_xyz"][episode]):
+        _block(img, x, y, cfg, 6, (0, 180, 0) if alive[k] else (150, 230, 150))
+    jx, jy = snap["jammer_xy"][episode]
+    _block(img, jx, jy, cfg, 4, (230, 30, 30))
+    return img
