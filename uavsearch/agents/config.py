@@ -1,0 +1,145 @@
+"""Learner settings (one validated model, per-scale presets) and the environment spec.
+
+All noise scales are in proxy-action units: actions live in [-1, 1] (max_action = 1), the train
+loop rescales to a task's bounds, so ``exploration_noise=0.1`` is SD3's ``0.1 * max_action``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from uavsearch.errors import UserInputError, from_pydantic
+
+Scale = Literal["smoke", "quick", "paper"]
+SCALES: tuple[str, ...] = ("smoke", "quick", "paper")
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """Sizes a learner is built for.
+
+    ``n_agents`` pairs, each with a local observation of ``obs_dim`` values and a proxy action of
+    ``action_dim`` values in [-1, 1]; centralized critics see a global state of ``state_dim``
+    values. Gymnasium tasks use ``n_agents=1`` and ``obs_dim == state_dim``.
+    """
+
+    n_agents: int
+    obs_dim: int
+    state_dim: int
+    action_dim: int
+
+    def __post_init__(self) -> None:
+        for name in ("n_agents", "obs_dim", "state_dim", "action_dim"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                raise UserInputError(f"spec.{name}", f"must be an integer >= 1, got {value!r}")
+
+    def to_dict(self) -> dict[str, int]:
+        """Plain dict (for state dicts and manifests)."""
+        return asdict(self)
+
+
+class LearnerConfig(BaseModel):
+    """Hyper-parameters shared by every learner (DESIGN.md decision 5: same recipe for all).
+
+    Defaults are the ``quick`` scale. Fields not used by an algorithm are ignored by it
+    (``policy_delay`` is TD3 only; ``softmax_*`` and ``importance_sampling`` are SD3 only).
+    """
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    hidden_sizes: tuple[int, ...] = Field(
+        (64, 64, 64), description="hidden layer widths of actors and critics (paper: 3 layers)"
+    )
+    actor_lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate of actors")
+    critic_lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate of critics")
+    batch_size: int = Field(64, ge=1, le=65536, description="minibatch size (per agent, per half)")
+    buffer_size: int = Field(
+        50_000, ge=1, le=10_000_000, description="replay capacity (transitions)"
+    )
+    gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount factor")
+    tau: float = Field(
+        0.005, gt=0.0, le=1.0, description="Polyak rate: target <- tau*online + (1-tau)*target"
+    )
+    warmup_steps: int = Field(
+        1_000,
+        ge=0,
+        description="stored transitions before learning; actions are uniform until then",
+    )
+    exploration_noise: float = Field(
+        0.1, ge=0.0, le=10.0, description="Gaussian std added to actions"
+    )
+    target_noise: float = Field(0.2, ge=0.0, le=10.0, description="target policy smoothing std")
+    target_noise_clip: float = Field(0.5, ge=0.0, le=10.0, description="clip of target noise")
+    softmax_beta: float = Field(1.0, gt=0.0, le=1e6, description="SD3 softmax inverse temperature")
+    softmax_samples: int = Field(8, ge=1, le=1024, description="SD3 noise samples K per next state")
+    importance_sampling: bool = Field(
+        False, description="SD3 importance weights (official default off)"
+    )
+    policy_delay: int = Field(2, ge=1, le=100, description="TD3: critic updates per actor update")
+    update_every: int = Field(1, ge=1, le=10_000, description="learn on every n-th update() call")
+
+    @field_validator("hidden_sizes")
+    @classmethod
+    def _check_hidden(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        if not 1 <= len(value) <= 6 or any(h < 1 or h > 8192 for h in value):
+            raise ValueError("1 to 6 layer widths, each in [1, 8192]")
+        return value
+
+    @model_validator(mode="after")
+    def _check_importance_sampling(self) -> LearnerConfig:
+        if self.importance_sampling and self.target_noise == 0:
+            raise ValueError("importance_sampling needs target_noise > 0 (the density divides)")
+        return self
+
+    @classmethod
+    def from_scale(cls, scale: str = "quick", **overrides: Any) -> LearnerConfig:
+        """Preset for ``scale`` (smoke, quick, paper) with field ``overrides``."""
+        if scale not in _SCALE_PRESETS:
+            raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
+        unknown = sorted(set(overrides) - set(cls.model_fields))
+        if unknown:
+            raise UserInputError(
+                f"learner:{unknown[0]}",
+                f"unknown field; allowed: {', '.join(cls.model_fields)}",
+            )
+        try:
+            return cls(**{**_SCALE_PRESETS[scale], **overrides})
+        except ValidationError as exc:
+            raise from_pydantic(exc, "learner") from None
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists)."""
+        return self.model_dump(mode="json")
+
+
+_SCALE_PRESETS: dict[str, dict[str, Any]] = {
+    # seconds, for CI: tiny nets, almost no warm-up
+    "smoke": dict(
+        hidden_sizes=(16, 16, 16),
+        batch_size=16,
+        buffer_size=5_000,
+        warmup_steps=64,
+        softmax_samples=4,
+    ),
+    # a 2-core machine: ~200 runs in an hour; one ma_sd3 update (4 pairs) costs a few ms
+    "quick": dict(
+        hidden_sizes=(64, 64, 64),
+        batch_size=64,
+        buffer_size=50_000,
+        warmup_steps=1_000,
+        softmax_samples=8,
+    ),
+    # paper-size nets (3 hidden layers), SD3 official K=50 and batch 100; buffer below SD3's 1e6
+    # (1e6 joint 4-pair transitions would take ~4.4 GB of float32)
+    "paper": dict(
+        hidden_sizes=(256, 256, 128),
+        batch_size=100,
+        buffer_size=200_000,
+        warmup_steps=10_000,
+        softmax_samples=50,
+    ),
+}

@@ -1,0 +1,131 @@
+"""Stacked MLPs: M independent networks evaluated as one batched matmul per layer.
+
+Shapes: M = stacked members (agents x heads), R = rows (batch), S = samples per row,
+D = input features, A = action values. Weights are [M, D_in, D_out], biases [M, 1, D_out]; a
+forward pass is one ``torch.baddbmm`` per layer instead of a Python loop over members. Member m
+of a stacked net is numerically the ``nn.Linear`` stack with ``weight = W[m].T``, ``bias = b[m, 0]``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import torch
+from torch import nn
+
+Layers = list[tuple[torch.Tensor, torch.Tensor]]
+
+
+class StackedMLP(nn.Module):
+    """``members`` MLPs in -> hidden... -> out with ReLU hidden layers, stored stacked.
+
+    Initialisation is PyTorch's ``nn.Linear`` default (weight and bias ~ U(-1/sqrt(in), 1/sqrt(in))),
+    drawn from ``generator`` so a learner's seed fixes it.
+    """
+
+    def __init__(
+        self,
+        members: int,
+        in_dim: int,
+        hidden_sizes: Sequence[int],
+        out_dim: int,
+        *,
+        generator: torch.Generator,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+    ) -> None:
+        super().__init__()
+        sizes = (in_dim, *hidden_sizes, out_dim)
+        self.members = members
+        self.sizes = sizes
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+            bound = 1.0 / fan_in**0.5
+            w = torch.empty(members, fan_in, fan_out, dtype=dtype, device=device)
+            b = torch.empty(members, 1, fan_out, dtype=dtype, device=device)
+            w.uniform_(-bound, bound, generator=generator)
+            b.uniform_(-bound, bound, generator=generator)
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(b))
+
+    def layers(self, detach: bool = False) -> Layers:
+        """(W, b) per layer; ``detach=True`` for a pass that must not reach these parameters."""
+        if detach:
+            return [
+                (w.detach(), b.detach()) for w, b in zip(self.weights, self.biases, strict=True)
+            ]
+        return list(zip(self.weights, self.biases, strict=True))
+
+    def tensors(self) -> list[torch.Tensor]:
+        """Weights then biases in layer order (for Polyak updates)."""
+        return [*self.weights, *self.biases]
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x [M, R, D_in] -> [M, R, D_out]."""
+        return mlp_forward(self.layers(), x)
+
+
+def mlp_forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
+    """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
+    last = len(layers) - 1
+    for i, (w, b) in enumerate(layers):
+        x = torch.baddbmm(b, x, w)
+        if i < last:
+            x = torch.relu_(x)
+    return x
+
+
+def actor_forward(actor: StackedMLP, obs: torch.Tensor) -> torch.Tensor:
+    """Deterministic policy: obs [M, R, obs_dim] -> actions [M, R, A] in [-1, 1] (tanh)."""
+    return torch.tanh(actor(obs))
+
+
+def critic_forward(layers: Layers, state: torch.Tensor, joint_action: torch.Tensor) -> torch.Tensor:
+    """Q(x, a_1..a_N): state [M, R, Ds], joint_action [M, R, N*A] -> q [M, R]."""
+    return mlp_forward(layers, torch.cat((state, joint_action), dim=-1)).squeeze(-1)
+
+
+def critic_forward_samples(
+    layers: Layers,
+    context: torch.Tensor,
+    own_actions: torch.Tensor,
+    own_rows: torch.Tensor,
+) -> torch.Tensor:
+    """Q on S own-action samples per row, the rest of the input shared across samples.
+
+    ``context`` [M, R, D] is concat(state, joint action) with the member's own action slot set to
+    zero; ``own_actions`` [M, R, S, A] are the S candidates for that slot; ``own_rows`` [M, A] are
+    the input rows of the first layer that the own slot occupies. The first layer is split:
+    context @ W1 once per row plus own @ W1[own_rows] per sample (equal to the plain forward on the
+    concatenated input up to float rounding). Returns q [M, R, S].
+    """
+    m, r, s, a = own_actions.shape
+    (w1, b1), rest = layers[0], layers[1:]
+    h_context = torch.baddbmm(b1, context, w1)  # [M, R, H1]
+    w_own = w1[torch.arange(m, device=w1.device)[:, None], own_rows]  # [M, A, H1]
+    h_own = torch.bmm(own_actions.reshape(m, r * s, a), w_own)  # [M, R*S, H1]
+    h = torch.relu(h_own.view(m, r, s, -1) + h_context.unsqueeze(2)).view(m, r * s, -1)
+    return mlp_forward(rest, h).view(m, r, s)
+
+
+def make_adam(params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
+    """Adam without weight decay (SD3/TD3 default); the fused kernel is ~3x faster on CPU."""
+    return torch.optim.Adam(params, lr=lr, fused=True)
+
+
+def copy_as_target(net: StackedMLP) -> StackedMLP:
+    """A frozen deep copy (target network)."""
+    import copy
+
+    target = copy.deepcopy(net)
+    target.requires_grad_(False)
+    return target
+
+
+@torch.no_grad()
+def polyak_update(
+    target: Sequence[torch.Tensor], online: Sequence[torch.Tensor], tau: float
+) -> None:
+    """target <- target + tau * (online - target), in place (SD3 a.4, TD3 b)."""
+    torch._foreach_lerp_(list(target), list(online), tau)

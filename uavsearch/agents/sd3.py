@@ -1,0 +1,299 @@
+"""SD3 (Pan et al. 2020, official ``ling-pan/SD3``) and its CTDE variant MA-SD3 (algorithms.md a, c.2).
+
+Shapes: N = agents, Bm = minibatch per agent, S = softmax samples K, A = action_dim,
+Ds = state_dim. Each agent k has actors pi_k^1, pi_k^2 (local obs), centralized critics
+Q_k^1, Q_k^2 (global state + joint action), four targets; all agents of one half are one stacked
+network (one batched matmul per layer). Targets of both critics are one stacked [2N] network so
+min(Q1', Q2') over the S samples is a single pass. Single-agent SD3 is N = 1 with obs = state.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavsearch.agents.base import Learner, Plan
+from uavsearch.agents.config import EnvSpec, LearnerConfig
+from uavsearch.agents.networks import (
+    StackedMLP,
+    actor_forward,
+    copy_as_target,
+    critic_forward,
+    critic_forward_samples,
+    make_adam,
+    polyak_update,
+)
+from uavsearch.agents.replay import Minibatch, ReplayBuffer
+from uavsearch.errors import UserInputError
+
+HALVES = (0, 1)
+
+
+def softmax_value(
+    q: torch.Tensor, beta: float, log_density: torch.Tensor | None = None
+) -> torch.Tensor:
+    """SD3 softmax operator over the sample axis: q [..., S] -> V [..., 1] (a.3 steps 6-7).
+
+    V = sum_j w_j q_j / sum_j w_j with w_j = exp(beta (q_j - max q)) (divided by the sampling
+    density p_j when ``log_density`` [..., S] is given, in log space). A weighted average of q,
+    not a probability vector.
+    """
+    logits = beta * (q - q.amax(dim=-1, keepdim=True))
+    if log_density is not None:
+        logits = logits - log_density
+        logits = logits - logits.amax(dim=-1, keepdim=True)
+    w = torch.exp(logits)
+    return (w * q).sum(dim=-1, keepdim=True) / w.sum(dim=-1, keepdim=True)
+
+
+def gaussian_log_density(noise: torch.Tensor, sigma: float) -> torch.Tensor:
+    """log prod_d N(eps_d; 0, sigma^2) of the unclipped noise: [..., S, A] -> [..., S] (a.3 step 3)."""
+    a = noise.shape[-1]
+    return -(noise**2).sum(dim=-1) / (2.0 * sigma**2) - a * math.log(
+        sigma * math.sqrt(2.0 * math.pi)
+    )
+
+
+class SD3Learner(Learner):
+    """SD3 / MA-SD3: two actor-critic halves updated in turn, softmax target, no policy delay."""
+
+    algorithm = "ma_sd3"
+
+    def _build(self) -> None:
+        cfg, spec, g = self.config, self.spec, self.generators["init"]
+        n, hidden = spec.n_agents, cfg.hidden_sizes
+        critic_in = spec.state_dim + n * spec.action_dim
+        kw = dict(generator=g, dtype=self.dtype, device=self.device)
+        self.actors = [StackedMLP(n, spec.obs_dim, hidden, spec.action_dim, **kw) for _ in HALVES]
+        self.critics = [StackedMLP(n, critic_in, hidden, 1, **kw) for _ in HALVES]
+        self.actor_targets = [copy_as_target(a) for a in self.actors]
+        # target critics of both halves stacked: members [h * N + k]
+        self.critic_targets = StackedMLP(2 * n, critic_in, hidden, 1, **kw).requires_grad_(False)
+        with torch.no_grad():
+            for layer, (w, b) in enumerate(self.critic_targets.layers()):
+                w.copy_(torch.cat([c.weights[layer] for c in self.critics]))
+                b.copy_(torch.cat([c.biases[layer] for c in self.critics]))
+        for i in HALVES:  # each network its own Adam (a.1)
+            self.nets[f"actor{i + 1}"] = self.actors[i]
+            self.nets[f"critic{i + 1}"] = self.critics[i]
+            self.nets[f"actor{i + 1}_target"] = self.actor_targets[i]
+            self.optimizers[f"actor{i + 1}"] = make_adam(self.actors[i].parameters(), cfg.actor_lr)
+            self.optimizers[f"critic{i + 1}"] = make_adam(
+                self.critics[i].parameters(), cfg.critic_lr
+            )
+        self.nets["critic_targets"] = self.critic_targets
+        self._own_rows_twice = self._own_rows.repeat(2, 1)  # [2N, A]
+
+    def _critic_target_half(self, i: int) -> list[torch.Tensor]:
+        """Parameters of target critic i (views into the stacked target)."""
+        n = self.n_agents
+        t = self.critic_targets
+        return [w[i * n : (i + 1) * n] for w in t.weights] + [
+            b[i * n : (i + 1) * n] for b in t.biases
+        ]
+
+    # ------------------------------------------------------------------ acting (a.5, c.2)
+    def _select_actions(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """Each agent takes the better of its two actors, each scored by its own critic,
+        the other agents held at their actor-1 actions."""
+        n, b = obs.shape[0], obs.shape[1]
+        a1 = actor_forward(self.actors[0], obs)  # [N, B, A]
+        a2 = actor_forward(self.actors[1], obs)
+        joint1 = a1.transpose(0, 1).unsqueeze(0).expand(n, b, n, -1)  # [N, B, N, A]
+        state_n = state.unsqueeze(0).expand(n, b, -1)
+        q1 = critic_forward(self.critics[0].layers(), state_n, joint1.flatten(2))
+        q2 = critic_forward(
+            self.critics[1].layers(), state_n, self._replace_own(joint1, a2).flatten(2)
+        )
+        return torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
+
+    # ------------------------------------------------------------------ learning
+    def draw_plan(self) -> Plan:
+        """A fresh minibatch per (agent, half) and target noise [N, Bm, S, A] per half."""
+        n, bm = self.n_agents, self.config.batch_size
+        s, a = self.config.softmax_samples, self.action_dim
+        plan: Plan = {}
+        for i in HALVES:
+            plan[f"indices{i}"] = self.replay.sample_indices((n, bm), self.generators["sample"])
+            plan[f"noise{i}"] = self.config.target_noise * self._randn(
+                (n, bm, s, a), "target_noise"
+            )
+        return plan
+
+    def target_value(self, i: int, batch: Minibatch, noise: torch.Tensor) -> torch.Tensor:
+        """y [N, Bm] of half i (a.3 / c.2): softmax over agent k's own K perturbed target actions,
+        other agents at their target-actor-i actions, min of both target critics per sample."""
+        cfg = self.config
+        n, bm = batch.rewards.shape
+        with torch.no_grad():
+            next_joint = self._joint_target_actions(
+                self.actor_targets[i], batch.next_obs
+            )  # [N,Bm,N,A]
+            own_mu = self._own_slot(next_joint)  # [N, Bm, A]
+            clipped = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+            own_samples = (own_mu.unsqueeze(2) + clipped).clamp(-1.0, 1.0)  # [N, Bm, S, A]
+            context = torch.cat(
+                (batch.next_state, (next_joint * self._others_mask).flatten(2)), dim=-1
+            )
+            q = critic_forward_samples(
+                self.critic_targets.layers(),
+                context.repeat(2, 1, 1),
+                own_samples.repeat(2, 1, 1, 1),
+                self._own_rows_twice,
+            )  # [2N, Bm, S]
+            q = q.view(2, n, bm, -1).amin(dim=0)  # min over both target critics per sample
+            log_density = (
+                gaussian_log_density(noise, cfg.target_noise) if cfg.importance_sampling else None
+            )
+            v = softmax_value(q, cfg.softmax_beta, log_density).squeeze(-1)  # [N, Bm]
+            return batch.rewards + cfg.gamma * (1.0 - batch.done) * v  # eq. (9)
+
+    def actor_loss_per_agent(self, i: int, batch: Minibatch) -> torch.Tensor:
+        """-mean Q_k^i(x, pi_k^i(o_k), a_-k from the buffer) per agent: [N]; critic detached."""
+        own = actor_forward(self.actors[i], batch.own_obs)  # [N, Bm, A]
+        joint = self._replace_own(batch.actions, own)
+        q = critic_forward(self.critics[i].layers(detach=True), batch.state, joint.flatten(2))
+        return -q.mean(dim=1)
+
+    def update_with(self, plan: Plan) -> dict[str, float]:
+        """Half 1 then half 2 (a.4): target, critic i step, actor i step, Polyak of half i."""
+        cfg, n = self.config, self.n_agents
+        stats: dict[str, torch.Tensor] = {}
+        for i in HALVES:
+            batch = self.replay.gather(plan[f"indices{i}"])
+            y = self.target_value(i, batch, plan[f"noise{i}"])  # [N, Bm], no grad
+            q = critic_forward(self.critics[i].layers(), batch.state, batch.actions.flatten(2))
+            critic_loss = ((q - y) ** 2).mean(dim=1).sum()  # sum over agents of each agent's MSE
+            opt = self.optimizers[f"critic{i + 1}"]
+            opt.zero_grad(set_to_none=True)
+            critic_loss.backward()
+            opt.step()
+
+            actor_loss = self.actor_loss_per_agent(i, batch).sum()
+            opt = self.optimizers[f"actor{i + 1}"]
+            opt.zero_grad(set_to_none=True)
+            actor_loss.backward()
+            opt.step()
+
+            polyak_update(self._critic_target_half(i), self.critics[i].tensors(), cfg.tau)
+            polyak_update(self.actor_targets[i].tensors(), self.actors[i].tensors(), cfg.tau)
+            stats[f"critic{i + 1}_loss"] = critic_loss.detach() / n
+            stats[f"actor{i + 1}_loss"] = actor_loss.detach() / n
+            stats[f"q{i + 1}_mean"] = q.detach().mean()
+            stats[f"target{i + 1}_mean"] = y.mean()
+        self.learn_steps += 1
+        return self._check_finite(stats)
+
+
+class JointSD3Learner:
+    """SD3-COTP (c.5): one SD3 agent over the global state and the joint action of all pairs.
+
+    The public API is the multi-agent one (obs [B, N, O], actions [B, N, A], rewards [B, N]);
+    inside, one SD3 agent sees the state [B, Ds], acts in [B, N*A] and learns the summed reward.
+    """
+
+    algorithm = "sd3_joint"
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        config: LearnerConfig,
+        seed: int,
+        *,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.spec = spec
+        self.config = config
+        self.n_agents = spec.n_agents
+        self.action_dim = spec.action_dim
+        joint = EnvSpec(1, spec.state_dim, spec.state_dim, spec.n_agents * spec.action_dim)
+        self.inner = SD3Learner(
+            joint, config, seed, device=device, dtype=dtype, algorithm=self.algorithm
+        )
+        self.device = self.inner.device
+
+    @property
+    def learn_steps(self) -> int:
+        return self.inner.learn_steps
+
+    @property
+    def in_warmup(self) -> bool:
+        return self.inner.in_warmup
+
+    @property
+    def replay(self) -> ReplayBuffer:
+        return self.inner.replay
+
+    def _check_obs(self, obs: np.ndarray, name: str) -> None:
+        shape = np.shape(obs)
+        if len(shape) != 3 or shape[1:] != (self.n_agents, self.spec.obs_dim):
+            raise ValueError(
+                f"{name}: expected shape (B, {self.n_agents}, {self.spec.obs_dim}), got {shape}"
+            )
+
+    def act(self, obs: np.ndarray, state: np.ndarray, explore: bool) -> np.ndarray:
+        """obs [B, N, O] (unused but checked), state [B, Ds] -> [B, N, A]."""
+        self._check_obs(obs, "obs")
+        state = np.asarray(state)
+        joint = self.inner.act(state[:, None, :], state, explore)  # [B, 1, N*A]
+        return joint.reshape(state.shape[0], self.n_agents, self.action_dim)
+
+    def store(
+        self,
+        obs: np.ndarray,
+        state: np.ndarray,
+        actions: np.ndarray,
+        rewards: np.ndarray,
+        next_obs: np.ndarray,
+        next_state: np.ndarray,
+        done: np.ndarray,
+        active: np.ndarray | None = None,
+    ) -> None:
+        """Store with the team reward sum_k r_k (c.5) and the joint action."""
+        self._check_obs(obs, "obs")
+        self._check_obs(next_obs, "next_obs")
+        state, next_state = np.asarray(state), np.asarray(next_state)
+        actions, rewards = np.asarray(actions), np.asarray(rewards)
+        b = state.shape[0]
+        if actions.shape != (b, self.n_agents, self.action_dim):
+            raise ValueError(
+                f"actions: expected shape ({b}, {self.n_agents}, {self.action_dim}), got {actions.shape}"
+            )
+        if rewards.shape != (b, self.n_agents):
+            raise ValueError(f"rewards: expected shape ({b}, {self.n_agents}), got {rewards.shape}")
+        self.inner.store(
+            state[:, None, :],
+            state,
+            actions.reshape(b, 1, -1),
+            rewards.sum(axis=1, keepdims=True),
+            next_state[:, None, :],
+            next_state,
+            done,
+            active,
+        )
+
+    def update(self) -> dict[str, float]:
+        return self.inner.update()
+
+    def draw_plan(self) -> Plan:
+        return self.inner.draw_plan()
+
+    def update_with(self, plan: Plan) -> dict[str, float]:
+        return self.inner.update_with(plan)
+
+    def state_dict(self) -> dict[str, Any]:
+        state = self.inner.state_dict()
+        state["joint_spec"] = self.spec.to_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state.get("joint_spec") != self.spec.to_dict():
+            raise UserInputError(
+                "checkpoint",
+                f"joint_spec is {state.get('joint_spec')!r}, this learner has {self.spec.to_dict()!r}",
+            )
+        self.inner.load_state_dict(state)
