@@ -489,7 +489,8 @@ def caption_for(data: dict[str, Any]) -> str:
         return (
             f"Paths of the pairs (3D, altitude z) and of the jammer (ground, red dashed; dotted: ground tracks of the pairs) in evaluation "
             f"episode eval_seed={panels[0]['eval_seed']} after training (deterministic policy), "
-            f"seed {data['seed']}, drawn over the final uncertainty map u (log colour scale). "
+            f"seed {data['seed']}, drawn over the final uncertainty map u (log colour scale); "
+            "o: start, v: the UAV's battery is exhausted (z = 0, its GV searches on). "
             + "; ".join(f"{p['label']}: avg_uncertainty {p['avg_uncertainty']:.3g}" for p in panels)
             + ". One episode of one seed: an illustration, not a statistic."
         )
@@ -521,9 +522,16 @@ def caption_for(data: dict[str, Any]) -> str:
         if flagged
         else f" Every point has at least {stats.FEW_SEEDS} seeds."
     )
+    missing = data.get("missing_cells", 0)
+    missing_text = (
+        f" INCOMPLETE: {missing} cells of the spec have no results (failed or unfinished; "
+        "listed in the manifest)."
+        if missing
+        else ""
+    )
     return (
         f"{METRIC_TEXT}. {what}; {fixed_text}. Statistic: {_interval_text()}. "
-        f"Seeds: {seeds_text}.{flag_text}"
+        f"Seeds: {seeds_text}.{flag_text}{missing_text}"
     )
 
 
@@ -718,6 +726,9 @@ def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
                 zorder=3,
             )  # ground track
             ax.scatter(*xyz[0], marker="o", s=12, color=color, zorder=5)
+            down = np.flatnonzero(xyz[:, 2] <= 0.0)  # z = 0: the UAV's battery is exhausted (A1)
+            if down.size:
+                ax.scatter(*xyz[down[0]], marker="v", s=22, color=color, zorder=5)
         jam = np.asarray(panel["jammer_xy"], dtype=float)  # [slots, 2]
         if jam.size:
             ax.plot(
@@ -869,6 +880,19 @@ def build_manifest(
 # ----------------------------------------------------------------------------- rendering
 
 
+def json_safe(obj: Any) -> Any:
+    """NaN / inf -> None (strict JSON), numpy scalars -> Python numbers, tuples -> lists."""
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
 def _to_bytes(fig: Figure) -> dict[str, bytes]:
     """PNG and PDF bytes with no timestamps or version strings that would vary."""
     out = {}
@@ -928,6 +952,7 @@ def render(
         matplotlib.rc_context(_STYLE),
     ):
         data, used = _data_for(name, inputs, seed)
+        data["missing_cells"] = len(inputs.missing)
         caption = caption_for(data)
         fig = _DRAW[name](data, caption)
         blobs = _to_bytes(fig)
@@ -938,5 +963,6 @@ def render(
     for ext, blob in blobs.items():
         paths[ext].write_bytes(blob)
     manifest_path = out / f"{name}.json"
-    manifest_path.write_text(json.dumps(manifest, indent=2, sort_keys=True, allow_nan=True) + "\n")
+    text = json.dumps(json_safe(manifest), indent=2, sort_keys=True, allow_nan=False)
+    manifest_path.write_text(text + "\n")
     return RenderedFigure(name, paths["png"], paths["pdf"], manifest_path, data)

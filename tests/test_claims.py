@@ -1,0 +1,151 @@
+"""Claims table on a synthetic sweep with a known answer for every baseline."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_figures import FakeCell, FakeScenario, write_sweep_cell
+
+from uavsearch import claims, figures, stats
+from uavsearch.errors import ResultsError
+
+ACCURACIES = [0.4, 0.6, 0.8]
+SEEDS = list(range(6))
+NOISE = [1.0, 0.9, 1.1, 0.95, 1.05, 1.02]  # per-seed multiplicative noise of the ratio
+
+
+def u_td3(x: float, seed: int) -> float:
+    return 0.02 * math.exp(-4 * (x - 0.6)) * (1 + 0.2 * seed)
+
+
+def u_sd3(x: float, seed: int) -> float:
+    """MA-SD3: about 20 % below MA-TD3 at every accuracy, noisy per seed."""
+    return u_td3(x, seed) * 0.8 * NOISE[seed]
+
+
+def u_ddpg(x: float, seed: int) -> float:
+    """MA-DDPG: better than MA-SD3 (ratio 1/1.3) at 0.4 and 0.6, worse (x2) at 0.8."""
+    return u_sd3(x, seed) * (2.0 if x == 0.8 else 1 / 1.3)
+
+
+def u_joint(x: float, seed: int) -> float:
+    """SD3 (joint): MA-SD3 halves it -> reduction 50 %, above the paper's 27 %."""
+    return u_sd3(x, seed) * 2.0 * NOISE[::-1][seed]
+
+
+VALUES = {"ma_sd3": u_sd3, "ma_td3": u_td3, "ma_ddpg": u_ddpg, "sd3_joint": u_joint}
+
+
+@pytest.fixture
+def dataset(tmp_path, monkeypatch):
+    root = tmp_path / "results"
+    cells = [
+        FakeCell(a, s, FakeScenario(detection_accuracy=x), "claims")
+        for a in VALUES
+        for x in ACCURACIES
+        for s in SEEDS
+    ]
+    for c in cells:
+        write_sweep_cell(root, c, VALUES[c.algorithm](c.scenario.detection_accuracy, c.seed))
+    monkeypatch.setattr(figures, "load_spec_cells", lambda path, scale: cells)
+    spec = tmp_path / "accuracy.toml"
+    spec.write_text('name = "accuracy"\n')
+    return root, spec
+
+
+def _report(dataset) -> claims.ClaimsReport:
+    root, spec = dataset
+    missing = Path(spec.parent / "absent.toml")
+    return claims.build_claims(
+        root, "quick", {"accuracy": spec, "pairs": missing, "jammer": missing}
+    )
+
+
+def test_reductions_equal_the_hand_computed_ratio_of_means(dataset):
+    report = _report(dataset)
+    rows = {(r.baseline, r.x): r for r in report.rows}
+    assert {b for b, _ in rows} == {"ma_td3", "ma_ddpg", "sd3_joint"}
+    for baseline in ("ma_td3", "ma_ddpg", "sd3_joint"):
+        for x in ACCURACIES:
+            a = np.array([u_sd3(x, s) for s in SEEDS])
+            b = np.array([VALUES[baseline](x, s) for s in SEEDS])
+            row = rows[(baseline, x)]
+            assert row.seeds == SEEDS
+            assert row.reduction.estimate == pytest.approx(1 - a.sum() / b.sum(), rel=1e-9)
+            expected_t = stats.paired_test(a, b)
+            assert row.test.t_p_value == pytest.approx(expected_t.t_p_value, rel=1e-6)
+    # MA-TD3: reduction = 1 - 0.8 * sum(noise * w) / sum(w), with w the per-seed weights
+    w = np.array([1 + 0.2 * s for s in SEEDS])
+    expected = 1 - 0.8 * (np.array(NOISE) * w).sum() / w.sum()
+    assert rows[("ma_td3", 0.6)].reduction.estimate == pytest.approx(expected)
+    # Holm across the three accuracies of one baseline
+    raw = [rows[("ma_td3", x)].test.t_p_value for x in ACCURACIES]
+    np.testing.assert_allclose([rows[("ma_td3", x)].holm_p for x in ACCURACIES], stats.holm(raw))
+
+
+def test_verdicts_state_agreement_and_disagreement(dataset):
+    report = _report(dataset)
+    verdicts = {v.baseline: v for v in report.verdicts}
+    td3 = verdicts["ma_td3"]
+    assert td3.lower_at == 3 and td3.worse_at == 0 and td3.significant_lower == 3
+    assert td3.verdict.startswith("reproduced: MA-SD3 lower at all 3 accuracies")
+    assert "covers the paper's 'up to 19%'" in td3.verdict
+    ddpg = verdicts["ma_ddpg"]
+    assert ddpg.worse_at == 2 and ddpg.lower_at == 1
+    assert ddpg.verdict.startswith(
+        "not reproduced: MA-SD3 is worse than MA-DDPG at 2 of 3 accuracies"
+    )
+    joint = verdicts["sd3_joint"]
+    assert joint.verdict.startswith("direction reproduced, magnitude larger")
+    assert joint.best_reduction.low > 0.27
+    tp = verdicts["ma_sd3_tp"]  # no cells at all
+    assert tp.n_values == 0 and tp.verdict.startswith("cannot compare")
+    assert report.absent_sweeps == ["pairs", "jammer"]
+
+
+def test_claims_files(dataset, tmp_path):
+    report = _report(dataset)
+    md, js = claims.write_claims(report, tmp_path / "figs")
+    text = md.read_text()
+    assert "| accuracy | MA-TD3 | up to 19% |" in text
+    assert "not reproduced: MA-SD3 is worse than MA-DDPG at 2 of 3 accuracies" in text
+    assert "## accuracy sweep (detection_accuracy)" in text
+    data = json.loads(js.read_text())
+    assert data["paper_reductions"]["ma_ddpg"] == 0.34
+    assert len(data["rows"]) == 9 and data["statistics"]["bootstrap_seed"] == 0
+
+
+def test_few_seeds_mentions_the_wilcoxon_floor(tmp_path, monkeypatch):
+    root = tmp_path / "results"
+    cells = [
+        FakeCell(a, s, FakeScenario(0.6), "few") for a in ("ma_sd3", "ma_td3") for s in range(3)
+    ]
+    for c in cells:
+        write_sweep_cell(root, c, VALUES[c.algorithm](0.6, c.seed))
+    monkeypatch.setattr(figures, "load_spec_cells", lambda path, scale: cells)
+    spec = tmp_path / "accuracy.toml"
+    spec.write_text("")
+    report = claims.build_claims(
+        root, "quick", {"accuracy": spec, "pairs": tmp_path / "no", "jammer": tmp_path / "no"}
+    )
+    td3 = next(v for v in report.verdicts if v.baseline == "ma_td3")
+    assert td3.min_seeds == 3 and "with 3 seeds Wilcoxon cannot reach p<0.05" in td3.verdict
+
+
+def test_claims_need_the_accuracy_sweep(tmp_path, monkeypatch):
+    root = tmp_path / "results"
+    other = [FakeCell("ma_sd3", 0, FakeScenario(0.6), "x")]
+    write_sweep_cell(root, other[0], 0.1)
+    monkeypatch.setattr(
+        figures,
+        "load_spec_cells",
+        lambda path, scale: [FakeCell("ma_sd3", 0, FakeScenario(0.6), "y")],
+    )
+    spec = tmp_path / "accuracy.toml"
+    spec.write_text("")
+    with pytest.raises(ResultsError, match="none of the spec's"):
+        claims.build_claims(root, "quick", {"accuracy": spec})

@@ -1,0 +1,410 @@
+"""The paper's claims against our results: relative reductions by MA-SD3 with paired tests.
+
+Paper Sec. IV (Fig. 3): MA-SD3 "consistently shows lower average uncertainty compared to
+MA-TD3, MA-DDPG, SD3 and MA-SD3-TP, with reductions of up to 19 %, 34 %, 27 % and 32 %". For
+every baseline and every value of each sweep present in the results (accuracy; pairs and jammer
+when their cells exist) this module computes, over seeds matched between MA-SD3 and the
+baseline: the reduction ``1 - mean(U_ma_sd3) / mean(U_baseline)`` of the final evaluation
+avg_uncertainty with a paired-bootstrap CI, the paired t-test on log uncertainty and the exact
+Wilcoxon test, Holm-corrected across the sweep's values, and a one-line verdict that states
+disagreement as plainly as agreement.
+
+Shapes: one :class:`ComparisonRow` per (sweep, baseline, x); per-seed arrays are ``[S]``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from uavsearch import figures, stats
+from uavsearch.errors import ResultsError
+
+TREATMENT = "ma_sd3"
+#: baseline -> the paper's "up to" reduction by MA-SD3 over the accuracy sweep (Sec. IV, Fig. 3)
+PAPER_REDUCTIONS = {"ma_td3": 0.19, "ma_ddpg": 0.34, "sd3_joint": 0.27, "ma_sd3_tp": 0.32}
+CLAIM_SWEEPS = ("accuracy", "pairs", "jammer")
+ALPHA = 0.05
+_VALUE_WORDS = {"accuracy": "accuracies", "pairs": "pair counts", "jammer": "jammer powers"}
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """MA-SD3 against one baseline at one sweep value, over matched seeds."""
+
+    sweep: str
+    axis: str
+    baseline: str
+    x: float
+    seeds: list[int]
+    treatment_mean: float
+    baseline_mean: float
+    reduction: stats.Interval
+    test: stats.PairedTest
+    holm_p: float
+
+    @property
+    def significant(self) -> bool:
+        return not math.isnan(self.holm_p) and self.holm_p < ALPHA
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["reduction"] = self.reduction.to_dict()
+        out["test"] = self.test.to_dict()
+        out["significant"] = self.significant
+        return out
+
+
+@dataclass(frozen=True)
+class ClaimVerdict:
+    """The summary of one (sweep, baseline) comparison against the paper's number."""
+
+    sweep: str
+    baseline: str
+    paper_reduction: float | None
+    n_values: int
+    lower_at: int
+    worse_at: int
+    significant_lower: int
+    significant_worse: int
+    best_x: float | None
+    best_reduction: stats.Interval | None
+    min_seeds: int
+    verdict: str
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["best_reduction"] = (
+            None if self.best_reduction is None else self.best_reduction.to_dict()
+        )
+        return out
+
+
+@dataclass
+class ClaimsReport:
+    results_dir: str
+    scale: str
+    specs: dict[str, dict[str, str]]
+    rows: list[ComparisonRow]
+    verdicts: list[ClaimVerdict]
+    missing_cells: dict[str, int] = field(default_factory=dict)
+    absent_sweeps: list[str] = field(default_factory=list)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "results_dir": self.results_dir,
+            "scale": self.scale,
+            "specs": self.specs,
+            "treatment": TREATMENT,
+            "paper_reductions": PAPER_REDUCTIONS,
+            "alpha": ALPHA,
+            "statistics": stats.method_description(),
+            "missing_cells": self.missing_cells,
+            "absent_sweeps": self.absent_sweeps,
+            "verdicts": [v.to_dict() for v in self.verdicts],
+            "rows": [r.to_dict() for r in self.rows],
+        }
+
+
+# ----------------------------------------------------------------------------- computation
+
+
+def compare_sweep(
+    per_seed: pd.DataFrame,
+    sweep: str,
+    treatment: str = TREATMENT,
+    baselines: tuple[str, ...] = tuple(PAPER_REDUCTIONS),
+) -> list[ComparisonRow]:
+    """Rows for every baseline present and every x; Holm across x per baseline.
+
+    ``per_seed``: one row per (algorithm, axis value, seed) with ``avg_uncertainty`` (the
+    per-seed mean of the final evaluation episodes, :func:`stats.seed_means`).
+    """
+    axis = figures.SWEEP_AXES[sweep]
+    present = set(per_seed["algorithm"])
+    if treatment not in present:
+        raise ResultsError("results", f"the {sweep} sweep has no {treatment} cells to compare")
+    rows: list[ComparisonRow] = []
+    for baseline in baselines:
+        if baseline not in present:
+            continue
+        pending = []
+        for x in sorted(per_seed[axis].unique()):
+            at_x = per_seed[per_seed[axis] == x]
+            a = at_x[at_x["algorithm"] == treatment].set_index("seed")["avg_uncertainty"]
+            b = at_x[at_x["algorithm"] == baseline].set_index("seed")["avg_uncertainty"]
+            seeds, ua, ub = stats.match_seeds(a, b)
+            if not seeds:
+                continue
+            pending.append((x, seeds, ua, ub))
+        tests = [stats.paired_test(ua, ub) for _, _, ua, ub in pending]
+        holm = stats.holm([t.t_p_value for t in tests])
+        for (x, seeds, ua, ub), test, p in zip(pending, tests, holm, strict=True):
+            rows.append(
+                ComparisonRow(
+                    sweep=sweep,
+                    axis=axis,
+                    baseline=baseline,
+                    x=float(x),
+                    seeds=seeds,
+                    treatment_mean=float(ua.mean()),
+                    baseline_mean=float(ub.mean()),
+                    reduction=stats.relative_reduction(ua, ub),
+                    test=test,
+                    holm_p=float(p),
+                )
+            )
+    return rows
+
+
+def _pct(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{100 * x:.1f}%"
+
+
+def _ci_text(r: stats.Interval) -> str:
+    if math.isnan(r.low):
+        return f"{_pct(r.estimate)} (no CI: 1 seed)"
+    return f"{_pct(r.estimate)} [{_pct(r.low)}, {_pct(r.high)}]"
+
+
+def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVerdict:
+    """One plain sentence: where MA-SD3 is lower/worse, and the best reduction vs the paper."""
+    paper = PAPER_REDUCTIONS.get(baseline) if sweep == "accuracy" else None
+    label_a = figures.LABELS[TREATMENT]
+    label_b = figures.LABELS.get(baseline, baseline)
+    words = _VALUE_WORDS[sweep]
+    n = len(rows)
+    if n == 0:
+        return ClaimVerdict(
+            sweep,
+            baseline,
+            paper,
+            0,
+            0,
+            0,
+            0,
+            0,
+            None,
+            None,
+            0,
+            f"cannot compare: no seed has both {label_a} and {label_b}",
+        )
+    lower = sum(r.reduction.estimate > 0 for r in rows)
+    worse = sum(r.reduction.estimate < 0 for r in rows)
+    sig_lower = sum(r.significant and r.reduction.estimate > 0 for r in rows)
+    sig_worse = sum(r.significant and r.reduction.estimate < 0 for r in rows)
+    best = max(rows, key=lambda r: r.reduction.estimate)
+    min_seeds = min(len(r.seeds) for r in rows)
+    sig_text = f"significant after Holm (paired t on log U, α={ALPHA}) at {sig_lower} of {n}"
+    best_text = f"max reduction {_ci_text(best.reduction)} at {best.axis}={best.x:g}"
+    if worse:
+        text = (
+            f"not reproduced: {label_a} is worse than {label_b} at {worse} of {n} {words} "
+            f"({sig_worse} significantly); lower at {lower}, {sig_text}; {best_text}"
+        )
+    elif lower < n:
+        text = (
+            f"not reproduced: {label_a} ties {label_b} at {n - lower} of {n} {words}; {best_text}"
+        )
+    elif sig_lower == 0:
+        text = (
+            f"not shown: {label_a} is lower at all {n} {words} but at none significantly "
+            f"(Holm, α={ALPHA}); {best_text}"
+        )
+    elif paper is None:
+        text = f"direction reproduced: {label_a} lower at all {n} {words}, {sig_text}; {best_text}"
+    else:
+        low, high = best.reduction.low, best.reduction.high
+        if math.isnan(low):
+            low = high = best.reduction.estimate
+        paper_text = f"the paper's 'up to {100 * paper:.0f}%'"
+        if low <= paper <= high:
+            head = (
+                f"reproduced: {label_a} lower at all {n} {words}; {best_text} covers {paper_text}"
+            )
+        elif low > paper:
+            head = (
+                f"direction reproduced, magnitude larger: {label_a} lower at all {n} {words}; "
+                f"{best_text} exceeds {paper_text}"
+            )
+        else:
+            head = (
+                f"direction reproduced, magnitude smaller: {label_a} lower at all {n} {words}; "
+                f"{best_text} is below {paper_text}"
+            )
+        text = f"{head}; {sig_text}"
+    if min_seeds < 6:
+        text += f" (with {min_seeds} seeds Wilcoxon cannot reach p<0.05)"
+    return ClaimVerdict(
+        sweep,
+        baseline,
+        paper,
+        n,
+        lower,
+        worse,
+        sig_lower,
+        sig_worse,
+        best.x,
+        best.reduction,
+        min_seeds,
+        text,
+    )
+
+
+def build_claims(
+    results_dir: str | Path,
+    scale: str = "quick",
+    spec_paths: dict[str, Path] | None = None,
+) -> ClaimsReport:
+    """Compare MA-SD3 with each baseline over every sweep present in ``results_dir``.
+
+    ``spec_paths``: sweep -> spec file (default ``sweeps/<sweep>.toml``). The accuracy sweep is
+    required; pairs and jammer are used when their spec file exists and any of their cells are
+    in the folder. Missing cells are counted in the report, not fatal.
+    """
+    paths = dict(spec_paths or {})
+    for sweep in CLAIM_SWEEPS:
+        paths.setdefault(sweep, figures.default_spec_path(sweep))
+    rows: list[ComparisonRow] = []
+    verdicts: list[ClaimVerdict] = []
+    specs: dict[str, dict[str, str]] = {}
+    missing: dict[str, int] = {}
+    absent: list[str] = []
+    for sweep in CLAIM_SWEEPS:
+        spec = Path(paths[sweep])
+        if sweep != "accuracy" and not spec.is_file():
+            absent.append(sweep)
+            continue
+        try:
+            inputs = figures.load_inputs(results_dir, spec, scale, allow_missing=True)
+        except ResultsError as exc:
+            if sweep != "accuracy" and "none of the spec's" in str(exc):
+                absent.append(sweep)
+                continue
+            raise
+        specs[sweep] = {"path": str(spec), "sha256": figures.sha256_file(spec)}
+        missing[sweep] = len(inputs.missing)
+        final = figures.final_eval_rows(inputs.episodes)
+        per_seed = stats.seed_means(final, by=["algorithm", figures.SWEEP_AXES[sweep]])
+        sweep_rows = compare_sweep(per_seed, sweep)
+        rows += sweep_rows
+        for baseline in PAPER_REDUCTIONS:
+            mine = [r for r in sweep_rows if r.baseline == baseline]
+            if mine or sweep == "accuracy":
+                verdicts.append(verdict_for(mine, sweep, baseline))
+    return ClaimsReport(str(results_dir), scale, specs, rows, verdicts, missing, absent)
+
+
+# ----------------------------------------------------------------------------- output
+
+
+def _p(x: float) -> str:
+    return "n/a" if math.isnan(x) else f"{x:.3g}"
+
+
+def claims_markdown(report: ClaimsReport) -> str:
+    """``claims.md``: a summary table of verdicts, then every (sweep, baseline, x) row."""
+    lines = [
+        "# Claims: MA-SD3 against the paper's reported reductions",
+        "",
+        f"Results `{report.results_dir}`, scale `{report.scale}`. Metric: final evaluation "
+        "avg_uncertainty (mean over cells of u at episode end; evaluation episodes at the end of "
+        "training, averaged per seed). Reduction = 1 - mean(U_MA-SD3) / mean(U_baseline) over "
+        "seeds matched between the two, with a 95% paired percentile bootstrap CI "
+        f"({stats.N_RESAMPLES} resamples, seed {stats.BOOTSTRAP_SEED}). Test: paired t-test on "
+        "log U, two-sided, Holm-corrected across the values of each sweep; exact Wilcoxon "
+        "signed-rank alongside (its smallest two-sided p with n seeds is 2/2^n, so n < 6 "
+        "cannot reach 0.05). Paper (Sec. IV, Fig. 3): reductions of up to 19% (MA-TD3), 34% "
+        "(MA-DDPG), 27% (SD3), 32% (MA-SD3-TP) over the detection-accuracy sweep.",
+        "",
+    ]
+    for sweep, spec in report.specs.items():
+        lines.append(
+            f"- {sweep}: spec `{spec['path']}` (sha256 {spec['sha256'][:12]}), "
+            f"missing cells: {report.missing_cells.get(sweep, 0)}"
+        )
+    for sweep in report.absent_sweeps:
+        lines.append(f"- {sweep}: no results in this folder (skipped)")
+    lines += [
+        "",
+        "## Summary",
+        "",
+        "| sweep | baseline | paper | best reduction [95% CI] | MA-SD3 lower at | significant | verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for v in report.verdicts:
+        paper = "–" if v.paper_reduction is None else f"up to {100 * v.paper_reduction:.0f}%"
+        best = "–" if v.best_reduction is None else f"{_ci_text(v.best_reduction)} at {v.best_x:g}"
+        lines.append(
+            f"| {v.sweep} | {figures.LABELS.get(v.baseline, v.baseline)} | {paper} | {best} | "
+            f"{v.lower_at}/{v.n_values} | {v.significant_lower}/{v.n_values} | {v.verdict} |"
+        )
+    for sweep in report.specs:
+        sweep_rows = [r for r in report.rows if r.sweep == sweep]
+        if not sweep_rows:
+            continue
+        axis = sweep_rows[0].axis
+        lines += [
+            "",
+            f"## {sweep} sweep ({axis})",
+            "",
+            f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | Holm p | Wilcoxon p |",
+            "|---|---|---|---|---|---|---|---|---|",
+        ]
+        for r in sweep_rows:
+            lines.append(
+                f"| {figures.LABELS.get(r.baseline, r.baseline)} | {r.x:g} | {len(r.seeds)} | "
+                f"{r.treatment_mean:.4g} | {r.baseline_mean:.4g} | {_ci_text(r.reduction)} | "
+                f"{_p(r.test.t_p_value)} | {_p(r.holm_p)} | {_p(r.test.wilcoxon_p_value)} |"
+            )
+    return "\n".join(lines) + "\n"
+
+
+def write_claims(report: ClaimsReport, out_dir: str | Path) -> tuple[Path, Path]:
+    """Write ``claims.md`` and ``claims.json`` into ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    md = out / "claims.md"
+    md.write_text(claims_markdown(report))
+    js = out / "claims.json"
+    payload = report.to_dict()
+    payload["claims_md_sha256"] = hashlib.sha256(md.read_bytes()).hexdigest()
+    payload["code_revision"] = figures.code_revision()
+    payload["package_versions"] = figures.package_versions()
+    text = json.dumps(figures.json_safe(payload), indent=2, sort_keys=True, allow_nan=False)
+    js.write_text(text + "\n")
+    return md, js
+
+
+def rich_table(report: ClaimsReport):  # -> rich.table.Table
+    """The summary table for the terminal."""
+    from rich.table import Table
+
+    table = Table(title=f"MA-SD3 vs the paper's claims ({report.results_dir}, {report.scale})")
+    for name in (
+        "sweep",
+        "baseline",
+        "paper",
+        "best reduction [95% CI]",
+        "lower",
+        "sig.",
+        "verdict",
+    ):
+        table.add_column(name, overflow="fold")
+    for v in report.verdicts:
+        table.add_row(
+            v.sweep,
+            figures.LABELS.get(v.baseline, v.baseline),
+            "–" if v.paper_reduction is None else f"≤{100 * v.paper_reduction:.0f}%",
+            "–" if v.best_reduction is None else f"{_ci_text(v.best_reduction)} @ {v.best_x:g}",
+            f"{v.lower_at}/{v.n_values}",
+            f"{v.significant_lower}/{v.n_values}",
+            v.verdict,
+        )
+    return table

@@ -1,0 +1,280 @@
+"""``uavsearch figure <name>``, ``uavsearch claims`` and ``uavsearch reproduce``.
+
+Parsing and delegation only: figures are :func:`uavsearch.figures.render`, the claims table is
+:mod:`uavsearch.claims`, the sweep is :func:`uavsearch.sweep.run_cells` (imported inside the
+command so ``uavsearch --help`` does not import torch or Ray).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shlex
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from uavsearch.cli._common import user_errors
+from uavsearch.errors import ResultsError, UserInputError
+
+#: Exit status when something ran but cells failed, were missing, or a figure could not render.
+EXIT_INCOMPLETE = 1
+#: = uavsearch.figures.FIGURES (not imported here: matplotlib would slow down --help)
+FIGURE_NAMES = ("convergence", "accuracy", "pairs", "jammer", "trajectory")
+REPRODUCE_TARGETS = ("all", "convergence", "accuracy", "pairs", "jammer")
+#: target -> (specs whose cells it needs, figures it renders, whether it writes the claims)
+_PLAN: dict[str, tuple[tuple[str, ...], tuple[str, ...], bool]] = {
+    "all": (
+        ("convergence", "accuracy", "pairs", "jammer"),
+        ("convergence", "trajectory", "accuracy", "pairs", "jammer"),
+        True,
+    ),
+    "convergence": (("convergence",), ("convergence", "trajectory"), False),
+    "accuracy": (("accuracy",), ("accuracy",), True),
+    "pairs": (("pairs",), ("pairs",), False),
+    "jammer": (("jammer",), ("jammer",), False),
+}
+
+
+def _command(*words: Any, **options: Any) -> str:
+    """The equivalent command line, recorded in manifests (deterministic, unlike sys.argv)."""
+    parts = ["uavsearch", *map(str, words)]
+    for key, value in options.items():
+        if value is None or value is False:
+            continue
+        flag = "--" + key.replace("_", "-")
+        parts += [flag] if value is True else [flag, str(value)]
+    return shlex.join(parts)
+
+
+def _figure_command(name: str):
+    def command(
+        results_dir: Path = typer.Option(..., "--results", help="Results dataset folder."),
+        out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder."),
+        spec: Path | None = typer.Option(
+            None, "--spec", help="Sweep spec (default sweeps/<spec of this figure>.toml)."
+        ),
+        scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+        allow_missing: bool = typer.Option(
+            False, "--allow-missing", help="Render even if some of the spec's cells are missing."
+        ),
+        seed: int | None = typer.Option(
+            None, "--seed", help="trajectory only: which seed's episode (default: lowest)."
+        ),
+    ) -> None:
+        with user_errors():
+            from uavsearch import figures
+
+            if seed is not None and name != "trajectory":
+                raise UserInputError("seed", "only the trajectory figure takes --seed")
+            spec_path = spec if spec is not None else figures.default_spec_path(name)
+            cmd = _command(
+                "figure",
+                name,
+                results=results_dir,
+                out=out_dir,
+                spec=spec_path,
+                scale=scale,
+                allow_missing=allow_missing,
+                seed=seed,
+            )
+            rendered = figures.render(
+                name, results_dir, out_dir, spec_path, scale, cmd, allow_missing, seed
+            )
+        typer.echo(f"wrote {rendered.png}, {rendered.pdf}, {rendered.manifest}")
+
+    command.__doc__ = {
+        "convergence": "Fig. 2: eval average uncertainty vs training episodes, 95% CI over seeds.",
+        "accuracy": "Fig. 3: final average uncertainty vs detection accuracy, baselines, bound.",
+        "pairs": "Fig. 4: final average uncertainty vs number of pairs, baselines, bound.",
+        "jammer": "New: final average uncertainty vs jammer power, baselines, bound.",
+        "trajectory": "New: 3D paths of pairs and jammer over the final map, MA-SD3 vs greedy.",
+    }[name]
+    return command
+
+
+def _spec_paths(sweeps_dir: Path) -> dict[str, Path]:
+    return {name: sweeps_dir / f"{name}.toml" for name in ("accuracy", "pairs", "jammer")}
+
+
+def claims(
+    results_dir: Path = typer.Option(..., "--results", help="Results dataset folder."),
+    out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder for claims.md."),
+    scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+    sweeps_dir: Path = typer.Option(Path("sweeps"), "--sweeps", help="Folder of the spec files."),
+) -> None:
+    """MA-SD3's reduction of final average uncertainty vs each baseline, against the paper."""
+    with user_errors():
+        from rich.console import Console
+
+        from uavsearch import claims as claims_module
+
+        report = claims_module.build_claims(results_dir, scale, _spec_paths(sweeps_dir))
+        md, _ = claims_module.write_claims(report, out_dir)
+    Console().print(claims_module.rich_table(report))
+    typer.echo(f"wrote {md}")
+
+
+def run_reproduce(
+    target: str,
+    scale: str,
+    results_dir: Path,
+    out_dir: Path,
+    max_concurrent: int | None,
+    backend: str,
+    sweeps_dir: Path,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the union of the target's spec cells once, then every figure and the claims table.
+
+    Returns the timing/outcome record that is also written to ``out_dir/reproduce_timing.json``.
+    """
+    from uavsearch import claims as claims_module
+    from uavsearch import figures
+    from uavsearch.spec import load_spec
+
+    if target not in REPRODUCE_TARGETS:
+        raise UserInputError("target", f"unknown {target!r}; choose one of {REPRODUCE_TARGETS}")
+    spec_names, figure_names, with_claims = _PLAN[target]
+    t_start = time.perf_counter()
+    cells: dict[str, Any] = {}
+    spec_files = {}
+    for name in spec_names:
+        path = sweeps_dir / f"{name}.toml"
+        if not path.is_file():
+            raise UserInputError(
+                "sweeps", f"{path} not found; run from the repository root or pass --sweeps"
+            )
+        for cfg in load_spec(path).cells(scale):
+            cells.setdefault(cfg.cell_id(), cfg)
+        spec_files[name] = path
+    from uavsearch.sweep import run_cells
+
+    t0 = time.perf_counter()
+    summary = run_cells(
+        list(cells.values()),
+        results_dir,
+        max_concurrent=max_concurrent,
+        backend=backend,
+        progress=progress,
+    )
+    record: dict[str, Any] = {
+        "target": target,
+        "scale": scale,
+        "backend": backend,
+        "results_dir": str(results_dir),
+        "cells": len(cells),
+        "cells_skipped": summary.skipped,
+        "cells_finished_now": len(summary.finished),
+        "cells_failed": sorted(summary.failed),
+        "cells_incomplete": sorted(summary.incomplete),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },
+        "stages_s": {"sweep": round(time.perf_counter() - t0, 3)},
+        "figures": {},
+        "errors": {},
+    }
+    for name in figure_names:
+        t0 = time.perf_counter()
+        spec_path = spec_files["convergence" if name == "trajectory" else name]
+        cmd = _command(
+            "figure",
+            name,
+            results=results_dir,
+            out=out_dir,
+            spec=spec_path,
+            scale=scale,
+            allow_missing=True,
+        )
+        try:
+            rendered = figures.render(name, results_dir, out_dir, spec_path, scale, cmd, True)
+            record["figures"][name] = str(rendered.png)
+        except ResultsError as exc:  # e.g. every cell of this figure failed: go on, report
+            record["errors"][name] = str(exc)
+        record["stages_s"][f"figure:{name}"] = round(time.perf_counter() - t0, 3)
+    if with_claims:
+        t0 = time.perf_counter()
+        try:
+            report = claims_module.build_claims(results_dir, scale, _spec_paths(sweeps_dir))
+            md, _ = claims_module.write_claims(report, out_dir)
+            record["claims"] = str(md)
+            record["claims_table"] = report
+        except ResultsError as exc:
+            record["errors"]["claims"] = str(exc)
+        record["stages_s"]["claims"] = round(time.perf_counter() - t0, 3)
+    record["stages_s"]["total"] = round(time.perf_counter() - t_start, 3)
+    record["ok"] = summary.ok and not record["errors"]
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {k: v for k, v in record.items() if k != "claims_table"}
+    (out / "reproduce_timing.json").write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    return record
+
+
+def reproduce(
+    target: str = typer.Argument("all", help="all, convergence, accuracy, pairs or jammer."),
+    scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+    results_dir: Path | None = typer.Option(
+        None, "--results", help="Results dataset folder (default results/<scale>/)."
+    ),
+    out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder."),
+    max_concurrent: int | None = typer.Option(
+        None, "--max-concurrent", help="At most this many cells at once (default: as CPUs allow)."
+    ),
+    backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
+    sweeps_dir: Path = typer.Option(Path("sweeps"), "--sweeps", help="Folder of the spec files."),
+    quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
+) -> None:
+    """Run the sweeps of TARGET once (resumable, shared cells once), then every figure + claims.
+
+    Prints a per-stage wall-time breakdown and writes it to <out>/reproduce_timing.json. Exit
+    status 1 when cells failed or a figure could not be rendered (the rest is still written).
+    """
+    with user_errors():
+        target_dir = results_dir if results_dir is not None else Path("results") / scale
+        record = run_reproduce(
+            target, scale, target_dir, out_dir, max_concurrent, backend, sweeps_dir, not quiet
+        )
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    if "claims_table" in record:
+        from uavsearch import claims as claims_module
+
+        console.print(claims_module.rich_table(record["claims_table"]))
+    table = Table(title=f"reproduce {target} at scale {scale}: wall time per stage")
+    table.add_column("stage")
+    table.add_column("seconds", justify="right")
+    for stage, seconds in record["stages_s"].items():
+        table.add_row(stage, f"{seconds:.1f}")
+    console.print(table)
+    typer.echo(
+        f"cells: {record['cells']} ({record['cells_skipped']} already done, "
+        f"{record['cells_finished_now']} run now, {len(record['cells_failed'])} failed, "
+        f"{len(record['cells_incomplete'])} unfinished)"
+    )
+    for name, error in record["errors"].items():
+        typer.echo(f"not rendered: {name}: {error}", err=True)
+    typer.echo(f"wrote {Path(out_dir) / 'reproduce_timing.json'}")
+    if not record["ok"]:
+        raise typer.Exit(code=EXIT_INCOMPLETE)
+
+
+def register(app: typer.Typer) -> None:
+    """Add ``figure <name>``, ``claims`` and ``reproduce`` to the uavsearch app."""
+    figure_app = typer.Typer(
+        help="Render one figure (PNG + PDF + JSON manifest) from a results folder.",
+        no_args_is_help=True,
+    )
+    for name in FIGURE_NAMES:
+        figure_app.command(name)(_figure_command(name))
+    app.add_typer(figure_app, name="figure")
+    app.command("claims")(claims)
+    app.command("reproduce")(reproduce)
