@@ -380,7 +380,7 @@ def summary(
         expected_ids = {cfg.cell_id(): cfg for cfg in expected}
         out["expected"] = len(expected_ids)
         out["missing"] = [
-            {"cell_id": cid, "algorithm": cfg.algorithm, "seed": cfg.seed}
+            _cell_label(cid, cfg)
             for cid, cfg in sorted(expected_ids.items(), key=lambda kv: kv[0])
             if cid not in finished
         ]
@@ -408,14 +408,15 @@ def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
     return table
 
 
-def format_summary(info: Mapping[str, Any]) -> str:
-    """Plain-text rendering of :func:`summary` (the CLI prints the rich table + these lines)."""
+def format_summary(info: Mapping[str, Any], groups: bool = True) -> str:
+    """Plain-text rendering of :func:`summary`; ``groups=False`` leaves out the per-group lines
+    (the CLI prints them as :func:`summary_table`)."""
     lines = [
         f"dataset: {info['dataset']}",
         f"cells: {info['cells']}   episodes: {info['episodes']['train']} train, "
         f"{info['episodes']['eval']} eval",
     ]
-    for group in info["groups"]:
+    for group in info["groups"] if groups else ():
         lines.append(
             f"  {group['algorithm']:<10} {group['task']:<16} {_scenario_text(group):<28} "
             f"{group['scale']:<6} seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
@@ -430,7 +431,8 @@ def format_summary(info: Mapping[str, Any]) -> str:
     if info["expected"] is not None:
         lines.append(f"expected: {info['expected']}   missing: {len(info['missing'])}")
         lines.extend(
-            f"  {m['cell_id']}  {m['algorithm']} seed {m['seed']}" for m in info["missing"][:20]
+            f"  {m['cell_id']}  {m['algorithm']:<10} {_scenario_text(m):<28} seed {m['seed']}"
+            for m in info["missing"][:20]
         )
         if len(info["missing"]) > 20:
             lines.append(f"  ... {len(info['missing']) - 20} more")
@@ -633,6 +635,21 @@ def _git_revision() -> dict[str, Any]:
         return {"revision": "unknown", "dirty": None}
 
 
+def _cell_label(cell_id: str, cfg: RunConfig) -> dict[str, Any]:
+    """What identifies an expected cell in the missing list."""
+    scenario = getattr(cfg, "scenario", None)
+    return {
+        "cell_id": cell_id,
+        "algorithm": cfg.algorithm,
+        "seed": cfg.seed,
+        "task": getattr(cfg, "task", "uavsearch"),
+        "preset": "",
+        "pairs": -1 if scenario is None else int(scenario.pairs),
+        "detection_accuracy": math.nan if scenario is None else scenario.detection_accuracy,
+        "jammer_power_w": math.nan if scenario is None else scenario.jammer_power_w,
+    }
+
+
 def _group_sort_key(group: Mapping[str, Any]) -> tuple:
     return (
         group["algorithm"],
@@ -654,10 +671,11 @@ def _nan_last(x: float) -> tuple[bool, float]:
 def _scenario_text(group: Mapping[str, Any]) -> str:
     if group["pairs"] < 0:
         return "-"
-    return (
-        f"{group['preset']} K={group['pairs']} rho={_num(group['detection_accuracy'])} "
+    text = (
+        f"K={group['pairs']} rho={_num(group['detection_accuracy'])} "
         f"Pj={_num(group['jammer_power_w'])}W"
     )
+    return f"{group['preset']} {text}" if group["preset"] else text
 
 
 def _num(x: float) -> str:

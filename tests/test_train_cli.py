@@ -1,0 +1,160 @@
+"""``uavsearch train`` and ``uavsearch results``: bad options exit 2 and write nothing."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from uavsearch import results
+from uavsearch.cli import app
+from uavsearch.errors import DivergenceError
+
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def test_train_writes_a_cell_and_prints_a_summary(tmp_path: Path):
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--seed", "2", "--pairs", "3",
+                 "--results", str(out), "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    df = results.load(out)
+    assert set(df["seed"]) == {2} and set(df["pairs"]) == {3}
+    assert (df["phase"] == "train").sum() == 2
+    assert "written:" in res.output and "final evaluation" in res.output
+    assert len(results.finished_cells(out)) == 1
+
+
+def test_train_gym_with_steps(tmp_path: Path):
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ddpg", "--task", "gym:Pendulum-v1", "--scale", "smoke",
+                 "--steps", "200", "--eval-every", "200", "--results", str(out))  # fmt: skip
+    assert res.exit_code == 0, res.output
+    df = results.load(out)
+    assert set(df["task"]) == {"gym:Pendulum-v1"}
+    assert (df["phase"] == "train").sum() == 1 and (df["phase"] == "eval").sum() == 2
+    assert "episode_return" in res.output
+
+
+BAD_OPTIONS = [
+    (["--algo", "ma_ppo"], "algorithm"),
+    (["--algo", "ma_sd3", "--scale", "huge"], "scale"),
+    (["--algo", "ma_sd3", "--pairs", "9"], "pairs"),
+    (["--algo", "ma_sd3", "--detection-accuracy", "1.2"], "detection_accuracy"),
+    (["--algo", "ma_sd3", "--jammer-power-w", "-1"], "jammer_power_w"),
+    (["--algo", "ma_sd3", "--preset", "fancy"], "preset"),
+    (["--algo", "ma_sd3", "--beta", "0"], "learner:softmax_beta"),
+    (["--algo", "ma_td3", "--beta", "2"], "beta"),
+    (["--algo", "ma_sd3", "--steps", "100"], "steps"),
+    (["--algo", "ma_sd3", "--episodes", "0"], "episodes"),
+    (["--algo", "ma_sd3", "--seed", "-1"], "seed"),
+    (["--algo", "ma_sd3", "--device", "tpu"], "device"),
+    (["--algo", "ma_sd3", "--threads", "0"], "threads"),
+    (["--algo", "sd3", "--task", "gym:NoSuchEnv-v0"], "task"),
+    (["--algo", "sd3", "--task", "gym:CartPole-v1"], "task"),  # Discrete actions
+    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--episodes", "3"], "episodes"),
+    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--pairs", "2"], "pairs"),
+    (["--algo", "ma_sd3", "--task", "gym:Pendulum-v1"], "algorithm"),
+    (["--algo", "ma_sd3", "--task", "mujoco"], "task"),
+]
+
+
+@pytest.mark.parametrize(("args", "field"), BAD_OPTIONS)
+def test_bad_options_exit_2_naming_the_option_and_write_nothing(
+    tmp_path: Path, monkeypatch, args: list[str], field: str
+):
+    monkeypatch.chdir(tmp_path)  # the default --results is relative
+    out = tmp_path / "res"
+    scale = [] if "--scale" in args else ["--scale", "smoke"]
+    res = invoke("train", *args, *scale, "--results", str(out))
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.output.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {field}:"), res.output
+    assert list(tmp_path.iterdir()) == []  # no results folder, no checkpoint, nothing
+
+
+def test_results_path_that_is_a_file_is_refused(tmp_path: Path):
+    f = tmp_path / "res"
+    f.write_text("x")
+    res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--results", str(f))
+    assert res.exit_code == 2 and "error: results:" in res.output
+
+
+def test_divergence_exits_1_and_writes_nothing(tmp_path: Path, monkeypatch):
+    from uavsearch import train
+
+    def diverge(cfg, checkpoint_dir=None, progress=None):
+        raise DivergenceError(f"run {cfg.algorithm} seed {cfg.seed} diverged at env step 7")
+
+    monkeypatch.setattr(train, "run", diverge)
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_sd3", "--scale", "smoke", "--results", str(out))
+    assert res.exit_code == 1
+    assert "diverged at env step 7" in res.output and "nothing was written" in res.output
+    assert not out.exists()
+
+
+def test_checkpoint_and_resume_through_the_cli(tmp_path: Path):
+    out, ckpt = tmp_path / "res", tmp_path / "ckpt"
+    args = ["train", "--algo", "ma_td3", "--scale", "smoke", "--episodes", "3",
+            "--results", str(out), "--checkpoint", str(ckpt), "--quiet"]  # fmt: skip
+    assert invoke(*args).exit_code == 0
+    first = results.load(out)
+    again = invoke(*args)  # the finished checkpoint: same rows, nothing recomputed
+    assert again.exit_code == 0 and "resumed after 3 episodes" in again.output
+    second = results.load(out)
+    assert len(second) == len(first)
+    assert second.drop(columns="wall_s").equals(first.drop(columns="wall_s"))
+
+
+def test_results_summary_with_failures_and_missing(tmp_path: Path):
+    out = tmp_path / "res"
+    for seed in ("0", "1"):
+        assert invoke("train", "--algo", "greedy", "--scale", "smoke", "--seed", seed,
+                      "--results", str(out), "--quiet").exit_code == 0  # fmt: skip
+    results.record_failure(out, "0123456789abcdef", "", "Traceback\nDivergenceError: nan")
+    res = invoke("results", str(out))
+    assert res.exit_code == 0, res.output
+    assert "cells: 2" in res.output and "failed: 1" in res.output
+    assert "DivergenceError: nan" in res.output
+    assert "greedy" in res.output
+
+
+def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):
+    spec = Path(__file__).resolve().parents[1] / "sweeps" / "accuracy.toml"
+    if not spec.is_file():
+        pytest.skip("sweeps/accuracy.toml not written yet")
+    from uavsearch.spec import load_spec
+
+    cells = load_spec(spec).cells("smoke")
+    out = tmp_path / "res"
+    from uavsearch import train
+
+    results.write_cell(out, train.run(cells[0]))
+    res = invoke("results", str(out), "--spec", str(spec), "--scale", "smoke")
+    assert res.exit_code == 0, res.output
+    assert f"expected: {len(cells)}   missing: {len(cells) - 1}" in res.output
+
+
+@pytest.mark.parametrize(
+    ("setup", "needle"),
+    [
+        ("missing", "no such results folder"),
+        ("empty", "holds no results"),
+        ("file", "not a folder"),
+    ],
+)
+def test_results_bad_folder_exits_2(tmp_path: Path, setup: str, needle: str):
+    target = tmp_path / "res"
+    if setup == "empty":
+        target.mkdir()
+    elif setup == "file":
+        target.write_text("x")
+    res = invoke("results", str(target))
+    assert res.exit_code == 2 and needle in res.output, res.output
+    assert res.output.count("error:") == 1

@@ -1,0 +1,303 @@
+"""``uavsearch train`` (one run -> one results cell) and ``uavsearch results DIR`` (summary).
+
+Parsing only: the run is :func:`uavsearch.train.run`, the writing
+:func:`uavsearch.results.write_cell`, the summary :func:`uavsearch.results.summary`. Heavy
+imports (torch, the env) happen inside the commands so ``uavsearch --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from uavsearch.cli._common import user_errors
+from uavsearch.errors import UserInputError
+
+#: Exit status of a run that diverged (not a user-input error, so not 2).
+EXIT_DIVERGED = 1
+
+
+def train(
+    algo: str = typer.Option(
+        ...,
+        "--algo",
+        help="ma_sd3, ma_td3, ma_ddpg, sd3_joint, ma_sd3_tp, greedy, lawnmower, "
+        "random; sd3, td3, ddpg for --task gym:<id>.",
+    ),
+    task: str = typer.Option("uavsearch", "--task", help="uavsearch or gym:<Gymnasium id>."),
+    scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+    seed: int = typer.Option(0, "--seed", help="Run seed (the replication unit), >= 0."),
+    episodes: int | None = typer.Option(
+        None, "--episodes", help="Training episodes (task uavsearch; default: the scale's)."
+    ),
+    steps: int | None = typer.Option(
+        None, "--steps", help="Training env steps (gym tasks; default: the scale's)."
+    ),
+    eval_every: int | None = typer.Option(
+        None, "--eval-every", help="Episodes (gym: steps) between evaluations."
+    ),
+    eval_episodes: int | None = typer.Option(
+        None, "--eval-episodes", help="Evaluation episodes per evaluation."
+    ),
+    results_dir: Path = typer.Option(
+        Path("results/train"), "--results", help="Results dataset folder the cell is written to."
+    ),
+    device: str = typer.Option("cpu", "--device", help="auto, cpu or cuda."),
+    preset: str = typer.Option("paper", "--preset", help="Scenario preset: paper or extended."),
+    pairs: int | None = typer.Option(None, "--pairs", help="UAV-GV pairs K (1..6)."),
+    detection_accuracy: float | None = typer.Option(
+        None, "--detection-accuracy", help="Detection accuracy rho in (0, 1)."
+    ),
+    jammer_power_w: float | None = typer.Option(
+        None, "--jammer-power-w", help="Jammer transmit power [W], >= 0."
+    ),
+    beta: float | None = typer.Option(
+        None, "--beta", help="SD3 softmax inverse temperature (SD3 algorithms only)."
+    ),
+    threads: int = typer.Option(1, "--threads", help="torch CPU threads (>= 1)."),
+    checkpoint_dir: Path | None = typer.Option(
+        None,
+        "--checkpoint",
+        help="Checkpoint folder: saved every few episodes; rerunning resumes from it.",
+    ),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Train (or evaluate a baseline) for one seed and write the cell to --results."""
+    with user_errors():
+        cfg = _build_config(
+            algo=algo,
+            task=task,
+            scale=scale,
+            seed=seed,
+            episodes=episodes,
+            steps=steps,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            device=device,
+            preset=preset,
+            pairs=pairs,
+            detection_accuracy=detection_accuracy,
+            jammer_power_w=jammer_power_w,
+            beta=beta,
+        )
+        if threads < 1:
+            raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
+        for name, path in (("results", results_dir), ("checkpoint", checkpoint_dir)):
+            if path is not None and path.exists() and not path.is_dir():
+                raise UserInputError(name, f"{path} exists and is not a folder")
+
+        import torch
+
+        from uavsearch import results, train
+        from uavsearch.errors import DivergenceError
+
+        torch.set_num_threads(threads)
+        typer.echo(
+            f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
+            f"{cfg.budget} {'steps' if cfg.is_gym else 'episodes'}, cell {cfg.cell_id()}",
+            err=True,
+        )
+        try:
+            with _ProgressBar(enabled=not quiet) as bar:
+                result = train.run(cfg, checkpoint_dir=checkpoint_dir, progress=bar.update)
+        except DivergenceError as exc:
+            typer.echo(f"error: {exc}", err=True)
+            typer.echo("nothing was written", err=True)
+            raise typer.Exit(code=EXIT_DIVERGED) from None
+        except KeyboardInterrupt:
+            hint = "rerun the same command to resume" if checkpoint_dir else "nothing was written"
+            typer.echo(f"interrupted; {hint}", err=True)
+            raise typer.Exit(code=130) from None
+        part = results.write_cell(results_dir, result, {"command": "uavsearch train"})
+    typer.echo(_run_summary(result, part))
+
+
+def results_cmd(
+    dataset: Path = typer.Argument(..., help="Results dataset folder."),
+    spec_file: Path | None = typer.Option(
+        None, "--spec", help="Sweep spec (sweeps/X.toml): also list its missing cells."
+    ),
+    scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
+) -> None:
+    """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells."""
+    with user_errors():
+        from uavsearch import results
+
+        expected = None
+        if spec_file is not None:
+            from uavsearch.spec import load_spec
+
+            expected = load_spec(spec_file).cells(scale)
+        info = results.summary(dataset, expected)
+        if not info["cells"] and not info["failed"] and not info["bad_parts"]:
+            raise UserInputError(
+                "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
+            )
+    from rich.console import Console
+
+    console = Console()
+    console.print(results.summary_table(info))
+    typer.echo(results.format_summary(info, groups=False))
+
+
+def register(app: typer.Typer) -> None:
+    """Add the ``train`` and ``results`` commands to the uavsearch app."""
+    app.command("train")(train)
+    app.command("results")(results_cmd)
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _build_config(
+    *,
+    algo: str,
+    task: str,
+    scale: str,
+    seed: int,
+    episodes: int | None,
+    steps: int | None,
+    eval_every: int | None,
+    eval_episodes: int | None,
+    device: str,
+    preset: str,
+    pairs: int | None,
+    detection_accuracy: float | None,
+    jammer_power_w: float | None,
+    beta: float | None,
+):
+    """Validate every option and build the RunConfig (raises UserInputError, writes nothing)."""
+    from uavsearch import train
+
+    gym = task.startswith("gym:")
+    if gym and episodes is not None:
+        raise UserInputError("episodes", "gym tasks are budgeted in env steps; use --steps")
+    if not gym and steps is not None:
+        raise UserInputError("steps", "task uavsearch is budgeted in episodes; use --episodes")
+    budget = steps if gym else episodes
+    if budget is not None and budget < 1:
+        raise UserInputError("steps" if gym else "episodes", f"must be >= 1, got {budget}")
+    if eval_every is not None and eval_every < 1:
+        raise UserInputError("eval-every", f"must be >= 1, got {eval_every}")
+    if eval_episodes is not None and eval_episodes < 1:
+        raise UserInputError("eval-episodes", f"must be >= 1, got {eval_episodes}")
+    if seed < 0:
+        raise UserInputError("seed", f"must be >= 0, got {seed}")
+    if beta is not None and algo not in train.SD3_FAMILY:
+        raise UserInputError(
+            "beta", f"applies to the SD3 algorithms only: {', '.join(sorted(train.SD3_FAMILY))}"
+        )
+    overrides: dict[str, Any] = {}
+    for name, value in (
+        ("pairs", pairs),
+        ("detection_accuracy", detection_accuracy),
+        ("jammer_power_w", jammer_power_w),
+    ):
+        if value is not None:
+            if gym:
+                option = "--" + name.replace("_", "-")
+                raise UserInputError(name, f"{option} applies to task uavsearch only")
+            overrides[name] = value
+    if beta is not None:
+        overrides["softmax_beta"] = beta
+    if gym and preset != "paper":
+        raise UserInputError("preset", "applies to task uavsearch only")
+    return train.RunConfig.from_scale(
+        algo,
+        scale,
+        seed,
+        task,
+        preset=preset,
+        budget=budget,
+        eval_every=eval_every,
+        eval_episodes=eval_episodes,
+        device=device,
+        **overrides,
+    )
+
+
+class _ProgressBar:
+    """A rich progress bar fed by ``train.Progress`` callbacks (on stderr)."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self._progress: Any = None
+        self._task: Any = None
+
+    def __enter__(self) -> _ProgressBar:
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self._progress = Progress(
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[unit]}"),
+                TextColumn("{task.fields[metrics]}"),
+                TimeElapsedColumn(),
+                TimeRemainingColumn(),
+                console=Console(stderr=True),
+                transient=False,
+            )
+            self._progress.__enter__()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._progress is not None:
+            self._progress.__exit__(*exc)
+
+    def update(self, p: Any) -> None:
+        if self._progress is None:
+            return
+        if self._task is None:
+            self._task = self._progress.add_task(
+                f"{p.algorithm} seed {p.seed}", total=p.total, unit=p.unit, metrics=""
+            )
+        short = "u" if p.metric == "avg_uncertainty" else "return"
+        metrics = (
+            f"train {short} {_fmt(p.last_train)}  eval {short} {_fmt(p.last_eval)}  "
+            f"{p.steps_per_s:.0f} steps/s"
+        )
+        self._progress.update(self._task, completed=p.done, metrics=metrics)
+
+
+def _fmt(x: float) -> str:
+    return "-" if math.isnan(x) else f"{x:.3f}" if abs(x) < 10 else f"{x:.1f}"
+
+
+def _run_summary(result: Any, part: Path) -> str:
+    cfg = result.config
+    metric = "episode_return" if cfg.is_gym else "avg_uncertainty"
+    rows = result.episodes
+    final_done = max(r["train_episodes_done"] for r in rows)
+    final = [
+        r[metric] for r in rows if r["phase"] == "eval" and r["train_episodes_done"] == final_done
+    ]
+    if cfg.is_gym:  # gym evaluations are keyed by env steps
+        last_steps = max(r["env_steps"] for r in rows if r["phase"] == "eval")
+        final = [r[metric] for r in rows if r["phase"] == "eval" and r["env_steps"] == last_steps]
+    n_train = sum(r["phase"] == "train" for r in rows)
+    n_eval = sum(r["phase"] == "eval" for r in rows)
+    mean = sum(final) / len(final)
+    resumed = (
+        "" if result.resumed_from is None else f" (resumed after {result.resumed_from} episodes)"
+    )
+    return "\n".join(
+        [
+            f"cell {cfg.cell_id()}: {n_train} train + {n_eval} eval episodes in "
+            f"{result.wall_s:.1f} s{resumed}",
+            f"final evaluation ({len(final)} episodes): mean {metric} {mean:.4g}",
+            f"written: {part}",
+        ]
+    )
