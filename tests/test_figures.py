@@ -218,54 +218,56 @@ def write_convergence_dataset(root: Path) -> list[FakeCell]:
         rows += [_row(c, "train", e, e, 1.0) for e in range(FINAL)]
         write_cell(root, c, rows)
         if c.algorithm in ("ma_sd3", "greedy") and c.seed in (0, 1):
-            traj = []
-            for slot in range(4):
-                for k in range(2):
-                    traj.append(
-                        {
-                            "cell_id": c.cell_id(),
-                            "algorithm": c.algorithm,
-                            "seed": c.seed,
-                            "eval_seed": 1_000_000,
-                            "slot": slot,
-                            "entity": "pair",
-                            "entity_index": k,
-                            "x_m": 10.0 + 20 * slot,
-                            "y_m": 10.0 + 150 * k,
-                            "z_m": 50.0 + 5 * slot,
-                        }
-                    )
-                traj.append(
-                    {
-                        "cell_id": c.cell_id(),
-                        "algorithm": c.algorithm,
-                        "seed": c.seed,
-                        "eval_seed": 1_000_000,
-                        "slot": slot,
-                        "entity": "jammer",
-                        "entity_index": 0,
-                        "x_m": 5.0 * slot,
-                        "y_m": 5.0 * slot,
-                        "z_m": 0.0,
-                    }
-                )
-            grid = [
-                {
-                    "cell_id": c.cell_id(),
-                    "algorithm": c.algorithm,
-                    "seed": c.seed,
-                    "eval_seed": 1_000_000,
-                    "ix": q,
-                    "iy": r,
-                    "uncertainty": 0.4 ** ((r + q) % 5 + (c.algorithm == "ma_sd3")),
-                }
-                for r in range(10)
-                for q in range(10)
-            ]
-            name = f"part-{c.cell_id()}.parquet"
-            _write(root / "_trajectories" / name, traj, TRAJECTORY_SCHEMA, "trajectories", c)
-            _write(root / "_maps" / name, grid, MAP_SCHEMA, "maps", c)
+            write_trajectory_parts(root, c)
     return cells
+
+
+def write_trajectory_parts(root: Path, c) -> None:
+    """Two pairs moving along x for 4 slots, the jammer on the diagonal, a patterned map."""
+    common = {
+        "cell_id": c.cell_id(),
+        "algorithm": c.algorithm,
+        "seed": c.seed,
+        "eval_seed": 1_000_000,
+    }
+    traj = []
+    for slot in range(4):
+        for k in range(2):
+            traj.append(
+                {
+                    **common,
+                    "slot": slot,
+                    "entity": "pair",
+                    "entity_index": k,
+                    "x_m": 10.0 + 20 * slot,
+                    "y_m": 10.0 + 150 * k,
+                    "z_m": 50.0 + 5 * slot,
+                }
+            )
+        traj.append(
+            {
+                **common,
+                "slot": slot,
+                "entity": "jammer",
+                "entity_index": 0,
+                "x_m": 5.0 * slot,
+                "y_m": 5.0 * slot,
+                "z_m": 0.0,
+            }
+        )
+    grid = [
+        {
+            **common,
+            "ix": q,
+            "iy": r,
+            "uncertainty": 0.4 ** ((r + q) % 5 + (c.algorithm == "ma_sd3")),
+        }
+        for r in range(10)
+        for q in range(10)
+    ]
+    name = f"part-{c.cell_id()}.parquet"
+    _write(root / "_trajectories" / name, traj, TRAJECTORY_SCHEMA, "trajectories", c)
+    _write(root / "_maps" / name, grid, MAP_SCHEMA, "maps", c)
 
 
 def reference_bound(pairs: int, detection_accuracy: float) -> float:
@@ -523,3 +525,212 @@ def test_other_spec_and_empty_folder_fail(tmp_path, spec_cells):
     with pytest.raises(UserInputError, match="figure"):
         figures.render("histogram", root, out)
     assert not out.exists()
+
+
+# ----------------------------------------------------------------------------- CLI, real specs
+
+SPEC_TOML = """
+name = "{name}"
+preset = "paper"
+algorithms = ["ma_sd3", "greedy"]
+
+[scenario]
+pairs = 4
+jammer_power_w = {jammer}
+
+[grid]
+detection_accuracy = [0.4, 0.6]
+
+[scales.quick]
+seeds = {seeds}
+"""
+
+
+def _real_spec(folder: Path, name: str = "accuracy", seeds: int = 2, jammer: float = 0.15) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{name}.toml"
+    path.write_text(SPEC_TOML.format(name=name, seeds=seeds, jammer=jammer))
+    return path
+
+
+def _write_spec_results(root: Path, spec: Path) -> list:
+    from uavsearch.spec import load_spec
+
+    cells = load_spec(spec).cells("quick")
+    for c in cells:
+        write_sweep_cell(
+            root,
+            c,
+            u_final(
+                "ma_sd3" if c.algorithm == "ma_sd3" else "greedy",
+                c.scenario.detection_accuracy,
+                c.seed,
+            ),
+        )
+    return cells
+
+
+def _cli(args: list[str]):
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    return CliRunner().invoke(app, args)
+
+
+def test_cli_figure_with_a_real_spec(tmp_path):
+    from uavsearch.baselines import uncertainty_lower_bound
+
+    spec = _real_spec(tmp_path / "sweeps")
+    root = tmp_path / "results"
+    cells = _write_spec_results(root, spec)
+    out = tmp_path / "figs"
+    result = _cli(
+        ["figure", "accuracy", "--results", str(root), "--out", str(out), "--spec", str(spec)]
+    )
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "accuracy.json").read_text())
+    assert manifest["command"].startswith(f"uavsearch figure accuracy --results {root}")
+    assert {c["cell_id"] for c in manifest["cells"]} == {c.cell_id() for c in cells}
+    assert manifest["data"]["bound"]["value"] == pytest.approx(
+        [uncertainty_lower_bound(4, 0.4), uncertainty_lower_bound(4, 0.6)]
+    )
+    assert manifest["data"]["series"][0]["ci_low"] == [None, None] or all(
+        v is not None for v in manifest["data"]["series"][0]["ci_low"]
+    )
+
+
+def test_cli_errors_exit_2_and_write_nothing(tmp_path):
+    spec = _real_spec(tmp_path / "sweeps")
+    root = tmp_path / "results"
+    _write_spec_results(root, spec)
+    out = tmp_path / "figs"
+    base = ["figure", "accuracy", "--results", str(root), "--out", str(out)]
+
+    more_seeds = _real_spec(tmp_path / "more", seeds=3)  # seed 2 has no results
+    result = _cli([*base, "--spec", str(more_seeds)])
+    assert result.exit_code == 2
+    assert "error: results:" in result.output and "4 of 12 cells have no results" in result.output
+
+    other = _real_spec(tmp_path / "other", jammer=0.3)  # another spec: no matching cells
+    result = _cli([*base, "--spec", str(other)])
+    assert result.exit_code == 2 and "none of the spec's 8 cells" in result.output
+    assert "it holds 8 other cells" in result.output
+
+    (tmp_path / "empty").mkdir()
+    result = _cli(
+        [
+            "figure",
+            "accuracy",
+            "--results",
+            str(tmp_path / "empty"),
+            "--out",
+            str(out),
+            "--spec",
+            str(spec),
+        ]
+    )
+    assert result.exit_code == 2 and "is empty" in result.output
+
+    result = _cli([*base, "--spec", str(spec), "--scale", "huge"])
+    assert result.exit_code == 2 and "scale" in result.output
+
+    result = _cli([*base, "--spec", str(tmp_path / "nope.toml")])
+    assert result.exit_code == 2 and "nope.toml" in result.output
+    assert not out.exists()
+
+
+def test_cli_figure_names_match_the_library():
+    from uavsearch.cli import figure_cmds
+
+    assert figure_cmds.FIGURE_NAMES == figures.FIGURES
+
+
+def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
+    from uavsearch import sweep
+
+    sweeps_dir = tmp_path / "sweeps"
+    _real_spec(sweeps_dir, "accuracy")
+    for name, axis, values in (
+        ("pairs", "pairs", "[2, 4]"),
+        ("jammer", "jammer_power_w", "[0.0, 0.15]"),
+    ):
+        text = SPEC_TOML.format(name=name, seeds=2, jammer=0.15).replace(
+            "[grid]\ndetection_accuracy = [0.4, 0.6]", f"[grid]\n{axis} = {values}"
+        )
+        text = text.replace(
+            "pairs = 4\n", "detection_accuracy = 0.6\n" if axis == "pairs" else "pairs = 4\n"
+        )
+        if axis == "jammer_power_w":
+            text = text.replace("jammer_power_w = 0.15\n", "detection_accuracy = 0.6\n", 1)
+        (sweeps_dir / f"{name}.toml").write_text(text)
+    conv = (
+        SPEC_TOML.format(name="convergence", seeds=2, jammer=0.15)
+        .replace("[grid]\ndetection_accuracy = [0.4, 0.6]", "")
+        .replace("pairs = 4\n", "pairs = 4\ndetection_accuracy = 0.6\n")
+    )
+    (sweeps_dir / "convergence.toml").write_text(conv)
+    beta = conv.replace('name = "convergence"', 'name = "beta"').replace(
+        'algorithms = ["ma_sd3", "greedy"]', 'algorithms = ["ma_sd3"]'
+    )
+    (sweeps_dir / "beta.toml").write_text(beta + "\n[grid]\nsoftmax_beta = [0.1, 1.0]\n")
+
+    calls = []
+
+    def fake_run_cells(cells, results_dir, **options):
+        calls.append((list(cells), options))
+        root = Path(results_dir)
+        for c in cells:
+            sc = c.scenario
+            u = u_final(
+                "ma_sd3" if c.algorithm == "ma_sd3" else "greedy", sc.detection_accuracy, c.seed
+            )
+            write_sweep_cell(root, c, u * 4 / sc.pairs * (1 + sc.jammer_power_w))
+            write_trajectory_parts(root, c)
+        return sweep.SweepSummary(
+            results_dir=root,
+            backend=options["backend"],
+            requested=len(cells),
+            skipped=0,
+            finished=[c.cell_id() for c in cells],
+        )
+
+    monkeypatch.setattr(sweep, "run_cells", fake_run_cells)
+    out = tmp_path / "figs"
+    result = _cli(
+        [
+            "reproduce",
+            "all",
+            "--scale",
+            "quick",
+            "--results",
+            str(tmp_path / "res"),
+            "--out",
+            str(out),
+            "--sweeps",
+            str(sweeps_dir),
+            "--backend",
+            "serial",
+            "--max-concurrent",
+            "2",
+        ]
+    )
+    assert result.exit_code == 0, result.output
+    assert len(calls) == 1
+    cells, options = calls[0]
+    ids = [c.cell_id() for c in cells]
+    # unique scenario points: rho 0.4, K 2, P_J 0 and the shared rho 0.6 / K 4 / 0.15 W point
+    # (in all four specs) -> 4 points x 2 algorithms x 2 seeds, + ma_sd3 beta 0.1 x 2 seeds
+    assert len(ids) == len(set(ids)) == 4 * 2 * 2 + 2
+    assert options["max_concurrent"] == 2 and options["backend"] == "serial"
+    for name in figures.FIGURES:
+        assert (out / f"{name}.png").is_file() and (out / f"{name}.json").is_file()
+    assert (out / "claims.md").is_file()
+    timing = json.loads((out / "reproduce_timing.json").read_text())
+    assert set(timing["stages_s"]) == {
+        "sweep",
+        "claims",
+        "total",
+        *(f"figure:{n}" for n in figures.FIGURES),
+    }
+    assert timing["ok"] and timing["cells"] == 18

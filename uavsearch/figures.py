@@ -41,22 +41,31 @@ from matplotlib.figure import Figure
 from uavsearch import results, stats
 from uavsearch.errors import ResultsError, UserInputError
 
-FIGURES = ("convergence", "accuracy", "pairs", "jammer", "trajectory")
-SWEEP_FIGURES = ("accuracy", "pairs", "jammer")
+FIGURES = ("convergence", "accuracy", "pairs", "jammer", "beta", "trajectory")
+SWEEP_FIGURES = ("accuracy", "pairs", "jammer", "beta")
+#: the scenario sweep axes (episode-row columns); a figure holds the others fixed
+SCENARIO_AXES = ("detection_accuracy", "pairs", "jammer_power_w")
 #: figure -> the sweep axis on its x (episode-row column)
-SWEEP_AXES = {"accuracy": "detection_accuracy", "pairs": "pairs", "jammer": "jammer_power_w"}
+SWEEP_AXES = {
+    "accuracy": "detection_accuracy",
+    "pairs": "pairs",
+    "jammer": "jammer_power_w",
+    "beta": "softmax_beta",
+}
 #: figure -> the spec it reads by default (``sweeps/<name>.toml``)
 DEFAULT_SPECS = {
     "convergence": "convergence",
     "accuracy": "accuracy",
     "pairs": "pairs",
     "jammer": "jammer",
+    "beta": "beta",
     "trajectory": "convergence",
 }
 AXIS_LABELS = {
     "detection_accuracy": "target detection accuracy ρ",
     "pairs": "number of UAV-GV pairs K",
     "jammer_power_w": "jammer power P_J (W)",
+    "softmax_beta": "MA-SD3 softmax inverse temperature β",
 }
 LEARNER_ORDER = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
 BASELINE_ORDER = ("greedy", "lawnmower", "random")
@@ -167,7 +176,7 @@ def _describe_cell(cell: Any) -> dict[str, Any]:
         "algorithm": getattr(cell, "algorithm", "?"),
         "seed": getattr(cell, "seed", None),
     }
-    for axis in SWEEP_AXES.values():
+    for axis in SCENARIO_AXES:
         if scenario is not None and hasattr(scenario, axis):
             out[axis] = getattr(scenario, axis)
     return out
@@ -178,11 +187,13 @@ def select_cells(
     expected: Sequence[Any],
     where: str,
     allow_missing: bool = False,
+    folder_cells: int | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
     """Rows of the expected cells; raise if none match, or (unless allowed) some are missing.
 
     ``expected``: RunConfig-like objects with ``cell_id()``; ``where`` names the results folder,
-    spec and scale in messages. Returns the rows and the descriptions of missing cells.
+    spec and scale in messages; ``folder_cells``: how many cells the folder holds in all (for
+    the message when none match). Returns the rows and the descriptions of missing cells.
     """
     if not expected:
         raise UserInputError("spec", f"{where}: the spec defines no cells at this scale")
@@ -193,14 +204,15 @@ def select_cells(
         raise ResultsError(
             "results",
             f"{where}: none of the spec's {len(wanted)} cells are in this folder "
-            f"(it holds {len(present)} other cells: another spec or scale?); "
+            f"(it holds {len(present) if folder_cells is None else folder_cells} other cells: "
+            "another spec or scale?); "
             "run `uavsearch sweep` for this spec first",
         )
     missing = [_describe_cell(wanted[c]) for c in sorted(set(wanted) - matched)]
     if missing and not allow_missing:
         shown = ", ".join(
             f"{m['algorithm']} seed {m['seed']}"
-            + "".join(f" {k}={m[k]}" for k in SWEEP_AXES.values() if k in m)
+            + "".join(f" {k}={m[k]}" for k in SCENARIO_AXES if k in m)
             for m in missing[:5]
         )
         more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
@@ -224,7 +236,8 @@ def load_inputs(
     if not root.is_dir():
         raise ResultsError("results", f"{root} is not a results folder (no such directory)")
     cells = load_spec_cells(Path(spec_path), scale)
-    if not results.finished_cells(root):
+    finished = results.finished_cells(root)
+    if not finished:
         raise ResultsError(
             "results",
             f"{root} is empty: no algorithm=<name>/part-<cell_id>.parquet parts; "
@@ -239,13 +252,13 @@ def load_inputs(
             episodes = pd.DataFrame({"cell_id": pd.Series([], dtype=str)})
         else:
             raise
-    rows, missing = select_cells(episodes, cells, where, allow_missing)
+    rows, missing = select_cells(episodes, cells, where, allow_missing, len(finished))
     return FigureInputs(root, scale, Path(spec_path), rows, _cell_table(rows), missing)
 
 
 def _cell_table(rows: pd.DataFrame) -> list[dict[str, Any]]:
     """One entry per used cell: id, algorithm, seed and sweep-axis values."""
-    cols = ["cell_id", "algorithm", "seed", *SWEEP_AXES.values()]
+    cols = ["cell_id", "algorithm", "seed", *SCENARIO_AXES, "softmax_beta"]
     first = rows[cols].drop_duplicates("cell_id").sort_values(["algorithm", "seed", "cell_id"])
     return [
         {
@@ -255,6 +268,7 @@ def _cell_table(rows: pd.DataFrame) -> list[dict[str, Any]]:
             "detection_accuracy": float(r.detection_accuracy),
             "pairs": int(r.pairs),
             "jammer_power_w": float(r.jammer_power_w),
+            "softmax_beta": float(r.softmax_beta),
         }
         for r in first.itertuples()
     ]
@@ -326,7 +340,7 @@ def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
     per_seed = stats.seed_means(final, by=["algorithm", axis])
     table = stats.summarize(per_seed, by=["algorithm", axis])
     xs = sorted(final[axis].unique())
-    fixed = {c: _single_value(final, c, figure) for c in SWEEP_AXES.values() if c != axis}
+    fixed = {c: _single_value(final, c, figure) for c in SCENARIO_AXES if c != axis}
     bound = []
     for x in xs:
         point = {**fixed, axis: x}
@@ -362,7 +376,7 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
         stats.seed_means(final[final["algorithm"].isin(baselines)], by=["algorithm"]),
         by=["algorithm"],
     )
-    fixed = {c: _single_value(episodes, c, "convergence") for c in SWEEP_AXES.values()}
+    fixed = {c: _single_value(episodes, c, "convergence") for c in SCENARIO_AXES}
     baseline_refs = []
     for row in base_table.itertuples():
         baseline_refs.append(
@@ -567,9 +581,12 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
     ax = fig.add_axes((0.1, bottom, 0.62, 0.93 - bottom))
     xs = np.asarray(data["x"], dtype=float)
     span = float(xs.max() - xs.min()) if xs.size > 1 else 1.0
+    log_x = data["x_axis"] == "softmax_beta"  # beta spans decades
     n = len(data["series"])
     for i, s in enumerate(data["series"]):
-        x = np.asarray(s["x"], dtype=float) + (i - (n - 1) / 2) * 0.012 * span  # dodge
+        x = np.asarray(s["x"], dtype=float)
+        if not log_x:
+            x = x + (i - (n - 1) / 2) * 0.012 * span  # dodge overlapping error bars
         color = COLORS.get(s["algorithm"], "black")
         style = "--" if _is_baseline(s["algorithm"]) else "-"
         container = ax.errorbar(
@@ -614,7 +631,10 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
     if data["x_axis"] == "pairs":
         ax.set_xticks(data["x"])
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
-    titles = {"accuracy": "Fig. 3", "pairs": "Fig. 4", "jammer": "new"}
+    if log_x:
+        ax.set_xscale("log")
+        ax.set_xticks(data["x"], [f"{v:g}" for v in data["x"]])
+    titles = {"accuracy": "Fig. 3", "pairs": "Fig. 4", "jammer": "new", "beta": "new"}
     ax.set_title(
         f"average uncertainty vs {AXIS_LABELS[data['x_axis']]} ({titles[data['figure']]})",
         fontsize=9,
@@ -925,6 +945,7 @@ _DRAW: dict[str, Callable[[dict[str, Any], str], Figure]] = {
     "accuracy": draw_sweep,
     "pairs": draw_sweep,
     "jammer": draw_sweep,
+    "beta": draw_sweep,
     "trajectory": draw_trajectory,
 }
 

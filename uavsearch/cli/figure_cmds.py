@@ -23,19 +23,20 @@ from uavsearch.errors import ResultsError, UserInputError
 #: Exit status when something ran but cells failed, were missing, or a figure could not render.
 EXIT_INCOMPLETE = 1
 #: = uavsearch.figures.FIGURES (not imported here: matplotlib would slow down --help)
-FIGURE_NAMES = ("convergence", "accuracy", "pairs", "jammer", "trajectory")
-REPRODUCE_TARGETS = ("all", "convergence", "accuracy", "pairs", "jammer")
+FIGURE_NAMES = ("convergence", "accuracy", "pairs", "jammer", "beta", "trajectory")
+REPRODUCE_TARGETS = ("all", "convergence", "accuracy", "pairs", "jammer", "beta")
 #: target -> (specs whose cells it needs, figures it renders, whether it writes the claims)
 _PLAN: dict[str, tuple[tuple[str, ...], tuple[str, ...], bool]] = {
     "all": (
-        ("convergence", "accuracy", "pairs", "jammer"),
-        ("convergence", "trajectory", "accuracy", "pairs", "jammer"),
+        ("convergence", "accuracy", "pairs", "jammer", "beta"),
+        ("convergence", "trajectory", "accuracy", "pairs", "jammer", "beta"),
         True,
     ),
     "convergence": (("convergence",), ("convergence", "trajectory"), False),
     "accuracy": (("accuracy",), ("accuracy",), True),
     "pairs": (("pairs",), ("pairs",), False),
     "jammer": (("jammer",), ("jammer",), False),
+    "beta": (("beta",), ("beta",), False),
 }
 
 
@@ -91,6 +92,7 @@ def _figure_command(name: str):
         "accuracy": "Fig. 3: final average uncertainty vs detection accuracy, baselines, bound.",
         "pairs": "Fig. 4: final average uncertainty vs number of pairs, baselines, bound.",
         "jammer": "New: final average uncertainty vs jammer power, baselines, bound.",
+        "beta": "New: MA-SD3 final average uncertainty vs its softmax beta (choice of beta).",
         "trajectory": "New: 3D paths of pairs and jammer over the final map, MA-SD3 vs greedy.",
     }[name]
     return command
@@ -218,7 +220,9 @@ def run_reproduce(
 
 
 def reproduce(
-    target: str = typer.Argument("all", help="all, convergence, accuracy, pairs or jammer."),
+    target: str = typer.Argument(
+        "all", help="all, convergence, accuracy, pairs, jammer or beta (all = every one)."
+    ),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
     results_dir: Path | None = typer.Option(
         None, "--results", help="Results dataset folder (default results/<scale>/)."
