@@ -734,3 +734,35 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
         *(f"figure:{n}" for n in figures.FIGURES),
     }
     assert timing["ok"] and timing["cells"] == 18
+
+
+def test_reproduce_convergence_smoke_end_to_end(tmp_path):
+    """Real specs, real training (smoke scale, serial backend), real Parquet, both figures."""
+    sweeps_dir = Path(__file__).resolve().parents[1] / "sweeps"
+    out = tmp_path / "figs"
+    result = _cli(
+        [
+            "reproduce",
+            "convergence",
+            "--scale",
+            "smoke",
+            "--results",
+            str(tmp_path / "res"),
+            "--out",
+            str(out),
+            "--sweeps",
+            str(sweeps_dir),
+            "--backend",
+            "serial",
+            "--quiet",
+        ]
+    )
+    assert result.exit_code == 0, result.output
+    conv = json.loads((out / "convergence.json").read_text())
+    assert {s["algorithm"] for s in conv["data"]["series"]} == {"ma_sd3"}
+    assert [b["algorithm"] for b in conv["data"]["baselines"]] == ["greedy"]
+    traj = json.loads((out / "trajectory.json").read_text())
+    assert [p["algorithm"] for p in traj["data"]["panels"]] == ["ma_sd3", "greedy"]
+    assert len(traj["data"]["panels"][0]["pairs"]) == 4
+    timing = json.loads((out / "reproduce_timing.json").read_text())
+    assert timing["cells"] == 2 and timing["cells_finished_now"] == 2

@@ -29,7 +29,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import matplotlib
 import matplotlib.style
@@ -37,6 +37,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 from uavsearch import results, stats
 from uavsearch.errors import ResultsError, UserInputError
@@ -398,7 +399,7 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
         "fixed": {k: _plain(v) for k, v in fixed.items()},
         "series": [_series(table, "train_episodes_done", a) for a in learners],
         "baselines": baseline_refs,
-        "bound": {"value": _bound(fixed["pairs"], fixed["detection_accuracy"])},
+        "bound": {"value": _bound(int(fixed["pairs"]), float(fixed["detection_accuracy"]))},
         "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
     }
 
@@ -706,7 +707,10 @@ def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
     cmap = matplotlib.colormaps["viridis"]
     width = 0.84 / len(panels)
     for i, (panel, grid) in enumerate(zip(panels, maps, strict=True)):
-        ax = fig.add_axes((0.02 + i * width, bottom, width, 0.95 - bottom), projection="3d")
+        ax = cast(
+            Axes3D,
+            fig.add_axes((0.02 + i * width, bottom, width, 0.95 - bottom), projection="3d"),
+        )
         ax.computed_zorder = False  # draw paths above the map, in call order
         n_y, n_x = grid.shape
         cell_m = 20.0  # 200 m / 10 cells (env_model §1)
@@ -745,10 +749,19 @@ def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
                 linestyle=":",
                 zorder=3,
             )  # ground track
-            ax.scatter(*xyz[0], marker="o", s=12, color=color, zorder=5)
+            ax.scatter(xyz[:1, 0], xyz[:1, 1], xyz[:1, 2], marker="o", s=12, color=color, zorder=5)
             down = np.flatnonzero(xyz[:, 2] <= 0.0)  # z = 0: the UAV's battery is exhausted (A1)
             if down.size:
-                ax.scatter(*xyz[down[0]], marker="v", s=22, color=color, zorder=5)
+                first = down[:1]
+                ax.scatter(
+                    xyz[first, 0],
+                    xyz[first, 1],
+                    xyz[first, 2],
+                    marker="v",
+                    s=22,
+                    color=color,
+                    zorder=5,
+                )
         jam = np.asarray(panel["jammer_xy"], dtype=float)  # [slots, 2]
         if jam.size:
             ax.plot(
@@ -762,7 +775,7 @@ def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
                 label="jammer",
                 gid=f"jammer:{panel['algorithm']}",
             )
-            ax.scatter(jam[-1, 0], jam[-1, 1], 0.0, marker="x", s=20, color="red", zorder=6)
+            ax.scatter(jam[-1:, 0], jam[-1:, 1], [0.0], marker="x", s=20, color="red", zorder=6)
         ax.set_xlabel("x (m)", fontsize=7)
         ax.set_ylabel("y (m)", fontsize=7)
         ax.set_zlabel("z (m)", fontsize=7)
@@ -970,7 +983,7 @@ def render(
     with (
         matplotlib.rc_context(),
         matplotlib.style.context("default"),
-        matplotlib.rc_context(_STYLE),
+        matplotlib.rc_context(cast(Any, _STYLE)),
     ):
         data, used = _data_for(name, inputs, seed)
         data["missing_cells"] = len(inputs.missing)
