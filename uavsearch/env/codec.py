@@ -58,15 +58,15 @@ def association(u: np.ndarray, gbs_count: int) -> np.ndarray:
 
 def valid_directions(cells: np.ndarray, cells_per_side: int) -> np.ndarray:
     """[B, K, 8] bool: the move stays inside the grid (C2)."""
-    nxt = cells[..., None, :] + DIRECTIONS  # [B, K, 8, 2]
-    return ((nxt >= 0) & (nxt < cells_per_side)).all(axis=-1)
+    nx = cells[..., 0, None] + DIRECTIONS[:, 0]
+    ny = cells[..., 1, None] + DIRECTIONS[:, 1]
+    return (nx >= 0) & (nx < cells_per_side) & (ny >= 0) & (ny < cells_per_side)
 
 
 def decode_direction(heading: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """[B, K] direction index maximising <heading, unit(d)> among valid ones (first on ties)."""
-    score = heading @ _UNIT.T  # [B, K, 8]
-    score = np.where(valid, score, -np.inf)
-    return np.argmax(score, axis=-1)
+    score = heading[..., 0, None] * _UNIT[:, 0] + heading[..., 1, None] * _UNIT[:, 1]
+    return np.argmax(np.where(valid, score, -np.inf), axis=-1)
 
 
 def decode(

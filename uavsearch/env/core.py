@@ -49,26 +49,36 @@ class StepResult:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def link_gains(
-    cfg: ScenarioConfig, pos_xy: np.ndarray, altitude_m: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Gains to every GBS: UAV (eq. 1) and GV without fading (beta_0 d^-alpha), each [B, K, M]."""
-    gbs = np.asarray(cfg.gbs_positions_m, dtype=np.float64)
-    dh2 = ((pos_xy[..., None, :] - gbs) ** 2).sum(-1)  # [B, K, M]
-    dz = (altitude_m - cfg.gbs_height_m)[..., None]
+def uav_gain(cfg: ScenarioConfig, dh2: np.ndarray, dz: np.ndarray) -> np.ndarray:
+    """Eq. (1) from the squared horizontal distance and the height above the GBS antenna."""
     theta = np.degrees(np.arctan2(dz, np.sqrt(dh2)))
     p_los = model.los_probability(theta, cfg.los_a1, cfg.los_a2)
-    h_uav = model.uav_channel_gain(
-        np.sqrt(dh2 + dz**2),
+    return model.uav_channel_gain(
+        np.sqrt(dh2 + dz * dz),
         p_los,
         cfg.eta_los_db,
         cfg.eta_nlos_db,
         cfg.carrier_frequency_hz,
         cfg.speed_of_light_mps,
     )
-    d2_gv = dh2 + cfg.gbs_height_m**2  # GV antenna at 0 m (A24)
-    h_gv = cfg.reference_gain_1m * d2_gv ** (-0.5 * cfg.pathloss_exponent_gv)
-    return h_uav, h_gv
+
+
+def gv_mean_gain(cfg: ScenarioConfig, dh2: np.ndarray) -> np.ndarray:
+    """beta_0 d^-alpha of the GV -> GBS link without fading (GV antenna at 0 m, A24)."""
+    d2 = dh2 + cfg.gbs_height_m**2
+    return cfg.reference_gain_1m * d2 ** (-0.5 * cfg.pathloss_exponent_gv)
+
+
+def link_gains(
+    cfg: ScenarioConfig, pos_xy: np.ndarray, altitude_m: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gains to every GBS: UAV (eq. 1) and GV without fading (beta_0 d^-alpha), each [B, K, M]."""
+    gbs = np.asarray(cfg.gbs_positions_m, dtype=np.float64)
+    dx = pos_xy[..., 0, None] - gbs[:, 0]
+    dy = pos_xy[..., 1, None] - gbs[:, 1]
+    dh2 = dx * dx + dy * dy  # [B, K, M]
+    dz = (altitude_m - cfg.gbs_height_m)[..., None]
+    return uav_gain(cfg, dh2, dz), gv_mean_gain(cfg, dh2)
 
 
 class BatchedSearchEnv:
@@ -101,6 +111,9 @@ class BatchedSearchEnv:
         self.state_dim = n * n + 1 + 4 * k
         self.state_dim += 2 + m if cfg.observe_interference else 0
         self.state_dim += k * m if cfg.fading == "block_csi" else 0
+        self._rows = np.arange(batch_size)
+        self._rows_k = self._rows[:, None]
+        self._agents = np.arange(k)
         self._others = np.array([[j for j in range(k) if j != i] for i in range(k)], dtype=int)
         self._reset_done = False
 
@@ -154,58 +167,64 @@ class BatchedSearchEnv:
                 f"got {actions.shape}",
             )
         cfg = self.cfg
-        b = self.batch_size
-        rows = np.arange(b)
+        b, m = self.batch_size, cfg.gbs_count
+        rows, rows_k = self._rows, self._rows_k
         active = ~self.done
         dec = codec.decode(actions, self.cells, self.altitude_m, cfg)
         alive = self.energy_j < cfg.battery_j  # participation at the start of the slot (A1)
         new_alt = np.where(alive, dec.next_altitude_m, self.altitude_m)
         climb = new_alt - self.altitude_m
         move_s = dec.move_s
-        tau = move_s.max(1)
         slot_idx = np.minimum(self.slots, cfg.max_slots - 1)
-        g_gv = self._fading_gv[rows, slot_idx]  # [B, K, M]
         g_jam = self._fading_jam[rows, slot_idx]  # [B, M]
 
         lam_min = cfg.min_offload_fraction
         lam_u = np.where(alive & (dec.offload_uav > lam_min), dec.offload_uav, 0.0)
         lam_v = np.where(dec.offload_gv > lam_min, dec.offload_gv, 0.0)
-        pos_xy = (dec.next_cells + 0.5) * cfg.cell_side_m
-        h_uav_all, h_gv_all = link_gains(cfg, pos_xy, new_alt)
-        bu, bv = dec.gbs_uav[..., None], dec.gbs_gv[..., None]
-        h_uav = np.take_along_axis(h_uav_all, bu, 2)[..., 0]
-        h_gv_mean = np.take_along_axis(h_gv_all, bv, 2)[..., 0]
-        h_gv = h_gv_mean * np.take_along_axis(g_gv, bv, 2)[..., 0]
+        bu, bv = dec.gbs_uav, dec.gbs_gv
+        px = (dec.next_cells[..., 0] + 0.5) * cfg.cell_side_m
+        py = (dec.next_cells[..., 1] + 0.5) * cfg.cell_side_m
+        gx, gy = self._gbs_xy[:, 0], self._gbs_xy[:, 1]
+        dx, dy = px - gx[bu], py - gy[bu]
+        h_uav = uav_gain(cfg, dx * dx + dy * dy, new_alt - cfg.gbs_height_m)  # [B, K]
+        dx, dy = px - gx[bv], py - gy[bv]
+        h_gv_mean = gv_mean_gain(cfg, dx * dx + dy * dy)
+        h_gv = h_gv_mean * self._fading_gv[rows_k, slot_idx[:, None], self._agents, bv]
 
-        device_gbs = np.concatenate([dec.gbs_uav, dec.gbs_gv], axis=1)  # [B, 2K]
-        sending = np.concatenate([lam_u > 0, lam_v > 0], axis=1)
-        onehot = device_gbs[..., None] == np.arange(cfg.gbs_count)  # [B, 2K, M]
-        connections = (onehot & sending[..., None]).sum(1)  # [B, M]
+        send_u, send_v = lam_u > 0, lam_v > 0
+        connections = np.stack(
+            [((bu == q) & send_u).sum(1) + ((bv == q) & send_v).sum(1) for q in range(m)], 1
+        )  # [B, M]
         if cfg.jammer == "greedy":
-            associated = (onehot & np.concatenate([alive, np.ones_like(alive)], 1)[..., None]).sum(
-                1
+            associated = np.stack(
+                [((bu == q) & alive).sum(1) + (bv == q).sum(1) for q in range(m)], 1
             )
             signal = np.concatenate([cfg.uav_tx_power_w * h_uav, cfg.gv_tx_power_w * h_gv_mean], 1)
             load = np.concatenate([lam_u * cfg.uav_task_bits, lam_v * cfg.gv_task_bits], 1)
             new_jammer = jammer.greedy_move(
-                self.jammer_xy, tau, signal, device_gbs, load, connections, associated, cfg
+                self.jammer_xy,
+                move_s.max(1),
+                signal,
+                np.concatenate([bu, bv], 1),
+                load,
+                connections,
+                associated,
+                cfg,
             )
         else:
             new_jammer = self.jammer_xy
         interference = jammer.interference_w(new_jammer, self._gbs_xy, cfg, g_jam)  # [B, M]
         noise_plus = interference + cfg.noise_power_w
         eps = np.maximum(connections, 1)
-        inu = np.take_along_axis(noise_plus, dec.gbs_uav, 1)
-        inv = np.take_along_axis(noise_plus, dec.gbs_gv, 1)
         rate_u = (
             cfg.bandwidth_hz
-            / np.take_along_axis(eps, dec.gbs_uav, 1)
-            * np.log2(1.0 + cfg.uav_tx_power_w * h_uav / inu)
+            / eps[rows_k, bu]
+            * np.log2(1.0 + cfg.uav_tx_power_w * h_uav / noise_plus[rows_k, bu])
         )
         rate_v = (
             cfg.bandwidth_hz
-            / np.take_along_axis(eps, dec.gbs_gv, 1)
-            * np.log2(1.0 + cfg.gv_tx_power_w * h_gv / inv)
+            / eps[rows_k, bv]
+            * np.log2(1.0 + cfg.gv_tx_power_w * h_gv / noise_plus[rows_k, bv])
         )
         loc_u = np.where(alive, (1.0 - lam_u) * self._loc_u_s, 0.0)
         loc_v = (1.0 - lam_v) * self._loc_v_s
@@ -226,7 +245,7 @@ class BatchedSearchEnv:
         discard = active & (slot_s > self.time_left_s)
         complete = active & ~discard
 
-        # search (eq. 5) with co-location (A3)
+        # search (eq. 5) with co-location (A3): same[b, j, k] = pairs j and k enter one cell
         acc = model.pair_detection_accuracy(
             cfg.detection_accuracy,
             new_alt,
@@ -239,12 +258,11 @@ class BatchedSearchEnv:
         n = cfg.cells_per_side
         cell = dec.next_cells[..., 1] * n + dec.next_cells[..., 0]  # [B, K] row-major (y, x)
         same = cell[:, :, None] == cell[:, None, :]
-        factor = np.where(same, 1.0 - acc[:, None, :], 1.0).prod(-1)
+        factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
         u_flat = self.u.reshape(b, n * n)
-        u_cell = np.take_along_axis(u_flat, cell, 1)
-        share = u_cell * (1.0 - factor) / same.sum(-1)
-        share = np.where(complete[:, None], share, 0.0)
-        np.put_along_axis(u_flat, cell, np.where(complete[:, None], u_cell * factor, u_cell), 1)
+        u_cell = u_flat[rows_k, cell]
+        share = np.where(complete[:, None], u_cell * (1.0 - factor) / same.sum(1), 0.0)
+        u_flat[rows_k, cell] = np.where(complete[:, None], u_cell * factor, u_cell)
 
         charged_s = np.where(complete, slot_s, np.where(discard, self.time_left_s, 0.0))
         rewards = share - cfg.delay_weight * charged_s[:, None]
@@ -306,39 +324,43 @@ class BatchedSearchEnv:
         return 1.0 - np.exp(-self._fading_gv[np.arange(self.batch_size), idx])
 
     def _observe(self) -> np.ndarray:
-        cfg, b, k = self.cfg, self.batch_size, self.n_agents
+        """[B, K, obs_dim] float32: u (row-major), T_r/T, x, y, h, E/E_b (+ extensions)."""
+        cfg, b, k, c = self.cfg, self.batch_size, self.n_agents, self.cfg.cells
+        obs = np.empty((b, k, self.obs_dim), np.float32)
+        obs[:, :, :c] = self.u.reshape(b, 1, c)
+        obs[:, :, c] = (self.time_left_s / cfg.mission_time_s)[:, None]
         pair = self._pair_features()
-        energy = np.minimum(self.energy_j / cfg.battery_j, 1.0)[..., None]
-        parts = [
-            np.broadcast_to(self.u.reshape(b, 1, -1), (b, k, cfg.cells)),
-            np.broadcast_to((self.time_left_s / cfg.mission_time_s)[:, None, None], (b, k, 1)),
-            pair,
-            energy,
-        ]
+        obs[:, :, c + 1 : c + 4] = pair
+        obs[:, :, c + 4] = np.minimum(self.energy_j / cfg.battery_j, 1.0)
+        at = c + 5
         if cfg.observe_other_pairs:
-            parts.append(pair[:, self._others].reshape(b, k, -1))
+            obs[:, :, at : at + 3 * (k - 1)] = pair[:, self._others].reshape(b, k, -1)
+            at += 3 * (k - 1)
         if cfg.observe_interference:
-            parts.append(
-                np.broadcast_to(self._interference_feature()[:, None], (b, k, cfg.gbs_count))
-            )
+            obs[:, :, at : at + cfg.gbs_count] = self._interference_feature()[:, None]
+            at += cfg.gbs_count
         if cfg.fading == "block_csi":
-            parts.append(self._fading_feature())
-        return np.concatenate(parts, axis=-1).astype(np.float32)
+            obs[:, :, at:] = self._fading_feature()
+        return obs
 
     def _global_state(self) -> np.ndarray:
-        cfg, b = self.cfg, self.batch_size
-        parts = [
-            self.u.reshape(b, -1),
-            (self.time_left_s / cfg.mission_time_s)[:, None],
-            self._pair_features().reshape(b, -1),
-            np.minimum(self.energy_j / cfg.battery_j, 1.0),
-        ]
+        """[B, state_dim] float32: u, T_r/T, (x, y, h) per pair, E/E_b per pair
+        (+ jammer xy and interference with observe_interference, + all g^V in block_csi)."""
+        cfg, b, k, c = self.cfg, self.batch_size, self.n_agents, self.cfg.cells
+        state = np.empty((b, self.state_dim), np.float32)
+        state[:, :c] = self.u.reshape(b, c)
+        state[:, c] = self.time_left_s / cfg.mission_time_s
+        state[:, c + 1 : c + 1 + 3 * k] = self._pair_features().reshape(b, -1)
+        at = c + 1 + 3 * k
+        state[:, at : at + k] = np.minimum(self.energy_j / cfg.battery_j, 1.0)
+        at += k
         if cfg.observe_interference:
-            parts.append(self.jammer_xy / cfg.area_side_m)
-            parts.append(self._interference_feature())
+            state[:, at : at + 2] = self.jammer_xy / cfg.area_side_m
+            state[:, at + 2 : at + 2 + cfg.gbs_count] = self._interference_feature()
+            at += 2 + cfg.gbs_count
         if cfg.fading == "block_csi":
-            parts.append(self._fading_feature().reshape(b, -1))
-        return np.concatenate(parts, axis=-1).astype(np.float32)
+            state[:, at:] = self._fading_feature().reshape(b, -1)
+        return state
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
         """Current (obs [B, K, obs_dim], state [B, state_dim])."""
@@ -405,3 +427,387 @@ class BatchedSearchEnv:
             "jammer_xy": self.jammer_xy.copy(),
             "uncertainty": self.u.copy(),
         }
+
+
+class FastSingleEnv:
+    """B = 1 fast path with the semantics of ``BatchedSearchEnv`` (same API, shapes [1, ...]).
+
+    A single episode is dominated by numpy's per-call overhead on tiny arrays, so this class runs
+    the slot arithmetic of ``BatchedSearchEnv.step`` on Python floats (same formulas, same order
+    of operations, same fading draws) and keeps a ``BatchedSearchEnv`` with B = 1 as its state
+    store for observations, metrics and snapshots. Results agree with the batched core to
+    floating-point rounding (tests/test_env_core.py checks the two paths side by side).
+    """
+
+    batch_size = 1
+    action_dim = codec.ACTION_DIM
+
+    def __init__(self, scenario: ScenarioConfig) -> None:
+        self.cfg = cfg = scenario
+        self._ref = ref = BatchedSearchEnv(scenario, 1)
+        self.n_agents, self.obs_dim, self.state_dim = ref.n_agents, ref.obs_dim, ref.state_dim
+        self._gbs = [tuple(map(float, g)) for g in cfg.gbs_positions_m]
+        self._dirs = [tuple(int(v) for v in d) for d in codec.DIRECTIONS]
+        self._unit = [tuple(float(v) for v in u) for u in codec._UNIT]
+        step_s = cfg.cell_side_m / cfg.horizontal_speed_mps
+        self._move = [float(v) * step_s for v in codec._STEP_CELLS]
+        self._offsets = [tuple(float(v) for v in o) for o in jammer.CANDIDATE_OFFSETS]
+        self._fs = 4.0 * math.pi * cfg.carrier_frequency_hz / cfg.speed_of_light_mps
+        self._jam_gain = cfg.jammer_power_w * cfg.reference_gain_1m
+        self._jam_on = cfg.jammer != "off" and cfg.jammer_power_w != 0.0
+        self._reset_done = False
+
+    # --- state views (delegated to the B = 1 store after syncing it) -------------------------
+    def _sync(self) -> None:
+        ref = self._ref
+        ref.cells[0] = self._cells
+        ref.altitude_m[0] = self._alt
+        ref.energy_j[0] = self._energy
+        ref.jammer_xy[0] = self._jxy
+        ref.interference_w[0] = self._noise_plus
+        ref.time_left_s[0] = self._time_left
+        ref.slots[0] = self._slots
+        ref.done[0] = self._done
+        (
+            ref._sum_slot_s[0],
+            ref._sum_offload_uav[0],
+            ref._count_offload_uav[0],
+            ref._sum_offload_gv[0],
+            ref._return[0],
+        ) = self._acc
+
+    def __getattr__(self, name: str):
+        # cells, altitude_m, energy_j, u, jammer_xy, time_left_s, slots, done, uav_alive, gbs_xy,
+        # start_cells, observed_gv_fading, episode_metrics, snapshot, trajectory_only_actions
+        if name.startswith("_"):
+            raise AttributeError(name)
+        if self.__dict__.get("_reset_done", False):
+            self._sync()
+        return getattr(self.__dict__["_ref"], name)
+
+    # --- episode -----------------------------------------------------------------------------
+    def reset(self, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Start one episode (``seeds`` has length 1)."""
+        obs, state = self._ref.reset(seeds)
+        ref, cfg = self._ref, self.cfg
+        self._cells = ref.cells[0].tolist()
+        self._alt = ref.altitude_m[0].tolist()
+        self._energy = [0.0] * self.n_agents
+        self._jxy = ref.jammer_xy[0].tolist()
+        self._noise_plus = ref.interference_w[0].tolist()
+        self._time_left = float(cfg.mission_time_s)
+        self._slots = 0
+        self._done = False
+        self._u = ref.u.reshape(-1)  # a view: scalar writes update the store
+        self._fgv = ref._fading_gv[0]
+        self._fjam = ref._fading_jam[0]
+        self._acc = [0.0, 0.0, 0, 0.0, 0.0]
+        self._reset_done = True
+        return obs, state
+
+    def step(self, actions: np.ndarray) -> StepResult:  # noqa: C901 - one slot, top to bottom
+        """One slot; ``actions`` [1, K, 7] proxies."""
+        if not self._reset_done:
+            raise RuntimeError("call reset(seeds) before step()")
+        cfg, ref, k_n = self.cfg, self._ref, self.n_agents
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (1, k_n, self.action_dim):
+            raise UserInputError(
+                "actions", f"expected shape {(1, k_n, self.action_dim)}, got {a.shape}"
+            )
+        if self._done:
+            zeros = np.zeros((1, k_n))
+            info = {
+                "slot_s": np.zeros(1),
+                "discarded": np.zeros(1, bool),
+                "completed": np.zeros(1, bool),
+                "uncertainty_reduction": zeros,
+                "uav_alive": np.array([[e < cfg.battery_j for e in self._energy]]),
+            }
+            return StepResult(
+                *self._observe_fast(), zeros.astype(np.float32), np.ones(1, bool), info
+            )
+        acts = [
+            [0.0 if v != v else (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) for v in row]
+            for row in a[0].tolist()
+        ]  # codec.sanitize on Python floats
+        n, m = cfg.cells_per_side, cfg.gbs_count
+        hmin, hmax, vz = cfg.altitude_min_m, cfg.altitude_max_m, cfg.max_vertical_speed_mps
+        lam_min, hb = cfg.min_offload_fraction, cfg.gbs_height_m
+        lc, gbs, unit, dirs = cfg.cell_side_m, self._gbs, self._unit, self._dirs
+        si = min(self._slots, cfg.max_slots - 1)
+        g_gv = self._fgv[si].tolist()
+        g_jam = self._fjam[si].tolist()
+        a1, a2, el, en = cfg.los_a1, cfg.los_a2, cfg.eta_los_db, cfg.eta_nlos_db
+        b0, hb2, exp_v = cfg.reference_gain_1m, hb**2, -0.5 * cfg.pathloss_exponent_gv
+
+        alive, nxt, move, new_alt, climb = [], [], [], [], []
+        bu, bv, off_u, off_v, lam_u, lam_v, h_u, h_vm, h_v = [], [], [], [], [], [], [], [], []
+        for k in range(k_n):
+            ub, vb, ul, vl, hx, hy, uz = acts[k]
+            x, y = self._cells[k]
+            best, d = -math.inf, 0
+            for i in range(8):
+                nx, ny = x + dirs[i][0], y + dirs[i][1]
+                if 0 <= nx < n and 0 <= ny < n:
+                    score = hx * unit[i][0] + hy * unit[i][1]
+                    if score > best:
+                        best, d = score, i
+            mv = self._move[d]
+            cx, cy = x + dirs[d][0], y + dirs[d][1]
+            ok = self._energy[k] < cfg.battery_j
+            h_new = min(max(self._alt[k] + uz * vz * mv, hmin), hmax) if ok else self._alt[k]
+            qu = min(m - 1, int(math.floor((ub + 1.0) * 0.5 * m)))
+            qv = min(m - 1, int(math.floor((vb + 1.0) * 0.5 * m)))
+            lu, lv = (ul + 1.0) * 0.5, (vl + 1.0) * 0.5
+            px, py = (cx + 0.5) * lc, (cy + 0.5) * lc
+            dx, dy = px - gbs[qu][0], py - gbs[qu][1]
+            dh2, dz = dx * dx + dy * dy, h_new - hb
+            theta = math.degrees(math.atan2(dz, math.sqrt(dh2)))
+            p_los = 1.0 / (1.0 + a1 * math.exp(-a2 * (theta - a1)))
+            excess = (el - en) * p_los + en
+            dx, dy = px - gbs[qv][0], py - gbs[qv][1]
+            hvm = b0 * (dx * dx + dy * dy + hb2) ** exp_v
+            alive.append(ok)
+            nxt.append([cx, cy])
+            move.append(mv)
+            new_alt.append(h_new)
+            climb.append(h_new - self._alt[k])
+            bu.append(qu)
+            bv.append(qv)
+            off_u.append(lu)
+            off_v.append(lv)
+            lam_u.append(lu if ok and lu > lam_min else 0.0)
+            lam_v.append(lv if lv > lam_min else 0.0)
+            h_u.append(10.0 ** (-excess / 10.0) * (self._fs * math.sqrt(dh2 + dz * dz)) ** -2)
+            h_vm.append(hvm)
+            h_v.append(hvm * g_gv[k][qv])
+
+        connections = [0] * m
+        associated = [0] * m
+        for k in range(k_n):
+            connections[bu[k]] += lam_u[k] > 0
+            connections[bv[k]] += lam_v[k] > 0
+            associated[bu[k]] += alive[k]
+            associated[bv[k]] += 1
+        jxy = tuple(self._jxy)
+        if cfg.jammer == "greedy":
+            jxy = self._greedy_jammer(
+                max(move), bu, bv, lam_u, lam_v, h_u, h_vm, connections, associated
+            )
+        noise_plus = []
+        for q in range(m):
+            interference = 0.0
+            if self._jam_on:
+                dx, dy = jxy[0] - gbs[q][0], jxy[1] - gbs[q][1]
+                d2 = dx * dx + dy * dy + hb2
+                interference = (
+                    self._jam_gain * g_jam[q] * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
+                )
+            noise_plus.append(interference + cfg.noise_power_w)
+
+        w, p_u, p_v = cfg.bandwidth_hz, cfg.uav_tx_power_w, cfg.gv_tx_power_w
+        d_u, d_v = cfg.uav_task_bits, cfg.gv_task_bits
+        tr_u, pair_s = [], []
+        for k in range(k_n):
+            loc_u = (1.0 - lam_u[k]) * ref._loc_u_s if alive[k] else 0.0
+            loc_v = (1.0 - lam_v[k]) * ref._loc_v_s
+            t_u = t_v = 0.0
+            if lam_u[k] > 0:
+                rate = (
+                    w
+                    / max(connections[bu[k]], 1)
+                    * math.log2(1.0 + p_u * h_u[k] / noise_plus[bu[k]])
+                )
+                t_u = lam_u[k] * d_u / rate if rate > 0 else math.inf
+            if lam_v[k] > 0:
+                rate = (
+                    w
+                    / max(connections[bv[k]], 1)
+                    * math.log2(1.0 + p_v * h_v[k] / noise_plus[bv[k]])
+                )
+                t_v = lam_v[k] * d_v / rate if rate > 0 else math.inf
+            tr_u.append(t_u)
+            pair_s.append(move[k] + max(loc_u, loc_v, t_u, t_v))
+        slot_s = max(pair_s)
+
+        zeros = [0.0] * k_n
+        if slot_s > self._time_left:  # complete-or-discard (A8)
+            charged = self._time_left
+            rewards = [0.0 - cfg.delay_weight * charged] * k_n
+            self._time_left = 0.0
+            self._done = True
+            self._acc[4] += sum(rewards)
+            info = {
+                "slot_s": np.array([charged]),
+                "discarded": np.ones(1, bool),
+                "completed": np.zeros(1, bool),
+                "uncertainty_reduction": np.zeros((1, k_n)),
+                "uav_alive": np.array([alive]),
+            }
+            return StepResult(
+                *self._observe_fast(), np.array([rewards], np.float32), np.ones(1, bool), info
+            )
+
+        # search (eq. 5, A3) and reward (7)
+        rho = cfg.detection_accuracy
+        acc = []
+        for k in range(k_n):
+            if not alive[k]:
+                acc.append(rho / 2.0)
+            elif cfg.sensing == "S0":
+                acc.append(rho)
+            else:
+                frac = (new_alt[k] - hmin) / (hmax - hmin)
+                rho_uav = rho / (2.0 - rho) * (1.0 - cfg.altitude_accuracy_loss * frac)
+                acc.append(1.0 - (1.0 - rho_uav) * (1.0 - rho / 2.0))
+        cells = [c[1] * n + c[0] for c in nxt]
+        u = self._u
+        shares = list(zeros)
+        new_u = []
+        for k in range(k_n):
+            factor, count = 1.0, 0
+            for j in range(k_n):
+                if cells[j] == cells[k]:
+                    factor *= 1.0 - acc[j]
+                    count += 1
+            u_cell = float(u[cells[k]])
+            shares[k] = u_cell * (1.0 - factor) / count
+            new_u.append(u_cell * factor)
+        for k in range(k_n):
+            u[cells[k]] = new_u[k]
+        rewards = [shares[k] - cfg.delay_weight * slot_s for k in range(k_n)]
+
+        for k in range(k_n):
+            if alive[k]:
+                self._energy[k] += (
+                    ref._cruise_w * move[k]
+                    + cfg.uav_weight_n * max(climb[k], 0.0)
+                    + ref._hover_w * (slot_s - move[k])
+                    + p_u * tr_u[k]
+                    + ref._cpu_j * (1.0 - lam_u[k])
+                )
+        self._cells, self._alt, self._jxy = nxt, new_alt, list(jxy)
+        self._noise_plus = noise_plus
+        self._time_left -= slot_s
+        self._slots += 1
+        self._done = self._time_left <= 1e-9 or self._slots >= cfg.max_slots
+        acc_ = self._acc  # slot sum, UAV offload sum and count, GV offload sum, return
+        acc_[0] += slot_s
+        acc_[1] += sum(off_u[k] for k in range(k_n) if alive[k])
+        acc_[2] += sum(alive)
+        acc_[3] += sum(off_v)
+        acc_[4] += sum(rewards)
+        info = {
+            "slot_s": np.array([slot_s]),
+            "discarded": np.zeros(1, bool),
+            "completed": np.ones(1, bool),
+            "uncertainty_reduction": np.array([shares]),
+            "uav_alive": np.array([alive]),
+        }
+        return StepResult(
+            *self._observe_fast(), np.array([rewards], np.float32), np.array([self._done]), info
+        )
+
+    def _greedy_jammer(self, tau, bu, bv, lam_u, lam_v, h_u, h_vm, connections, associated):
+        """Scalar ``jammer.greedy_move`` for one episode (same candidates, objective, ties)."""
+        cfg, gbs = self.cfg, self._gbs
+        jx, jy = self._jxy
+        step = cfg.jammer_speed_mps * tau
+        area, hb2, noise = cfg.area_side_m, cfg.gbs_height_m**2, cfg.noise_power_w
+        exp_j, gain, jam_on = -0.5 * cfg.pathloss_exponent_jammer, self._jam_gain, self._jam_on
+        w, log1p, inf = cfg.bandwidth_hz, math.log1p, math.inf
+        coeff = jammer._LN2 / w
+        devices = []  # (signal, gbs, lambda D eps ln2 / W); UAVs first, then GVs (core's order)
+        for k in range(len(bu)):
+            if lam_u[k] > 0:
+                q = bu[k]
+                load = lam_u[k] * cfg.uav_task_bits * max(connections[q], 1) * coeff
+                devices.append((cfg.uav_tx_power_w * h_u[k], q, load))
+        for k in range(len(bv)):
+            if lam_v[k] > 0:
+                q = bv[k]
+                load = lam_v[k] * cfg.gv_task_bits * max(connections[q], 1) * coeff
+                devices.append((cfg.gv_tx_power_w * h_vm[k], q, load))
+        hi, lo, best = -inf, inf, (jx, jy)
+        jam = [0.0] * len(gbs)
+        if devices:
+            for ox, oy in self._offsets:
+                cx, cy = jx + step * ox, jy + step * oy
+                cx = 0.0 if cx < 0.0 else (area if cx > area else cx)
+                cy = 0.0 if cy < 0.0 else (area if cy > area else cy)
+                if jam_on:
+                    jam = [
+                        gain * 1.0 * ((cx - gx) * (cx - gx) + (cy - gy) * (cy - gy) + hb2) ** exp_j
+                        for gx, gy in gbs
+                    ]
+                total = 0.0
+                for signal, q, load in devices:
+                    spectral = log1p(signal / (noise + jam[q]))
+                    total += load / spectral if spectral > 0 else inf
+                if total > hi:
+                    hi, best = total, (cx, cy)
+                if total < lo:
+                    lo = total
+            if not (hi - lo) <= 1e-12 * max(abs(hi), 1e-300):
+                return best
+        # tie rule: full step toward the most associated GBS, then the nearest, then index
+        dist = [math.sqrt((gx - jx) * (gx - jx) + (gy - jy) * (gy - jy)) for gx, gy in gbs]
+        scale = 1e3 * (1.0 + max(dist))
+        score = [associated[q] - dist[q] / scale for q in range(len(gbs))]
+        q = score.index(max(score))
+        d = dist[q]
+        frac = 1.0 if d <= step else step / max(d, 1e-300)
+        return (jx + frac * (gbs[q][0] - jx), jy + frac * (gbs[q][1] - jy))
+
+    def _observe_fast(self) -> tuple[np.ndarray, np.ndarray]:
+        """(obs [1, K, obs_dim], state [1, state_dim]) from the scalar state; same layout and
+        values as ``BatchedSearchEnv._observe`` / ``_global_state``."""
+        cfg, k_n, n, c = self.cfg, self.n_agents, self.cfg.cells_per_side, self.cfg.cells
+        hmin, span = cfg.altitude_min_m, cfg.altitude_max_m - cfg.altitude_min_m
+        feats, energy = [], []
+        for k in range(k_n):
+            x, y = self._cells[k]
+            e = self._energy[k]
+            h = (self._alt[k] - hmin) / span if e < cfg.battery_j else 0.0
+            feats.append(((x + 0.5) / n, (y + 0.5) / n, h))
+            energy.append(min(e / cfg.battery_j, 1.0))
+        t_r = self._time_left / cfg.mission_time_s
+        interference = fading = None
+        if cfg.observe_interference:
+            interference = [
+                min(max((10.0 * math.log10(v) - self._ref._noise_db) / 50.0, 0.0), 1.0)
+                for v in self._noise_plus
+            ]
+        if cfg.fading == "block_csi":
+            g = self._fgv[min(self._slots, cfg.max_slots - 1)].tolist()
+            fading = [[1.0 - math.exp(-v) for v in row] for row in g]
+        rows = []
+        for k in range(k_n):
+            row = [t_r, *feats[k], energy[k]]
+            if cfg.observe_other_pairs:
+                for j in range(k_n):
+                    if j != k:
+                        row.extend(feats[j])
+            if interference is not None:
+                row.extend(interference)
+            if fading is not None:
+                row.extend(fading[k])
+            rows.append(row)
+        obs = np.empty((1, k_n, self.obs_dim), np.float32)
+        obs[0, :, :c] = self._u
+        obs[0, :, c:] = rows
+        tail = [t_r]
+        for f in feats:
+            tail.extend(f)
+        tail.extend(energy)
+        if interference is not None:
+            tail.extend((self._jxy[0] / cfg.area_side_m, self._jxy[1] / cfg.area_side_m))
+            tail.extend(interference)
+        if fading is not None:
+            for row in fading:
+                tail.extend(row)
+        state = np.empty((1, self.state_dim), np.float32)
+        state[0, :c] = self._u
+        state[0, c:] = tail
+        return obs, state

@@ -23,6 +23,7 @@ _HEADINGS = np.array(
     [[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]], dtype=np.float64
 )
 _HEADINGS /= np.linalg.norm(_HEADINGS, axis=1, keepdims=True)
+_LN2 = math.log(2.0)
 #: [17, 2] candidate offsets in units of one full step v_J tau; index 0 = stay.
 CANDIDATE_OFFSETS = np.concatenate([np.zeros((1, 2)), 0.5 * _HEADINGS, _HEADINGS])
 
@@ -33,7 +34,9 @@ def interference_w(
     """Received jamming power P_J h^J at every GBS: ``jammer_xy [..., 2]`` -> ``[..., M]``."""
     if cfg.jammer == "off" or cfg.jammer_power_w == 0.0:
         return np.zeros((*jammer_xy.shape[:-1], gbs_xy.shape[0]))
-    d2 = ((jammer_xy[..., None, :] - gbs_xy) ** 2).sum(-1) + cfg.gbs_height_m**2
+    dx = jammer_xy[..., 0, None] - gbs_xy[:, 0]
+    dy = jammer_xy[..., 1, None] - gbs_xy[:, 1]
+    d2 = dx * dx + dy * dy + cfg.gbs_height_m**2
     return (
         cfg.jammer_power_w
         * cfg.reference_gain_1m
@@ -68,26 +71,53 @@ def greedy_move(
         load_bits: [B, D] offloaded bits lambda D (0 for devices that do not transmit).
         connections: [B, M] number of transmitting devices per GBS.
         associated: [B, M] number of associated devices per GBS, whatever their lambda.
+
+    The objective uses T_tr = lambda D eps ln2 / (W ln(1 + SINR)), i.e. eq. (4) with eq. (2)
+    written via log1p (one array operation less on the [B, D, 17] arrays).
     """
     gbs_xy = np.asarray(cfg.gbs_positions_m, dtype=np.float64)
+    rows = np.arange(jammer_xy.shape[0])[:, None]
     step = cfg.jammer_speed_mps * tau_s  # [B]
-    cand = candidates(jammer_xy, step, cfg.area_side_m)  # [B, C, 2]
-    interference = interference_w(cand, gbs_xy, cfg)  # [B, C, M]
-    per_device = np.take_along_axis(interference, device_gbs[:, None, :], axis=2)  # [B, C, D]
-    eps = np.take_along_axis(connections, device_gbs, axis=1)  # [B, D]
-    sinr = signal_w[:, None, :] / (cfg.noise_power_w + per_device)
-    rate = cfg.bandwidth_hz / np.maximum(eps, 1)[:, None, :] * np.log2(1.0 + sinr)
+    cand_x, cand_y = candidate_xy(jammer_xy, step, cfg.area_side_m)  # [B, C] each
+    noise_plus = cfg.noise_power_w + interference_grid(cand_x, cand_y, gbs_xy, cfg)  # [B, M, C]
     sending = load_bits > 0
+    eps = np.maximum(connections[rows, device_gbs], 1)  # [B, D]
+    # per-device numerator lambda D eps ln2 / W (0 for silent devices, whose signal is set to 1)
+    coeff = load_bits * eps * (_LN2 / cfg.bandwidth_hz)
+    signal = np.where(sending, signal_w, 1.0)
+    # layout [B, D, C]: the sum over devices runs over the middle axis (fast in numpy)
     with np.errstate(divide="ignore"):
-        delay = np.where(sending[:, None, :], load_bits[:, None, :] / rate, 0.0)
-    objective = delay.sum(-1)  # [B, C]
+        delay = coeff[:, :, None] / np.log1p(signal[:, :, None] / noise_plus[rows, device_gbs])
+    objective = delay.sum(1)  # [B, C]
     best = np.argmax(objective, axis=1)
-    new_xy = cand[np.arange(cand.shape[0]), best]
+    r = rows[:, 0]
+    new_xy = np.stack([cand_x[r, best], cand_y[r, best]], axis=-1)
     hi, lo = objective.max(1), objective.min(1)
     tied = (hi - lo) <= 1e-12 * np.maximum(np.abs(hi), 1e-300)
     if tied.any():
         new_xy = np.where(tied[:, None], tie_move(jammer_xy, step, associated, gbs_xy), new_xy)
     return new_xy
+
+
+def candidate_xy(
+    jammer_xy: np.ndarray, step_m: np.ndarray, area_side_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate x and y, each [B, 17], clipped to [0, area] (same values as ``candidates``)."""
+    x = np.clip(jammer_xy[:, 0, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 0], 0.0, area_side_m)
+    y = np.clip(jammer_xy[:, 1, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 1], 0.0, area_side_m)
+    return x, y
+
+
+def interference_grid(
+    x: np.ndarray, y: np.ndarray, gbs_xy: np.ndarray, cfg: ScenarioConfig
+) -> np.ndarray:
+    """Expected-fading jamming power [B, M, C] at every GBS for candidate positions [B, C]."""
+    if cfg.jammer == "off" or cfg.jammer_power_w == 0.0:
+        return np.zeros((x.shape[0], gbs_xy.shape[0], x.shape[1]))
+    dx = x[:, None, :] - gbs_xy[None, :, 0, None]
+    dy = y[:, None, :] - gbs_xy[None, :, 1, None]
+    d2 = dx * dx + dy * dy + cfg.gbs_height_m**2
+    return cfg.jammer_power_w * cfg.reference_gain_1m * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
 
 
 def tie_move(

@@ -1,4 +1,4 @@
-"""PettingZoo ``ParallelEnv`` over ``BatchedSearchEnv`` with B = 1.
+"""PettingZoo ``ParallelEnv`` over the B = 1 fast path ``core.FastSingleEnv``.
 
 Agents ``pair_0..pair_{K-1}``; observation spaces ``Box(0, 1, (obs_dim,))``, action spaces
 ``Box(-1, 1, (7,))`` (proxy actions, codec.py); ``state()`` is the global state for centralized
@@ -17,7 +17,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from uavsearch.config import ScenarioConfig
-from uavsearch.env.core import BatchedSearchEnv
+from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv
 from uavsearch.errors import UserInputError
 
 _CELL_PX = 24
@@ -33,7 +33,7 @@ class SearchParallelEnv(ParallelEnv):
             raise UserInputError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
         self.scenario = scenario if scenario is not None else ScenarioConfig()
         self.render_mode = render_mode
-        self.core = BatchedSearchEnv(self.scenario, batch_size=1)
+        self.core = FastSingleEnv(self.scenario)
         k = self.core.n_agents
         self.possible_agents = [f"pair_{i}" for i in range(k)]
         self.agents: list[str] = []
@@ -121,7 +121,7 @@ def _block(img: np.ndarray, x_m: float, y_m: float, cfg: ScenarioConfig, half: i
     img[max(cy - half, 0) : cy + half + 1, max(cx - half, 0) : cx + half + 1] = rgb
 
 
-def render_rgb(core: BatchedSearchEnv, episode: int = 0) -> np.ndarray:
+def render_rgb(core: BatchedSearchEnv | FastSingleEnv, episode: int = 0) -> np.ndarray:
     """Draw episode ``episode`` of a batched env as an RGB uint8 image (north up)."""
     cfg = core.cfg
     snap = core.snapshot()
