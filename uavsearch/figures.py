@@ -486,6 +486,10 @@ def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     return ", ".join(parts), flagged
 
 
+def _point_count(series: Sequence[dict[str, Any]]) -> int:
+    return sum(len(s["n_seeds"]) if isinstance(s["n_seeds"], list) else 1 for s in series)
+
+
 def _interval_text() -> str:
     d = stats.method_description()
     return (
@@ -529,14 +533,20 @@ def caption_for(data: dict[str, Any]) -> str:
             f"fixed eval seeds, after {', '.join(map(str, done))} training episodes; baselines "
             "evaluate only). Dotted: analytic lower bound (env_model §5) at each x"
         )
-    flag_text = (
-        f" {FEW_SEEDS_MARK} fewer than {stats.FEW_SEEDS} seeds (hollow markers): "
-        + ", ".join(flagged[:12])
-        + (f" +{len(flagged) - 12} more" if len(flagged) > 12 else "")
-        + "."
-        if flagged
-        else f" Every point has at least {stats.FEW_SEEDS} seeds."
-    )
+    if not flagged:
+        flag_text = f" Every point has at least {stats.FEW_SEEDS} seeds."
+    elif len(flagged) == _point_count(series):
+        flag_text = (
+            f" {FEW_SEEDS_MARK} EVERY point has fewer than {stats.FEW_SEEDS} seeds (hollow "
+            "markers): the intervals are rough and the bootstrap under-covers."
+        )
+    else:
+        flag_text = (
+            f" {FEW_SEEDS_MARK} fewer than {stats.FEW_SEEDS} seeds (hollow markers): "
+            + ", ".join(flagged[:12])
+            + (f" +{len(flagged) - 12} more" if len(flagged) > 12 else "")
+            + "."
+        )
     missing = data.get("missing_cells", 0)
     missing_text = (
         f" INCOMPLETE: {missing} cells of the spec have no results (failed or unfinished; "
@@ -587,7 +597,7 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
     for i, s in enumerate(data["series"]):
         x = np.asarray(s["x"], dtype=float)
         if not log_x:
-            x = x + (i - (n - 1) / 2) * 0.012 * span  # dodge overlapping error bars
+            x = x + (i - (n - 1) / 2) * 0.006 * span  # dodge overlapping error bars
         color = COLORS.get(s["algorithm"], "black")
         style = "--" if _is_baseline(s["algorithm"]) else "-"
         container = ax.errorbar(
