@@ -198,7 +198,7 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<spec>") -> SweepSpec:
     try:
         spec = SweepSpec.model_validate(raw)
     except ValidationError as exc:
-        raise _spec_error(exc, source) from None
+        raise _spec_error(exc, raw, source) from None
     spec._source = source
     _check_semantics(spec, source)
     return spec
@@ -223,6 +223,12 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
     _check_algorithms(spec.algorithms, "algorithms", bad)
     _check_seeds(spec.seeds, "seeds", bad)
     _check_axes(spec.grid, "grid", bad)
+    for name in spec.scenario:
+        if name not in ScenarioConfig.model_fields:
+            bad(
+                f"scenario.{name}",
+                f"unknown scenario field; allowed: {', '.join(ScenarioConfig.model_fields)}",
+            )
     try:
         ScenarioConfig.from_preset(spec.preset, **spec.scenario)
     except UserInputError as exc:
@@ -323,10 +329,10 @@ def _check_values(spec: SweepSpec, scale: str, where: str, bad) -> None:
             bad(f"{where}.grid", f"grid point {point}: {exc}")
 
 
-def _spec_error(exc: ValidationError, source: str) -> UserInputError:
+def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
     """The first pydantic error as ``<file>:<key>: <message>``, naming the allowed keys."""
     first = exc.errors()[0]
-    loc = [str(p) for p in first.get("loc", ())]
+    loc = _input_path(raw, first.get("loc", ()))
     key = ".".join(loc) or "spec"
     kind = first.get("type", "")
     if kind == "extra_forbidden":
@@ -338,12 +344,32 @@ def _spec_error(exc: ValidationError, source: str) -> UserInputError:
         )
     if kind == "missing":
         return UserInputError(f"{source}:{key}", "required key is missing")
+    if loc and loc[-1] == "seeds":
+        return UserInputError(
+            f"{source}:{key}",
+            f"must be a seed count (integer >= 1) or a list of integer seeds, got {first.get('input')!r}",
+        )
     message = str(first.get("msg", exc))
     message = message.removeprefix("Value error, ")
     got = first.get("input")
     if kind != "value_error" and got is not None and not isinstance(got, dict):
         message = f"{message}, got {got!r}"
     return UserInputError(f"{source}:{key}", message)
+
+
+def _input_path(raw: Any, loc: tuple[Any, ...]) -> list[str]:
+    """The keys of ``loc`` that exist in the input (drops pydantic's union-member tags)."""
+    path, node = [], raw
+    for i, part in enumerate(loc):
+        in_dict = isinstance(node, dict) and part in node
+        in_list = isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node)
+        if in_dict or in_list:
+            node = node[part]
+            path.append(str(part))
+        elif isinstance(node, dict) and i == len(loc) - 1:
+            path.append(str(part))  # a missing key
+        # else: a union tag such as "int" or "list[int]"
+    return path
 
 
 def _pick(point: dict[str, Any], axes: tuple[str, ...]) -> dict[str, Any]:

@@ -114,7 +114,7 @@ def run_cells(
     initialised in this process is reused and left running). ``backend="serial"`` runs the same
     cells in this process, one after another. Options are checked before anything is written.
     """
-    _check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+    check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
     t0 = time.perf_counter()
     root = Path(results_dir).expanduser().resolve()
     if root.exists() and not root.is_dir():
@@ -312,20 +312,11 @@ def _run_ray(
                 storage_path=str(root / "_tune"),
                 failure_config=tune.FailureConfig(max_failures=max_failures),
                 verbose=0,
-                callbacks=[_tune_callback(tune, tracker, by_json)],
+                callbacks=[_tune_callback(tune, tracker, by_json, summary)],
             ),
         )
         with _quiet_tune_logs():
-            grid = tuner.fit()
-        for trial_result in grid:
-            cfg = by_json[trial_result.config["cell"]]
-            cell_id = cfg.cell_id()
-            if trial_result.error is not None:
-                error = str(trial_result.error)
-                results.record_failure(root, cell_id, cfg.model_dump_json(), error)
-                summary.failed[cell_id] = error
-            elif (trial_result.metrics or {}).get("cell_done"):
-                summary.cell_wall_s[cell_id] = float(trial_result.metrics["cell_wall_s"])
+            tuner.fit()  # outcomes come from the callback and the Parquet ledger
     finally:
         if started_here:
             ray.shutdown()
@@ -335,7 +326,9 @@ def _run_ray(
         if cell_id in finished_now:
             summary.finished.append(cell_id)
             summary.failed.pop(cell_id, None)
-        elif cell_id not in summary.failed:
+        elif cell_id in summary.failed:
+            results.record_failure(root, cell_id, cfg.model_dump_json(), summary.failed[cell_id])
+        else:
             summary.incomplete.append(cell_id)
 
 
@@ -347,12 +340,15 @@ def _init_ray(ray: Any, address: str | None) -> None:
         runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING
     )
     if address is None:
-        # a private local cluster: Ray 2.59+ turns token auth on for it and says so at WARNING
+        # address="local": a new private cluster, never one found via /tmp/ray (a `ray start`
+        # head); Ray 2.59+ turns token auth on for it and says so at WARNING
         auth_log = logging.getLogger("ray._private.authentication.authentication_token_setup")
         level = auth_log.level
         auth_log.setLevel(logging.ERROR)
         try:
-            ray.init(num_cpus=_available_cores(), include_dashboard=False, **options)
+            ray.init(
+                address="local", num_cpus=_available_cores(), include_dashboard=False, **options
+            )
         finally:
             auth_log.setLevel(level)
         return
@@ -360,14 +356,19 @@ def _init_ray(ray: Any, address: str | None) -> None:
         ray.init(address=address, **options)
     except ConnectionError as exc:
         raise UserInputError(
-            "address", f"no Ray cluster reachable at {address!r} ({_last_line(str(exc))})"
+            "address",
+            f"no Ray cluster reachable at {address!r} ({_last_line(str(exc))}); if the head uses "
+            "token auth, set RAY_AUTH_MODE=token and the same RAY_AUTH_TOKEN as on the head",
         ) from None
 
 
-def _tune_callback(tune: Any, tracker: _Progress, by_json: dict[str, RunConfig]) -> Any:
-    """A Tune callback feeding the progress display (built here: Ray is imported lazily)."""
+def _tune_callback(
+    tune: Any, tracker: _Progress, by_json: dict[str, RunConfig], summary: SweepSummary
+) -> Any:
+    """A Tune callback: progress lines, and each trial's final error or wall time into
+    ``summary`` (built here because Ray is imported lazily)."""
 
-    class _ProgressCallback(tune.Callback):
+    class _SweepCallback(tune.Callback):
         def on_trial_start(self, iteration, trials, trial, **info):
             tracker.started(by_json[trial.config["cell"]])
 
@@ -375,21 +376,29 @@ def _tune_callback(tune: Any, tracker: _Progress, by_json: dict[str, RunConfig])
             tracker.retrying(by_json[trial.config["cell"]], _trial_error_text(trial))
 
         def on_trial_complete(self, iteration, trials, trial, **info):
-            wall = (trial.last_result or {}).get("cell_wall_s", float("nan"))
-            tracker.finished(by_json[trial.config["cell"]], float(wall))
+            cfg = by_json[trial.config["cell"]]
+            wall = float((trial.last_result or {}).get("cell_wall_s", float("nan")))
+            summary.cell_wall_s[cfg.cell_id()] = wall
+            tracker.finished(cfg, wall)
 
         def on_trial_error(self, iteration, trials, trial, **info):
-            tracker.failed(by_json[trial.config["cell"]], _trial_error_text(trial))
+            cfg = by_json[trial.config["cell"]]
+            error = _trial_error_text(trial)
+            summary.failed[cfg.cell_id()] = error
+            tracker.failed(cfg, error)
 
-    return _ProgressCallback()
+    return _SweepCallback()
 
 
 def _trial_error_text(trial: Any) -> str:
-    path = getattr(trial, "error_file", None)
-    if path and os.path.exists(path):
-        with contextlib.suppress(OSError):
-            return Path(path).read_text()
-    return str(getattr(trial, "error_msg", "") or "error")
+    """The trial's error tracebacks, one per failed attempt (Tune appends them to a text file
+    in the trial's local folder before calling the callbacks)."""
+    with contextlib.suppress(Exception):  # storage read problems must not stop the sweep
+        path = trial.error_file
+        text = Path(path).read_text() if path else trial.get_error()
+        if text:
+            return str(text)
+    return str(getattr(trial, "error_msg", None) or "trial failed (no error text from Ray)")
 
 
 def _trial_dirname(trial: Any) -> str:
@@ -484,13 +493,14 @@ def _duration(seconds: float) -> str:
 # ----------------------------------------------------------------------------- helpers
 
 
-def _check_options(
+def check_options(
     backend: str,
     max_concurrent: int | None,
     cpus_per_trial: int,
     max_failures: int,
     address: str | None,
 ) -> None:
+    """Raise UserInputError for a bad :func:`run_cells` option (run_cells calls it first)."""
     if backend not in BACKENDS:
         raise UserInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if max_concurrent is not None and max_concurrent < 1:

@@ -50,8 +50,9 @@ def sweep(
     """
     with user_errors():
         from uavsearch.spec import load_spec
-        from uavsearch.sweep import run_cells
+        from uavsearch.sweep import check_options, run_cells
 
+        check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
         spec = load_spec(spec_file)
         cells = spec.cells(scale)
         target = results_dir if results_dir is not None else Path("results") / scale

@@ -1,0 +1,374 @@
+"""Sweep specs: the shipped files, cell counts and sharing, hashing, and every kind of bad file."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from uavsearch.errors import UserInputError
+from uavsearch.spec import ALGORITHMS, AXES, RUN_OVERRIDES, load_spec, spec_from_dict
+from uavsearch.train import SCALES, RunConfig
+
+SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
+SPEC_NAMES = ("convergence", "accuracy", "pairs", "jammer", "beta")
+ALL_EIGHT = [
+    "ma_sd3",
+    "ma_td3",
+    "ma_ddpg",
+    "sd3_joint",
+    "ma_sd3_tp",
+    "greedy",
+    "lawnmower",
+    "random",
+]
+
+
+def _spec(name: str):
+    return load_spec(SWEEPS / f"{name}.toml")
+
+
+def _ids(cells) -> set[str]:
+    return {c.cell_id() for c in cells}
+
+
+def _write(tmp_path: Path, text: str, name: str = "bad.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+TINY = """
+name = "tiny"
+algorithms = ["ma_sd3", "greedy"]
+seeds = 2
+[scenario]
+pairs = 2
+[grid]
+detection_accuracy = [0.3, 0.6]
+[scales.smoke]
+"""
+
+
+# ----------------------------------------------------------------------------- shipped specs
+
+
+@pytest.mark.parametrize("name", SPEC_NAMES)
+def test_shipped_specs_define_every_scale(name):
+    spec = _spec(name)
+    assert spec.name == name
+    assert spec.scale_names() == ["smoke", "quick", "paper"]
+    assert set(spec.algorithms) <= set(ALGORITHMS)
+    assert len(spec.seeds_for("paper")) >= 10
+    assert len(spec.seeds_for("smoke")) == 1
+    for axis, values in spec.grid_for("smoke").items():
+        assert len(values) == 2, axis
+
+
+@pytest.mark.parametrize(
+    ("name", "scale", "count"),
+    [
+        # algorithms x grid points x seeds, counted by hand from the files
+        ("convergence", "smoke", 2 * 1 * 1),
+        ("convergence", "quick", 8 * 1 * 3),
+        ("convergence", "paper", 8 * 1 * 10),
+        ("accuracy", "smoke", 2 * 2 * 1),
+        ("accuracy", "quick", 8 * 7 * 3),
+        ("accuracy", "paper", 8 * 7 * 10),
+        ("pairs", "quick", 8 * 6 * 3),
+        ("pairs", "paper", 8 * 6 * 10),
+        ("jammer", "quick", 8 * 4 * 3),
+        ("jammer", "paper", 8 * 7 * 10),
+        ("beta", "smoke", 1 * 2 * 1),
+        ("beta", "quick", 1 * 3 * 3),
+        ("beta", "paper", 1 * 5 * 10),
+    ],
+)
+def test_cell_counts(name, scale, count):
+    cells = _spec(name).cells(scale)
+    assert len(cells) == count
+    assert len(_ids(cells)) == count  # no duplicates
+
+
+def test_paper_grids_are_the_papers():
+    assert _spec("accuracy").grid_for("paper")["detection_accuracy"] == [
+        0.3,
+        0.4,
+        0.5,
+        0.6,
+        0.7,
+        0.8,
+        0.9,
+    ]
+    assert _spec("pairs").grid_for("paper")["pairs"] == [1, 2, 3, 4, 5, 6]
+    jammer = _spec("jammer").grid_for("paper")["jammer_power_w"]
+    assert jammer[0] == 0.0 and jammer[-1] == 0.3
+    assert _spec("accuracy").algorithms == ALL_EIGHT
+    cfg = _spec("convergence").cells("paper")[0]
+    assert (cfg.scenario.detection_accuracy, cfg.scenario.pairs, cfg.scenario.jammer_power_w) == (
+        0.6,
+        4,
+        0.15,
+    )
+
+
+@pytest.mark.parametrize("scale", ["smoke", "quick", "paper"])
+def test_convergence_cell_is_shared_by_every_sweep(scale):
+    """The paper-default cell has one cell_id in all four figure specs: computed once."""
+    convergence = _ids(_spec("convergence").cells(scale))
+    for name in ("accuracy", "pairs", "jammer"):
+        assert convergence <= _ids(_spec(name).cells(scale)), name
+    # beta = 1.0 is LearnerConfig's default: that beta cell is the convergence ma_sd3 cell
+    beta_cells = _spec("beta").cells(scale)
+    default = [c for c in beta_cells if c.learner.softmax_beta == 1.0]
+    assert default and _ids(default) <= convergence
+
+
+def test_cells_follow_the_grid_and_the_scale_budget():
+    spec = _spec("pairs")
+    cells = spec.cells("quick")
+    assert sorted({c.scenario.pairs for c in cells}) == [1, 2, 3, 4, 5, 6]
+    assert {c.scenario.detection_accuracy for c in cells} == {0.6}
+    assert {c.seed for c in cells} == {0, 1, 2}
+    assert {c.budget for c in cells} == {SCALES["quick"].episodes}
+    assert {c.eval_every for c in cells} == {SCALES["quick"].eval_every}
+    assert {c.scale for c in cells} == {"quick"}
+    assert {c.algorithm for c in cells} == set(ALL_EIGHT)
+    # a cell equals the RunConfig built directly: one place for the defaults
+    first = cells[0]
+    direct = RunConfig.from_scale(
+        first.algorithm,
+        "quick",
+        first.seed,
+        pairs=first.scenario.pairs,
+        detection_accuracy=0.6,
+        jammer_power_w=0.15,
+    )
+    assert first.cell_id() == direct.cell_id()
+
+
+def test_scale_overrides_seeds_algorithms_grid_and_budget(tmp_path):
+    text = (
+        TINY
+        + """
+[scales.quick]
+seeds = [3, 7]
+algorithms = ["greedy"]
+grid.detection_accuracy = [0.9]
+run.budget = 5
+run.eval_episodes = 3
+"""
+    )
+    spec = load_spec(_write(tmp_path, text, "tiny.toml"))
+    smoke = spec.cells("smoke")
+    assert len(smoke) == 2 * 2 * 2
+    assert {c.seed for c in smoke} == {0, 1}
+    quick = spec.cells("quick")
+    assert [(c.algorithm, c.seed, c.scenario.detection_accuracy) for c in quick] == [
+        ("greedy", 3, 0.9),
+        ("greedy", 7, 0.9),
+    ]
+    assert {(c.budget, c.eval_episodes) for c in quick} == {(5, 3)}
+    assert {c.eval_every for c in quick} == {SCALES["quick"].eval_every}
+
+
+def test_adding_a_seed_adds_only_new_cells(tmp_path):
+    base = load_spec(_write(tmp_path, TINY, "a.toml"))
+    more = load_spec(_write(tmp_path, TINY.replace("seeds = 2", "seeds = 3"), "b.toml"))
+    old, new = _ids(base.cells("smoke")), _ids(more.cells("smoke"))
+    assert old < new and len(new - old) == 2 * 2
+
+
+def test_softmax_beta_axis_reaches_the_learner(tmp_path):
+    text = TINY.replace('["ma_sd3", "greedy"]', '["ma_sd3"]').replace(
+        "detection_accuracy = [0.3, 0.6]", "softmax_beta = [0.1, 10.0]"
+    )
+    cells = load_spec(_write(tmp_path, text, "b.toml")).cells("smoke")
+    assert sorted({c.learner.softmax_beta for c in cells}) == [0.1, 10.0]
+
+
+def test_spec_hash_is_stable_and_content_based(tmp_path):
+    a = load_spec(_write(tmp_path, TINY, "a.toml"))
+    b = load_spec(
+        _write(tmp_path, "# a comment\n" + TINY.replace("seeds = 2", "seeds   =   2"), "b.toml")
+    )
+    c = load_spec(_write(tmp_path, TINY.replace("0.6]", "0.7]"), "c.toml"))
+    assert len(a.spec_hash()) == 16 and int(a.spec_hash(), 16) >= 0
+    assert a.spec_hash() == b.spec_hash()
+    assert a.spec_hash() != c.spec_hash()
+    assert load_spec(SWEEPS / "accuracy.toml").spec_hash() == _spec("accuracy").spec_hash()
+
+
+def test_run_overrides_are_run_config_fields():
+    assert set(RUN_OVERRIDES) <= set(RunConfig.model_fields)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    algorithms=st.lists(st.sampled_from(ALL_EIGHT), min_size=1, max_size=3, unique=True),
+    accuracies=st.lists(
+        st.sampled_from([0.2, 0.3, 0.45, 0.6, 0.75, 0.9]), min_size=1, max_size=3, unique=True
+    ),
+    pairs=st.lists(st.integers(1, 6), min_size=1, max_size=3, unique=True),
+    seeds=st.integers(1, 3),
+)
+def test_cells_are_the_full_product(algorithms, accuracies, pairs, seeds):
+    spec = spec_from_dict(
+        {
+            "name": "prop",
+            "algorithms": algorithms,
+            "seeds": seeds,
+            "grid": {"detection_accuracy": accuracies, "pairs": pairs},
+            "scales": {"smoke": {}},
+        }
+    )
+    cells = spec.cells("smoke")
+    assert len(cells) == len(algorithms) * len(accuracies) * len(pairs) * seeds
+    assert len(_ids(cells)) == len(cells)
+    got = {(c.algorithm, c.scenario.detection_accuracy, c.scenario.pairs, c.seed) for c in cells}
+    want = {
+        (a, r, k, s) for a in algorithms for r in accuracies for k in pairs for s in range(seeds)
+    }
+    assert got == want
+
+
+# ----------------------------------------------------------------------------- bad files
+
+
+BAD_SPECS = [
+    # (what, TOML text, expected key in the field, words the message must contain)
+    ("malformed", 'name = "x"\nalgorithms = [', "", ["malformed TOML"]),
+    ("unknown top key", "colour = 1\n" + TINY, "colour", ["unknown key", "algorithms", "grid"]),
+    ("unknown scale key", TINY + "tweak = 1\n", "scales.smoke.tweak", ["unknown key", "seeds"]),
+    (
+        "unknown algorithm",
+        TINY.replace('"greedy"', '"ma_sd4"'),
+        "algorithms",
+        ["ma_sd4", "ma_sd3", "lawnmower"],
+    ),
+    (
+        "gym learner",
+        TINY.replace('"greedy"', '"td3"'),
+        "algorithms",
+        ["td3", "allowed"],
+    ),
+    (
+        "unknown axis",
+        TINY.replace("detection_accuracy = [0.3, 0.6]", "altitude = [50]"),
+        "grid",
+        ["altitude", "detection_accuracy", "pairs", "jammer_power_w", "softmax_beta"],
+    ),
+    (
+        "accuracy out of range",
+        TINY.replace("0.6]", "1.5]"),
+        "grid.detection_accuracy",
+        ["1.5", "(0, 1)"],
+    ),
+    ("pairs out of range", TINY.replace("pairs = 2", "pairs = 7"), "scenario.pairs", ["1..6"]),
+    (
+        "pairs not an integer",
+        TINY.replace("detection_accuracy = [0.3, 0.6]", "pairs = [2, 2.5]").replace(
+            "[scenario]\npairs = 2", "[scenario]"
+        ),
+        "grid.pairs",
+        ["integer"],
+    ),
+    (
+        "negative jammer",
+        TINY.replace("pairs = 2", "jammer_power_w = -0.1"),
+        "scenario.jammer_power_w",
+        [">= 0"],
+    ),
+    (
+        "unknown scenario field",
+        TINY.replace("pairs = 2", "colour = 2"),
+        "scenario.colour",
+        ["unknown"],
+    ),
+    (
+        "axis also fixed",
+        TINY.replace("pairs = 2", "detection_accuracy = 0.5"),
+        "scenario.detection_accuracy",
+        ["grid axis"],
+    ),
+    (
+        "bad beta",
+        TINY.replace('["ma_sd3", "greedy"]', '["ma_sd3"]').replace(
+            "detection_accuracy = [0.3, 0.6]", "softmax_beta = [0.0, 1.0]"
+        ),
+        "grid.softmax_beta",
+        ["0.0", "greater than 0"],
+    ),
+    (
+        "beta with a non-SD3 algorithm",
+        TINY.replace('"greedy"', '"ma_td3"').replace(
+            "detection_accuracy = [0.3, 0.6]", "softmax_beta = [0.1, 1.0]"
+        ),
+        "algorithms",
+        ["SD3", "ma_td3"],
+    ),
+    ("duplicate seed", TINY.replace("seeds = 2", "seeds = [1, 1]"), "seeds", ["twice"]),
+    ("zero seeds", TINY.replace("seeds = 2", "seeds = 0"), "seeds", [">= 1"]),
+    ("bool seeds", TINY.replace("seeds = 2", "seeds = true"), "seeds", ["integer"]),
+    ("no seeds", TINY.replace("seeds = 2\n", ""), "scales.smoke.seeds", ["no seeds"]),
+    ("unknown scale", TINY + "[scales.huge]\n", "scales.huge", ["smoke", "quick", "paper"]),
+    (
+        "scale axis not in the grid",
+        TINY + "grid.pairs = [1, 2]\n",
+        "scales.smoke.grid.pairs",
+        ["not an axis", "detection_accuracy"],
+    ),
+    (
+        "scale value out of range",
+        TINY + "grid.detection_accuracy = [0.0]\n",
+        "scales.smoke.grid.detection_accuracy",
+        ["(0, 1)"],
+    ),
+    ("unknown run key", TINY + "run.episodes = 3\n", "scales.smoke.run.episodes", ["budget"]),
+    ("zero budget", TINY + "run.budget = 0\n", "scales.smoke.run.budget", [">= 1"]),
+    ("unknown preset", 'preset = "fancy"\n' + TINY, "preset", ["paper", "extended"]),
+    (
+        "missing algorithms",
+        TINY.replace('algorithms = ["ma_sd3", "greedy"]\n', ""),
+        "algorithms",
+        ["missing"],
+    ),
+    (
+        "empty grid values",
+        TINY.replace("[0.3, 0.6]", "[]"),
+        "grid.detection_accuracy",
+        ["at least one"],
+    ),
+    ("no scales", TINY.replace("[scales.smoke]\n", ""), "scales", ["missing"]),
+]
+
+
+@pytest.mark.parametrize(("what", "text", "key", "words"), BAD_SPECS, ids=[b[0] for b in BAD_SPECS])
+def test_bad_spec_names_file_key_and_allowed_values(tmp_path, what, text, key, words):
+    path = _write(tmp_path, text)
+    with pytest.raises(UserInputError) as info:
+        load_spec(path)
+    field = info.value.field
+    assert field.startswith(str(path)), field
+    assert field == (f"{path}:{key}" if key else str(path))
+    message = str(info.value)
+    assert "\n" not in message.strip() or what == "malformed"
+    for word in words:
+        assert word in message, (word, message)
+
+
+def test_missing_file_and_unknown_scale(tmp_path):
+    with pytest.raises(UserInputError, match="no such spec file"):
+        load_spec(tmp_path / "nope.toml")
+    spec = load_spec(_write(tmp_path, TINY, "tiny.toml"))
+    with pytest.raises(UserInputError) as info:
+        spec.cells("quick")
+    assert info.value.field == "scale" and "smoke" in info.value.message
+
+
+def test_axes_are_the_documented_four():
+    assert AXES == ("detection_accuracy", "pairs", "jammer_power_w", "softmax_beta")
+    assert not math.isnan(_spec("jammer").cells("smoke")[0].scenario.jammer_power_w)

@@ -1,0 +1,389 @@
+"""Sweep orchestration: serial and Ray Tune backends, failures, resume after SIGKILL, a Ray
+cluster joined by address, and the ``uavsearch sweep`` CLI's input checks.
+
+Tests marked ``ray`` start real Ray runtimes (one embedded Ray for the module, plus a driver
+subprocess and a ``ray start`` head where the test needs its own).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from uavsearch import results, sweep
+from uavsearch.cli import app
+from uavsearch.errors import UserInputError
+from uavsearch.spec import load_spec
+from uavsearch.train import SCALES
+
+REPO = Path(__file__).resolve().parent.parent
+SORT_KEYS = ["cell_id", "phase", "episode", "eval_seed"]
+
+SMALL = """
+name = "small"
+algorithms = ["ma_sd3", "greedy"]
+seeds = {seeds}
+[scenario]
+pairs = 2
+[grid]
+detection_accuracy = [0.3, 0.6]
+[scales.smoke]
+"""
+
+runner = CliRunner()
+
+
+def _spec(tmp_path: Path, text: str = SMALL.format(seeds=1), name: str = "small.toml"):
+    path = tmp_path / name
+    path.write_text(text)
+    return load_spec(path), path
+
+
+def _table(folder: Path) -> pd.DataFrame:
+    """Every episode row, sorted, without the only column allowed to differ (wall_s)."""
+    frame = results.load(folder).drop(columns=["wall_s"])
+    return frame.sort_values(SORT_KEYS).reset_index(drop=True)
+
+
+def _expected_rows(cfg) -> int:
+    """Eval before training, every eval_every episodes and at the end; train rows if learning."""
+    evals = (cfg.budget // cfg.eval_every + 1) * cfg.eval_episodes
+    return evals + (0 if cfg.is_baseline else cfg.budget)
+
+
+def _block_part(root: Path, cfg) -> None:
+    """Make write_cell fail for this cell: its part path is a folder, so os.replace fails."""
+    (root / f"algorithm={cfg.algorithm}" / f"part-{cfg.cell_id()}.parquet").mkdir(parents=True)
+
+
+def _pythonpath_env(**extra: str) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), env.get("PYTHONPATH", "")) if p)
+    env.update(extra)
+    return env
+
+
+def _kill_group(proc: subprocess.Popen, grace_s: float = 10.0) -> None:
+    """SIGTERM, then SIGKILL, the process group this test started (nothing else)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=grace_s)
+            return
+        except subprocess.TimeoutExpired:
+            continue
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    """One embedded 2-CPU Ray for the module; run_cells reuses it and leaves it running."""
+    import ray
+
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}},
+    )
+    yield ray
+    ray.shutdown()
+
+
+# ----------------------------------------------------------------------------- serial backend
+
+
+def test_serial_sweep_writes_every_cell_once_then_skips(tmp_path):
+    spec, _ = _spec(tmp_path)
+    cells = spec.cells("smoke")
+    out = tmp_path / "res"
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert summary.ok and summary.requested == 4 and summary.skipped == 0
+    assert sorted(summary.finished) == sorted(c.cell_id() for c in cells)
+    frame = results.load(out)
+    counts = frame.groupby("cell_id").size().to_dict()
+    assert counts == {c.cell_id(): _expected_rows(c) for c in cells}
+    assert _expected_rows(cells[0]) == 2 + 3 * 2  # smoke: 2 train episodes, 3 evals of 2
+    assert SCALES["smoke"].episodes == 2
+    assert not frame.duplicated(SORT_KEYS).any()
+    assert set(frame["seed"]) == {0} and set(frame["detection_accuracy"]) == {0.3, 0.6}
+    assert not (out / "_checkpoints").exists()  # removed once every cell is written
+    part = next((out / "algorithm=ma_sd3").glob("part-*.parquet"))
+    meta = results.read_metadata(part)
+    assert meta["cell_meta"]["torch_threads"] == 1
+    assert meta["cell_meta"]["launch"] == summary.launch
+    mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("part-*.parquet")}
+
+    again = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert again.ok and again.skipped == 4 and again.finished == [] and again.launch == ""
+    assert {p: p.stat().st_mtime_ns for p in out.rglob("part-*.parquet")} == mtimes
+
+
+def test_added_seeds_run_only_the_new_cells(tmp_path):
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    out = tmp_path / "res"
+    sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    bigger, _ = _spec(tmp_path, SMALL.format(seeds=3).replace('"ma_sd3", ', ""), "b.toml")
+    summary = sweep.run_sweep(bigger, "smoke", out, backend="serial", progress=False)
+    old = {c.cell_id() for c in spec.cells("smoke")}
+    assert (
+        summary.skipped == 2
+        and set(summary.finished) == {c.cell_id() for c in bigger.cells("smoke")} - old
+    )
+    assert sorted(set(results.load(out)["seed"])) == [0, 1, 2]
+
+
+def test_serial_failure_is_retried_then_recorded_and_the_sweep_goes_on(tmp_path, capsys):
+    spec, _ = _spec(tmp_path)
+    cells = spec.cells("smoke")
+    out = tmp_path / "res"
+    bad = cells[1]
+    _block_part(out, bad)
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", max_failures=2)
+    assert not summary.ok
+    assert list(summary.failed) == [bad.cell_id()]
+    assert len(summary.finished) == 3
+    assert "IsADirectoryError" in summary.failed[bad.cell_id()]
+    record = results.failed_cells(out)[bad.cell_id()]
+    assert "IsADirectoryError" in record["error"] and record["config"]["seed"] == bad.seed
+    err = capsys.readouterr().err
+    assert err.count(f"retry  {bad.algorithm}") == 2 and err.count("FAILED") == 1
+    assert "failed " + bad.cell_id() in summary.format()
+
+    (out / f"algorithm={bad.algorithm}" / f"part-{bad.cell_id()}.parquet").rmdir()
+    fixed = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert fixed.ok and fixed.finished == [bad.cell_id()] and fixed.skipped == 3
+    assert results.failed_cells(out) == {}  # write_cell clears the record
+
+
+@pytest.mark.parametrize(
+    ("options", "field"),
+    [
+        ({"backend": "dask"}, "backend"),
+        ({"max_concurrent": 0}, "max_concurrent"),
+        ({"cpus_per_trial": 0}, "cpus_per_trial"),
+        ({"max_failures": -1}, "max_failures"),
+        ({"backend": "serial", "address": "auto"}, "address"),
+        ({"address": " "}, "address"),
+    ],
+)
+def test_bad_options_raise_before_anything_is_written(tmp_path, options, field):
+    spec, _ = _spec(tmp_path)
+    out = tmp_path / "res"
+    with pytest.raises(UserInputError) as info:
+        sweep.run_sweep(spec, "smoke", out, progress=False, **options)
+    assert info.value.field == field
+    assert not out.exists()
+
+
+def test_eta_is_remaining_cells_times_mean_time(monkeypatch):
+    clock = iter([100.0, 130.0])
+    monkeypatch.setattr(sweep.time, "perf_counter", lambda: next(clock))
+    progress = sweep._Progress(total=5, enabled=False)  # t0 = 100
+    assert progress.eta_s() is None
+    progress.done, progress.failures = 2, 1  # 3 completed in 30 s: 10 s each, 2 left
+    assert progress.eta_s() == pytest.approx(20.0)
+
+
+# ----------------------------------------------------------------------------- CLI
+
+
+def test_cli_serial_smoke_uses_results_scale_by_default(tmp_path, monkeypatch):
+    _, path = _spec(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(
+        app, ["sweep", str(path), "--scale", "smoke", "--backend", "serial", "--quiet"]
+    )
+    assert res.exit_code == 0, res.output
+    assert len(results.finished_cells(tmp_path / "results" / "smoke")) == 4
+    assert "4 finished now" in res.output
+
+
+@pytest.mark.parametrize(
+    ("spec_text", "args", "words"),
+    [
+        ("malformed = [", [], ["malformed TOML"]),
+        (SMALL.format(seeds=1).replace('"greedy"', '"greedy2"'), [], ["algorithms", "greedy2"]),
+        (SMALL.format(seeds=1) + "colour = 2\n", [], ["scales.smoke.colour", "unknown key"]),
+        (SMALL.format(seeds=1).replace("0.6]", "1.6]"), [], ["grid.detection_accuracy", "(0, 1)"]),
+        (SMALL.format(seeds=1), ["--scale", "huge"], ["scale", "smoke"]),
+        (SMALL.format(seeds=1), ["--backend", "dask"], ["backend", "ray, serial"]),
+        (SMALL.format(seeds=1), ["--max-concurrent", "0"], ["max_concurrent", ">= 1"]),
+        (SMALL.format(seeds=1), ["--cpus-per-trial", "0"], ["cpus_per_trial"]),
+        (SMALL.format(seeds=1), ["--max-failures", "-2"], ["max_failures"]),
+        (SMALL.format(seeds=1), ["--backend", "serial", "--address", "auto"], ["address"]),
+    ],
+)
+def test_cli_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, spec_text, args, words):
+    path = tmp_path / "spec.toml"
+    path.write_text(spec_text)
+    out = tmp_path / "res"
+    base = ["sweep", str(path), "--results", str(out)]
+    res = runner.invoke(app, base + (args if "--scale" in args else ["--scale", "smoke", *args]))
+    assert res.exit_code == 2, res.output
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), res.stderr
+    for word in words:
+        assert word in lines[0]
+    assert not out.exists()
+
+
+def test_cli_missing_spec_file(tmp_path):
+    res = runner.invoke(app, ["sweep", str(tmp_path / "nope.toml"), "--scale", "smoke"])
+    assert res.exit_code == 2 and "no such spec file" in res.stderr
+
+
+# ----------------------------------------------------------------------------- Ray backend
+
+
+@pytest.mark.ray
+def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
+    spec, _ = _spec(tmp_path)
+    cells = spec.cells("smoke")
+    via_ray, via_loop = tmp_path / "ray", tmp_path / "serial"
+    summary = sweep.run_sweep(spec, "smoke", via_ray, progress=False)
+    assert summary.ok and len(summary.finished) == 4, summary.format()
+    assert set(summary.cell_wall_s) == {c.cell_id() for c in cells}
+    assert ray_local.is_initialized()  # a Ray it did not start is left running
+    sweep.run_sweep(spec, "smoke", via_loop, backend="serial", progress=False)
+    pd.testing.assert_frame_equal(_table(via_ray), _table(via_loop))
+    frame = pd.read_parquet(via_ray)  # tidy for plain pandas too
+    assert set(frame["cell_id"]) == {c.cell_id() for c in cells}
+    assert sorted(set(frame["algorithm"].astype(str))) == ["greedy", "ma_sd3"]
+    for part in via_ray.glob("algorithm=*/part-*.parquet"):
+        assert results.read_metadata(part)["cell_meta"]["torch_threads"] == 1
+    assert (via_ray / "_tune" / summary.launch).is_dir()
+    assert not (via_ray / "_checkpoints").exists()
+    again = sweep.run_sweep(spec, "smoke", via_ray, progress=False)
+    assert again.ok and again.skipped == 4 and again.launch == ""
+
+
+@pytest.mark.ray
+def test_ray_failure_is_retried_then_recorded(tmp_path, ray_local, capsys):
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    good, bad = spec.cells("smoke")
+    out = tmp_path / "res"
+    _block_part(out, bad)
+    summary = sweep.run_sweep(spec, "smoke", out, max_failures=1, max_concurrent=1)
+    assert summary.finished == [good.cell_id()]
+    assert list(summary.failed) == [bad.cell_id()] and summary.incomplete == []
+    assert "IsADirectoryError" in results.failed_cells(out)[bad.cell_id()]["error"]
+    err = capsys.readouterr().err
+    assert err.count("retry  greedy") == 1 and err.count("FAILED greedy") == 1
+
+
+@pytest.mark.ray
+def test_resume_after_sigkill_gives_exactly_the_uninterrupted_rows(tmp_path, ray_local):
+    """A driver SIGKILLed (with its local Ray) mid-sweep, then re-run: no missing, no dup rows."""
+    text = """
+name = "resume"
+algorithms = ["ma_sd3"]
+seeds = 4
+[scenario]
+pairs = 2
+[scales.smoke]
+run.budget = 40
+run.eval_every = 20
+run.eval_episodes = 1
+run.checkpoint_every = 2
+"""
+    spec, path = _spec(tmp_path, text, "resume.toml")
+    ids = {c.cell_id() for c in spec.cells("smoke")}
+    out = tmp_path / "res"
+    cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep", str(path),
+           "--scale", "smoke", "--results", str(out), "--quiet"]  # fmt: skip
+    driver = subprocess.Popen(
+        cmd,
+        env=_pythonpath_env(),
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    partial: set[str] = set()
+    try:
+        deadline = time.monotonic() + 150
+        while time.monotonic() < deadline and driver.poll() is None:
+            done = results.finished_cells(out)
+            partial = {
+                p.name
+                for p in (out / "_checkpoints").glob("*")
+                if p.name not in done and (p / "checkpoint.pt").exists()
+            }
+            if done and partial:
+                break
+            time.sleep(0.05)
+    finally:  # SIGKILL the driver and its embedded Ray (its own process group) at once
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(driver.pid, signal.SIGKILL)
+        driver.wait(timeout=30)
+    stderr = driver.stderr.read().decode() if driver.stderr else ""
+    assert partial, f"never saw a finished cell next to a partly-done one: {stderr[-2000:]}"
+    assert done < ids
+
+    summary = sweep.run_sweep(spec, "smoke", out, progress=False)
+    assert summary.ok, summary.format()
+    assert summary.skipped >= 1 and partial <= set(summary.finished)
+    reference = tmp_path / "uninterrupted"
+    sweep.run_sweep(spec, "smoke", reference, backend="serial", progress=False)
+    resumed = _table(out)
+    assert not resumed.duplicated(SORT_KEYS).any()
+    pd.testing.assert_frame_equal(resumed, _table(reference))
+    assert not (out / "_checkpoints").exists()
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.ray
+def test_cluster_joined_by_address_with_token_auth(tmp_path):
+    """`ray start --head` (token auth, as Ray 2.60 does when a token exists), then
+    `uavsearch sweep --address`: the driver and the head share RAY_AUTH_MODE / RAY_AUTH_TOKEN."""
+    _, path = _spec(tmp_path)
+    port = _free_port()
+    auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
+    ray_exe = str(Path(sys.executable).with_name("ray"))
+    log = tmp_path / "head.log"
+    with log.open("wb") as handle:
+        head = subprocess.Popen(
+            [ray_exe, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}",
+             "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", "--block"],
+            env=_pythonpath_env(**auth),
+            start_new_session=True,
+            stdout=handle,
+            stderr=subprocess.STDOUT,
+        )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while "Ray runtime started" not in log.read_text() and time.monotonic() < deadline:
+            assert head.poll() is None, log.read_text()
+            time.sleep(0.2)
+        out = tmp_path / "res"
+        cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep", str(path),
+               "--scale", "smoke", "--results", str(out), "--address", f"127.0.0.1:{port}",
+               "--quiet"]  # fmt: skip
+        done = subprocess.run(
+            cmd, env=_pythonpath_env(**auth), capture_output=True, text=True, timeout=150
+        )
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert "4 finished now" in done.stdout
+        assert len(results.finished_cells(out)) == 4
+        assert len(results.load(out)) == 2 * (2 + 3 * 2) + 2 * (3 * 2)
+    finally:
+        _kill_group(head)  # `ray stop` would stop every Ray on this machine, not just ours
