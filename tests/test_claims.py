@@ -149,3 +149,32 @@ def test_claims_need_the_accuracy_sweep(tmp_path, monkeypatch):
     spec.write_text("")
     with pytest.raises(ResultsError, match="none of the spec's"):
         claims.build_claims(root, "quick", {"accuracy": spec})
+
+
+def test_claims_cli(dataset, tmp_path):
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    root, spec = dataset
+    out = tmp_path / "figs"
+    args = ["claims", "--results", str(root), "--out", str(out), "--sweeps", str(spec.parent)]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "MA-DDPG" in result.output and (out / "claims.md").is_file()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    result = CliRunner().invoke(
+        app,
+        [
+            "claims",
+            "--results",
+            str(empty),
+            "--out",
+            str(tmp_path / "x"),
+            "--sweeps",
+            str(spec.parent),
+        ],
+    )
+    assert result.exit_code == 2 and "error: results:" in result.output
+    assert not (tmp_path / "x").exists()
