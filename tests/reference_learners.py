@@ -72,15 +72,20 @@ class _Base:
 
 
 class ReferenceMASD3(_Base):
-    """actors[k][i], critics[k][i], their targets, one Adam each (algorithms.md a.4, c.2)."""
+    """actors[k][i], critics[k][i], their targets, one Adam each (algorithms.md a.4, c.2).
 
-    def __init__(self, learner: SD3Learner) -> None:
+    ``loop_samples=True`` loops over the K softmax samples; ``False`` evaluates them in one
+    3-D critic pass per agent, as the official SD3 code does (the benchmark's baseline).
+    """
+
+    def __init__(self, learner: SD3Learner, loop_samples: bool = True) -> None:
         super().__init__(learner)
+        self.loop_samples = loop_samples
         n = self.n
         self.actors = [[plain_mlp(learner.actors[i], k) for i in (0, 1)] for k in range(n)]
         self.critics = [[plain_mlp(learner.critics[i], k) for i in (0, 1)] for k in range(n)]
         self.actor_targets = [
-            [plain_mlp(learner.actor_targets[i], k) for i in (0, 1)] for k in range(n)
+            [plain_mlp(learner.actor_targets, i * n + k) for i in (0, 1)] for k in range(n)
         ]
         self.critic_targets = [
             [plain_mlp(learner.critic_targets, i * n + k) for i in (0, 1)] for k in range(n)
@@ -99,6 +104,8 @@ class ReferenceMASD3(_Base):
         cfg = self.cfg
         with torch.no_grad():
             mu = [torch.tanh(self.actor_targets[m][i](d["next_obs"][:, m])) for m in range(self.n)]
+            if not self.loop_samples:
+                return self._target_one_pass(k, i, d, noise, mu)
             qs = []
             for j in range(noise.shape[1]):
                 eps = noise[:, j].clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
@@ -114,6 +121,22 @@ class ReferenceMASD3(_Base):
                 q2 = self.critic_targets[k][1](x)
                 qs.append(torch.min(q1, q2).squeeze(-1))
             q = torch.stack(qs, dim=-1)  # [Bm, S]
+            return self._softmax_target(k, d, noise, q)
+
+    def _target_one_pass(self, k, i, d, noise, mu) -> torch.Tensor:
+        cfg = self.cfg
+        s = noise.shape[1]
+        eps = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
+        own = (mu[k].unsqueeze(1) + eps).clamp(-1.0, 1.0)  # [Bm, S, A]
+        acts = [own if m == k else mu[m].unsqueeze(1).expand(-1, s, -1) for m in range(self.n)]
+        x = torch.cat([d["next_state"].unsqueeze(1).expand(-1, s, -1), self.joint(acts)], -1)
+        q = torch.min(self.critic_targets[k][0](x), self.critic_targets[k][1](x)).squeeze(-1)
+        return self._softmax_target(k, d, noise, q)
+
+    def _softmax_target(self, k, d, noise, q) -> torch.Tensor:
+        """Official SD3 softmax: exp(beta (q - max q)), divided by the pdf product if IS."""
+        cfg = self.cfg
+        with torch.no_grad():
             w = torch.exp(cfg.softmax_beta * (q - q.max(dim=-1, keepdim=True).values))
             if cfg.importance_sampling:
                 sigma = cfg.target_noise
@@ -154,7 +177,9 @@ class ReferenceMASD3(_Base):
             for i in (0, 1):
                 assert_same_as_stacked(self.actors[k][i], learner.actors[i], k, atol)
                 assert_same_as_stacked(self.critics[k][i], learner.critics[i], k, atol)
-                assert_same_as_stacked(self.actor_targets[k][i], learner.actor_targets[i], k, atol)
+                assert_same_as_stacked(
+                    self.actor_targets[k][i], learner.actor_targets, i * n + k, atol
+                )
                 assert_same_as_stacked(
                     self.critic_targets[k][i], learner.critic_targets, i * n + k, atol
                 )
@@ -287,10 +312,10 @@ class ReferenceMADDPG(_Base):
             assert_same_as_stacked(self.critic_targets[k], learner.critic_target, k, atol)
 
 
-def reference_for(learner):
+def reference_for(learner, loop_samples: bool = True):
     """The plain reference matching ``learner``'s class."""
     if isinstance(learner, SD3Learner):
-        return ReferenceMASD3(learner)
+        return ReferenceMASD3(learner, loop_samples=loop_samples)
     if isinstance(learner, TD3Learner):
         return ReferenceMATD3(learner)
     if isinstance(learner, DDPGLearner):

@@ -47,6 +47,18 @@ def test_batched_update_equals_per_agent_reference(algorithm, overrides):
     reference.assert_matches(learner, atol=1e-10)
 
 
+@pytest.mark.parametrize("importance_sampling", [False, True])
+def test_one_pass_sample_reference_equals_batched(importance_sampling):
+    """The benchmark's per-agent baseline (K samples in one critic pass) is the same algorithm."""
+    learner = _learner("ma_sd3", importance_sampling=importance_sampling)
+    reference = reference_for(learner, loop_samples=False)
+    for _ in range(2):
+        plan = learner.draw_plan()
+        learner.update_with(plan)
+        reference.update(plan)
+    reference.assert_matches(learner, atol=1e-10)
+
+
 def test_reference_detects_a_wrong_plan():
     """The equivalence test can fail: a different minibatch gives different weights."""
     learner = _learner("ma_sd3")

@@ -104,7 +104,11 @@ def test_k_equals_one_gives_the_td3_target():
     sd3 = _filled("ma_sd3", softmax_samples=1, softmax_beta=7.0)
     td3 = _filled("ma_td3")
     for i in (0, 1):
-        td3.actor_target.load_state_dict(sd3.actor_targets[i].state_dict())
+        with torch.no_grad():
+            for dst, src in zip(
+                td3.actor_target.tensors(), sd3.half_tensors(sd3.actor_targets, i), strict=True
+            ):
+                dst.copy_(src)
         td3.critic_target.load_state_dict(sd3.critic_targets.state_dict())  # same [h*N + k] layout
         plan = sd3.draw_plan()
         batch = sd3.replay.gather(plan[f"indices{i}"])
@@ -119,13 +123,14 @@ def test_critic_i_target_uses_target_actor_i_only(half):
     plan = learner.draw_plan()
     batch = learner.replay.gather(plan["indices0"])
     y = learner.target_value(half, batch, plan["noise0"])
+    n = learner.n_agents
     with torch.no_grad():
-        for w in learner.actor_targets[1 - half].weights:
-            w.add_(1.0)
+        for w in learner.actor_targets.weights:
+            w[(1 - half) * n : (2 - half) * n] += 1.0
     torch.testing.assert_close(learner.target_value(half, batch, plan["noise0"]), y, atol=0, rtol=0)
     with torch.no_grad():
-        for w in learner.actor_targets[half].weights:
-            w.add_(1.0)
+        for w in learner.actor_targets.weights:
+            w[half * n : (half + 1) * n] += 1.0
     assert not torch.allclose(learner.target_value(half, batch, plan["noise0"]), y)
 
 

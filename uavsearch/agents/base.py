@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from uavsearch.agents.config import EnvSpec, LearnerConfig
-from uavsearch.agents.networks import StackedMLP, actor_forward
+from uavsearch.agents.networks import Layers, StackedMLP, mlp_forward
 from uavsearch.agents.replay import ReplayBuffer
 from uavsearch.errors import DivergenceError, UserInputError
 
@@ -193,18 +193,16 @@ class Learner:
         """joint [N, Bm, N, A] -> slot k of batch k: [N, Bm, A]."""
         return joint[self._agent_ids, :, self._agent_ids]
 
-    def _joint_target_actions(self, actor: StackedMLP, next_obs: torch.Tensor) -> torch.Tensor:
+    def _joint_target_actions(self, actor: Layers, next_obs: torch.Tensor) -> torch.Tensor:
         """next_obs [N_k, Bm, N_m, O] -> every agent m's action on every batch k: [N_k, Bm, N_m, A]."""
         n_k, bm, n_m, o = next_obs.shape
         x = next_obs.permute(2, 0, 1, 3).reshape(n_m, n_k * bm, o)  # member m sees o'_m
-        mu = actor_forward(actor, x)  # [N_m, N_k*Bm, A]
+        mu = torch.tanh(mlp_forward(actor, x))  # [N_m, N_k*Bm, A]
         return mu.view(n_m, n_k, bm, -1).permute(1, 2, 0, 3)
 
     def _check_finite(self, quantities: dict[str, torch.Tensor]) -> dict[str, float]:
         """Scalars -> floats (one sync); raise DivergenceError naming the first non-finite one."""
-        values = torch.stack(
-            [v.detach().to(torch.float64).reshape(()) for v in quantities.values()]
-        ).tolist()
+        values = torch.stack([v.detach().reshape(()) for v in quantities.values()]).tolist()
         out = dict(zip(quantities, values, strict=True))
         for name, value in out.items():
             if not math.isfinite(value):

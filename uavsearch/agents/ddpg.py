@@ -53,7 +53,7 @@ class DDPGLearner(Learner):
     def target_value(self, batch: Minibatch) -> torch.Tensor:
         """y = r_k + gamma (1 - d) Q_k'(x', pi_1'(o'_1)..pi_N'(o'_N)): [N, Bm]."""
         with torch.no_grad():
-            next_joint = self._joint_target_actions(self.actor_target, batch.next_obs)
+            next_joint = self._joint_target_actions(self.actor_target.layers(), batch.next_obs)
             q_next = critic_forward(
                 self.critic_target.layers(), batch.next_state, next_joint.flatten(2)
             )

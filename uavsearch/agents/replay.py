@@ -6,6 +6,7 @@ O = obs_dim, Ds = state_dim, A = action_dim. A minibatch is drawn per agent: ind
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,12 +53,23 @@ class ReplayBuffer:
             "next_state": (state_dim,),
             "done": (),
         }
-        self.data = {
-            k: torch.zeros((capacity, *s), dtype=dtype, device=device) for k, s in shapes.items()
-        }
+        # one row per transition, fields side by side: a minibatch is a single gather
+        widths = {k: math.prod(s) for k, s in shapes.items()}
+        self.flat = torch.zeros((capacity, sum(widths.values())), dtype=dtype, device=device)
+        self.columns: dict[str, slice] = {}
+        start = 0
+        for k, w in widths.items():
+            self.columns[k] = slice(start, start + w)
+            start += w
+        self.shapes = shapes
+        self.data = {k: self._field(self.flat, k) for k in shapes}  # views [C, *shape]
         self.pointer = 0  # next row to write
         self.size = 0  # filled rows
         self.total_added = 0  # transitions ever added
+
+    def _field(self, rows: torch.Tensor, name: str) -> torch.Tensor:
+        """rows [..., W] -> the view of field ``name``: [..., *shape]."""
+        return rows[..., self.columns[name]].view(*rows.shape[:-1], *self.shapes[name])
 
     def add(self, **fields: torch.Tensor) -> None:
         """Append B transitions (each field with leading dim B); overwrites the oldest when full."""
@@ -82,17 +94,18 @@ class ReplayBuffer:
         return torch.randint(0, self.size, shape, generator=generator, device=device)
 
     def gather(self, indices: torch.Tensor) -> Minibatch:
-        """indices [N, Bm] (row k = agent k's batch) -> Minibatch."""
-        d = self.data
-        agent = torch.arange(self.n_agents, device=indices.device)[:, None]  # [N, 1]
+        """indices [N, Bm] (row k = agent k's batch) -> Minibatch (one gather of whole rows)."""
+        rows = self.flat[indices]  # [N, Bm, W]
+        agent = torch.arange(self.n_agents, device=indices.device)
+        obs = self._field(rows, "obs")  # [N, Bm, N, O]
         return Minibatch(
-            own_obs=d["obs"][indices, agent],
-            next_obs=d["next_obs"][indices],
-            state=d["state"][indices],
-            next_state=d["next_state"][indices],
-            actions=d["actions"][indices],
-            rewards=d["rewards"][indices, agent],
-            done=d["done"][indices],
+            own_obs=obs[agent, :, agent],
+            next_obs=self._field(rows, "next_obs"),
+            state=self._field(rows, "state"),
+            next_state=self._field(rows, "next_state"),
+            actions=self._field(rows, "actions"),
+            rewards=self._field(rows, "rewards")[agent, :, agent],
+            done=self._field(rows, "done"),
         )
 
     def state_dict(self) -> dict[str, Any]:
@@ -118,8 +131,8 @@ class ReplayBuffer:
                 raise ValueError(
                     f"replay field {k!r}: saved shape {tuple(saved.shape)} does not fit"
                 )
-            v.zero_()
             v[:size] = saved.to(device=v.device, dtype=v.dtype)
+        self.flat[size:] = 0
         self.pointer = state["pointer"]
         self.size = size
         self.total_added = state["total_added"]

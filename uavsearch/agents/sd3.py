@@ -14,10 +14,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
 from uavsearch.agents.base import Learner, Plan
 from uavsearch.agents.config import EnvSpec, LearnerConfig
 from uavsearch.agents.networks import (
+    Layers,
     StackedMLP,
     actor_forward,
     copy_as_target,
@@ -69,31 +71,41 @@ class SD3Learner(Learner):
         kw = dict(generator=g, dtype=self.dtype, device=self.device)
         self.actors = [StackedMLP(n, spec.obs_dim, hidden, spec.action_dim, **kw) for _ in HALVES]
         self.critics = [StackedMLP(n, critic_in, hidden, 1, **kw) for _ in HALVES]
-        self.actor_targets = [copy_as_target(a) for a in self.actors]
-        # target critics of both halves stacked: members [h * N + k]
-        self.critic_targets = StackedMLP(2 * n, critic_in, hidden, 1, **kw).requires_grad_(False)
-        with torch.no_grad():
-            for layer, (w, b) in enumerate(self.critic_targets.layers()):
-                w.copy_(torch.cat([c.weights[layer] for c in self.critics]))
-                b.copy_(torch.cat([c.biases[layer] for c in self.critics]))
+        # targets of both halves stacked, members [h * N + k]: pi_k^{h'} and Q_k^{h'}
+        self.actor_targets = _stacked_copy(self.actors)
+        self.critic_targets = _stacked_copy(self.critics)
         for i in HALVES:  # each network its own Adam (a.1)
             self.nets[f"actor{i + 1}"] = self.actors[i]
             self.nets[f"critic{i + 1}"] = self.critics[i]
-            self.nets[f"actor{i + 1}_target"] = self.actor_targets[i]
             self.optimizers[f"actor{i + 1}"] = make_adam(self.actors[i].parameters(), cfg.actor_lr)
             self.optimizers[f"critic{i + 1}"] = make_adam(
                 self.critics[i].parameters(), cfg.critic_lr
             )
+        self.nets["actor_targets"] = self.actor_targets
         self.nets["critic_targets"] = self.critic_targets
         self._own_rows_twice = self._own_rows.repeat(2, 1)  # [2N, A]
 
-    def _critic_target_half(self, i: int) -> list[torch.Tensor]:
-        """Parameters of target critic i (views into the stacked target)."""
+    def half_tensors(self, net: StackedMLP, i: int) -> list[torch.Tensor]:
+        """Weights then biases of half i of a stacked target (views, members i*N .. i*N+N-1)."""
         n = self.n_agents
-        t = self.critic_targets
-        return [w[i * n : (i + 1) * n] for w in t.weights] + [
-            b[i * n : (i + 1) * n] for b in t.biases
+        return [t[i * n : (i + 1) * n] for t in net.tensors()]
+
+    def target_actor_layers(self, i: int) -> Layers:
+        """Layers of the target actors pi_k^{i'} of all agents (views)."""
+        n = self.n_agents
+        return [
+            (w[i * n : (i + 1) * n], b[i * n : (i + 1) * n]) for w, b in self.actor_targets.layers()
         ]
+
+    def next_joint_actions(self, next_obs: list[torch.Tensor]) -> torch.Tensor:
+        """Both halves' target joint actions in one pass (pi^{2'} is untouched by half 1).
+
+        next_obs[i] [N_k, Bm, N_m, O] (half i's batches) -> [2, N_k, Bm, N_m, A].
+        """
+        n_k, bm, n_m, o = next_obs[0].shape
+        x = torch.cat([x.permute(2, 0, 1, 3).reshape(n_m, n_k * bm, o) for x in next_obs])
+        mu = actor_forward(self.actor_targets, x)  # [2N_m, N_k*Bm, A], member m sees o'_m
+        return mu.view(2, n_m, n_k, bm, -1).permute(0, 2, 3, 1, 4)
 
     # ------------------------------------------------------------------ acting (a.5, c.2)
     def _select_actions(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
@@ -123,15 +135,23 @@ class SD3Learner(Learner):
             )
         return plan
 
-    def target_value(self, i: int, batch: Minibatch, noise: torch.Tensor) -> torch.Tensor:
+    def target_value(
+        self,
+        i: int,
+        batch: Minibatch,
+        noise: torch.Tensor,
+        next_joint: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """y [N, Bm] of half i (a.3 / c.2): softmax over agent k's own K perturbed target actions,
-        other agents at their target-actor-i actions, min of both target critics per sample."""
+        other agents at their target-actor-i actions, min of both target critics per sample.
+
+        ``next_joint`` [N, Bm, N, A]: the target actions pi^{i'}(o') if already computed.
+        """
         cfg = self.config
         n, bm = batch.rewards.shape
         with torch.no_grad():
-            next_joint = self._joint_target_actions(
-                self.actor_targets[i], batch.next_obs
-            )  # [N,Bm,N,A]
+            if next_joint is None:
+                next_joint = self._joint_target_actions(self.target_actor_layers(i), batch.next_obs)
             own_mu = self._own_slot(next_joint)  # [N, Bm, A]
             clipped = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             own_samples = (own_mu.unsqueeze(2) + clipped).clamp(-1.0, 1.0)  # [N, Bm, S, A]
@@ -162,9 +182,12 @@ class SD3Learner(Learner):
         """Half 1 then half 2 (a.4): target, critic i step, actor i step, Polyak of half i."""
         cfg, n = self.config, self.n_agents
         stats: dict[str, torch.Tensor] = {}
+        batches = [self.replay.gather(plan[f"indices{i}"]) for i in HALVES]
+        with torch.no_grad():
+            next_joint = self.next_joint_actions([b.next_obs for b in batches])
         for i in HALVES:
-            batch = self.replay.gather(plan[f"indices{i}"])
-            y = self.target_value(i, batch, plan[f"noise{i}"])  # [N, Bm], no grad
+            batch = batches[i]
+            y = self.target_value(i, batch, plan[f"noise{i}"], next_joint[i])  # [N, Bm], no grad
             q = critic_forward(self.critics[i].layers(), batch.state, batch.actions.flatten(2))
             critic_loss = ((q - y) ** 2).mean(dim=1).sum()  # sum over agents of each agent's MSE
             opt = self.optimizers[f"critic{i + 1}"]
@@ -178,14 +201,32 @@ class SD3Learner(Learner):
             actor_loss.backward()
             opt.step()
 
-            polyak_update(self._critic_target_half(i), self.critics[i].tensors(), cfg.tau)
-            polyak_update(self.actor_targets[i].tensors(), self.actors[i].tensors(), cfg.tau)
+            polyak_update(
+                self.half_tensors(self.critic_targets, i), self.critics[i].tensors(), cfg.tau
+            )
+            polyak_update(
+                self.half_tensors(self.actor_targets, i), self.actors[i].tensors(), cfg.tau
+            )
             stats[f"critic{i + 1}_loss"] = critic_loss.detach() / n
             stats[f"actor{i + 1}_loss"] = actor_loss.detach() / n
             stats[f"q{i + 1}_mean"] = q.detach().mean()
             stats[f"target{i + 1}_mean"] = y.mean()
         self.learn_steps += 1
         return self._check_finite(stats)
+
+
+def _stacked_copy(nets: list[StackedMLP]) -> StackedMLP:
+    """One frozen stacked net holding copies of ``nets`` one after another (members h*M + m)."""
+    target = copy_as_target(nets[0])
+    target.members = sum(net.members for net in nets)
+    with torch.no_grad():
+        for layer in range(len(target.weights)):
+            weight = torch.cat([net.weights[layer].detach() for net in nets])
+            bias = torch.cat([net.biases[layer].detach() for net in nets])
+            target.weights[layer] = nn.Parameter(weight, requires_grad=False)
+            target.biases[layer] = nn.Parameter(bias, requires_grad=False)
+    target.requires_grad_(False)
+    return target
 
 
 class JointSD3Learner:

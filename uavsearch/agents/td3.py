@@ -67,7 +67,9 @@ class TD3Learner(Learner):
         cfg = self.config
         n, bm = batch.rewards.shape
         with torch.no_grad():
-            next_joint = self._joint_target_actions(self.actor_target, batch.next_obs)  # [N,Bm,N,A]
+            next_joint = self._joint_target_actions(
+                self.actor_target.layers(), batch.next_obs
+            )  # [N,Bm,N,A]
             clipped = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             own = (self._own_slot(next_joint) + clipped).clamp(-1.0, 1.0)
             next_joint = self._replace_own(next_joint, own)
