@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from uavsearch.config import ScenarioConfig
 from uavsearch.env import BatchedSearchEnv, codec
+from uavsearch.env.core import FastSingleEnv
 from uavsearch.errors import UserInputError
 
 PAPER = ScenarioConfig()
@@ -375,3 +376,54 @@ def test_batched_equals_separate_episodes(seeds, preset):
             assert one.done[0] == ref.done[i]
         for name, value in single.episode_metrics().items():
             np.testing.assert_array_equal(value[0], batched.episode_metrics()[name][i])
+
+
+# --- B = 1 fast path ----------------------------------------------------------------------
+@settings(max_examples=10, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    overrides=st.sampled_from(
+        [
+            ("paper", {}),
+            ("extended", {}),
+            ("paper", {"jammer": "static", "pairs": 6}),
+            ("paper", {"fading": "mean", "pairs": 2, "battery_j": 4000.0}),
+            ("extended", {"observe_other_pairs": True, "pairs": 3}),
+            ("paper", {"jammer": "off", "sensing": "S1"}),
+        ]
+    ),
+    local_prob=st.floats(0.5, 1.0),
+)
+def test_fast_single_env_matches_the_batched_core(seed, overrides, local_prob):
+    preset, kw = overrides
+    cfg = ScenarioConfig.from_preset(preset, **kw)
+    ref, fast = BatchedSearchEnv(cfg, 1), FastSingleEnv(cfg)
+    for x, y in zip(ref.reset([seed]), fast.reset([seed]), strict=True):
+        np.testing.assert_array_equal(x, y)
+    rng = np.random.default_rng(seed)
+    for _ in range(cfg.max_slots + 2):  # also steps after the end (frozen)
+        a = _policy_actions(rng, 1, cfg.pairs, local_prob)
+        r, f = ref.step(a), fast.step(a)
+        np.testing.assert_array_equal(ref.cells, fast.cells)
+        assert r.done[0] == f.done[0] and ref.slots[0] == fast.slots[0]
+        np.testing.assert_allclose(f.obs, r.obs, rtol=1e-6, atol=1e-7)  # float32
+        np.testing.assert_allclose(f.state, r.state, rtol=1e-6, atol=1e-7)
+        np.testing.assert_allclose(f.rewards, r.rewards, rtol=1e-6, atol=1e-7)
+        for key in ("slot_s", "uncertainty_reduction"):
+            np.testing.assert_allclose(f.info[key], r.info[key], rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(f.info["uav_alive"], r.info["uav_alive"])
+        np.testing.assert_allclose(fast.jammer_xy, ref.jammer_xy, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(fast.energy_j, ref.energy_j, rtol=1e-12)
+        np.testing.assert_allclose(fast.u, ref.u, rtol=1e-12)
+    for key, value in ref.episode_metrics().items():
+        np.testing.assert_allclose(fast.episode_metrics()[key], value, rtol=1e-12)
+    np.testing.assert_allclose(fast.snapshot()["pairs_xyz"], ref.snapshot()["pairs_xyz"])
+
+
+def test_fast_single_env_bad_actions():
+    fast = FastSingleEnv(PAPER)
+    with pytest.raises(RuntimeError):
+        fast.step(np.zeros((1, 4, 7)))
+    fast.reset([0])
+    with pytest.raises(UserInputError, match="actions"):
+        fast.step(np.zeros((2, 4, 7)))

@@ -160,3 +160,16 @@ def test_uncertainty_update_and_reward():
     u = np.array([1.0, 0.5])
     np.testing.assert_allclose(model.uncertainty_update(u, np.array([0.6, 0.3])), [0.4, 0.35])
     assert model.reward(np.float64(0.6), np.float64(2.0), 0.05) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("alpha", [2.0, 2.5, 3.0, 4.0])
+def test_inverse_power_paths_agree(alpha):
+    d2 = np.array([1.0, 625.0, 4225.0, 1e5])
+    expected = d2 ** (-alpha / 2)
+    np.testing.assert_allclose(model.inverse_power(d2, alpha), expected, rtol=1e-14)
+    for value, ref in zip(d2, model.inverse_power(d2, alpha), strict=True):
+        scalar = model.inverse_power_scalar(float(value), alpha)
+        if alpha in (2.0, 3.0, 4.0):  # sqrt and division only: the same bits
+            assert scalar == ref
+        else:
+            assert scalar == pytest.approx(ref, rel=1e-15)

@@ -66,7 +66,7 @@ def uav_gain(cfg: ScenarioConfig, dh2: np.ndarray, dz: np.ndarray) -> np.ndarray
 def gv_mean_gain(cfg: ScenarioConfig, dh2: np.ndarray) -> np.ndarray:
     """beta_0 d^-alpha of the GV -> GBS link without fading (GV antenna at 0 m, A24)."""
     d2 = dh2 + cfg.gbs_height_m**2
-    return cfg.reference_gain_1m * d2 ** (-0.5 * cfg.pathloss_exponent_gv)
+    return cfg.reference_gain_1m * model.inverse_power(d2, cfg.pathloss_exponent_gv)
 
 
 def link_gains(
@@ -539,7 +539,8 @@ class FastSingleEnv:
         g_gv = self._fgv[si].tolist()
         g_jam = self._fjam[si].tolist()
         a1, a2, el, en = cfg.los_a1, cfg.los_a2, cfg.eta_los_db, cfg.eta_nlos_db
-        b0, hb2, exp_v = cfg.reference_gain_1m, hb**2, -0.5 * cfg.pathloss_exponent_gv
+        b0, hb2, alpha_v = cfg.reference_gain_1m, hb**2, cfg.pathloss_exponent_gv
+        inv_pow = model.inverse_power_scalar
 
         alive, nxt, move, new_alt, climb = [], [], [], [], []
         bu, bv, off_u, off_v, lam_u, lam_v, h_u, h_vm, h_v = [], [], [], [], [], [], [], [], []
@@ -567,7 +568,7 @@ class FastSingleEnv:
             p_los = 1.0 / (1.0 + a1 * math.exp(-a2 * (theta - a1)))
             excess = (el - en) * p_los + en
             dx, dy = px - gbs[qv][0], py - gbs[qv][1]
-            hvm = b0 * (dx * dx + dy * dy + hb2) ** exp_v
+            hvm = b0 * inv_pow(dx * dx + dy * dy + hb2, alpha_v)
             alive.append(ok)
             nxt.append([cx, cy])
             move.append(mv)
@@ -601,9 +602,7 @@ class FastSingleEnv:
             if self._jam_on:
                 dx, dy = jxy[0] - gbs[q][0], jxy[1] - gbs[q][1]
                 d2 = dx * dx + dy * dy + hb2
-                interference = (
-                    self._jam_gain * g_jam[q] * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
-                )
+                interference = self._jam_gain * g_jam[q] * inv_pow(d2, cfg.pathloss_exponent_jammer)
             noise_plus.append(interference + cfg.noise_power_w)
 
         w, p_u, p_v = cfg.bandwidth_hz, cfg.uav_tx_power_w, cfg.gv_tx_power_w
@@ -715,7 +714,8 @@ class FastSingleEnv:
         jx, jy = self._jxy
         step = cfg.jammer_speed_mps * tau
         area, hb2, noise = cfg.area_side_m, cfg.gbs_height_m**2, cfg.noise_power_w
-        exp_j, gain, jam_on = -0.5 * cfg.pathloss_exponent_jammer, self._jam_gain, self._jam_on
+        alpha_j, gain, jam_on = cfg.pathloss_exponent_jammer, self._jam_gain, self._jam_on
+        inv_pow = model.inverse_power_scalar
         w, log1p, inf = cfg.bandwidth_hz, math.log1p, math.inf
         coeff = jammer._LN2 / w
         devices = []  # (signal, gbs, lambda D eps ln2 / W); UAVs first, then GVs (core's order)
@@ -738,7 +738,9 @@ class FastSingleEnv:
                 cy = 0.0 if cy < 0.0 else (area if cy > area else cy)
                 if jam_on:
                     jam = [
-                        gain * 1.0 * ((cx - gx) * (cx - gx) + (cy - gy) * (cy - gy) + hb2) ** exp_j
+                        gain
+                        * 1.0
+                        * inv_pow((cx - gx) * (cx - gx) + (cy - gy) * (cy - gy) + hb2, alpha_j)
                         for gx, gy in gbs
                     ]
                 total = 0.0

@@ -18,6 +18,7 @@ import math
 import numpy as np
 
 from uavsearch.config import ScenarioConfig
+from uavsearch.env import model
 
 _HEADINGS = np.array(
     [[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]], dtype=np.float64
@@ -41,7 +42,7 @@ def interference_w(
         cfg.jammer_power_w
         * cfg.reference_gain_1m
         * fading
-        * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
+        * model.inverse_power(d2, cfg.pathloss_exponent_jammer)
     )
 
 
@@ -88,7 +89,9 @@ def greedy_move(
     # layout [B, D, C]: the sum over devices runs over the middle axis (fast in numpy)
     with np.errstate(divide="ignore"):
         delay = coeff[:, :, None] / np.log1p(signal[:, :, None] / noise_plus[rows, device_gbs])
-    objective = delay.sum(1)  # [B, C]
+    objective = delay[:, 0]
+    for d in range(1, delay.shape[1]):  # sequential sum over devices (the scalar path's order)
+        objective = objective + delay[:, d]
     best = np.argmax(objective, axis=1)
     r = rows[:, 0]
     new_xy = np.stack([cand_x[r, best], cand_y[r, best]], axis=-1)
@@ -103,9 +106,9 @@ def candidate_xy(
     jammer_xy: np.ndarray, step_m: np.ndarray, area_side_m: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Candidate x and y, each [B, 17], clipped to [0, area] (same values as ``candidates``)."""
-    x = np.clip(jammer_xy[:, 0, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 0], 0.0, area_side_m)
-    y = np.clip(jammer_xy[:, 1, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 1], 0.0, area_side_m)
-    return x, y
+    x = jammer_xy[:, 0, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 0]
+    y = jammer_xy[:, 1, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 1]
+    return np.minimum(np.maximum(x, 0.0), area_side_m), np.minimum(np.maximum(y, 0.0), area_side_m)
 
 
 def interference_grid(
@@ -117,7 +120,8 @@ def interference_grid(
     dx = x[:, None, :] - gbs_xy[None, :, 0, None]
     dy = y[:, None, :] - gbs_xy[None, :, 1, None]
     d2 = dx * dx + dy * dy + cfg.gbs_height_m**2
-    return cfg.jammer_power_w * cfg.reference_gain_1m * d2 ** (-0.5 * cfg.pathloss_exponent_jammer)
+    gain = cfg.jammer_power_w * cfg.reference_gain_1m
+    return gain * model.inverse_power(d2, cfg.pathloss_exponent_jammer)
 
 
 def tie_move(

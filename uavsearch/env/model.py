@@ -56,6 +56,29 @@ def ground_channel_gain(
     return reference_gain_1m * fading * distance_m**-exponent
 
 
+def inverse_power(d2: Array, exponent: float) -> Array:
+    """d^-alpha from the squared distance d2; alpha = 2, 3, 4 avoid the slow general power and
+    give the same bits as ``inverse_power_scalar`` (sqrt and division are correctly rounded)."""
+    if exponent == 3.0:
+        return 1.0 / (d2 * np.sqrt(d2))
+    if exponent == 2.0:
+        return 1.0 / d2
+    if exponent == 4.0:
+        return 1.0 / (d2 * d2)
+    return d2 ** (-0.5 * exponent)
+
+
+def inverse_power_scalar(d2: float, exponent: float) -> float:
+    """Python-float twin of ``inverse_power``."""
+    if exponent == 3.0:
+        return 1.0 / (d2 * math.sqrt(d2))
+    if exponent == 2.0:
+        return 1.0 / d2
+    if exponent == 4.0:
+        return 1.0 / (d2 * d2)
+    return d2 ** (-0.5 * exponent)
+
+
 # --- eq. (2) -------------------------------------------------------------------------------
 def rate_bps(
     bandwidth_hz: float,
