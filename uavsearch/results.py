@@ -169,6 +169,7 @@ def write_cell(
 
     root = Path(dataset_dir)
     meta = _metadata(config, cell_meta)
+    json.dumps(meta)  # cell_meta must be JSON-able: fail before anything is written
     name = f"part-{cell_id}.parquet"
     for kind, table in (("trajectories", trajectories), ("maps", maps)):
         target = root / f"_{kind}" / name
@@ -532,7 +533,7 @@ def _dataset_root(path: str | os.PathLike[str]) -> Path:
 
 def _episode_parts(root: Path) -> list[tuple[str, Path]]:
     """(cell_id, path) of every episode part, sorted by path."""
-    out = []
+    out: list[tuple[str, Path]] = []
     if not root.is_dir():
         return out
     for folder in sorted(root.glob(f"{PARTITION_COLUMN}=*")):

@@ -563,15 +563,15 @@ class _EnvLoop(_Loop):
         super().__init__(cfg)
         from uavsearch.env.core import BatchedSearchEnv
 
-        assert cfg.scenario is not None
-        self.env = None if cfg.is_baseline else BatchedSearchEnv(cfg.scenario, 1)
+        assert cfg.scenario is not None  # RunConfig fills it for task uavsearch
+        self.env = env = BatchedSearchEnv(cfg.scenario, 1)  # training (unused by baselines)
         self.eval_env = BatchedSearchEnv(cfg.scenario, cfg.eval_episodes)
         self.trajectory_only = cfg.algorithm == "ma_sd3_tp"
         self.policy = None
         if cfg.is_baseline:
             self.policy = make_policy(cfg.algorithm, self.eval_env, cfg.seed)
         else:
-            env = self.env
+            assert cfg.learner is not None  # RunConfig fills it for learners
             spec = EnvSpec(
                 n_agents=env.n_agents,
                 obs_dim=env.obs_dim,
@@ -729,6 +729,7 @@ class _GymLoop(_Loop):
         self.action_shape = act_space.shape
         obs_dim = int(np.prod(obs_space.shape))
         spec = EnvSpec(n_agents=1, obs_dim=obs_dim, state_dim=obs_dim, action_dim=self.low.size)
+        assert cfg.learner is not None  # RunConfig fills it for learners
         self.learner = make_learner(cfg.algorithm, spec, cfg.learner, cfg.seed, cfg.device)
 
     def _to_env(self, action: np.ndarray) -> np.ndarray:

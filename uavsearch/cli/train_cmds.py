@@ -112,7 +112,7 @@ def train(
             typer.echo(f"interrupted; {hint}", err=True)
             raise typer.Exit(code=130) from None
         part = results.write_cell(results_dir, result, {"command": "uavsearch train"})
-    typer.echo(_run_summary(result, part))
+        typer.echo(_run_summary(result, part))
 
 
 def results_cmd(
@@ -136,11 +136,10 @@ def results_cmd(
             raise UserInputError(
                 "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
             )
-    from rich.console import Console
+        from rich.console import Console
 
-    console = Console()
-    console.print(results.summary_table(info))
-    typer.echo(results.format_summary(info, groups=False))
+        Console().print(results.summary_table(info))
+        typer.echo(results.format_summary(info, groups=False))
 
 
 def register(app: typer.Typer) -> None:
