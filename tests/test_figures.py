@@ -355,6 +355,19 @@ def test_accuracy_figure_plots_the_known_means_and_intervals(tmp_path, spec_cell
     manifest = json.loads((out / "accuracy.json").read_text())
     assert manifest["data"]["series"][0]["mean"] == series["ma_sd3"]["mean"]
     assert "MA-TD3@0.4" in manifest["few_seed_groups"]
+    # paired comparisons: MA-TD3 = 1.3 x MA-SD3 on the 3 seeds both have, at every accuracy
+    vs_td3 = next(c for c in manifest["data"]["comparisons"] if c["baseline"] == "ma_td3")
+    assert vs_td3["n_values"] == 3 and vs_td3["lower_at"] == 3
+    for row in vs_td3["rows"]:
+        assert row["seeds"] == [0, 1, 2]
+        assert row["reduction"] == pytest.approx(1 - 1 / 1.3)
+        assert row["p_improvement"] == pytest.approx(
+            stats.probability_of_improvement(
+                [u_final("ma_sd3", row["x"], s) for s in (0, 1, 2)],
+                [u_final("ma_td3", row["x"], s) for s in (0, 1, 2)],
+            )
+        )
+    assert "MA-TD3 3/" in manifest["caption"]
     assert "fewer than 5 seeds" in manifest["caption"]
 
 

@@ -226,3 +226,26 @@ def test_method_description_names_the_bootstrap():
     d = stats.method_description()
     assert d["bootstrap_resamples"] == stats.N_RESAMPLES and d["bootstrap_seed"] == 0
     assert "percentile" in str(d["interval"])
+
+
+def test_compare_along_axis_matches_seeds_and_holms_across_x():
+    rows = []
+    # x = 1: seeds 0-2 both; x = 2: treatment seeds {0, 1}, baseline {1, 2} -> only seed 1;
+    # x = 3: no shared seed -> left out.
+    for seed, (a, b) in enumerate([(1.0, 2.0), (2.0, 3.0), (3.0, 7.0)]):
+        rows += [("t", 1, seed, a), ("b", 1, seed, b)]
+    rows += [("t", 2, 0, 5.0), ("t", 2, 1, 1.0), ("b", 2, 1, 4.0), ("b", 2, 2, 9.0)]
+    rows += [("t", 3, 0, 1.0), ("b", 3, 1, 1.0)]
+    per_seed = pd.DataFrame(rows, columns=["algorithm", "x", "seed", "avg_uncertainty"])
+    out = stats.compare_along_axis(per_seed, "x", "t", "b")
+    assert [c.x for c in out] == [1.0, 2.0]
+    first, second = out
+    assert first.seeds == [0, 1, 2]
+    assert first.reduction.estimate == pytest.approx(1 - 6 / 12)
+    assert first.treatment_mean == 2.0 and first.baseline_mean == 4.0
+    # P(t < b) over the 9 seed pairs: t=1 -> 3, t=2 -> 2 + tie 1/2, t=3 -> 1 + tie 1/2
+    assert first.p_improvement == pytest.approx(7 / 9)
+    assert second.seeds == [1] and second.reduction.estimate == pytest.approx(0.75)
+    assert math.isnan(second.test.t_p_value) and math.isnan(second.holm_p)
+    # one non-NaN p-value: Holm leaves it unchanged
+    assert first.holm_p == pytest.approx(first.test.t_p_value)

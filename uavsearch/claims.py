@@ -48,6 +48,7 @@ class ComparisonRow:
     reduction: stats.Interval
     test: stats.PairedTest
     holm_p: float
+    p_improvement: float
 
     @property
     def significant(self) -> bool:
@@ -134,30 +135,20 @@ def compare_sweep(
     for baseline in baselines:
         if baseline not in present:
             continue
-        pending = []
-        for x in sorted(per_seed[axis].unique()):
-            at_x = per_seed[per_seed[axis] == x]
-            a = at_x[at_x["algorithm"] == treatment].set_index("seed")["avg_uncertainty"]
-            b = at_x[at_x["algorithm"] == baseline].set_index("seed")["avg_uncertainty"]
-            seeds, ua, ub = stats.match_seeds(a, b)
-            if not seeds:
-                continue
-            pending.append((x, seeds, ua, ub))
-        tests = [stats.paired_test(ua, ub) for _, _, ua, ub in pending]
-        holm = stats.holm([t.t_p_value for t in tests])
-        for (x, seeds, ua, ub), test, p in zip(pending, tests, holm, strict=True):
+        for c in stats.compare_along_axis(per_seed, axis, treatment, baseline):
             rows.append(
                 ComparisonRow(
                     sweep=sweep,
                     axis=axis,
                     baseline=baseline,
-                    x=float(x),
-                    seeds=seeds,
-                    treatment_mean=float(ua.mean()),
-                    baseline_mean=float(ub.mean()),
-                    reduction=stats.relative_reduction(ua, ub),
-                    test=test,
-                    holm_p=float(p),
+                    x=c.x,
+                    seeds=c.seeds,
+                    treatment_mean=c.treatment_mean,
+                    baseline_mean=c.baseline_mean,
+                    reduction=c.reduction,
+                    test=c.test,
+                    holm_p=c.holm_p,
+                    p_improvement=c.p_improvement,
                 )
             )
     return rows
@@ -354,14 +345,16 @@ def claims_markdown(report: ClaimsReport) -> str:
             "",
             f"## {sweep} sweep ({axis})",
             "",
-            f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | Holm p | Wilcoxon p |",
-            "|---|---|---|---|---|---|---|---|---|",
+            f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | "
+            "Holm p | Wilcoxon p | P(MA-SD3 < baseline) |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in sweep_rows:
             lines.append(
                 f"| {figures.LABELS.get(r.baseline, r.baseline)} | {r.x:g} | {len(r.seeds)} | "
                 f"{r.treatment_mean:.4g} | {r.baseline_mean:.4g} | {_ci_text(r.reduction)} | "
-                f"{_p(r.test.t_p_value)} | {_p(r.holm_p)} | {_p(r.test.wilcoxon_p_value)} |"
+                f"{_p(r.test.t_p_value)} | {_p(r.holm_p)} | {_p(r.test.wilcoxon_p_value)} | "
+                f"{r.p_improvement:.2f} |"
             )
     return "\n".join(lines) + "\n"
 

@@ -105,6 +105,7 @@ MANIFEST_PACKAGES = (
     "uavsearch",
 )
 FEW_SEEDS_MARK = "†"
+ALPHA = 0.05  # significance level of the paired tests (after Holm)
 _STYLE = {
     "figure.dpi": 100,
     "savefig.dpi": 150,
@@ -357,7 +358,46 @@ def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
         "bound": {"x": [_plain(x) for x in xs], "value": bound},
         "train_episodes_done": sorted({int(v) for v in final["train_episodes_done"]}),
         "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
+        "comparisons": comparisons(per_seed, axis, algorithms),
     }
+
+
+def comparisons(
+    per_seed: pd.DataFrame, axis: str, algorithms: Sequence[str], treatment: str = "ma_sd3"
+) -> list[dict[str, Any]]:
+    """MA-SD3 against every other algorithm along ``axis`` (paired over seeds, Holm over x)."""
+    if treatment not in algorithms:
+        return []
+    out = []
+    for other in algorithms:
+        if other == treatment:
+            continue
+        rows = stats.compare_along_axis(per_seed, axis, treatment, other)
+        significant = [r for r in rows if not math.isnan(r.holm_p) and r.holm_p < ALPHA]
+        out.append(
+            {
+                "baseline": other,
+                "label": LABELS.get(other, other),
+                "n_values": len(rows),
+                "lower_at": sum(r.reduction.estimate > 0 for r in rows),
+                "significant_lower": sum(r.reduction.estimate > 0 for r in significant),
+                "significant_worse": sum(r.reduction.estimate < 0 for r in significant),
+                "rows": [
+                    {
+                        "x": r.x,
+                        "seeds": r.seeds,
+                        "reduction": r.reduction.estimate,
+                        "reduction_ci": [r.reduction.low, r.reduction.high],
+                        "t_p_value": r.test.t_p_value,
+                        "holm_p": r.holm_p,
+                        "wilcoxon_p_value": r.test.wilcoxon_p_value,
+                        "p_improvement": r.p_improvement,
+                    }
+                    for r in rows
+                ],
+            }
+        )
+    return out
 
 
 def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
@@ -547,6 +587,19 @@ def caption_for(data: dict[str, Any]) -> str:
             + (f" +{len(flagged) - 12} more" if len(flagged) > 12 else "")
             + "."
         )
+    learners = [c for c in data.get("comparisons", []) if not _is_baseline(c["baseline"])]
+    tests_text = ""
+    if learners:
+        tests_text = (
+            f" MA-SD3 vs each learner, paired t-test on log U over matched seeds, Holm across x "
+            f"(α={ALPHA}): lower at / significantly lower at / significantly higher at: "
+            + "; ".join(
+                f"{c['label']} {c['lower_at']}/{c['significant_lower']}/"
+                f"{c['significant_worse']} of {c['n_values']}"
+                for c in learners
+            )
+            + " (all numbers in the manifest and claims.md)."
+        )
     missing = data.get("missing_cells", 0)
     missing_text = (
         f" INCOMPLETE: {missing} cells of the spec have no results (failed or unfinished; "
@@ -556,7 +609,7 @@ def caption_for(data: dict[str, Any]) -> str:
     )
     return (
         f"{METRIC_TEXT}. {what}; {fixed_text}. Statistic: {_interval_text()}. "
-        f"Seeds: {seeds_text}.{flag_text}{missing_text}"
+        f"Seeds: {seeds_text}.{flag_text}{tests_text}{missing_text}"
     )
 
 

@@ -313,6 +313,61 @@ def match_seeds(
     )
 
 
+@dataclass(frozen=True)
+class AxisComparison:
+    """Treatment vs baseline at one sweep value ``x``, over the seeds both have.
+
+    ``holm_p`` corrects ``test.t_p_value`` across the values of the axis; ``p_improvement`` is
+    rliable's P(treatment < baseline) over all seed pairs.
+    """
+
+    x: float
+    seeds: list[int]
+    treatment_mean: float
+    baseline_mean: float
+    reduction: Interval
+    test: PairedTest
+    holm_p: float
+    p_improvement: float
+
+
+def compare_along_axis(
+    per_seed: pd.DataFrame,
+    axis: str,
+    treatment: str,
+    baseline: str,
+    value: str = "avg_uncertainty",
+) -> list[AxisComparison]:
+    """Paired comparison at every value of ``axis`` of a :func:`seed_means` table.
+
+    ``per_seed`` has one row per (algorithm, ``axis`` value, seed). Values where the two share
+    no seed are left out; Holm runs across the remaining values.
+    """
+    pending = []
+    for x in sorted(per_seed[axis].unique()):
+        at_x = per_seed[per_seed[axis] == x]
+        a = at_x[at_x["algorithm"] == treatment].set_index("seed")[value]
+        b = at_x[at_x["algorithm"] == baseline].set_index("seed")[value]
+        seeds, ua, ub = match_seeds(a, b)
+        if seeds:
+            pending.append((float(x), seeds, ua, ub))
+    tests = [paired_test(ua, ub) for _, _, ua, ub in pending]
+    adjusted = holm([t.t_p_value for t in tests])
+    return [
+        AxisComparison(
+            x=x,
+            seeds=seeds,
+            treatment_mean=float(ua.mean()),
+            baseline_mean=float(ub.mean()),
+            reduction=relative_reduction(ua, ub),
+            test=test,
+            holm_p=float(p),
+            p_improvement=probability_of_improvement(ua, ub),
+        )
+        for (x, seeds, ua, ub), test, p in zip(pending, tests, adjusted, strict=True)
+    ]
+
+
 def method_description(
     confidence: float = CONFIDENCE,
     n_resamples: int = N_RESAMPLES,
