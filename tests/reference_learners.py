@@ -82,7 +82,7 @@ class ReferenceMASD3(_Base):
         super().__init__(learner)
         self.loop_samples = loop_samples
         n = self.n
-        self.actors = [[plain_mlp(learner.actors[i], k) for i in (0, 1)] for k in range(n)]
+        self.actors = [[plain_mlp(learner.actor, i * n + k) for i in (0, 1)] for k in range(n)]
         self.critics = [[plain_mlp(learner.critics[i], k) for i in (0, 1)] for k in range(n)]
         self.actor_targets = [
             [plain_mlp(learner.actor_targets, i * n + k) for i in (0, 1)] for k in range(n)
@@ -175,7 +175,7 @@ class ReferenceMASD3(_Base):
         n = self.n
         for k in range(n):
             for i in (0, 1):
-                assert_same_as_stacked(self.actors[k][i], learner.actors[i], k, atol)
+                assert_same_as_stacked(self.actors[k][i], learner.actor, i * n + k, atol)
                 assert_same_as_stacked(self.critics[k][i], learner.critics[i], k, atol)
                 assert_same_as_stacked(
                     self.actor_targets[k][i], learner.actor_targets, i * n + k, atol

@@ -104,7 +104,7 @@ def test_same_seed_same_run_different_seed_different_run():
     def final(seed):
         learner = make_learner("ma_sd3", MA_SPEC, smoke(), seed=seed)
         run_steps(learner, RandomEnv(MA_SPEC, 3, 0), 10)
-        return learner.actors[0].weights[0].detach().clone()
+        return learner.actor.weights[0].detach().clone()
 
     assert torch.equal(final(1), final(1))
     assert not torch.equal(final(1), final(2))

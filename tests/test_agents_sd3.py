@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from reference_learners import random_transitions
 
 from uavsearch.agents import EnvSpec, LearnerConfig, make_learner, softmax_value
+from uavsearch.agents.networks import mlp_forward
 from uavsearch.agents.sd3 import gaussian_log_density
 
 SPEC = EnvSpec(n_agents=2, obs_dim=4, state_dim=6, action_dim=3)
@@ -151,9 +152,10 @@ def test_target_takes_min_of_both_target_critics_per_sample():
 
 def test_sd3_has_no_policy_delay_and_td3_has_one():
     sd3, td3 = _filled("ma_sd3"), _filled("ma_td3")
-    before = [a.weights[0].detach().clone() for a in sd3.actors]
+    before = sd3.actor.weights[0].detach().clone()
     sd3.update()
-    assert all(not torch.equal(b, a.weights[0]) for b, a in zip(before, sd3.actors, strict=True))
+    for member in range(2 * sd3.n_agents):  # both actors of every agent stepped
+        assert not torch.equal(before[member], sd3.actor.weights[0][member])
     before_td3 = td3.actor.weights[0].detach().clone()
     assert "actor_loss" not in td3.update()
     assert torch.equal(before_td3, td3.actor.weights[0])
@@ -169,9 +171,8 @@ def test_sd3_acts_with_the_actor_its_own_critic_scores_higher(better):
     state = np.random.default_rng(1).normal(size=(5, 6))
     with torch.no_grad():
         learner.critics[better].biases[-1][:] = 1e3
-        expected = torch.tanh(
-            learner.actors[better](torch.as_tensor(obs, dtype=torch.float64).transpose(0, 1))
-        )
+        o = torch.as_tensor(obs, dtype=torch.float64).transpose(0, 1)
+        expected = torch.tanh(mlp_forward(learner.half_layers(learner.actor, better), o))
     np.testing.assert_allclose(
         learner.act(obs, state, explore=False), expected.transpose(0, 1).numpy(), atol=1e-6
     )
@@ -184,7 +185,7 @@ def test_sd3_choice_is_per_agent():
         learner.critics[0].biases[-1][0] = 1e3  # agent 0 prefers actor 1
         learner.critics[1].biases[-1][1] = 1e3  # agent 1 prefers actor 2
         o = torch.zeros(2, 3, 4, dtype=torch.float64)
-        a1, a2 = (torch.tanh(a(o)) for a in learner.actors)
+        a1, a2 = (torch.tanh(mlp_forward(learner.half_layers(learner.actor, i), o)) for i in (0, 1))
     act = learner.act(obs, state, explore=False)
     np.testing.assert_allclose(act[:, 0], a1[0].numpy(), atol=1e-6)
     np.testing.assert_allclose(act[:, 1], a2[1].numpy(), atol=1e-6)
@@ -193,24 +194,25 @@ def test_sd3_choice_is_per_agent():
 # ---------------------------------------------------------------- MA gradient isolation (g)
 @pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
 def test_agent_k_actor_loss_reaches_only_agent_k_actor(algorithm):
-    spec = EnvSpec(n_agents=3, obs_dim=4, state_dim=6, action_dim=2)
-    learner = _filled(algorithm, spec)
+    n = 3
+    learner = _filled(algorithm, EnvSpec(n_agents=n, obs_dim=4, state_dim=6, action_dim=2))
     plan = learner.draw_plan()
-    batch = learner.replay.gather(plan["indices0" if algorithm == "ma_sd3" else "indices"])
-    actor = learner.actors[0] if algorithm == "ma_sd3" else learner.actor
-    critic = learner.critics[0] if algorithm == "ma_sd3" else learner.critic
-    for k in range(3):
-        actor.zero_grad(set_to_none=True)
-        losses = (
-            learner.actor_loss_per_agent(0, batch)
-            if algorithm == "ma_sd3"
-            else learner.actor_loss_per_agent(batch)
-        )
-        losses[k].backward()
-        for w in list(actor.weights) + list(actor.biases):
-            for m in range(3):
+    if algorithm == "ma_sd3":  # losses [2, N]: actor member h*N + k
+        batches = [learner.replay.gather(plan[f"indices{i}"]) for i in (0, 1)]
+        losses = lambda: learner.actor_loss_per_agent(batches).flatten()  # noqa: E731
+        critics = learner.critics
+    else:
+        batch = learner.replay.gather(plan["indices"])
+        losses = lambda: learner.actor_loss_per_agent(batch)  # noqa: E731
+        critics = [learner.critic]
+    members = learner.actor.members
+    for k in range(members):
+        learner.actor.zero_grad(set_to_none=True)
+        losses()[k].backward()
+        for w in learner.actor.tensors():
+            for m in range(members):
                 if m == k:
                     assert w.grad[m].abs().sum() > 0
                 else:
                     assert torch.count_nonzero(w.grad[m]) == 0
-        assert all(p.grad is None for p in critic.parameters())  # critic not touched by actor loss
+        assert all(p.grad is None for c in critics for p in c.parameters())  # critics untouched

@@ -60,7 +60,12 @@ def gaussian_log_density(noise: torch.Tensor, sigma: float) -> torch.Tensor:
 
 
 class SD3Learner(Learner):
-    """SD3 / MA-SD3: two actor-critic halves updated in turn, softmax target, no policy delay."""
+    """SD3 / MA-SD3: two actor-critic halves updated in turn, softmax target, no policy delay.
+
+    Both halves' actors are one stacked [2N] network (members h*N + k) with one Adam: Adam is
+    elementwise and both halves step once per update, so this equals one Adam per actor. The
+    update order differs from a.4 only where nothing depends on it (see :meth:`update_with`).
+    """
 
     algorithm = "ma_sd3"
 
@@ -69,33 +74,34 @@ class SD3Learner(Learner):
         n, hidden = spec.n_agents, cfg.hidden_sizes
         critic_in = spec.state_dim + n * spec.action_dim
         kw = dict(generator=g, dtype=self.dtype, device=self.device)
-        self.actors = [StackedMLP(n, spec.obs_dim, hidden, spec.action_dim, **kw) for _ in HALVES]
+        self.actor = StackedMLP(2 * n, spec.obs_dim, hidden, spec.action_dim, **kw)
         self.critics = [StackedMLP(n, critic_in, hidden, 1, **kw) for _ in HALVES]
         # targets of both halves stacked, members [h * N + k]: pi_k^{h'} and Q_k^{h'}
-        self.actor_targets = _stacked_copy(self.actors)
+        self.actor_targets = copy_as_target(self.actor)
         self.critic_targets = _stacked_copy(self.critics)
-        for i in HALVES:  # each network its own Adam (a.1)
-            self.nets[f"actor{i + 1}"] = self.actors[i]
-            self.nets[f"critic{i + 1}"] = self.critics[i]
-            self.optimizers[f"actor{i + 1}"] = make_adam(self.actors[i].parameters(), cfg.actor_lr)
+        self.nets.update(actor=self.actor, critic1=self.critics[0], critic2=self.critics[1])
+        self.nets.update(actor_targets=self.actor_targets, critic_targets=self.critic_targets)
+        self.optimizers["actor"] = make_adam(self.actor.parameters(), cfg.actor_lr)
+        for i in HALVES:  # each critic its own Adam (a.1)
             self.optimizers[f"critic{i + 1}"] = make_adam(
                 self.critics[i].parameters(), cfg.critic_lr
             )
-        self.nets["actor_targets"] = self.actor_targets
-        self.nets["critic_targets"] = self.critic_targets
         self._own_rows_twice = self._own_rows.repeat(2, 1)  # [2N, A]
 
     def half_tensors(self, net: StackedMLP, i: int) -> list[torch.Tensor]:
-        """Weights then biases of half i of a stacked target (views, members i*N .. i*N+N-1)."""
+        """Weights then biases of half i of a [2N] stacked net (views, members i*N .. i*N+N-1)."""
         n = self.n_agents
         return [t[i * n : (i + 1) * n] for t in net.tensors()]
 
-    def target_actor_layers(self, i: int) -> Layers:
-        """Layers of the target actors pi_k^{i'} of all agents (views)."""
+    def half_layers(self, net: StackedMLP, i: int) -> Layers:
+        """Layers of half i of a [2N] stacked net (views): e.g. pi_k^i for all k."""
         n = self.n_agents
-        return [
-            (w[i * n : (i + 1) * n], b[i * n : (i + 1) * n]) for w, b in self.actor_targets.layers()
-        ]
+        return [(w[i * n : (i + 1) * n], b[i * n : (i + 1) * n]) for w, b in net.layers()]
+
+    def _both_critics(self, detach: bool) -> Layers:
+        """Q^1 and Q^2 of all agents as one [2N] stack (a copy of the weights)."""
+        layers = zip(self.critics[0].layers(detach), self.critics[1].layers(detach), strict=True)
+        return [(torch.cat((w1, w2)), torch.cat((b1, b2))) for (w1, b1), (w2, b2) in layers]
 
     def next_joint_actions(self, next_obs: list[torch.Tensor]) -> torch.Tensor:
         """Both halves' target joint actions in one pass (pi^{2'} is untouched by half 1).
@@ -112,15 +118,12 @@ class SD3Learner(Learner):
         """Each agent takes the better of its two actors, each scored by its own critic,
         the other agents held at their actor-1 actions."""
         n, b = obs.shape[0], obs.shape[1]
-        a1 = actor_forward(self.actors[0], obs)  # [N, B, A]
-        a2 = actor_forward(self.actors[1], obs)
+        a = actor_forward(self.actor, obs.repeat(2, 1, 1))  # [2N, B, A]: pi_k^1 then pi_k^2
+        a1, a2 = a[:n], a[n:]
         joint1 = a1.transpose(0, 1).unsqueeze(0).expand(n, b, n, -1)  # [N, B, N, A]
-        state_n = state.unsqueeze(0).expand(n, b, -1)
-        q1 = critic_forward(self.critics[0].layers(), state_n, joint1.flatten(2))
-        q2 = critic_forward(
-            self.critics[1].layers(), state_n, self._replace_own(joint1, a2).flatten(2)
-        )
-        return torch.where((q1 >= q2).unsqueeze(-1), a1, a2)
+        joints = torch.cat((joint1, self._replace_own(joint1, a2))).flatten(2)  # [2N, B, N*A]
+        q = critic_forward(self._both_critics(detach=True), state.expand(2 * n, b, -1), joints)
+        return torch.where((q[:n] >= q[n:]).unsqueeze(-1), a1, a2)
 
     # ------------------------------------------------------------------ learning
     def draw_plan(self) -> Plan:
@@ -151,7 +154,9 @@ class SD3Learner(Learner):
         n, bm = batch.rewards.shape
         with torch.no_grad():
             if next_joint is None:
-                next_joint = self._joint_target_actions(self.target_actor_layers(i), batch.next_obs)
+                next_joint = self._joint_target_actions(
+                    self.half_layers(self.actor_targets, i), batch.next_obs
+                )
             own_mu = self._own_slot(next_joint)  # [N, Bm, A]
             clipped = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             own_samples = (own_mu.unsqueeze(2) + clipped).clamp(-1.0, 1.0)  # [N, Bm, S, A]
@@ -171,15 +176,27 @@ class SD3Learner(Learner):
             v = softmax_value(q, cfg.softmax_beta, log_density).squeeze(-1)  # [N, Bm]
             return batch.rewards + cfg.gamma * (1.0 - batch.done) * v  # eq. (9)
 
-    def actor_loss_per_agent(self, i: int, batch: Minibatch) -> torch.Tensor:
-        """-mean Q_k^i(x, pi_k^i(o_k), a_-k from the buffer) per agent: [N]; critic detached."""
-        own = actor_forward(self.actors[i], batch.own_obs)  # [N, Bm, A]
-        joint = self._replace_own(batch.actions, own)
-        q = critic_forward(self.critics[i].layers(detach=True), batch.state, joint.flatten(2))
-        return -q.mean(dim=1)
+    def actor_loss_per_agent(self, batches: list[Minibatch]) -> torch.Tensor:
+        """-mean Q_k^i(x, pi_k^i(o_k), a_-k from the buffer): [2, N] (half i on batches[i]);
+        critics detached."""
+        n = self.n_agents
+        own = actor_forward(self.actor, torch.cat([b.own_obs for b in batches]))  # [2N, Bm, A]
+        joints = [
+            self._replace_own(b.actions, own[i * n : (i + 1) * n]) for i, b in enumerate(batches)
+        ]
+        state = torch.cat([b.state for b in batches])
+        q = critic_forward(self._both_critics(detach=True), state, torch.cat(joints).flatten(2))
+        return -q.mean(dim=1).view(2, n)
 
     def update_with(self, plan: Plan) -> dict[str, float]:
-        """Half 1 then half 2 (a.4): target, critic i step, actor i step, Polyak of half i."""
+        """One SD3 step (a.4) for all agents.
+
+        a.4 runs, per half i: target, critic i step, actor i step, Polyak of Q_i' and pi_i'. Here
+        the actor steps of both halves run together after both critic steps: actor i's loss
+        reads only critic i (already stepped) and actor i, and nothing in half 2 reads actor 1
+        or pi_1', so every number is the same as in the sequential order (checked against the
+        per-agent reference in tests/test_agents_equivalence.py).
+        """
         cfg, n = self.config, self.n_agents
         stats: dict[str, torch.Tensor] = {}
         batches = [self.replay.gather(plan[f"indices{i}"]) for i in HALVES]
@@ -194,23 +211,20 @@ class SD3Learner(Learner):
             opt.zero_grad(set_to_none=True)
             critic_loss.backward()
             opt.step()
-
-            actor_loss = self.actor_loss_per_agent(i, batch).sum()
-            opt = self.optimizers[f"actor{i + 1}"]
-            opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            opt.step()
-
             polyak_update(
                 self.half_tensors(self.critic_targets, i), self.critics[i].tensors(), cfg.tau
             )
-            polyak_update(
-                self.half_tensors(self.actor_targets, i), self.actors[i].tensors(), cfg.tau
-            )
             stats[f"critic{i + 1}_loss"] = critic_loss.detach() / n
-            stats[f"actor{i + 1}_loss"] = actor_loss.detach() / n
             stats[f"q{i + 1}_mean"] = q.detach().mean()
             stats[f"target{i + 1}_mean"] = y.mean()
+
+        actor_loss = self.actor_loss_per_agent(batches)  # [2, N]
+        opt = self.optimizers["actor"]
+        opt.zero_grad(set_to_none=True)
+        actor_loss.sum().backward()
+        opt.step()
+        polyak_update(self.actor_targets.tensors(), self.actor.tensors(), cfg.tau)
+        stats["actor1_loss"], stats["actor2_loss"] = actor_loss.detach().mean(dim=1)
         self.learn_steps += 1
         return self._check_finite(stats)
 

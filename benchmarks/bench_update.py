@@ -1,0 +1,212 @@
+"""Time of one learning update (= one env step) of ma_sd3 / ma_td3, batched vs per-agent loop.
+
+4 pairs (obs 105, state 117, action 7 per agent) at the ``quick`` and ``paper`` network sizes.
+The baseline is tests/reference_learners.py: one nn.Linear stack per agent and network, a
+Python loop over agents, SD3's K samples in one 3-D critic pass per agent (as the official SD3
+code does). FLOPs per update are counted analytically (2 per multiply-add; backward = 2x the
+forward of a trained layer) and compared with a 2048x2048 fp32 matmul measured in the same run.
+
+Usage: python benchmarks/bench_update.py [--quick-only] [--threads 1 2]
+Writes benchmarks/results/update.md and benchmarks/results/update.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests"))
+
+from reference_learners import random_transitions, reference_for  # noqa: E402
+
+from uavsearch.agents import EnvSpec, LearnerConfig, make_learner  # noqa: E402
+
+SPEC = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
+RESULTS = ROOT / "benchmarks" / "results"
+
+
+# ---------------------------------------------------------------- analytic FLOPs
+def mlp_macs(sizes: tuple[int, ...]) -> int:
+    return sum(a * b for a, b in zip(sizes[:-1], sizes[1:], strict=True))
+
+
+def update_flops(algorithm: str, cfg: LearnerConfig, spec: EnvSpec, batched: bool) -> float:
+    """Multiply-add FLOPs (x2) of one learning update, as the implementation computes it."""
+    n, o, ds, a = spec.n_agents, spec.obs_dim, spec.state_dim, spec.action_dim
+    h, bm, s = cfg.hidden_sizes, cfg.batch_size, cfg.softmax_samples
+    actor = mlp_macs((o, *h, a))
+    critic_in = ds + n * a
+    critic = mlp_macs((critic_in, *h, 1))
+    critic_rest = mlp_macs((*h, 1))  # layers after the first
+    train_critic = 3 * critic  # forward + backward (input and weight grads)
+    train_actor = 3 * actor + 2 * critic  # critic forward + input-grad backward only
+    if algorithm == "ma_sd3":
+        per_half = n * n * bm * actor  # every agent's target actor on every agent's batch
+        if batched:  # first layer split: context once per row, own action once per sample
+            per_half += 2 * n * (bm * critic_in * h[0] + bm * s * (a * h[0] + critic_rest))
+        else:
+            per_half += 2 * n * bm * s * critic
+        per_half += n * bm * (train_critic + train_actor)
+        macs = 2 * per_half
+    elif algorithm == "ma_td3":  # actor step every 2nd update: amortised 1/2
+        macs = n * n * bm * actor + 2 * n * bm * critic + 2 * n * bm * train_critic
+        macs += n * bm * train_actor / cfg.policy_delay
+    else:
+        raise ValueError(algorithm)
+    return 2.0 * macs
+
+
+# ---------------------------------------------------------------- timing
+def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
+    x = torch.randn(size, size)
+    x @ x
+    best = float("inf")
+    for _ in range(repeats):
+        t = time.perf_counter()
+        x @ x
+        best = min(best, time.perf_counter() - t)
+    return 2 * size**3 / best / 1e9
+
+
+def time_updates(step, updates: int, repeats: int) -> dict[str, float]:
+    for _ in range(3):
+        step()
+    per_update = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for _ in range(updates):
+            step()
+        per_update.append((time.perf_counter() - t) / updates * 1e3)
+    return {"min_ms": min(per_update), "median_ms": statistics.median(per_update)}
+
+
+def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
+    cfg = LearnerConfig.from_scale(scale, warmup_steps=0, buffer_size=4_000)
+    learner = make_learner(algorithm, SPEC, cfg, seed=0)
+    learner.store(**random_transitions(SPEC, 2_000, seed=0))
+    reference = reference_for(learner, loop_samples=False)
+    batched = time_updates(lambda: learner.update_with(learner.draw_plan()), updates, repeats)
+    plain = time_updates(
+        lambda: reference.update(learner.draw_plan()), max(2, updates // 2), repeats
+    )
+    flops_b = update_flops(algorithm, cfg, SPEC, batched=True)
+    flops_r = update_flops(algorithm, cfg, SPEC, batched=False)
+    return {
+        "algorithm": algorithm,
+        "scale": scale,
+        "hidden_sizes": list(cfg.hidden_sizes),
+        "batch_size": cfg.batch_size,
+        "softmax_samples": cfg.softmax_samples,
+        "batched_ms": batched,
+        "reference_ms": plain,
+        "speedup_median": plain["median_ms"] / batched["median_ms"],
+        "batched_gflop": flops_b / 1e9,
+        "reference_gflop": flops_r / 1e9,
+        "batched_gflops_per_s": flops_b / (batched["min_ms"] * 1e-3) / 1e9,
+        "reference_gflops_per_s": flops_r / (plain["min_ms"] * 1e-3) / 1e9,
+    }
+
+
+def machine_info() -> dict:
+    return {
+        "cpu_count": os.cpu_count(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "load_average_1min_at_start": os.getloadavg()[0],
+    }
+
+
+def to_markdown(results: dict) -> str:
+    info = results["machine"]
+    lines = [
+        "## Learner update cost (`benchmarks/bench_update.py`)",
+        "",
+        f"One learning update = one env step after warm-up; 4 pairs (obs 105, state 117, action 7). "
+        f"Machine: {info['cpu_count']} cores ({info['processor']}), torch {info['torch']}, "
+        f"numpy {info['numpy']}, Python {info['python']}; 1-min load average "
+        f"{info['load_average_1min_at_start']:.1f} at the start (the machine is shared, so medians "
+        f"are noisy; min = best of {results['repeats']} repeats). Baseline: the per-agent reference of "
+        "`tests/reference_learners.py` (nn.Linear per agent, loop over agents, K samples in one "
+        "critic pass per agent as the official SD3 code). GFLOP/s from the analytic FLOP count and "
+        "the min time.",
+        "",
+        "| threads | algorithm | scale | hidden | batch | K | batched ms (min / median) | "
+        "per-agent loop ms (min / median) | speed-up (median) | GFLOP/update | batched GFLOP/s | "
+        "matmul peak GFLOP/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for run in results["runs"]:
+        for r in run["rows"]:
+            lines.append(
+                f"| {run['threads']} | {r['algorithm']} | {r['scale']} | "
+                f"{'-'.join(map(str, r['hidden_sizes']))} | {r['batch_size']} | "
+                f"{r['softmax_samples'] if r['algorithm'] == 'ma_sd3' else '-'} | "
+                f"{r['batched_ms']['min_ms']:.2f} / {r['batched_ms']['median_ms']:.2f} | "
+                f"{r['reference_ms']['min_ms']:.2f} / {r['reference_ms']['median_ms']:.2f} | "
+                f"{r['speedup_median']:.1f}x | {r['batched_gflop']:.3f} | "
+                f"{r['batched_gflops_per_s']:.1f} | {run['matmul_peak_gflops']:.0f} |"
+            )
+    quick = [
+        r
+        for run in results["runs"]
+        if run["threads"] == 1
+        for r in run["rows"]
+        if r["scale"] == "quick"
+    ]
+    lines += ["", "Goals (1 thread, quick sizes):"]
+    for r in quick:
+        ok = "met" if r["speedup_median"] >= 3 else "MISSED"
+        lines.append(
+            f"- {r['algorithm']}: batched vs per-agent loop {r['speedup_median']:.1f}x (goal >= 3x: {ok}); "
+            f"{r['batched_ms']['median_ms']:.1f} ms per update (median)."
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--quick-only", action="store_true", help="skip the paper sizes")
+    parser.add_argument("--repeats", type=int, default=5)
+    args = parser.parse_args()
+    results = {
+        "machine": machine_info(),
+        "repeats": args.repeats,
+        "spec": SPEC.to_dict(),
+        "runs": [],
+    }
+    scales = [("quick", 40)] + ([] if args.quick_only else [("paper", 4)])
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        run = {"threads": threads, "matmul_peak_gflops": matmul_peak_gflops(), "rows": []}
+        for scale, updates in scales:
+            for algorithm in ("ma_sd3", "ma_td3"):
+                row = bench_one(algorithm, scale, updates, args.repeats)
+                print(
+                    f"threads={threads} {algorithm} {scale}: batched {row['batched_ms']}, "
+                    f"reference {row['reference_ms']}, x{row['speedup_median']:.1f}",
+                    flush=True,
+                )
+                run["rows"].append(row)
+        results["runs"].append(run)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "update.json").write_text(json.dumps(results, indent=2))
+    (RESULTS / "update.md").write_text(to_markdown(results))
+    print(to_markdown(results))
+
+
+if __name__ == "__main__":
+    main()
