@@ -16,6 +16,7 @@ Shapes: proxy ``[B, K, 7]``, cells ``[B, K, 2]`` (0-based integer x, y), altitud
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,8 +48,12 @@ class DecodedAction:
 
 
 def sanitize(proxy: np.ndarray) -> np.ndarray:
-    """NaN -> 0, then clip to [-1, 1]."""
-    return np.clip(np.nan_to_num(np.asarray(proxy, dtype=np.float64), nan=0.0), -1.0, 1.0)
+    """NaN -> 0, then clip to [-1, 1] (+-inf -> +-1)."""
+    u = np.clip(np.asarray(proxy, dtype=np.float64), -1.0, 1.0)
+    nan = np.isnan(u)
+    if nan.any():
+        u[nan] = 0.0
+    return u
 
 
 def association(u: np.ndarray, gbs_count: int) -> np.ndarray:
@@ -56,11 +61,18 @@ def association(u: np.ndarray, gbs_count: int) -> np.ndarray:
     return np.minimum(gbs_count - 1, np.floor((u + 1.0) * 0.5 * gbs_count)).astype(np.int64)
 
 
+@functools.lru_cache(maxsize=8)
+def _valid_table(cells_per_side: int) -> np.ndarray:
+    """[N, N, 8] bool indexed [x, y, direction]: the move stays inside the grid."""
+    xy = np.arange(cells_per_side)
+    nx = xy[:, None, None] + DIRECTIONS[:, 0]
+    ny = xy[None, :, None] + DIRECTIONS[:, 1]
+    return (nx >= 0) & (nx < cells_per_side) & (ny >= 0) & (ny < cells_per_side)
+
+
 def valid_directions(cells: np.ndarray, cells_per_side: int) -> np.ndarray:
     """[B, K, 8] bool: the move stays inside the grid (C2)."""
-    nx = cells[..., 0, None] + DIRECTIONS[:, 0]
-    ny = cells[..., 1, None] + DIRECTIONS[:, 1]
-    return (nx >= 0) & (nx < cells_per_side) & (ny >= 0) & (ny < cells_per_side)
+    return _valid_table(cells_per_side)[cells[..., 0], cells[..., 1]]
 
 
 def decode_direction(heading: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -86,7 +98,9 @@ def decode(
         direction=direction,
         next_cells=cells + DIRECTIONS[direction],
         move_s=move_s,
-        next_altitude_m=np.clip(altitude_m + climb, cfg.altitude_min_m, cfg.altitude_max_m),
+        next_altitude_m=np.minimum(
+            np.maximum(altitude_m + climb, cfg.altitude_min_m), cfg.altitude_max_m
+        ),
     )
 
 

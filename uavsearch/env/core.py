@@ -192,13 +192,15 @@ class BatchedSearchEnv:
         h_gv = h_gv_mean * self._fading_gv[rows_k, slot_idx[:, None], self._agents, bv]
 
         send_u, send_v = lam_u > 0, lam_v > 0
-        connections = np.stack(
-            [((bu == q) & send_u).sum(1) + ((bv == q) & send_v).sum(1) for q in range(m)], 1
-        )  # [B, M]
+        slot_base = rows_k * m  # flat (episode, GBS) index for counting devices per GBS
+        connections = np.bincount(
+            np.concatenate([(slot_base + bu)[send_u], (slot_base + bv)[send_v]]), minlength=b * m
+        ).reshape(b, m)  # [B, M]
         if cfg.jammer == "greedy":
-            associated = np.stack(
-                [((bu == q) & alive).sum(1) + (bv == q).sum(1) for q in range(m)], 1
-            )
+            associated = np.bincount(
+                np.concatenate([(slot_base + bu)[alive], (slot_base + bv).ravel()]),
+                minlength=b * m,
+            ).reshape(b, m)
             signal = np.concatenate([cfg.uav_tx_power_w * h_uav, cfg.gv_tx_power_w * h_gv_mean], 1)
             load = np.concatenate([lam_u * cfg.uav_task_bits, lam_v * cfg.gv_task_bits], 1)
             new_jammer = jammer.greedy_move(
@@ -244,6 +246,11 @@ class BatchedSearchEnv:
 
         discard = active & (slot_s > self.time_left_s)
         complete = active & ~discard
+        everyone = bool(complete.all())  # the common case: skip the masking below
+
+        def pick(new: np.ndarray, old: np.ndarray | float, mask: np.ndarray) -> np.ndarray:
+            """np.where(mask, new, old), or just ``new`` when every episode completes."""
+            return new if everyone else np.where(mask, new, old)
 
         # search (eq. 5) with co-location (A3): same[b, j, k] = pairs j and k enter one cell
         acc = model.pair_detection_accuracy(
@@ -261,28 +268,28 @@ class BatchedSearchEnv:
         factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
         u_flat = self.u.reshape(b, n * n)
         u_cell = u_flat[rows_k, cell]
-        share = np.where(complete[:, None], u_cell * (1.0 - factor) / same.sum(1), 0.0)
-        u_flat[rows_k, cell] = np.where(complete[:, None], u_cell * factor, u_cell)
+        c2 = complete[:, None]
+        share = pick(u_cell * (1.0 - factor) / same.sum(1), 0.0, c2)
+        u_flat[rows_k, cell] = pick(u_cell * factor, u_cell, c2)
 
-        charged_s = np.where(complete, slot_s, np.where(discard, self.time_left_s, 0.0))
+        charged_s = pick(slot_s, np.where(discard, self.time_left_s, 0.0), complete)
         rewards = share - cfg.delay_weight * charged_s[:, None]
 
         # commit completed slots
-        c2 = complete[:, None]
-        self.cells = np.where(c2[..., None], dec.next_cells, self.cells)
-        self.altitude_m = np.where(c2, new_alt, self.altitude_m)
-        self.energy_j = self.energy_j + np.where(c2, energy, 0.0)
-        self.jammer_xy = np.where(c2, new_jammer, self.jammer_xy)
-        self.interference_w = np.where(c2, noise_plus, self.interference_w)
-        self.time_left_s = np.where(
-            complete, self.time_left_s - slot_s, np.where(discard, 0.0, self.time_left_s)
+        self.cells = pick(dec.next_cells, self.cells, c2[..., None])
+        self.altitude_m = pick(new_alt, self.altitude_m, c2)
+        self.energy_j = self.energy_j + pick(energy, 0.0, c2)
+        self.jammer_xy = pick(new_jammer, self.jammer_xy, c2)
+        self.interference_w = pick(noise_plus, self.interference_w, c2)
+        self.time_left_s = pick(
+            self.time_left_s - slot_s, np.where(discard, 0.0, self.time_left_s), complete
         )
         self.slots = self.slots + complete
-        self._sum_slot_s += np.where(complete, slot_s, 0.0)
+        self._sum_slot_s += charged_s if everyone else np.where(complete, slot_s, 0.0)
         alive_c = alive & c2
         self._sum_offload_uav += np.where(alive_c, dec.offload_uav, 0.0).sum(1)
         self._count_offload_uav += alive_c.sum(1)
-        self._sum_offload_gv += np.where(c2, dec.offload_gv, 0.0).sum(1)
+        self._sum_offload_gv += pick(dec.offload_gv, 0.0, c2).sum(1)
         self._return += rewards.sum(1)
         self.done = (
             self.done
@@ -580,7 +587,8 @@ class FastSingleEnv:
             off_v.append(lv)
             lam_u.append(lu if ok and lu > lam_min else 0.0)
             lam_v.append(lv if lv > lam_min else 0.0)
-            h_u.append(10.0 ** (-excess / 10.0) * (self._fs * math.sqrt(dh2 + dz * dz)) ** -2)
+            kd = self._fs * math.sqrt(dh2 + dz * dz)
+            h_u.append(math.exp(excess * -model.LN10_OVER_10) / (kd * kd))
             h_vm.append(hvm)
             h_v.append(hvm * g_gv[k][qv])
 

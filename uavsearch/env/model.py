@@ -16,6 +16,7 @@ import numpy as np
 from uavsearch.config import ScenarioConfig
 
 Array = np.ndarray
+LN10_OVER_10 = math.log(10.0) / 10.0
 
 
 # --- eq. (1): UAV -> GBS -------------------------------------------------------------------
@@ -42,10 +43,13 @@ def uav_channel_gain(
     frequency_hz: float,
     speed_of_light_mps: float,
 ) -> Array:
-    """Eq. (1): h = 10^(-[(eta_LoS - eta_NLoS) P_LoS + eta_NLoS]/10) (4 pi f d / c)^-2."""
+    """Eq. (1): h = 10^(-[(eta_LoS - eta_NLoS) P_LoS + eta_NLoS]/10) (4 pi f d / c)^-2.
+
+    Written as exp(-excess ln(10)/10) / (4 pi f d / c)^2 (fast ufuncs; the scalar fast path in
+    core.py uses the same form)."""
     excess_db = (eta_los_db - eta_nlos_db) * p_los + eta_nlos_db
-    fspl = (4.0 * math.pi * frequency_hz / speed_of_light_mps * distance_m) ** -2
-    return 10.0 ** (-excess_db / 10.0) * fspl
+    kd = 4.0 * math.pi * frequency_hz / speed_of_light_mps * distance_m
+    return np.exp(excess_db * -LN10_OVER_10) / (kd * kd)
 
 
 # --- Rayleigh ground links -----------------------------------------------------------------
