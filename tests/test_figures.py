@@ -211,8 +211,7 @@ def write_convergence_dataset(root: Path) -> list[FakeCell]:
     cells = convergence_cells()
     for c in cells:
         rows = []
-        points = (0, 5, FINAL) if c.algorithm not in figures.BASELINE_ORDER else (0, 5, FINAL)
-        for done in points:
+        for done in (0, 5, FINAL):  # baselines evaluate on the same schedule
             u = u_curve(c.algorithm, c.seed, done)
             rows += [_row(c, "eval", 0, done, 0.5 * u), _row(c, "eval", 1, done, 1.5 * u)]
         rows += [_row(c, "train", e, e, 1.0) for e in range(FINAL)]
@@ -289,10 +288,6 @@ def spec_cells(monkeypatch):
         return registry[Path(spec_path).stem]
 
     monkeypatch.setattr(figures, "load_spec_cells", fake_load)
-    try:
-        from uavsearch.baselines import uncertainty_lower_bound  # noqa: F401
-    except ImportError:  # baselines not landed yet: use the §5 formula written out above
-        monkeypatch.setattr(figures, "_bound", reference_bound)
     return registry
 
 
@@ -372,7 +367,7 @@ def test_accuracy_figure_plots_the_known_means_and_intervals(tmp_path, spec_cell
 
 
 def test_bound_uses_baselines_uncertainty_lower_bound():
-    baselines = pytest.importorskip("uavsearch.baselines")
+    from uavsearch import baselines
     for pairs, rho in ((4, 0.3), (4, 0.6), (2, 0.6), (8, 0.9)):
         assert figures._bound(pairs, rho) == pytest.approx(
             baselines.uncertainty_lower_bound(pairs, rho)

@@ -868,12 +868,14 @@ def sha256_file(path: Path) -> str:
 
 
 def package_versions() -> dict[str, str]:
+    import uavsearch
+
     out = {}
     for name in MANIFEST_PACKAGES:
         try:
             out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
+        except metadata.PackageNotFoundError:  # e.g. uavsearch run from a checkout
+            out[name] = uavsearch.__version__ if name == "uavsearch" else "not installed"
     return out
 
 
