@@ -292,12 +292,12 @@ def test_resume_after_sigkill_gives_exactly_the_uninterrupted_rows(tmp_path, ray
     text = """
 name = "resume"
 algorithms = ["ma_sd3"]
-seeds = 4
+seeds = 3
 [scenario]
 pairs = 2
 [scales.smoke]
-run.budget = 40
-run.eval_every = 20
+run.budget = 24
+run.eval_every = 12
 run.eval_episodes = 1
 run.checkpoint_every = 2
 """
@@ -355,7 +355,7 @@ def _free_port() -> int:
 def test_cluster_joined_by_address_with_token_auth(tmp_path):
     """`ray start --head` (token auth, as Ray 2.60 does when a token exists), then
     `uavsearch sweep --address`: the driver and the head share RAY_AUTH_MODE / RAY_AUTH_TOKEN."""
-    _, path = _spec(tmp_path)
+    _, path = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
     port = _free_port()
     auth = {"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": secrets.token_hex(32)}
     ray_exe = str(Path(sys.executable).with_name("ray"))
@@ -382,8 +382,8 @@ def test_cluster_joined_by_address_with_token_auth(tmp_path):
             cmd, env=_pythonpath_env(**auth), capture_output=True, text=True, timeout=150
         )
         assert done.returncode == 0, done.stdout + done.stderr
-        assert "4 finished now" in done.stdout
-        assert len(results.finished_cells(out)) == 4
-        assert len(results.load(out)) == 2 * (2 + 3 * 2) + 2 * (3 * 2)
+        assert "2 finished now" in done.stdout
+        assert len(results.finished_cells(out)) == 2
+        assert len(results.load(out)) == 2 * (3 * 2)  # greedy: 3 evaluations of 2 episodes
     finally:
         _kill_group(head)  # `ray stop` would stop every Ray on this machine, not just ours

@@ -49,6 +49,10 @@ _TUNE_ENV = {
     "RAY_DEDUP_LOGS": "0",
     "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "1000",
 }
+#: Reuse trial actors (worker processes) across cells: saves a process start and the torch
+#: import per trial (benchmarks/results/ray.md); each cell still builds its env and learner
+#: from its own seed (the Ray == serial rows test would catch state leaking between cells).
+REUSE_ACTORS = True
 _PACKAGE_ROOT = str(Path(__file__).resolve().parent.parent)
 
 
@@ -305,7 +309,7 @@ def _run_ray(
             tune_config=tune.TuneConfig(
                 max_concurrent_trials=max_concurrent,
                 trial_dirname_creator=_trial_dirname,
-                reuse_actors=False,
+                reuse_actors=REUSE_ACTORS,
             ),
             run_config=tune.RunConfig(
                 name=summary.launch,

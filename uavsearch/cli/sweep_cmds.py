@@ -15,6 +15,7 @@ from uavsearch.cli._common import user_errors
 
 #: Exit status when the sweep ran but some cells failed or were left unfinished.
 EXIT_INCOMPLETE = 1
+EXIT_INTERRUPTED = 130
 
 
 def sweep(
@@ -61,16 +62,20 @@ def sweep(
             f"{len(cells)} cells -> {target}",
             err=True,
         )
-        summary = run_cells(
-            cells,
-            target,
-            address=address,
-            max_concurrent=max_concurrent,
-            cpus_per_trial=cpus_per_trial,
-            max_failures=max_failures,
-            backend=backend,
-            progress=not quiet,
-        )
+        try:
+            summary = run_cells(
+                cells,
+                target,
+                address=address,
+                max_concurrent=max_concurrent,
+                cpus_per_trial=cpus_per_trial,
+                max_failures=max_failures,
+                backend=backend,
+                progress=not quiet,
+            )
+        except KeyboardInterrupt:  # serial backend (Ray Tune handles Ctrl-C itself)
+            typer.echo("interrupted: re-run the same command to resume", err=True)
+            raise typer.Exit(code=EXIT_INTERRUPTED) from None
     typer.echo(summary.format())
     if not summary.ok:
         raise typer.Exit(code=EXIT_INCOMPLETE)
