@@ -462,6 +462,31 @@ class FastSingleEnv:
         self._fs = 4.0 * math.pi * cfg.carrier_frequency_hz / cfg.speed_of_light_mps
         self._jam_gain = cfg.jammer_power_w * cfg.reference_gain_1m
         self._jam_on = cfg.jammer != "off" and cfg.jammer_power_w != 0.0
+        # per cell (index x * N + y): valid moves (index, unit x, unit y, dx, dy, t_move) in
+        # compass order, and per GBS the squared horizontal distance and the GV mean gain
+        # (the same expressions, in the same order, as the batched core)
+        n, lc = cfg.cells_per_side, cfg.cell_side_m
+        valid = codec._valid_table(n)
+        self._moves_from = [
+            [(i, *self._unit[i], *self._dirs[i], self._move[i]) for i in range(8) if valid[x, y, i]]
+            for x in range(n)
+            for y in range(n)
+        ]
+        self._dh2_to, self._hvm_to = [], []
+        for x in range(n):
+            for y in range(n):
+                px, py = (x + 0.5) * lc, (y + 0.5) * lc
+                dh2 = [(px - gx) * (px - gx) + (py - gy) * (py - gy) for gx, gy in self._gbs]
+                self._dh2_to.append(dh2)
+                self._hvm_to.append(
+                    [
+                        cfg.reference_gain_1m
+                        * model.inverse_power_scalar(
+                            d + cfg.gbs_height_m**2, cfg.pathloss_exponent_gv
+                        )
+                        for d in dh2
+                    ]
+                )
         self._reset_done = False
 
     # --- state views (delegated to the B = 1 store after syncing it) -------------------------
@@ -512,8 +537,9 @@ class FastSingleEnv:
         self._reset_done = True
         return obs, state
 
-    def step(self, actions: np.ndarray) -> StepResult:  # noqa: C901 - one slot, top to bottom
-        """One slot; ``actions`` [1, K, 7] proxies."""
+    def step(self, actions: np.ndarray, with_state: bool = True) -> StepResult:  # noqa: C901
+        """One slot; ``actions`` [1, K, 7] proxies. ``with_state=False`` leaves ``state`` None
+        (the PettingZoo wrapper builds it only when ``state()`` is called)."""
         if not self._reset_done:
             raise RuntimeError("call reset(seeds) before step()")
         cfg, ref, k_n = self.cfg, self._ref, self.n_agents
@@ -532,7 +558,7 @@ class FastSingleEnv:
                 "uav_alive": np.array([[e < cfg.battery_j for e in self._energy]]),
             }
             return StepResult(
-                *self._observe_fast(), zeros.astype(np.float32), np.ones(1, bool), info
+                *self._observe_fast(with_state), zeros.astype(np.float32), np.ones(1, bool), info
             )
         acts = [
             [0.0 if v != v else (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) for v in row]
@@ -541,54 +567,58 @@ class FastSingleEnv:
         n, m = cfg.cells_per_side, cfg.gbs_count
         hmin, hmax, vz = cfg.altitude_min_m, cfg.altitude_max_m, cfg.max_vertical_speed_mps
         lam_min, hb = cfg.min_offload_fraction, cfg.gbs_height_m
-        lc, gbs, unit, dirs = cfg.cell_side_m, self._gbs, self._unit, self._dirs
+        gbs = self._gbs
         si = min(self._slots, cfg.max_slots - 1)
         g_gv = self._fgv[si].tolist()
         g_jam = self._fjam[si].tolist()
         a1, a2, el, en = cfg.los_a1, cfg.los_a2, cfg.eta_los_db, cfg.eta_nlos_db
-        b0, hb2, alpha_v = cfg.reference_gain_1m, hb**2, cfg.pathloss_exponent_gv
+        hb2 = hb**2
         inv_pow = model.inverse_power_scalar
 
         alive, nxt, move, new_alt, climb = [], [], [], [], []
         bu, bv, off_u, off_v, lam_u, lam_v, h_u, h_vm, h_v = [], [], [], [], [], [], [], [], []
+        moves_from, dh2_to, hvm_to, fs = self._moves_from, self._dh2_to, self._hvm_to, self._fs
+        exp, atan2, sqrt, degrees = math.exp, math.atan2, math.sqrt, math.degrees
         for k in range(k_n):
             ub, vb, ul, vl, hx, hy, uz = acts[k]
             x, y = self._cells[k]
-            best, d = -math.inf, 0
-            for i in range(8):
-                nx, ny = x + dirs[i][0], y + dirs[i][1]
-                if 0 <= nx < n and 0 <= ny < n:
-                    score = hx * unit[i][0] + hy * unit[i][1]
-                    if score > best:
-                        best, d = score, i
-            mv = self._move[d]
-            cx, cy = x + dirs[d][0], y + dirs[d][1]
+            best = -math.inf
+            for option in moves_from[x * n + y]:  # valid moves only (C2), compass order
+                score = hx * option[1] + hy * option[2]
+                if score > best:
+                    best, chosen = score, option
+            _, _, _, cx, cy, mv = chosen
+            cx, cy = x + cx, y + cy
+            alt = self._alt[k]
             ok = self._energy[k] < cfg.battery_j
-            h_new = min(max(self._alt[k] + uz * vz * mv, hmin), hmax) if ok else self._alt[k]
-            qu = min(m - 1, int(math.floor((ub + 1.0) * 0.5 * m)))
-            qv = min(m - 1, int(math.floor((vb + 1.0) * 0.5 * m)))
+            if ok:
+                h_new = alt + uz * vz * mv
+                h_new = hmin if h_new < hmin else (hmax if h_new > hmax else h_new)
+            else:
+                h_new = alt
+            qu = int((ub + 1.0) * 0.5 * m)  # floor of a non-negative number
+            qu = m - 1 if qu > m - 1 else qu
+            qv = int((vb + 1.0) * 0.5 * m)
+            qv = m - 1 if qv > m - 1 else qv
             lu, lv = (ul + 1.0) * 0.5, (vl + 1.0) * 0.5
-            px, py = (cx + 0.5) * lc, (cy + 0.5) * lc
-            dx, dy = px - gbs[qu][0], py - gbs[qu][1]
-            dh2, dz = dx * dx + dy * dy, h_new - hb
-            theta = math.degrees(math.atan2(dz, math.sqrt(dh2)))
-            p_los = 1.0 / (1.0 + a1 * math.exp(-a2 * (theta - a1)))
-            excess = (el - en) * p_los + en
-            dx, dy = px - gbs[qv][0], py - gbs[qv][1]
-            hvm = b0 * inv_pow(dx * dx + dy * dy + hb2, alpha_v)
+            cell = cx * n + cy
+            dh2, dz = dh2_to[cell][qu], h_new - hb
+            theta = degrees(atan2(dz, sqrt(dh2)))
+            p_los = 1.0 / (1.0 + a1 * exp(-a2 * (theta - a1)))
+            kd = fs * sqrt(dh2 + dz * dz)
+            hvm = hvm_to[cell][qv]
             alive.append(ok)
-            nxt.append([cx, cy])
+            nxt.append((cx, cy))
             move.append(mv)
             new_alt.append(h_new)
-            climb.append(h_new - self._alt[k])
+            climb.append(h_new - alt)
             bu.append(qu)
             bv.append(qv)
             off_u.append(lu)
             off_v.append(lv)
             lam_u.append(lu if ok and lu > lam_min else 0.0)
             lam_v.append(lv if lv > lam_min else 0.0)
-            kd = self._fs * math.sqrt(dh2 + dz * dz)
-            h_u.append(math.exp(excess * -model.LN10_OVER_10) / (kd * kd))
+            h_u.append(exp(((el - en) * p_los + en) * -model.LN10_OVER_10) / (kd * kd))
             h_vm.append(hvm)
             h_v.append(hvm * g_gv[k][qv])
 
@@ -653,7 +683,10 @@ class FastSingleEnv:
                 "uav_alive": np.array([alive]),
             }
             return StepResult(
-                *self._observe_fast(), np.array([rewards], np.float32), np.ones(1, bool), info
+                *self._observe_fast(with_state),
+                np.array([rewards], np.float32),
+                np.ones(1, bool),
+                info,
             )
 
         # search (eq. 5, A3) and reward (7)
@@ -668,7 +701,7 @@ class FastSingleEnv:
                 frac = (new_alt[k] - hmin) / (hmax - hmin)
                 rho_uav = rho / (2.0 - rho) * (1.0 - cfg.altitude_accuracy_loss * frac)
                 acc.append(1.0 - (1.0 - rho_uav) * (1.0 - rho / 2.0))
-        cells = [c[1] * n + c[0] for c in nxt]
+        cells = [c[1] * n + c[0] for c in nxt]  # row-major (y, x) index into u
         u = self._u
         shares = list(zeros)
         new_u = []
@@ -713,7 +746,10 @@ class FastSingleEnv:
             "uav_alive": np.array([alive]),
         }
         return StepResult(
-            *self._observe_fast(), np.array([rewards], np.float32), np.array([self._done]), info
+            *self._observe_fast(with_state),
+            np.array([rewards], np.float32),
+            np.array([self._done]),
+            info,
         )
 
     def _greedy_jammer(self, tau, bu, bv, lam_u, lam_v, h_u, h_vm, connections, associated):
@@ -738,23 +774,33 @@ class FastSingleEnv:
                 load = lam_v[k] * cfg.gv_task_bits * max(connections[q], 1) * coeff
                 devices.append((cfg.gv_tx_power_w * h_vm[k], q, load))
         hi, lo, best = -inf, inf, (jx, jy)
-        jam = [0.0] * len(gbs)
         if devices:
+            cube = alpha_j == 3.0  # d^-3 = 1 / (d2 sqrt(d2)), as model.inverse_power does
+            sqrt = math.sqrt
             for ox, oy in self._offsets:
                 cx, cy = jx + step * ox, jy + step * oy
                 cx = 0.0 if cx < 0.0 else (area if cx > area else cx)
                 cy = 0.0 if cy < 0.0 else (area if cy > area else cy)
-                if jam_on:
-                    jam = [
-                        gain
-                        * 1.0
+                if not jam_on:
+                    noise_plus = [noise] * len(gbs)
+                elif cube:
+                    noise_plus = []
+                    for gx, gy in gbs:
+                        d2 = (cx - gx) * (cx - gx) + (cy - gy) * (cy - gy) + hb2
+                        noise_plus.append(noise + gain * (1.0 / (d2 * sqrt(d2))))
+                else:
+                    noise_plus = [
+                        noise
+                        + gain
                         * inv_pow((cx - gx) * (cx - gx) + (cy - gy) * (cy - gy) + hb2, alpha_j)
                         for gx, gy in gbs
                     ]
                 total = 0.0
-                for signal, q, load in devices:
-                    spectral = log1p(signal / (noise + jam[q]))
-                    total += load / spectral if spectral > 0 else inf
+                try:
+                    for signal, q, load in devices:
+                        total += load / log1p(signal / noise_plus[q])
+                except ZeroDivisionError:  # a zero-rate link: infinite delay
+                    total = inf
                 if total > hi:
                     hi, best = total, (cx, cy)
                 if total < lo:
@@ -770,9 +816,13 @@ class FastSingleEnv:
         frac = 1.0 if d <= step else step / max(d, 1e-300)
         return (jx + frac * (gbs[q][0] - jx), jy + frac * (gbs[q][1] - jy))
 
-    def _observe_fast(self) -> tuple[np.ndarray, np.ndarray]:
-        """(obs [1, K, obs_dim], state [1, state_dim]) from the scalar state; same layout and
-        values as ``BatchedSearchEnv._observe`` / ``_global_state``."""
+    def global_state(self) -> np.ndarray:
+        """[1, state_dim] global state of the current slot."""
+        return self._observe_fast(True)[1]
+
+    def _observe_fast(self, with_state: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+        """(obs [1, K, obs_dim], state [1, state_dim] or None) from the scalar state; same layout
+        and values as ``BatchedSearchEnv._observe`` / ``_global_state``."""
         cfg, k_n, n, c = self.cfg, self.n_agents, self.cfg.cells_per_side, self.cfg.cells
         hmin, span = cfg.altitude_min_m, cfg.altitude_max_m - cfg.altitude_min_m
         feats, energy = [], []
@@ -807,6 +857,8 @@ class FastSingleEnv:
         obs = np.empty((1, k_n, self.obs_dim), np.float32)
         obs[0, :, :c] = self._u
         obs[0, :, c:] = rows
+        if not with_state:
+            return obs, None
         tail = [t_r]
         for f in feats:
             tail.extend(f)

@@ -45,7 +45,7 @@ class SearchParallelEnv(ParallelEnv):
         self.state_space = spaces.Box(0.0, 1.0, (self.core.state_dim,), np.float32)
         self._seeds = np.random.default_rng()
         self._actions = np.zeros((1, k, self.core.action_dim))
-        self._state = np.zeros(self.core.state_dim, np.float32)
+        self._state: np.ndarray | None = np.zeros(self.core.state_dim, np.float32)
 
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]
@@ -75,8 +75,8 @@ class SearchParallelEnv(ParallelEnv):
         acts[...] = 0.0
         for agent, action in actions.items():
             acts[0, self._index[agent]] = action
-        out = self.core.step(acts)
-        self._state = out.state[0]
+        out = self.core.step(acts, with_state=False)
+        self._state = None  # built on demand by state()
         done = bool(out.done[0])
         rewards = out.rewards[0].tolist()
         info = {"slot_s": float(out.info["slot_s"][0])}
@@ -98,6 +98,8 @@ class SearchParallelEnv(ParallelEnv):
 
     def state(self) -> np.ndarray:
         """Global state [state_dim] float32 (core.py documents the layout)."""
+        if self._state is None:
+            self._state = self.core.global_state()[0]
         return self._state
 
     def episode_metrics(self) -> dict[str, float]:
