@@ -158,7 +158,9 @@ def default_spec_path(figure: str) -> Path:
 
 def check_figure(figure: str) -> None:
     if figure not in FIGURES:
-        raise UserInputError("figure", f"unknown figure {figure!r}; choose one of {FIGURES}")
+        raise UserInputError(
+            "figure", f"unknown figure {figure!r}; choose one of {', '.join(FIGURES)}"
+        )
 
 
 def load_spec_cells(spec_path: Path, scale: str) -> list[Any]:

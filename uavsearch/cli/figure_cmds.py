@@ -139,7 +139,9 @@ def run_reproduce(
     from uavsearch.spec import load_spec
 
     if target not in REPRODUCE_TARGETS:
-        raise UserInputError("target", f"unknown {target!r}; choose one of {REPRODUCE_TARGETS}")
+        raise UserInputError(
+            "target", f"unknown {target!r}; choose one of {', '.join(REPRODUCE_TARGETS)}"
+        )
     spec_names, figure_names, with_claims = _PLAN[target]
     t_start = time.perf_counter()
     cells: dict[str, Any] = {}
