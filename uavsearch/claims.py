@@ -346,15 +346,15 @@ def claims_markdown(report: ClaimsReport) -> str:
             f"## {sweep} sweep ({axis})",
             "",
             f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | "
-            "Holm p | Wilcoxon p | P(MA-SD3 < baseline) |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "Holm p | Wilcoxon p | P(MA-SD3 < baseline) | d_z (log U) |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in sweep_rows:
             lines.append(
                 f"| {figures.LABELS.get(r.baseline, r.baseline)} | {r.x:g} | {len(r.seeds)} | "
                 f"{r.treatment_mean:.4g} | {r.baseline_mean:.4g} | {_ci_text(r.reduction)} | "
                 f"{_p(r.test.t_p_value)} | {_p(r.holm_p)} | {_p(r.test.wilcoxon_p_value)} | "
-                f"{r.p_improvement:.2f} |"
+                f"{r.p_improvement:.2f} | {r.test.effect_size_dz:.2f} |"
             )
     return "\n".join(lines) + "\n"
 
