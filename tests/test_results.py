@@ -8,10 +8,13 @@ import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from uavsearch import results
 from uavsearch.errors import ResultsError
@@ -338,3 +341,29 @@ def test_summary_lists_unreadable_parts(tmp_path: Path):
 def test_ranges_formatting():
     assert results._ranges([0, 1, 2, 5, 7, 8]) == "0-2,5,7-8"
     assert results._ranges([3]) == "3"
+
+
+float_values = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    values=st.lists(
+        st.tuples(float_values, float_values, st.integers(-1, 10**6)), min_size=1, max_size=6
+    )
+)
+def test_round_trip_of_arbitrary_metric_values(tmp_path_factory, values):
+    root = tmp_path_factory.mktemp("prop")
+    res = make_result(train=0, evals=0)
+    cfg = res.config
+    res.episodes = [
+        episode_row(cfg, i, "eval", avg_uncertainty=u, episode_return=r, slots=n)
+        for i, (u, r, n) in enumerate(values)
+    ]
+    results.write_cell(root, res)
+    df = results.load(root)
+    np.testing.assert_array_equal(df["avg_uncertainty"].to_numpy(), [v[0] for v in values])
+    np.testing.assert_array_equal(df["episode_return"].to_numpy(), [v[1] for v in values])
+    assert df["slots"].tolist() == [v[2] for v in values]

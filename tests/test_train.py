@@ -382,3 +382,30 @@ def test_train_reset_seeds_never_collide_with_eval_seeds(seed: int, episode: int
     assert s >= 1 << 24 > train.EVAL_SEED_BASE + 10_000
     assert s == train.train_reset_seed(seed, episode)
     assert 0 <= s < 2**31
+
+
+def test_checkpoint_encoding_round_trips_numpy_through_weights_only_load(tmp_path: Path):
+    import torch
+
+    state = {
+        "a": np.arange(6, dtype=np.int64).reshape(2, 3),
+        "b": [np.float32(1.5), (np.array([True, False]), None)],
+        "c": {"nested": np.linspace(0, 1, 4)},
+    }
+    torch.save(train._encode(state), tmp_path / "x.pt")
+    back = train._decode(torch.load(tmp_path / "x.pt", weights_only=True))
+    np.testing.assert_array_equal(back["a"], state["a"])
+    assert back["a"].dtype == np.int64 and back["c"]["nested"].dtype == np.float64
+    assert back["b"][0] == 1.5 and isinstance(back["b"][1], tuple)
+    np.testing.assert_array_equal(back["b"][1][0], [True, False])
+
+
+@pytest.mark.slow
+def test_quick_ma_sd3_run_lowers_uncertainty_below_its_untrained_policy():
+    """Learning check (~20-30 s): a quick-scale MA-SD3 run beats its own untrained policy."""
+    res = run(RunConfig.from_scale("ma_sd3", "quick", 0))
+    evals = [r for r in res.episodes if r["phase"] == "eval"]
+    first = np.mean([r["avg_uncertainty"] for r in evals if r["train_episodes_done"] == 0])
+    final_done = res.config.budget
+    final = np.mean([r["avg_uncertainty"] for r in evals if r["train_episodes_done"] == final_done])
+    assert final < first - 0.1, (first, final)
