@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from uavsearch.config import ScenarioConfig
-from uavsearch.env.core import BatchedSearchEnv, StepResult
+from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv, StepResult
 
 
 def parallel_env(**scenario_overrides: Any):
@@ -34,4 +34,4 @@ def simulate(policy_name: str, scenario: ScenarioConfig, seed: int) -> dict[str,
     return {name: float(value[0]) for name, value in env.episode_metrics().items()}
 
 
-__all__ = ["BatchedSearchEnv", "StepResult", "parallel_env", "simulate"]
+__all__ = ["BatchedSearchEnv", "FastSingleEnv", "StepResult", "parallel_env", "simulate"]

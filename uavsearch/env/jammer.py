@@ -84,14 +84,17 @@ def greedy_move(
     sending = load_bits > 0
     eps = np.maximum(connections[rows, device_gbs], 1)  # [B, D]
     # per-device numerator lambda D eps ln2 / W (0 for silent devices, whose signal is set to 1)
-    coeff = load_bits * eps * (_LN2 / cfg.bandwidth_hz)
-    signal = np.where(sending, signal_w, 1.0)
-    # layout [B, D, C]: the sum over devices runs over the middle axis (fast in numpy)
+    coeff = (load_bits * eps * (_LN2 / cfg.bandwidth_hz)).T  # [D, B]
+    signal = np.where(sending, signal_w, 1.0).T
+    # layout [D, B, C] so each device's slab is contiguous; in-place ufuncs avoid temporaries
+    work = noise_plus[rows[:, 0], device_gbs.T]  # [D, B, C]
+    np.divide(signal[:, :, None], work, out=work)
+    np.log1p(work, out=work)
     with np.errstate(divide="ignore"):
-        delay = coeff[:, :, None] / np.log1p(signal[:, :, None] / noise_plus[rows, device_gbs])
-    objective = delay[:, 0]
-    for d in range(1, delay.shape[1]):  # sequential sum over devices (the scalar path's order)
-        objective = objective + delay[:, d]
+        np.divide(coeff[:, :, None], work, out=work)
+    objective = work[0].copy()  # [B, C]; sequential sum over devices (the scalar path's order)
+    for d in range(1, work.shape[0]):
+        np.add(objective, work[d], out=objective)
     best = np.argmax(objective, axis=1)
     r = rows[:, 0]
     new_xy = np.stack([cand_x[r, best], cand_y[r, best]], axis=-1)
