@@ -9,6 +9,12 @@
   ``altitude_accuracy_loss = 0.1``, and the measured interference per GBS in the observation.
 
 Bad values raise :class:`uavsearch.errors.UserInputError` naming the field and the allowed range.
+
+env_model ambiguity resolutions fixed here: A6/A11 (105-value observation by default; the
+jammer's position is never observed, its measured interference only with
+``observe_interference``), A12 (``fading`` modes), A13 (``altitude_min_m > gbs_height_m``),
+A21 (``pairs`` 1..6 with the start cells below), A22 (one task size per visit), A23 (cell
+(x, y) has its centre at ((x - 0.5) L_c, (y - 0.5) L_c)), A24 (GV antenna at 0 m, no GV energy).
 """
 
 from __future__ import annotations

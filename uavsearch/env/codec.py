@@ -11,6 +11,9 @@ Proxy layout per agent: ``[u_bU, u_bV, u_lamU, u_lamV, u_hx, u_hy, u_z]``.
   (C4 and C5 by construction, A17).
 
 NaN inputs are treated as 0 and values outside [-1, 1] are clipped, so C2-C5 hold for any input.
+Ambiguity resolutions: A16 (the association of a device that does not offload has no effect;
+that is the core's job), A17 (altitude changes during the move, the link uses the new one),
+A18 (masked nearest-angle direction).
 Shapes: proxy ``[B, K, 7]``, cells ``[B, K, 2]`` (0-based integer x, y), altitude ``[B, K]``.
 """
 

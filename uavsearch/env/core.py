@@ -21,6 +21,16 @@ Fading (A12): per-episode ``np.random.Generator`` seeded from the reset seed dra
 episode's Exp(1) gains at reset (g^V per pair and GBS, g^J per GBS, per slot), so a batched run
 equals B separate runs. ``blind``: g^V floored at g_min, not observed; ``block_csi``: the same
 draws, observed before acting; ``mean``: g = 1.
+
+Observation (env_model §6, A6) per agent: [u (N*N, row-major y then x); T_r / T; x / side,
+y / side, (H - H_min) / (H_max - H_min) (0 once the UAV is exhausted); min(E / E_b, 1)]
+(+ the other pairs' (x, y, h) with ``observe_other_pairs``, + last-slot interference-plus-noise
+per GBS in dB above the noise floor / 50 with ``observe_interference`` (A11), + this slot's g^V
+per GBS as 1 - exp(-g) in ``block_csi``). Global state: [u; T_r / T; (x, y, h) per pair;
+E / E_b per pair] (+ jammer (x, y) / side and the interference feature with
+``observe_interference``, + every pair's observed g^V in ``block_csi``). All values in [0, 1].
+
+``FastSingleEnv`` (bottom of this file) is the B = 1 specialisation used by the PettingZoo env.
 """
 
 from __future__ import annotations
