@@ -409,3 +409,14 @@ def test_quick_ma_sd3_run_lowers_uncertainty_below_its_untrained_policy():
     final_done = res.config.budget
     final = np.mean([r["avg_uncertainty"] for r in evals if r["train_episodes_done"] == final_done])
     assert final < first - 0.1, (first, final)
+
+
+def test_gym_env_that_cannot_be_made_is_a_user_error(monkeypatch):
+    import gymnasium
+
+    def missing_extra(env_id, **kwargs):
+        raise gymnasium.error.DependencyNotInstalled("box2d is not installed")
+
+    monkeypatch.setattr(gymnasium, "make", missing_extra)
+    with pytest.raises(UserInputError, match="cannot make Gymnasium env 'Pendulum-v1'.*box2d"):
+        run(RunConfig.from_scale("td3", "smoke", 0, task="gym:Pendulum-v1"))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -123,6 +124,10 @@ def test_results_summary_with_failures_and_missing(tmp_path: Path):
     assert "cells: 2" in res.output and "failed: 1" in res.output
     assert "DivergenceError: nan" in res.output
     assert "greedy" in res.output
+    as_json = json.loads(invoke("results", str(out), "--json").output)
+    assert as_json["cells"] == 2 and as_json["groups"][0]["seeds"] == [0, 1]
+    assert list(as_json["failed"]) == ["0123456789abcdef"]
+    assert as_json["groups"][0]["softmax_beta"] is None  # NaN -> null: strict JSON
 
 
 def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):

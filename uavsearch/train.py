@@ -710,8 +710,11 @@ class _GymLoop(_Loop):
         from gymnasium.spaces import Box
 
         env_id = cfg.task[4:]
-        self.env = gymnasium.make(env_id)
-        self.eval_env = gymnasium.make(env_id)
+        try:
+            self.env = gymnasium.make(env_id)
+            self.eval_env = gymnasium.make(env_id)
+        except (gymnasium.error.Error, ImportError) as exc:  # e.g. a missing mujoco/box2d extra
+            raise UserInputError("task", f"cannot make Gymnasium env {env_id!r}: {exc}") from None
         act_space, obs_space = self.env.action_space, self.env.observation_space
         if not isinstance(act_space, Box):
             raise UserInputError(

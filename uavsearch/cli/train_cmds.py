@@ -7,6 +7,7 @@ imports (torch, the env) happen inside the commands so ``uavsearch --help`` stay
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -121,6 +122,7 @@ def results_cmd(
         None, "--spec", help="Sweep spec (sweeps/X.toml): also list its missing cells."
     ),
     scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells."""
     with user_errors():
@@ -136,6 +138,9 @@ def results_cmd(
             raise UserInputError(
                 "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
             )
+        if as_json:
+            typer.echo(json.dumps(_strict_json(info), indent=2, sort_keys=True, allow_nan=False))
+            return
         from rich.console import Console
 
         Console().print(results.summary_table(info))
@@ -269,6 +274,17 @@ class _ProgressBar:
             f"{p.steps_per_s:.0f} steps/s"
         )
         self._progress.update(self._task, completed=p.done, metrics=metrics)
+
+
+def _strict_json(obj: Any) -> Any:
+    """NaN/inf -> None (strict JSON), tuples -> lists."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _strict_json(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_strict_json(v) for v in obj]
+    return obj
 
 
 def _fmt(x: float) -> str:
