@@ -79,16 +79,22 @@ def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
     return 2 * size**3 / best / 1e9
 
 
-def time_updates(step, updates: int, repeats: int) -> dict[str, float]:
-    for _ in range(3):
-        step()
-    per_update = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        for _ in range(updates):
+def time_interleaved(steps: dict, updates: dict, repeats: int) -> dict[str, dict[str, float]]:
+    """ms per update of each step function; blocks alternate so both see the same machine load."""
+    for step in steps.values():
+        for _ in range(3):
             step()
-        per_update.append((time.perf_counter() - t) / updates * 1e3)
-    return {"min_ms": min(per_update), "median_ms": statistics.median(per_update)}
+    per_update: dict[str, list[float]] = {name: [] for name in steps}
+    for _ in range(repeats):
+        for name, step in steps.items():
+            t = time.perf_counter()
+            for _ in range(updates[name]):
+                step()
+            per_update[name].append((time.perf_counter() - t) / updates[name] * 1e3)
+    return {
+        name: {"min_ms": min(v), "median_ms": statistics.median(v)}
+        for name, v in per_update.items()
+    }
 
 
 def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
@@ -96,10 +102,15 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
     learner = make_learner(algorithm, SPEC, cfg, seed=0)
     learner.store(**random_transitions(SPEC, 2_000, seed=0))
     reference = reference_for(learner, loop_samples=False)
-    batched = time_updates(lambda: learner.update_with(learner.draw_plan()), updates, repeats)
-    plain = time_updates(
-        lambda: reference.update(learner.draw_plan()), max(2, updates // 2), repeats
+    times = time_interleaved(
+        {
+            "batched": lambda: learner.update_with(learner.draw_plan()),
+            "reference": lambda: reference.update(learner.draw_plan()),
+        },
+        {"batched": updates, "reference": max(2, updates // 2)},
+        repeats,
     )
+    batched, plain = times["batched"], times["reference"]
     flops_b = update_flops(algorithm, cfg, SPEC, batched=True)
     flops_r = update_flops(algorithm, cfg, SPEC, batched=False)
     return {

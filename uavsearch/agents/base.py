@@ -17,7 +17,7 @@ import numpy as np
 import torch
 
 from uavsearch.agents.config import EnvSpec, LearnerConfig
-from uavsearch.agents.networks import Layers, StackedMLP, mlp_forward
+from uavsearch.agents.networks import Layers, StackedMLP, critic_forward_samples, mlp_forward
 from uavsearch.agents.replay import ReplayBuffer
 from uavsearch.errors import DivergenceError, UserInputError
 
@@ -77,6 +77,11 @@ class Learner:
         self._own_rows = (
             spec.state_dim + self._agent_ids[:, None] * a + torch.arange(a, device=self.device)
         )
+        # [N, 1, Ds + N*A]: 1 except agent k's own action columns (zeroes them in row k)
+        self._own_columns_zero = torch.ones(
+            n, 1, spec.state_dim + n * a, dtype=dtype, device=self.device
+        )
+        self._own_columns_zero[self._agent_ids[:, None], 0, self._own_rows] = 0.0
         self.nets: dict[str, StackedMLP] = {}
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self._build()
@@ -188,6 +193,18 @@ class Learner:
     def _replace_own(self, joint: torch.Tensor, own: torch.Tensor) -> torch.Tensor:
         """joint [N, Bm, N, A] with slot k of batch k replaced by own [N, Bm, A]."""
         return joint * self._others_mask + own.unsqueeze(2) * self._own_mask
+
+    def _q_own_action(
+        self, layers: Layers, state_actions: torch.Tensor, own: torch.Tensor, own_rows: torch.Tensor
+    ) -> torch.Tensor:
+        """Q_k(x, a_-k from the buffer, own_k): state_actions [M, Bm, D], own [M, Bm, A] -> [M, Bm].
+
+        Member m's own action slot (``own_rows`` [M, A]) is zeroed in the buffer input and fed
+        through the split first layer, so the backward pass only touches the own-action path.
+        """
+        m = own.shape[0]
+        context = state_actions * self._own_columns_zero.repeat(m // self.n_agents, 1, 1)
+        return critic_forward_samples(layers, context, own.unsqueeze(2), own_rows).squeeze(2)
 
     def _own_slot(self, joint: torch.Tensor) -> torch.Tensor:
         """joint [N, Bm, N, A] -> slot k of batch k: [N, Bm, A]."""

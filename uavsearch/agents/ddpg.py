@@ -15,6 +15,7 @@ from uavsearch.agents.networks import (
     copy_as_target,
     critic_forward,
     make_adam,
+    mlp_forward,
     polyak_update,
 )
 from uavsearch.agents.replay import Minibatch
@@ -61,18 +62,18 @@ class DDPGLearner(Learner):
 
     def actor_loss_per_agent(self, batch: Minibatch) -> torch.Tensor:
         """-mean Q_k(x, pi_k(o_k), a_-k from the buffer) per agent: [N]; critic detached."""
-        own = actor_forward(self.actor, batch.own_obs)
-        joint = self._replace_own(batch.actions, own)
-        return -critic_forward(self.critic.layers(detach=True), batch.state, joint.flatten(2)).mean(
-            dim=1
+        own = actor_forward(self.actor, batch.own_obs)  # [N, Bm, A]
+        q = self._q_own_action(
+            self.critic.layers(detach=True), batch.state_actions, own, self._own_rows
         )
+        return -q.mean(dim=1)
 
     def update_with(self, plan: Plan) -> dict[str, float]:
         """Target, critic step, actor step, Polyak of both targets."""
         cfg, n = self.config, self.n_agents
         batch = self.replay.gather(plan["indices"])
         y = self.target_value(batch)
-        q = critic_forward(self.critic.layers(), batch.state, batch.actions.flatten(2))
+        q = mlp_forward(self.critic.layers(), batch.state_actions).squeeze(-1)  # Q_k(x, a)
         critic_loss = ((q - y) ** 2).mean(dim=1).sum()
         opt = self.optimizers["critic"]
         opt.zero_grad(set_to_none=True)

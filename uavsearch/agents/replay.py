@@ -24,6 +24,7 @@ class Minibatch:
     state: torch.Tensor  # [N, Bm, Ds]
     next_state: torch.Tensor  # [N, Bm, Ds]
     actions: torch.Tensor  # [N, Bm, N, A]  joint action from the buffer
+    state_actions: torch.Tensor  # [N, Bm, Ds + N*A] concat(state, joint action): critic input
     rewards: torch.Tensor  # [N, Bm]        agent k's reward
     done: torch.Tensor  # [N, Bm]        1.0 at true terminals
 
@@ -53,7 +54,8 @@ class ReplayBuffer:
             "next_state": (state_dim,),
             "done": (),
         }
-        # one row per transition, fields side by side: a minibatch is a single gather
+        # one row per transition, fields side by side: a minibatch is a single gather;
+        # state and actions are adjacent, so the critic input is a view
         widths = {k: math.prod(s) for k, s in shapes.items()}
         self.flat = torch.zeros((capacity, sum(widths.values())), dtype=dtype, device=device)
         self.columns: dict[str, slice] = {}
@@ -95,7 +97,8 @@ class ReplayBuffer:
 
     def gather(self, indices: torch.Tensor) -> Minibatch:
         """indices [N, Bm] (row k = agent k's batch) -> Minibatch (one gather of whole rows)."""
-        rows = self.flat[indices]  # [N, Bm, W]
+        n, bm = indices.shape
+        rows = torch.index_select(self.flat, 0, indices.reshape(-1)).view(n, bm, -1)  # [N, Bm, W]
         agent = torch.arange(self.n_agents, device=indices.device)
         obs = self._field(rows, "obs")  # [N, Bm, N, O]
         return Minibatch(
@@ -104,6 +107,7 @@ class ReplayBuffer:
             state=self._field(rows, "state"),
             next_state=self._field(rows, "next_state"),
             actions=self._field(rows, "actions"),
+            state_actions=rows[..., self.columns["state"].start : self.columns["actions"].stop],
             rewards=self._field(rows, "rewards")[agent, :, agent],
             done=self._field(rows, "done"),
         )

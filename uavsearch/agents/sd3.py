@@ -26,6 +26,7 @@ from uavsearch.agents.networks import (
     critic_forward,
     critic_forward_samples,
     make_adam,
+    mlp_forward,
     polyak_update,
 )
 from uavsearch.agents.replay import Minibatch, ReplayBuffer
@@ -181,11 +182,9 @@ class SD3Learner(Learner):
         critics detached."""
         n = self.n_agents
         own = actor_forward(self.actor, torch.cat([b.own_obs for b in batches]))  # [2N, Bm, A]
-        joints = [
-            self._replace_own(b.actions, own[i * n : (i + 1) * n]) for i, b in enumerate(batches)
-        ]
-        state = torch.cat([b.state for b in batches])
-        q = critic_forward(self._both_critics(detach=True), state, torch.cat(joints).flatten(2))
+        state_actions = torch.cat([b.state_actions for b in batches])  # [2N, Bm, D]
+        critics = self._both_critics(detach=True)
+        q = self._q_own_action(critics, state_actions, own, self._own_rows_twice)  # [2N, Bm]
         return -q.mean(dim=1).view(2, n)
 
     def update_with(self, plan: Plan) -> dict[str, float]:
@@ -205,7 +204,9 @@ class SD3Learner(Learner):
         for i in HALVES:
             batch = batches[i]
             y = self.target_value(i, batch, plan[f"noise{i}"], next_joint[i])  # [N, Bm], no grad
-            q = critic_forward(self.critics[i].layers(), batch.state, batch.actions.flatten(2))
+            q = mlp_forward(self.critics[i].layers(), batch.state_actions).squeeze(
+                -1
+            )  # Q_k^i(x, a)
             critic_loss = ((q - y) ** 2).mean(dim=1).sum()  # sum over agents of each agent's MSE
             opt = self.optimizers[f"critic{i + 1}"]
             opt.zero_grad(set_to_none=True)

@@ -16,6 +16,7 @@ from uavsearch.agents.networks import (
     copy_as_target,
     critic_forward,
     make_adam,
+    mlp_forward,
     polyak_update,
 )
 from uavsearch.agents.replay import Minibatch
@@ -84,20 +85,15 @@ class TD3Learner(Learner):
         """-mean Q_k^1(x, pi_k(o_k), a_-k from the buffer) per agent: [N]; critic detached."""
         n = self.n_agents
         own = actor_forward(self.actor, batch.own_obs)  # [N, Bm, A]
-        joint = self._replace_own(batch.actions, own)
         q1_layers = [(w[:n], b[:n]) for w, b in self.critic.layers(detach=True)]
-        return -critic_forward(q1_layers, batch.state, joint.flatten(2)).mean(dim=1)
+        return -self._q_own_action(q1_layers, batch.state_actions, own, self._own_rows).mean(dim=1)
 
     def update_with(self, plan: Plan) -> dict[str, float]:
         """Critic step every call; actor step and Polyak of all targets every policy_delay-th."""
         cfg, n = self.config, self.n_agents
         batch = self.replay.gather(plan["indices"])
         y = self.target_value(batch, plan["noise"])  # [N, Bm]
-        q = critic_forward(
-            self.critic.layers(),
-            batch.state.repeat(2, 1, 1),
-            batch.actions.flatten(2).repeat(2, 1, 1),
-        ).view(2, n, -1)
+        q = mlp_forward(self.critic.layers(), batch.state_actions.repeat(2, 1, 1)).view(2, n, -1)
         critic_loss = (
             ((q - y) ** 2).mean(dim=2).sum()
         )  # MSE(Q1, y) + MSE(Q2, y), summed over agents
