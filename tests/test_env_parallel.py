@@ -76,3 +76,13 @@ def test_render_rgb_array():
 def test_overrides_are_validated():
     with pytest.raises(UserInputError, match="pairs"):
         parallel_env(pairs=9)
+
+
+def test_wrong_action_length_and_missing_agents():
+    env = parallel_env()
+    env.reset(seed=0)
+    with pytest.raises(UserInputError, match="actions: pair_0: expected 7 values"):
+        env.step({"pair_0": np.zeros(5, np.float32)})
+    # a missing agent acts with the zero proxy; lists are accepted too
+    obs, rew, term, _, _ = env.step({"pair_1": [0.0] * 7})
+    assert set(obs) == set(rew) == set(term) == set(env.possible_agents)

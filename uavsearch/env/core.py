@@ -130,6 +130,11 @@ class BatchedSearchEnv:
     # ------------------------------------------------------------------ reset
     def reset(self, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Start B episodes; ``seeds`` (length B) seed each episode's fading generator."""
+        self._reset_state(seeds)
+        return self._observe(), self._global_state()
+
+    def _reset_state(self, seeds: Sequence[int]) -> None:
+        """Initial state and the per-episode fading draws (shared with ``FastSingleEnv``)."""
         seeds = list(seeds)
         if len(seeds) != self.batch_size:
             raise UserInputError(
@@ -162,7 +167,6 @@ class BatchedSearchEnv:
         self._sum_offload_gv = np.zeros(b)
         self._return = np.zeros(b)
         self._reset_done = True
-        return self._observe(), self._global_state()
 
     # ------------------------------------------------------------------ step
     def step(self, actions: np.ndarray) -> StepResult:
@@ -530,7 +534,7 @@ class FastSingleEnv:
     # --- episode -----------------------------------------------------------------------------
     def reset(self, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Start one episode (``seeds`` has length 1)."""
-        obs, state = self._ref.reset(seeds)
+        self._ref._reset_state(seeds)
         ref, cfg = self._ref, self.cfg
         self._cells = ref.cells[0].tolist()
         self._alt = ref.altitude_m[0].tolist()
@@ -545,34 +549,46 @@ class FastSingleEnv:
         self._fjam = ref._fading_jam[0]
         self._acc = [0.0, 0.0, 0, 0.0, 0.0]
         self._reset_done = True
+        obs, state = self._observe_fast(True)
         return obs, state
 
-    def step(self, actions: np.ndarray, with_state: bool = True) -> StepResult:  # noqa: C901
-        """One slot; ``actions`` [1, K, 7] proxies. ``with_state=False`` leaves ``state`` None
-        (the PettingZoo wrapper builds it only when ``state()`` is called)."""
+    def step(self, actions: np.ndarray, with_state: bool = True) -> StepResult:
+        """One slot; ``actions`` [1, K, 7] proxies. ``with_state=False`` leaves ``state`` None."""
+        a = np.asarray(actions, dtype=np.float64)
+        if a.shape != (1, self.n_agents, self.action_dim):
+            raise UserInputError(
+                "actions", f"expected shape {(1, self.n_agents, self.action_dim)}, got {a.shape}"
+            )
+        obs, state, rewards, done, info = self.advance(a[0].tolist(), with_state)
+        return StepResult(
+            obs,
+            state,
+            np.array([rewards], np.float32),
+            np.array([done]),
+            {key: np.array([value]) for key, value in info.items()},
+        )
+
+    def advance(  # noqa: C901 - one slot, top to bottom
+        self, actions: list[list[float]], with_state: bool = True
+    ) -> tuple[np.ndarray, np.ndarray | None, list[float], bool, dict]:
+        """One slot from K lists of 7 proxy floats: (obs [1, K, obs_dim], state or None,
+        rewards per agent, done, info of Python values). ``step`` wraps it in arrays."""
         if not self._reset_done:
             raise RuntimeError("call reset(seeds) before step()")
         cfg, ref, k_n = self.cfg, self._ref, self.n_agents
-        a = np.asarray(actions, dtype=np.float64)
-        if a.shape != (1, k_n, self.action_dim):
-            raise UserInputError(
-                "actions", f"expected shape {(1, k_n, self.action_dim)}, got {a.shape}"
-            )
         if self._done:
-            zeros = np.zeros((1, k_n))
+            alive_now = [e < cfg.battery_j for e in self._energy]
             info = {
-                "slot_s": np.zeros(1),
-                "discarded": np.zeros(1, bool),
-                "completed": np.zeros(1, bool),
-                "uncertainty_reduction": zeros,
-                "uav_alive": np.array([[e < cfg.battery_j for e in self._energy]]),
+                "slot_s": 0.0,
+                "discarded": False,
+                "completed": False,
+                "uncertainty_reduction": [0.0] * k_n,
+                "uav_alive": alive_now,
             }
-            return StepResult(
-                *self._observe_fast(with_state), zeros.astype(np.float32), np.ones(1, bool), info
-            )
+            return (*self._observe_fast(with_state), [0.0] * k_n, True, info)
         acts = [
             [0.0 if v != v else (1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)) for v in row]
-            for row in a[0].tolist()
+            for row in actions
         ]  # codec.sanitize on Python floats
         n, m = cfg.cells_per_side, cfg.gbs_count
         hmin, hmax, vz = cfg.altitude_min_m, cfg.altitude_max_m, cfg.max_vertical_speed_mps
@@ -686,18 +702,13 @@ class FastSingleEnv:
             self._done = True
             self._acc[4] += sum(rewards)
             info = {
-                "slot_s": np.array([charged]),
-                "discarded": np.ones(1, bool),
-                "completed": np.zeros(1, bool),
-                "uncertainty_reduction": np.zeros((1, k_n)),
-                "uav_alive": np.array([alive]),
+                "slot_s": charged,
+                "discarded": True,
+                "completed": False,
+                "uncertainty_reduction": [0.0] * k_n,
+                "uav_alive": alive,
             }
-            return StepResult(
-                *self._observe_fast(with_state),
-                np.array([rewards], np.float32),
-                np.ones(1, bool),
-                info,
-            )
+            return (*self._observe_fast(with_state), rewards, True, info)
 
         # search (eq. 5, A3) and reward (7)
         rho = cfg.detection_accuracy
@@ -749,18 +760,13 @@ class FastSingleEnv:
         acc_[3] += sum(off_v)
         acc_[4] += sum(rewards)
         info = {
-            "slot_s": np.array([slot_s]),
-            "discarded": np.zeros(1, bool),
-            "completed": np.ones(1, bool),
-            "uncertainty_reduction": np.array([shares]),
-            "uav_alive": np.array([alive]),
+            "slot_s": slot_s,
+            "discarded": False,
+            "completed": True,
+            "uncertainty_reduction": shares,
+            "uav_alive": alive,
         }
-        return StepResult(
-            *self._observe_fast(with_state),
-            np.array([rewards], np.float32),
-            np.array([self._done]),
-            info,
-        )
+        return (*self._observe_fast(with_state), rewards, self._done, info)
 
     def _greedy_jammer(self, tau, bu, bv, lam_u, lam_v, h_u, h_vm, connections, associated):
         """Scalar ``jammer.greedy_move`` for one episode (same candidates, objective, ties)."""

@@ -44,7 +44,7 @@ class SearchParallelEnv(ParallelEnv):
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (self.core.state_dim,), np.float32)
         self._seeds = np.random.default_rng()
-        self._actions = np.zeros((1, k, self.core.action_dim))
+        self._zero = [0.0] * self.core.action_dim
         self._state: np.ndarray | None = np.zeros(self.core.state_dim, np.float32)
 
     def observation_space(self, agent: str) -> spaces.Box:
@@ -71,23 +71,24 @@ class SearchParallelEnv(ParallelEnv):
         """One slot for all pairs; a missing agent's action counts as the zero proxy."""
         if not self.agents:
             raise RuntimeError("episode is over: call reset()")
-        acts = self._actions
-        acts[...] = 0.0
+        rows = [self._zero] * len(self.possible_agents)
         for agent, action in actions.items():
-            acts[0, self._index[agent]] = action
-        out = self.core.step(acts, with_state=False)
+            row = action.tolist() if isinstance(action, np.ndarray) else list(action)
+            if len(row) != self.core.action_dim:
+                raise UserInputError(
+                    "actions", f"{agent}: expected {self.core.action_dim} values, got {len(row)}"
+                )
+            rows[self._index[agent]] = row
+        obs, _, rewards, done, info = self.core.advance(rows, with_state=False)
         self._state = None  # built on demand by state()
-        done = bool(out.done[0])
-        rewards = out.rewards[0].tolist()
-        info = {"slot_s": float(out.info["slot_s"][0])}
         agents = self.agents
-        obs = self._obs_dict(out.obs[0])
+        agent_info = {"slot_s": info["slot_s"]}
         result = (
-            obs,
-            {a: rewards[self._index[a]] for a in agents},
+            {a: obs[0, i] for i, a in enumerate(agents)},
+            {a: rewards[i] for i, a in enumerate(agents)},
             dict.fromkeys(agents, done),
             dict.fromkeys(agents, False),
-            {a: info for a in agents},
+            {a: agent_info for a in agents},
         )
         if done:
             self.agents = []
