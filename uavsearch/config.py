@@ -54,92 +54,113 @@ class ScenarioConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     # --- sweep axes -------------------------------------------------------------------------
-    pairs: int = Field(4, description="Number K of UAV-GV pairs (agents), 1..6.")
-    detection_accuracy: float = Field(0.6, description="Detection accuracy rho, in (0, 1).")
-    jammer_power_w: float = Field(0.15, description="Jammer transmit power P_J [W], >= 0.")
+    pairs: int = Field(default=4, description="Number K of UAV-GV pairs (agents), 1..6.")
+    detection_accuracy: float = Field(default=0.6, description="Detection accuracy rho, in (0, 1).")
+    jammer_power_w: float = Field(default=0.15, description="Jammer transmit power P_J [W], >= 0.")
 
     # --- area, time ---------------------------------------------------------------------------
-    area_side_m: float = Field(200.0, description="Side of the square search area [m].")
-    cells_per_side: int = Field(10, description="Grid cells per side (L_x = L_y).")
-    mission_time_s: float = Field(240.0, description="Mission time T [s].")
-    max_slots: int = Field(180, description="Cap N_max on slots per episode.")
+    area_side_m: float = Field(default=200.0, description="Side of the square search area [m].")
+    cells_per_side: int = Field(default=10, description="Grid cells per side (L_x = L_y).")
+    mission_time_s: float = Field(default=240.0, description="Mission time T [s].")
+    max_slots: int = Field(default=180, description="Cap N_max on slots per episode.")
 
     # --- motion -----------------------------------------------------------------------------
-    horizontal_speed_mps: float = Field(15.0, description="Pair horizontal speed V^h [m/s].")
-    max_vertical_speed_mps: float = Field(10.0, description="UAV max vertical speed V^z_max [m/s].")
-    altitude_min_m: float = Field(50.0, description="UAV minimum altitude H_min [m].")
-    altitude_max_m: float = Field(100.0, description="UAV maximum altitude H_max [m].")
-    initial_altitude_m: float = Field(75.0, description="UAV altitude at reset H_0 [m].")
+    horizontal_speed_mps: float = Field(
+        default=15.0, description="Pair horizontal speed V^h [m/s]."
+    )
+    max_vertical_speed_mps: float = Field(
+        default=10.0, description="UAV max vertical speed V^z_max [m/s]."
+    )
+    altitude_min_m: float = Field(default=50.0, description="UAV minimum altitude H_min [m].")
+    altitude_max_m: float = Field(default=100.0, description="UAV maximum altitude H_max [m].")
+    initial_altitude_m: float = Field(default=75.0, description="UAV altitude at reset H_0 [m].")
 
     # --- base stations and jammer -----------------------------------------------------------
     gbs_positions_m: tuple[tuple[float, float], ...] = Field(
-        ((90.0, 10.0), (110.0, 190.0)), description="Ground positions (x, y) of the GBSs [m]."
+        default=((90.0, 10.0), (110.0, 190.0)),
+        description="Ground positions (x, y) of the GBSs [m].",
     )
-    gbs_height_m: float = Field(25.0, description="GBS antenna height H_b [m].")
+    gbs_height_m: float = Field(default=25.0, description="GBS antenna height H_b [m].")
     jammer: Literal["greedy", "static", "off"] = Field(
-        "greedy", description="Jammer behaviour: greedy (§4), static at its start, or off."
+        default="greedy", description="Jammer behaviour: greedy (§4), static at its start, or off."
     )
-    jammer_start_m: tuple[float, float] = Field((0.0, 0.0), description="Jammer start (x, y) [m].")
-    jammer_speed_mps: float = Field(10.0, description="Jammer speed v_J [m/s].")
+    jammer_start_m: tuple[float, float] = Field(
+        default=(0.0, 0.0), description="Jammer start (x, y) [m]."
+    )
+    jammer_speed_mps: float = Field(default=10.0, description="Jammer speed v_J [m/s].")
 
     # --- channels (eqs. 1-2) ----------------------------------------------------------------
-    los_a1: float = Field(9.61, description="Al-Hourani LoS constant a_1 (urban).")
-    los_a2: float = Field(0.16, description="Al-Hourani LoS constant a_2 [1/deg] (urban).")
-    eta_los_db: float = Field(1.0, description="Mean excess loss of LoS links [dB].")
-    eta_nlos_db: float = Field(20.0, description="Mean excess loss of NLoS links [dB].")
-    carrier_frequency_hz: float = Field(2e9, description="Carrier frequency f [Hz].")
-    speed_of_light_mps: float = Field(3e8, description="Speed of light c [m/s].")
-    bandwidth_hz: float = Field(1e6, description="Total bandwidth W per GBS [Hz].")
-    noise_power_w: float = Field(1e-14, description="Noise power sigma^2 [W] (not scaled by W).")
-    reference_gain_1m: float = Field(1e-6, description="Channel power gain beta_0 at 1 m.")
-    pathloss_exponent_gv: float = Field(3.0, description="Path-loss exponent alpha^V (GV->GBS).")
-    pathloss_exponent_jammer: float = Field(3.0, description="Path-loss exponent alpha^J.")
+    los_a1: float = Field(default=9.61, description="Al-Hourani LoS constant a_1 (urban).")
+    los_a2: float = Field(default=0.16, description="Al-Hourani LoS constant a_2 [1/deg] (urban).")
+    eta_los_db: float = Field(default=1.0, description="Mean excess loss of LoS links [dB].")
+    eta_nlos_db: float = Field(default=20.0, description="Mean excess loss of NLoS links [dB].")
+    carrier_frequency_hz: float = Field(default=2e9, description="Carrier frequency f [Hz].")
+    speed_of_light_mps: float = Field(default=3e8, description="Speed of light c [m/s].")
+    bandwidth_hz: float = Field(default=1e6, description="Total bandwidth W per GBS [Hz].")
+    noise_power_w: float = Field(
+        default=1e-14, description="Noise power sigma^2 [W] (not scaled by W)."
+    )
+    reference_gain_1m: float = Field(default=1e-6, description="Channel power gain beta_0 at 1 m.")
+    pathloss_exponent_gv: float = Field(
+        default=3.0, description="Path-loss exponent alpha^V (GV->GBS)."
+    )
+    pathloss_exponent_jammer: float = Field(default=3.0, description="Path-loss exponent alpha^J.")
     fading: Literal["blind", "block_csi", "mean"] = Field(
-        "blind",
+        default="blind",
         description="Rayleigh fading: blind (per slot, not observed), block_csi (per slot, "
         "observed before acting) or mean (g = 1).",
     )
-    fading_floor: float = Field(0.01, description="Floor g_min on the GV fading gain, in (0, 1).")
+    fading_floor: float = Field(
+        default=0.01, description="Floor g_min on the GV fading gain, in (0, 1)."
+    )
 
     # --- devices and computation (eqs. 3-4) -------------------------------------------------
-    uav_tx_power_w: float = Field(0.1, description="UAV transmit power P_U [W].")
-    gv_tx_power_w: float = Field(0.2, description="GV transmit power P_V [W].")
-    cycles_per_bit: float = Field(1000.0, description="CPU cycles per bit C.")
-    uav_cpu_hz: float = Field(1e9, description="UAV local CPU frequency f_U [Hz].")
-    gv_cpu_hz: float = Field(2e9, description="GV local CPU frequency f_V [Hz].")
-    uav_task_bits: float = Field(3e6, description="Top-view task per cell visit D^U [bit].")
-    gv_task_bits: float = Field(1e6, description="Side-view task per cell visit D^V [bit].")
-    cpu_energy_coefficient: float = Field(1e-27, description="CPU energy kappa [J/(cycle Hz^2)].")
+    uav_tx_power_w: float = Field(default=0.1, description="UAV transmit power P_U [W].")
+    gv_tx_power_w: float = Field(default=0.2, description="GV transmit power P_V [W].")
+    cycles_per_bit: float = Field(default=1000.0, description="CPU cycles per bit C.")
+    uav_cpu_hz: float = Field(default=1e9, description="UAV local CPU frequency f_U [Hz].")
+    gv_cpu_hz: float = Field(default=2e9, description="GV local CPU frequency f_V [Hz].")
+    uav_task_bits: float = Field(default=3e6, description="Top-view task per cell visit D^U [bit].")
+    gv_task_bits: float = Field(default=1e6, description="Side-view task per cell visit D^V [bit].")
+    cpu_energy_coefficient: float = Field(
+        default=1e-27, description="CPU energy kappa [J/(cycle Hz^2)]."
+    )
     min_offload_fraction: float = Field(
-        1e-3, description="lambda_min: a device with offloading <= this computes locally."
+        default=1e-3, description="lambda_min: a device with offloading <= this computes locally."
     )
 
     # --- UAV energy (Zeng et al. 2019 rotary wing) ------------------------------------------
-    profile_drag_coefficient: float = Field(0.012, description="Profile drag coefficient delta.")
-    blade_angular_speed_rad_s: float = Field(300.0, description="Blade angular speed [rad/s].")
-    rotor_radius_m: float = Field(0.4, description="Rotor radius [m].")
-    induced_power_correction: float = Field(0.1, description="Induced power correction k.")
-    uav_weight_n: float = Field(20.0, description="UAV weight W_U [N].")
-    air_density_kg_m3: float = Field(1.225, description="Air density [kg/m^3].")
-    rotor_solidity: float = Field(0.05, description="Rotor solidity s.")
-    rotor_disc_area_m2: float = Field(0.503, description="Rotor disc area A [m^2].")
-    fuselage_drag_ratio: float = Field(0.6, description="Fuselage drag ratio d_0.")
-    battery_j: float = Field(3.2e4, description="UAV battery E_b [J].")
+    profile_drag_coefficient: float = Field(
+        default=0.012, description="Profile drag coefficient delta."
+    )
+    blade_angular_speed_rad_s: float = Field(
+        default=300.0, description="Blade angular speed [rad/s]."
+    )
+    rotor_radius_m: float = Field(default=0.4, description="Rotor radius [m].")
+    induced_power_correction: float = Field(default=0.1, description="Induced power correction k.")
+    uav_weight_n: float = Field(default=20.0, description="UAV weight W_U [N].")
+    air_density_kg_m3: float = Field(default=1.225, description="Air density [kg/m^3].")
+    rotor_solidity: float = Field(default=0.05, description="Rotor solidity s.")
+    rotor_disc_area_m2: float = Field(default=0.503, description="Rotor disc area A [m^2].")
+    fuselage_drag_ratio: float = Field(default=0.6, description="Fuselage drag ratio d_0.")
+    battery_j: float = Field(default=3.2e4, description="UAV battery E_b [J].")
 
     # --- search and reward (eqs. 5, 7) ------------------------------------------------------
-    delay_weight: float = Field(0.05, description="lambda_1 of reward (7) [1/s].")
+    delay_weight: float = Field(default=0.05, description="lambda_1 of reward (7) [1/s].")
     sensing: Literal["S0", "S1"] = Field(
-        "S0", description="S0: accuracy independent of altitude; S1: UAV accuracy drops with H."
+        default="S0",
+        description="S0: accuracy independent of altitude; S1: UAV accuracy drops with H.",
     )
     altitude_accuracy_loss: float = Field(
-        0.1, description="xi of S1: relative UAV accuracy loss from H_min to H_max, in [0, 1]."
+        default=0.1,
+        description="xi of S1: relative UAV accuracy loss from H_min to H_max, in [0, 1].",
     )
 
     # --- observation switches ---------------------------------------------------------------
     observe_interference: bool = Field(
-        False, description="Add last-slot interference-plus-noise per GBS (dB, normalised)."
+        default=False, description="Add last-slot interference-plus-noise per GBS (dB, normalised)."
     )
-    observe_other_pairs: bool = Field(False, description="Add the other pairs' positions.")
+    observe_other_pairs: bool = Field(default=False, description="Add the other pairs' positions.")
 
     @model_validator(mode="after")
     def _check_ranges(self) -> ScenarioConfig:  # noqa: C901 - one check per field

@@ -550,16 +550,18 @@ class FastSingleEnv:
         self._acc = [0.0, 0.0, 0, 0.0, 0.0]
         self._reset_done = True
         obs, state = self._observe_fast(True)
+        assert state is not None
         return obs, state
 
-    def step(self, actions: np.ndarray, with_state: bool = True) -> StepResult:
-        """One slot; ``actions`` [1, K, 7] proxies. ``with_state=False`` leaves ``state`` None."""
+    def step(self, actions: np.ndarray) -> StepResult:
+        """One slot; ``actions`` [1, K, 7] proxies (``advance`` is the list-based core)."""
         a = np.asarray(actions, dtype=np.float64)
         if a.shape != (1, self.n_agents, self.action_dim):
             raise UserInputError(
                 "actions", f"expected shape {(1, self.n_agents, self.action_dim)}, got {a.shape}"
             )
-        obs, state, rewards, done, info = self.advance(a[0].tolist(), with_state)
+        obs, state, rewards, done, info = self.advance(a[0].tolist())
+        assert state is not None
         return StepResult(
             obs,
             state,
@@ -834,7 +836,9 @@ class FastSingleEnv:
 
     def global_state(self) -> np.ndarray:
         """[1, state_dim] global state of the current slot."""
-        return self._observe_fast(True)[1]
+        state = self._observe_fast(True)[1]
+        assert state is not None
+        return state
 
     def _observe_fast(self, with_state: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
         """(obs [1, K, obs_dim], state [1, state_dim] or None) from the scalar state; same layout
