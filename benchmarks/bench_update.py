@@ -50,7 +50,9 @@ def update_flops(algorithm: str, cfg: LearnerConfig, spec: EnvSpec, batched: boo
     critic = mlp_macs((critic_in, *h, 1))
     critic_rest = mlp_macs((*h, 1))  # layers after the first
     train_critic = 3 * critic  # forward + backward (input and weight grads)
-    train_actor = 3 * actor + 2 * critic  # critic forward + input-grad backward only
+    # actor step: actor forward + backward, critic forward + input-grad backward; the batched
+    # learner's split first layer runs the backward only along the own-action path
+    train_actor = 3 * actor + (critic + critic_rest + a * h[0] if batched else 2 * critic)
     if algorithm == "ma_sd3":
         per_half = n * n * bm * actor  # every agent's target actor on every agent's batch
         if batched:  # first layer split: context once per row, own action once per sample
@@ -80,20 +82,28 @@ def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
 
 
 def time_interleaved(steps: dict, updates: dict, repeats: int) -> dict[str, dict[str, float]]:
-    """ms per update of each step function; blocks alternate so both see the same machine load."""
+    """ms per update of each step function, wall and process CPU time (min / median over
+    repeats); blocks alternate so both see the same machine load."""
     for step in steps.values():
         for _ in range(3):
             step()
-    per_update: dict[str, list[float]] = {name: [] for name in steps}
+    wall: dict[str, list[float]] = {name: [] for name in steps}
+    cpu: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(repeats):
         for name, step in steps.items():
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             for _ in range(updates[name]):
                 step()
-            per_update[name].append((time.perf_counter() - t) / updates[name] * 1e3)
+            wall[name].append((time.perf_counter() - t) / updates[name] * 1e3)
+            cpu[name].append((time.process_time() - c) / updates[name] * 1e3)
     return {
-        name: {"min_ms": min(v), "median_ms": statistics.median(v)}
-        for name, v in per_update.items()
+        name: {
+            "min_ms": min(wall[name]),
+            "median_ms": statistics.median(wall[name]),
+            "cpu_min_ms": min(cpu[name]),
+            "cpu_median_ms": statistics.median(cpu[name]),
+        }
+        for name in steps
     }
 
 
@@ -111,6 +121,7 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
         repeats,
     )
     batched, plain = times["batched"], times["reference"]
+    key = "cpu_min_ms" if torch.get_num_threads() == 1 else "min_ms"
     flops_b = update_flops(algorithm, cfg, SPEC, batched=True)
     flops_r = update_flops(algorithm, cfg, SPEC, batched=False)
     return {
@@ -122,10 +133,11 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
         "batched_ms": batched,
         "reference_ms": plain,
         "speedup_median": plain["median_ms"] / batched["median_ms"],
+        "speedup_cpu_median": plain["cpu_median_ms"] / batched["cpu_median_ms"],
         "batched_gflop": flops_b / 1e9,
         "reference_gflop": flops_r / 1e9,
-        "batched_gflops_per_s": flops_b / (batched["min_ms"] * 1e-3) / 1e9,
-        "reference_gflops_per_s": flops_r / (plain["min_ms"] * 1e-3) / 1e9,
+        "batched_gflops_per_s": flops_b / (batched[key] * 1e-3) / 1e9,
+        "reference_gflops_per_s": flops_r / (plain[key] * 1e-3) / 1e9,
     }
 
 
@@ -145,30 +157,37 @@ def to_markdown(results: dict) -> str:
     lines = [
         "## Learner update cost (`benchmarks/bench_update.py`)",
         "",
-        f"One learning update = one env step after warm-up; 4 pairs (obs 105, state 117, action 7). "
+        "One learning update = one env step after warm-up; 4 pairs (obs 105, state 117, action 7). "
         f"Machine: {info['cpu_count']} cores ({info['processor']}), torch {info['torch']}, "
-        f"numpy {info['numpy']}, Python {info['python']}; 1-min load average "
-        f"{info['load_average_1min_at_start']:.1f} at the start (the machine is shared, so medians "
-        f"are noisy; min = best of {results['repeats']} repeats). Baseline: the per-agent reference of "
-        "`tests/reference_learners.py` (nn.Linear per agent, loop over agents, K samples in one "
-        "critic pass per agent as the official SD3 code). GFLOP/s from the analytic FLOP count and "
-        "the min time.",
+        f"numpy {info['numpy']}, Python {info['python']}. The machine is shared with the team: the "
+        f"1-min load average was {info['load_average_1min_at_start']:.1f} at the start and "
+        f"{info.get('load_average_1min_at_end', float('nan')):.1f} at the end, so wall times are "
+        "inflated and noisy; with 1 thread the process CPU time is the better estimate of the "
+        f"uncontended cost. min / median over {results['repeats']} interleaved repeats. Baseline: "
+        "the per-agent reference of `tests/reference_learners.py` (nn.Linear per agent and "
+        "network, a Python loop over agents, K samples in one 3-D critic pass per agent as in the "
+        "official SD3 code), fed the same minibatch indices and noise. GFLOP/s = analytic FLOPs / "
+        "min CPU time (1 thread) or min wall time (2 threads).",
         "",
-        "| threads | algorithm | scale | hidden | batch | K | batched ms (min / median) | "
-        "per-agent loop ms (min / median) | speed-up (median) | GFLOP/update | batched GFLOP/s | "
-        "matmul peak GFLOP/s |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| threads | algorithm | scale | hidden | batch | K | batched wall ms (min / med) | "
+        "batched CPU ms (min / med) | per-agent wall ms (min / med) | per-agent CPU ms (min / med) "
+        "| speed-up wall / CPU (med) | GFLOP per update | batched GFLOP/s | matmul peak GFLOP/s |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for run in results["runs"]:
         for r in run["rows"]:
+            b, p = r["batched_ms"], r["reference_ms"]
             lines.append(
                 f"| {run['threads']} | {r['algorithm']} | {r['scale']} | "
                 f"{'-'.join(map(str, r['hidden_sizes']))} | {r['batch_size']} | "
                 f"{r['softmax_samples'] if r['algorithm'] == 'ma_sd3' else '-'} | "
-                f"{r['batched_ms']['min_ms']:.2f} / {r['batched_ms']['median_ms']:.2f} | "
-                f"{r['reference_ms']['min_ms']:.2f} / {r['reference_ms']['median_ms']:.2f} | "
-                f"{r['speedup_median']:.1f}x | {r['batched_gflop']:.3f} | "
-                f"{r['batched_gflops_per_s']:.1f} | {run['matmul_peak_gflops']:.0f} |"
+                f"{b['min_ms']:.2f} / {b['median_ms']:.2f} | "
+                f"{b['cpu_min_ms']:.2f} / {b['cpu_median_ms']:.2f} | "
+                f"{p['min_ms']:.2f} / {p['median_ms']:.2f} | "
+                f"{p['cpu_min_ms']:.2f} / {p['cpu_median_ms']:.2f} | "
+                f"{r['speedup_median']:.1f}x / {r['speedup_cpu_median']:.1f}x | "
+                f"{r['batched_gflop']:.3f} | {r['batched_gflops_per_s']:.1f} | "
+                f"{run['matmul_peak_gflops']:.0f} |"
             )
     quick = [
         r
@@ -177,12 +196,12 @@ def to_markdown(results: dict) -> str:
         for r in run["rows"]
         if r["scale"] == "quick"
     ]
-    lines += ["", "Goals (1 thread, quick sizes):"]
+    lines += ["", "Goals (1 thread, quick sizes, CPU time):"]
     for r in quick:
-        ok = "met" if r["speedup_median"] >= 3 else "MISSED"
+        ok = "met" if r["speedup_cpu_median"] >= 3 else "MISSED"
         lines.append(
-            f"- {r['algorithm']}: batched vs per-agent loop {r['speedup_median']:.1f}x (goal >= 3x: {ok}); "
-            f"{r['batched_ms']['median_ms']:.1f} ms per update (median)."
+            f"- {r['algorithm']}: batched vs per-agent loop {r['speedup_cpu_median']:.1f}x "
+            f"(goal >= 3x: {ok}); {r['batched_ms']['cpu_median_ms']:.1f} ms CPU per update (median)."
         )
     return "\n".join(lines) + "\n"
 
@@ -208,11 +227,12 @@ def main() -> None:
                 row = bench_one(algorithm, scale, updates, args.repeats)
                 print(
                     f"threads={threads} {algorithm} {scale}: batched {row['batched_ms']}, "
-                    f"reference {row['reference_ms']}, x{row['speedup_median']:.1f}",
+                    f"reference {row['reference_ms']}, x{row['speedup_cpu_median']:.1f} (CPU)",
                     flush=True,
                 )
                 run["rows"].append(row)
         results["runs"].append(run)
+    results["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "update.json").write_text(json.dumps(results, indent=2))
     (RESULTS / "update.md").write_text(to_markdown(results))

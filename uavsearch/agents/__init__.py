@@ -2,6 +2,24 @@
 
 ``make_learner(algorithm, spec, config, seed, device)`` builds one; see docs/ARCHITECTURE.md
 ("agents") for the act / store / update / state_dict contract the train loop relies on.
+
+Decisions where algorithms.md leaves a choice (section h):
+
+- Actors see the local obs, critics the global state + joint action (c.1); each agent's critics
+  learn its own reward r_k. Noise scales are in proxy units (max_action = 1).
+- MA-SD3 (c.2): the other agents' next actions come from their target actors of the *same* half
+  i; the softmax runs over the updating agent's own K perturbed actions only. A fresh minibatch
+  per (agent, half). Acting: each agent takes the better of its two actors, each scored by its
+  own critic with the other agents at their actor-1 actions; exploration noise after the choice.
+- All agents of one half update synchronously: every agent's target uses the other agents'
+  target actors as they were before that half's Polyak step (tests/reference_learners.py
+  implements exactly this with per-agent loops).
+- MA-TD3 (c.3): smoothing noise on the own target action only; policy_delay = 2; actor on Q^1.
+  MA-DDPG (c.4): single critic, everything every step, no target noise.
+- sd3_joint (c.5): one SD3 agent over the global state and the joint action, reward sum_k r_k.
+  ma_sd3_tp (c.6): MA-SD3 with TRAJECTORY_ACTION_DIM = 3 actions; the loop expands them.
+- Importance sampling is off by default (official SD3); when on, the density is computed in log
+  space on the unclipped noise. ``done`` must be 1 only at true terminals (the loop decides).
 """
 
 from __future__ import annotations

@@ -86,6 +86,18 @@ class Learner:
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
         self._build()
 
+    def _new_net(self, members: int, in_dim: int, out_dim: int) -> StackedMLP:
+        """A stacked MLP with the configured hidden sizes, initialised from the init generator."""
+        return StackedMLP(
+            members,
+            in_dim,
+            self.config.hidden_sizes,
+            out_dim,
+            generator=self.generators["init"],
+            dtype=self.dtype,
+            device=self.device,
+        )
+
     # ------------------------------------------------------------------ subclass hooks
     def _build(self) -> None:
         raise NotImplementedError

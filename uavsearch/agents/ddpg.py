@@ -10,7 +10,6 @@ import torch
 
 from uavsearch.agents.base import Learner, Plan
 from uavsearch.agents.networks import (
-    StackedMLP,
     actor_forward,
     copy_as_target,
     critic_forward,
@@ -27,11 +26,10 @@ class DDPGLearner(Learner):
     algorithm = "ma_ddpg"
 
     def _build(self) -> None:
-        cfg, spec, g = self.config, self.spec, self.generators["init"]
-        n, hidden = spec.n_agents, cfg.hidden_sizes
-        kw = dict(generator=g, dtype=self.dtype, device=self.device)
-        self.actor = StackedMLP(n, spec.obs_dim, hidden, spec.action_dim, **kw)
-        self.critic = StackedMLP(n, spec.state_dim + n * spec.action_dim, hidden, 1, **kw)
+        cfg, spec = self.config, self.spec
+        n = spec.n_agents
+        self.actor = self._new_net(n, spec.obs_dim, spec.action_dim)
+        self.critic = self._new_net(n, spec.state_dim + n * spec.action_dim, 1)
         self.actor_target = copy_as_target(self.actor)
         self.critic_target = copy_as_target(self.critic)
         self.nets.update(

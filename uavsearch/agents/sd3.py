@@ -71,12 +71,11 @@ class SD3Learner(Learner):
     algorithm = "ma_sd3"
 
     def _build(self) -> None:
-        cfg, spec, g = self.config, self.spec, self.generators["init"]
-        n, hidden = spec.n_agents, cfg.hidden_sizes
+        cfg, spec = self.config, self.spec
+        n = spec.n_agents
         critic_in = spec.state_dim + n * spec.action_dim
-        kw = dict(generator=g, dtype=self.dtype, device=self.device)
-        self.actor = StackedMLP(2 * n, spec.obs_dim, hidden, spec.action_dim, **kw)
-        self.critics = [StackedMLP(n, critic_in, hidden, 1, **kw) for _ in HALVES]
+        self.actor = self._new_net(2 * n, spec.obs_dim, spec.action_dim)
+        self.critics = [self._new_net(n, critic_in, 1) for _ in HALVES]
         # targets of both halves stacked, members [h * N + k]: pi_k^{h'} and Q_k^{h'}
         self.actor_targets = copy_as_target(self.actor)
         self.critic_targets = _stacked_copy(self.critics)
