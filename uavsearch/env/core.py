@@ -476,6 +476,7 @@ class FastSingleEnv:
         self._fs = 4.0 * math.pi * cfg.carrier_frequency_hz / cfg.speed_of_light_mps
         self._jam_gain = cfg.jammer_power_w * cfg.reference_gain_1m
         self._jam_on = cfg.jammer != "off" and cfg.jammer_power_w != 0.0
+        self._scaled_offsets: dict[float, list[tuple[float, float]]] = {}
         # per cell (index x * N + y): valid moves (index, unit x, unit y, dx, dy, t_move) in
         # compass order, and per GBS the squared horizontal distance and the GV mean gain
         # (the same expressions, in the same order, as the batched core)
@@ -547,6 +548,8 @@ class FastSingleEnv:
         self._u = ref.u.reshape(-1)  # a view: scalar writes update the store
         self._fgv = ref._fading_gv[0]
         self._fjam = ref._fading_jam[0]
+        self._fgv_rows = self._fgv.tolist()  # [S][K][M] Python floats
+        self._fjam_rows = self._fjam.tolist()  # [S][M]
         self._acc = [0.0, 0.0, 0, 0.0, 0.0]
         self._reset_done = True
         obs, state = self._observe_fast(True)
@@ -597,8 +600,8 @@ class FastSingleEnv:
         lam_min, hb = cfg.min_offload_fraction, cfg.gbs_height_m
         gbs = self._gbs
         si = min(self._slots, cfg.max_slots - 1)
-        g_gv = self._fgv[si].tolist()
-        g_jam = self._fjam[si].tolist()
+        g_gv = self._fgv_rows[si]
+        g_jam = self._fjam_rows[si]
         a1, a2, el, en = cfg.los_a1, cfg.los_a2, cfg.eta_los_db, cfg.eta_nlos_db
         hb2 = hb**2
         inv_pow = model.inverse_power_scalar
@@ -795,10 +798,16 @@ class FastSingleEnv:
         if devices:
             cube = alpha_j == 3.0  # d^-3 = 1 / (d2 sqrt(d2)), as model.inverse_power does
             sqrt = math.sqrt
-            for ox, oy in self._offsets:
-                cx, cy = jx + step * ox, jy + step * oy
-                cx = 0.0 if cx < 0.0 else (area if cx > area else cx)
-                cy = 0.0 if cy < 0.0 else (area if cy > area else cy)
+            scaled = self._scaled_offsets.get(step)
+            if scaled is None:  # tau takes few values (straight / diagonal moves): cache
+                scaled = [(step * ox, step * oy) for ox, oy in self._offsets]
+                self._scaled_offsets[step] = scaled
+            inside = step <= jx <= area - step and step <= jy <= area - step  # no clipping
+            for sx, sy in scaled:
+                cx, cy = jx + sx, jy + sy
+                if not inside:
+                    cx = 0.0 if cx < 0.0 else (area if cx > area else cx)
+                    cy = 0.0 if cy < 0.0 else (area if cy > area else cy)
                 if not jam_on:
                     noise_plus = [noise] * len(gbs)
                 elif cube:
