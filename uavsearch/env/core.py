@@ -150,13 +150,15 @@ class BatchedSearchEnv:
         self.slots = np.zeros(b, dtype=np.int64)
         self.done = np.zeros(b, dtype=bool)
         self.jammer_xy = np.broadcast_to(np.asarray(cfg.jammer_start_m, float), (b, 2)).copy()
-        self._fading_gv = np.ones((b, s, k, m))
-        self._fading_jam = np.ones((b, s, m))
+        # one Exp(1) stream per episode: S*K*M GV gains (floored at g_min), then S*M jammer gains
+        draws = np.ones((b, s * (k * m + m)))
         if cfg.fading != "mean":
             for i, seed in enumerate(seeds):
-                rng = np.random.default_rng(int(seed))
-                self._fading_gv[i] = np.maximum(rng.exponential(size=(s, k, m)), cfg.fading_floor)
-                self._fading_jam[i] = rng.exponential(size=(s, m))
+                np.random.default_rng(int(seed)).standard_exponential(out=draws[i])
+        self._fading_gv = draws[:, : s * k * m].reshape(b, s, k, m)
+        self._fading_jam = draws[:, s * k * m :].reshape(b, s, m)
+        if cfg.fading != "mean":
+            np.maximum(self._fading_gv, cfg.fading_floor, out=self._fading_gv)
         # "previous slot" interference at reset: jammer at its start, expected fading
         self.interference_w = (
             jammer.interference_w(self.jammer_xy, self._gbs_xy, cfg) + cfg.noise_power_w
