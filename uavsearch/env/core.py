@@ -234,18 +234,19 @@ class BatchedSearchEnv:
         interference = jammer.interference_w(new_jammer, self._gbs_xy, cfg, g_jam)  # [B, M]
         noise_plus = interference + cfg.noise_power_w
         eps = np.maximum(connections, 1)
-        rate_u = (
-            cfg.bandwidth_hz
-            / eps[rows_k, bu]
-            * np.log2(1.0 + cfg.uav_tx_power_w * h_uav / noise_plus[rows_k, bu])
+        w, noise = cfg.bandwidth_hz, cfg.noise_power_w
+        rate_u = model.rate_bps(
+            w, eps[rows_k, bu], cfg.uav_tx_power_w, h_uav, noise, interference[rows_k, bu]
+        )  # eq. (2)
+        rate_v = model.rate_bps(
+            w, eps[rows_k, bv], cfg.gv_tx_power_w, h_gv, noise, interference[rows_k, bv]
         )
-        rate_v = (
-            cfg.bandwidth_hz
-            / eps[rows_k, bv]
-            * np.log2(1.0 + cfg.gv_tx_power_w * h_gv / noise_plus[rows_k, bv])
-        )
-        loc_u = np.where(alive, (1.0 - lam_u) * self._loc_u_s, 0.0)
-        loc_v = (1.0 - lam_v) * self._loc_v_s
+        loc_u = np.where(
+            alive,
+            model.local_delay_s(lam_u, cfg.uav_task_bits, cfg.cycles_per_bit, cfg.uav_cpu_hz),
+            0.0,
+        )  # eq. (3)
+        loc_v = model.local_delay_s(lam_v, cfg.gv_task_bits, cfg.cycles_per_bit, cfg.gv_cpu_hz)
         tr_u = model.transmission_delay_s(lam_u, cfg.uav_task_bits, rate_u)
         tr_v = model.transmission_delay_s(lam_v, cfg.gv_task_bits, rate_v)
         pair_s = model.pair_slot_s(move_s, loc_u, loc_v, tr_u, tr_v)

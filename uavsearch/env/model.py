@@ -100,7 +100,7 @@ def rate_bps(
 # --- eqs. (3)-(4) --------------------------------------------------------------------------
 def local_delay_s(offload: Array, task_bits: float, cycles_per_bit: float, cpu_hz: float) -> Array:
     """Eq. (3): T_loc = (1 - lambda) D C / f."""
-    return (1.0 - offload) * task_bits * cycles_per_bit / cpu_hz
+    return (1.0 - offload) * (task_bits * cycles_per_bit / cpu_hz)
 
 
 def transmission_delay_s(offload: Array, task_bits: float, rate: Array) -> Array:
