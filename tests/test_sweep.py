@@ -25,7 +25,7 @@ from uavsearch import results, sweep
 from uavsearch.cli import app
 from uavsearch.errors import UserInputError
 from uavsearch.spec import load_spec
-from uavsearch.train import SCALES
+from uavsearch.train import SCALES, Progress
 
 REPO = Path(__file__).resolve().parent.parent
 SORT_KEYS = ["cell_id", "phase", "episode", "eval_seed"]
@@ -197,6 +197,27 @@ def test_eta_is_remaining_cells_times_mean_time(monkeypatch):
     assert progress.eta_s() is None
     progress.done, progress.failures = 2, 1  # 3 completed in 30 s: 10 s each, 2 left
     assert progress.eta_s() == pytest.approx(20.0)
+
+
+def test_progress_reports_a_few_scalars_every_few_episodes_and_at_the_end():
+    reports: list[dict] = []
+    callback = sweep._progress_callback(reports.append)
+    for done in range(1, 13):
+        callback(
+            Progress(algorithm="ma_sd3", seed=0, unit="episodes", done=done, total=12,
+                     train_episodes_done=done, env_steps=10 * done, steps_per_s=1.0,
+                     metric="avg_uncertainty", last_train=0.5, last_eval=0.25)
+        )  # fmt: skip
+    assert sweep.REPORT_EVERY == 5
+    assert [r["episodes_done"] for r in reports] == [5, 10, 12]
+    assert "done" not in reports[0]  # Tune would end the trial at the first report
+    assert reports[-1] == {
+        "episodes_done": 12,
+        "episodes_total": 12,
+        "env_steps": 120,
+        "train_avg_uncertainty": 0.5,
+        "eval_avg_uncertainty": 0.25,
+    }
 
 
 # ----------------------------------------------------------------------------- CLI

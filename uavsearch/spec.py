@@ -155,9 +155,12 @@ class SweepSpec(BaseModel):
                         scale,
                         seed,
                         preset=self.preset,
+                        budget=section.run.get("budget"),
+                        eval_every=section.run.get("eval_every"),
+                        eval_episodes=section.run.get("eval_episodes"),
+                        checkpoint_every=section.run.get("checkpoint_every"),
                         **scenario,
                         **learner,
-                        **section.run,
                     )
                     out.setdefault(cfg.cell_id(), cfg)
         return list(out.values())

@@ -28,14 +28,12 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from uavsearch import results
+from uavsearch import results, train
 from uavsearch.errors import UserInputError
-
-if TYPE_CHECKING:
-    from uavsearch.spec import SweepSpec
-    from uavsearch.train import RunConfig
+from uavsearch.spec import SweepSpec
+from uavsearch.train import SD3_FAMILY, RunConfig
 
 BACKENDS = ("ray", "serial")
 #: Training episodes between two ``tune.report`` calls (few scalars, not every episode: Tune's
@@ -168,10 +166,8 @@ def run_one_cell(
 
     ``results_dir`` must be absolute (a Tune trial may run in another working directory).
     """
-    from uavsearch import train
-
     threads = _limit_torch_threads(cpus)
-    cfg = train.RunConfig.model_validate_json(cell_json)
+    cfg = RunConfig.model_validate_json(cell_json)
     cell_id = cfg.cell_id()
     root = Path(results_dir)
     checkpoint_dir = root / "_checkpoints" / cell_id
@@ -475,14 +471,14 @@ class _Progress:
 
 
 def _label(cfg: RunConfig) -> str:
+    """``ma_sd3 seed=0 rho=0.6 K=4 PJ=0.15W beta=1 [cell_id]`` (the task for gym cells)."""
+    text = f"{cfg.algorithm} seed={cfg.seed}"
     s = cfg.scenario
-    text = (
-        f"{cfg.algorithm} seed={cfg.seed} rho={s.detection_accuracy:g} K={s.pairs} "
-        f"PJ={s.jammer_power_w:g}W"
-    )
-    from uavsearch.spec import SD3_ALGORITHMS
-
-    if cfg.algorithm in SD3_ALGORITHMS:
+    if s is None:
+        text += f" {cfg.task}"
+    else:
+        text += f" rho={s.detection_accuracy:g} K={s.pairs} PJ={s.jammer_power_w:g}W"
+    if cfg.learner is not None and cfg.algorithm in SD3_FAMILY:
         text += f" beta={cfg.learner.softmax_beta:g}"
     return f"{text} [{cfg.cell_id()}]"
 
