@@ -192,7 +192,11 @@ class BatchedSearchEnv:
         climb = new_alt - self.altitude_m
         move_s = dec.move_s
         slot_idx = np.minimum(self.slots, cfg.max_slots - 1)
-        g_jam = self._fading_jam[rows, slot_idx]  # [B, M]
+        first = int(slot_idx[0])
+        if (slot_idx == first).all():  # episodes in lockstep (the usual case): views, no gather
+            g_gv_slot, g_jam = self._fading_gv[:, first], self._fading_jam[:, first]
+        else:
+            g_gv_slot, g_jam = self._fading_gv[rows, slot_idx], self._fading_jam[rows, slot_idx]
 
         lam_min = cfg.min_offload_fraction
         lam_u = np.where(alive & (dec.offload_uav > lam_min), dec.offload_uav, 0.0)
@@ -205,7 +209,7 @@ class BatchedSearchEnv:
         h_uav = uav_gain(cfg, dx * dx + dy * dy, new_alt - cfg.gbs_height_m)  # [B, K]
         dx, dy = px - gx[bv], py - gy[bv]
         h_gv_mean = gv_mean_gain(cfg, dx * dx + dy * dy)
-        h_gv = h_gv_mean * self._fading_gv[rows_k, slot_idx[:, None], self._agents, bv]
+        h_gv = h_gv_mean * g_gv_slot[rows_k, self._agents, bv]
 
         send_u, send_v = lam_u > 0, lam_v > 0
         slot_base = rows_k * m  # flat (episode, GBS) index for counting devices per GBS
@@ -282,11 +286,15 @@ class BatchedSearchEnv:
         n = cfg.cells_per_side
         cell = dec.next_cells[..., 1] * n + dec.next_cells[..., 0]  # [B, K] row-major (y, x)
         same = cell[:, :, None] == cell[:, None, :]
-        factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
+        if int(same.sum()) == b * cfg.pairs:  # nobody shares a cell: factor 1 - rho_k, m = 1
+            factor, sharing = 1.0 - acc, 1
+        else:
+            factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
+            sharing = same.sum(1)
         u_flat = self.u.reshape(b, n * n)
         u_cell = u_flat[rows_k, cell]
         c2 = complete[:, None]
-        share = pick(u_cell * (1.0 - factor) / same.sum(1), 0.0, c2)
+        share = pick(u_cell * (1.0 - factor) / sharing, 0.0, c2)
         u_flat[rows_k, cell] = pick(u_cell * factor, u_cell, c2)
 
         charged_s = pick(slot_s, np.where(discard, self.time_left_s, 0.0), complete)
