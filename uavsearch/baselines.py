@@ -18,6 +18,7 @@ rate lambda* = R C / (R C + f) with R = W / eps log2(1 + SINR), eps = devices on
 
 from __future__ import annotations
 
+import abc
 import itertools
 import math
 
@@ -30,7 +31,7 @@ from uavsearch.errors import UserInputError
 BASELINES = ("random", "lawnmower", "greedy")
 
 
-class Policy:
+class Policy(abc.ABC):
     """A baseline policy: ``reset(seeds)``, then ``act(env) -> [B, K, 7]`` proxies."""
 
     def __init__(self, env: BatchedSearchEnv, seed: int) -> None:
@@ -40,8 +41,9 @@ class Policy:
     def reset(self, seeds: list[int] | tuple[int, ...]) -> None:  # noqa: B027 - optional hook
         """Start new episodes (the env must be reset with the same seeds)."""
 
+    @abc.abstractmethod
     def act(self, env: BatchedSearchEnv) -> np.ndarray:
-        raise NotImplementedError
+        """Proxy actions [B, K, 7] for the env's current state."""
 
 
 class RandomPolicy(Policy):
