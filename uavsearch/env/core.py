@@ -286,7 +286,7 @@ class BatchedSearchEnv:
         n = cfg.cells_per_side
         cell = dec.next_cells[..., 1] * n + dec.next_cells[..., 0]  # [B, K] row-major (y, x)
         same = cell[:, :, None] == cell[:, None, :]
-        if int(same.sum()) == b * cfg.pairs:  # nobody shares a cell: factor 1 - rho_k, m = 1
+        if np.count_nonzero(same) == b * cfg.pairs:  # nobody shares a cell: 1 - rho_k, m = 1
             factor, sharing = 1.0 - acc, 1
         else:
             factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
