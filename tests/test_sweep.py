@@ -126,6 +126,7 @@ def test_serial_sweep_writes_every_cell_once_then_skips(tmp_path):
     meta = results.read_metadata(part)
     assert meta["cell_meta"]["torch_threads"] == 1
     assert meta["cell_meta"]["launch"] == summary.launch
+    assert meta["cell_meta"]["resumed_from"] is None
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("part-*.parquet")}
 
     again = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
@@ -358,6 +359,9 @@ run.checkpoint_every = 2
     summary = sweep.run_sweep(spec, "smoke", out, progress=False)
     assert summary.ok, summary.format()
     assert summary.skipped >= 1 and partial <= set(summary.finished)
+    for cell_id in partial:  # those cells went on from their checkpoint, not from episode 0
+        (part,) = out.glob(f"algorithm=*/part-{cell_id}.parquet")
+        assert results.read_metadata(part)["cell_meta"]["resumed_from"] >= 2
     reference = tmp_path / "uninterrupted"
     sweep.run_sweep(spec, "smoke", reference, backend="serial", progress=False)
     resumed = _table(out)

@@ -174,7 +174,7 @@ def run_one_cell(
     t0 = time.perf_counter()
     callback = _progress_callback(report) if report is not None else None
     result = train.run(cfg, checkpoint_dir=checkpoint_dir, progress=callback)
-    meta = {**(cell_meta or {}), "torch_threads": threads}
+    meta = {**(cell_meta or {}), "torch_threads": threads, "resumed_from": result.resumed_from}
     results.write_cell(root, result, meta)
     shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return {
