@@ -1,0 +1,78 @@
+"""Stacked networks: member m equals a plain nn.Linear stack; the split first layer is exact."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from reference_learners import plain_mlp
+
+from uavsearch.agents import networks
+from uavsearch.agents.networks import (
+    StackedMLP,
+    critic_forward,
+    critic_forward_samples,
+    mlp_forward,
+    polyak_update,
+)
+
+
+def _net(members=3, in_dim=9, hidden=(6, 5), out=1, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return StackedMLP(members, in_dim, hidden, out, generator=g, dtype=torch.float64)
+
+
+def test_member_equals_plain_linear_stack():
+    net = _net(members=3, in_dim=9, hidden=(6, 5, 4), out=2)
+    x = torch.randn(3, 11, 9, dtype=torch.float64)
+    out = net(x)
+    assert out.shape == (3, 11, 2)
+    for m in range(3):
+        torch.testing.assert_close(out[m], plain_mlp(net, m)(x[m]), atol=1e-12, rtol=0)
+
+
+def test_init_is_pytorch_linear_default_and_seeded():
+    net = _net(members=4, in_dim=16, hidden=(8,), out=3)
+    assert net.weights[0].abs().max() <= 1 / 16**0.5 and net.biases[1].abs().max() <= 1 / 8**0.5
+    assert net.weights[0].std() > 0.5 / 16**0.5 / 3**0.5  # U(-b, b) has std b / sqrt(3)
+    assert torch.equal(_net(seed=1).weights[0], _net(seed=1).weights[0])
+    assert not torch.equal(_net(seed=1).weights[0], _net(seed=2).weights[0])
+    assert not torch.equal(net.weights[0][0], net.weights[0][1])  # members differ
+
+
+@pytest.mark.parametrize("chunk_elements", [1 << 20, 1])  # one chunk; one sample per chunk
+def test_split_first_layer_equals_full_forward(monkeypatch, chunk_elements):
+    monkeypatch.setattr(networks, "CHUNK_ELEMENTS", chunk_elements)
+    m, r, s, ds, n, a = 4, 5, 6, 3, 2, 3  # members = 2 agents x 2 heads
+    net = _net(members=m, in_dim=ds + n * a, hidden=(7, 4))
+    state = torch.randn(m, r, ds, dtype=torch.float64)
+    joint = torch.randn(m, r, n, a, dtype=torch.float64)
+    own = torch.randn(m, r, s, a, dtype=torch.float64)
+    agent = torch.tensor([0, 1, 0, 1])
+    own_rows = ds + agent[:, None] * a + torch.arange(a)
+    masked = joint.clone()
+    masked[torch.arange(m), :, agent] = 0.0
+    q = critic_forward_samples(
+        net.layers(), torch.cat((state, masked.flatten(2)), -1), own, own_rows
+    )
+    assert q.shape == (m, r, s)
+    for j in range(s):
+        full = joint.clone()
+        full[torch.arange(m), :, agent] = own[:, :, j]
+        torch.testing.assert_close(
+            q[:, :, j], critic_forward(net.layers(), state, full.flatten(2)), atol=1e-12, rtol=0
+        )
+
+
+def test_polyak_update_is_the_lerp_formula():
+    target = [torch.tensor([0.0, 10.0]), torch.tensor([4.0])]
+    online = [torch.tensor([1.0, 0.0]), torch.tensor([0.0])]
+    polyak_update(target, online, 0.25)  # target + 0.25 (online - target)
+    torch.testing.assert_close(target[0], torch.tensor([0.25, 7.5]))
+    torch.testing.assert_close(target[1], torch.tensor([3.0]))
+
+
+def test_detached_layers_give_no_parameter_gradient():
+    net = _net()
+    x = torch.randn(3, 4, 9, dtype=torch.float64, requires_grad=True)
+    mlp_forward(net.layers(detach=True), x).sum().backward()
+    assert x.grad is not None and all(p.grad is None for p in net.parameters())
