@@ -58,14 +58,14 @@ class LearnerConfig(BaseModel):
     critic_lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate of critics")
     batch_size: int = Field(64, ge=1, le=65536, description="minibatch size (per agent, per half)")
     buffer_size: int = Field(
-        50_000, ge=1, le=10_000_000, description="replay capacity (transitions)"
+        20_000, ge=1, le=10_000_000, description="replay capacity (transitions)"
     )
     gamma: float = Field(0.99, ge=0.0, le=1.0, description="discount factor")
     tau: float = Field(
         0.005, gt=0.0, le=1.0, description="Polyak rate: target <- tau*online + (1-tau)*target"
     )
     warmup_steps: int = Field(
-        1_000,
+        500,
         ge=0,
         description="stored transitions before learning; actions are uniform until then",
     )
@@ -125,12 +125,13 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
         warmup_steps=64,
         softmax_samples=4,
     ),
-    # a 2-core machine: ~200 runs in an hour; one ma_sd3 update (4 pairs) costs a few ms
+    # a 2-core machine: ~200 runs in an hour (a quick run is ~1.5-2k env steps, so a short
+    # warm-up); one ma_sd3 update (4 pairs) costs ~10 ms of one core (benchmarks/results/update.md)
     "quick": dict(
         hidden_sizes=(64, 64, 64),
         batch_size=64,
-        buffer_size=50_000,
-        warmup_steps=1_000,
+        buffer_size=20_000,
+        warmup_steps=500,
         softmax_samples=8,
     ),
     # paper-size nets (3 hidden layers), SD3 official K=50 and batch 100; buffer below SD3's 1e6
