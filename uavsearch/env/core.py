@@ -223,16 +223,26 @@ class BatchedSearchEnv:
             ).reshape(b, m)
             signal = np.concatenate([cfg.uav_tx_power_w * h_uav, cfg.gv_tx_power_w * h_gv_mean], 1)
             load = np.concatenate([lam_u * cfg.uav_task_bits, lam_v * cfg.gv_task_bits], 1)
-            new_jammer = jammer.greedy_move(
-                self.jammer_xy,
-                move_s.max(1),
-                signal,
-                np.concatenate([bu, bv], 1),
-                load,
-                connections,
-                associated,
-                cfg,
-            )
+            device_gbs = np.concatenate([bu, bv], 1)
+            tau = move_s.max(1)
+            if active.all():
+                new_jammer = jammer.greedy_move(
+                    self.jammer_xy, tau, signal, device_gbs, load, connections, associated, cfg
+                )
+            else:  # finished episodes keep their jammer: evaluate only the running ones
+                run = np.flatnonzero(active)
+                new_jammer = self.jammer_xy.copy()
+                if run.size:
+                    new_jammer[run] = jammer.greedy_move(
+                        self.jammer_xy[run],
+                        tau[run],
+                        signal[run],
+                        device_gbs[run],
+                        load[run],
+                        connections[run],
+                        associated[run],
+                        cfg,
+                    )
         else:
             new_jammer = self.jammer_xy
         interference = jammer.interference_w(new_jammer, self._gbs_xy, cfg, g_jam)  # [B, M]
