@@ -29,8 +29,9 @@ import itertools
 import json
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from pydantic import (
     BaseModel,
@@ -60,6 +61,8 @@ LEARNER_AXES: tuple[str, ...] = ("softmax_beta",)
 AXES: tuple[str, ...] = SCENARIO_AXES + LEARNER_AXES
 
 Number = StrictInt | StrictFloat
+#: ``bad(key, message)`` raises UserInputError(f"{file}:{key}", message).
+Bad = Callable[[str, str], NoReturn]
 
 
 class ScaleSection(BaseModel):
@@ -213,7 +216,7 @@ def spec_from_dict(raw: dict[str, Any], source: str = "<spec>") -> SweepSpec:
 def _check_semantics(spec: SweepSpec, source: str) -> None:
     """Everything pydantic's types cannot say: names, ranges, overlaps, per-scale values."""
 
-    def bad(key: str, message: str) -> None:
+    def bad(key: str, message: str) -> NoReturn:
         raise UserInputError(f"{source}:{key}", message)
 
     if spec.preset not in PRESETS:
@@ -264,7 +267,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
         _check_values(spec, scale, where, bad)
 
 
-def _check_algorithms(names: list[str], key: str, bad) -> None:
+def _check_algorithms(names: list[str], key: str, bad: Bad) -> None:
     if not names:
         bad(key, f"needs at least one algorithm; allowed: {', '.join(ALGORITHMS)}")
     for name in names:
@@ -274,7 +277,7 @@ def _check_algorithms(names: list[str], key: str, bad) -> None:
         bad(key, "lists an algorithm twice")
 
 
-def _check_seeds(seeds: int | list[int] | None, key: str, bad) -> None:
+def _check_seeds(seeds: int | list[int] | None, key: str, bad: Bad) -> None:
     if seeds is None:
         return
     if isinstance(seeds, int):
@@ -289,7 +292,7 @@ def _check_seeds(seeds: int | list[int] | None, key: str, bad) -> None:
         bad(key, "lists a seed twice")
 
 
-def _check_axes(grid: dict[str, list[Any]], key: str, bad) -> None:
+def _check_axes(grid: dict[str, list[Any]], key: str, bad: Bad) -> None:
     for axis, values in grid.items():
         if not values:
             bad(f"{key}.{axis}", "needs at least one value")
@@ -301,7 +304,7 @@ def _check_axes(grid: dict[str, list[Any]], key: str, bad) -> None:
             bad(f"{key}.{axis}", f"lists a value twice: {values}")
 
 
-def _check_run_overrides(run: dict[str, int], key: str, bad) -> None:
+def _check_run_overrides(run: dict[str, int], key: str, bad: Bad) -> None:
     for name, value in run.items():
         if name not in RUN_OVERRIDES:
             bad(f"{key}.{name}", f"unknown run setting; allowed: {', '.join(RUN_OVERRIDES)}")
@@ -309,7 +312,7 @@ def _check_run_overrides(run: dict[str, int], key: str, bad) -> None:
             bad(f"{key}.{name}", f"must be an integer >= 1, got {value}")
 
 
-def _check_values(spec: SweepSpec, scale: str, where: str, bad) -> None:
+def _check_values(spec: SweepSpec, scale: str, where: str, bad: Bad) -> None:
     """Every axis value (and every grid point) must build a valid scenario / learner config."""
     section = spec.scales[scale]
     grid = spec.grid_for(scale)

@@ -1,7 +1,7 @@
 """Sweep orchestration: cells -> Ray Tune trials (or a plain loop) -> Parquet parts.
 
-The only module that imports Ray, and only inside :func:`run_cells` (``import ray`` is slow and
-the serial backend does not need it). The Parquet dataset is the ledger: a cell is done when
+The only module that imports Ray, and only when the ray backend runs (``import ray`` is slow
+and the serial backend does not need it). The Parquet dataset is the ledger: a cell is done when
 ``results.finished_cells`` lists it, so a re-launch after Ctrl-C, a SIGKILLed driver or a crashed
 machine runs only what is missing. Tune's own state under ``<results>/_tune/<launch>/`` is for
 scheduling only and is never restored. A partly-done cell resumes from its checkpoint in
@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from uavsearch import results, train
 from uavsearch.errors import UserInputError
 from uavsearch.spec import SweepSpec
@@ -52,6 +54,7 @@ _TUNE_ENV = {
 #: from its own seed (the Ray == serial rows test would catch state leaking between cells).
 REUSE_ACTORS = True
 _PACKAGE_ROOT = str(Path(__file__).resolve().parent.parent)
+_AUTH_LOGGER = "ray._private.authentication.authentication_token_setup"
 
 
 @dataclass
@@ -179,7 +182,6 @@ def run_one_cell(
     shutil.rmtree(checkpoint_dir, ignore_errors=True)
     return {
         "cell_id": cell_id,
-        "cell_done": 1,
         "rows": len(result.episodes),
         "cell_wall_s": time.perf_counter() - t0,
         "torch_threads": threads,
@@ -188,8 +190,6 @@ def run_one_cell(
 
 def _limit_torch_threads(cpus: int) -> int:
     """torch intra-op threads = the trial's CPUs, inter-op 1 (framework_anchors §b pitfall 4)."""
-    import torch
-
     torch.set_num_threads(cpus)
     with contextlib.suppress(RuntimeError):  # only settable before the first parallel op
         torch.set_num_interop_threads(1)
@@ -241,7 +241,7 @@ def _run_serial(
     summary: SweepSummary,
 ) -> None:
     """The same cells in this process: retries resume from the cell's checkpoint."""
-    saved_threads = _torch_threads()
+    saved_threads = torch.get_num_threads()
     try:
         for cfg in pending:
             cell_id, cell_json = cfg.cell_id(), cfg.model_dump_json()
@@ -265,7 +265,7 @@ def _run_serial(
                     tracker.finished(cfg, out["cell_wall_s"])
                 break
     finally:
-        _restore_torch_threads(saved_threads)
+        torch.set_num_threads(saved_threads)
 
 
 def _run_ray(
@@ -315,7 +315,7 @@ def _run_ray(
                 callbacks=[_tune_callback(tune, tracker, by_json, summary)],
             ),
         )
-        with _quiet_tune_logs():
+        with _quiet_loggers("ray.tune", "ray.train", "ray.air"):  # errors: progress + summary
             tuner.fit()  # outcomes come from the callback and the Parquet ledger
     finally:
         if started_here:
@@ -342,15 +342,10 @@ def _init_ray(ray: Any, address: str | None) -> None:
     if address is None:
         # address="local": a new private cluster, never one found via /tmp/ray (a `ray start`
         # head); Ray 2.59+ turns token auth on for it and says so at WARNING
-        auth_log = logging.getLogger("ray._private.authentication.authentication_token_setup")
-        level = auth_log.level
-        auth_log.setLevel(logging.ERROR)
-        try:
+        with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR):
             ray.init(
                 address="local", num_cpus=_available_cores(), include_dashboard=False, **options
             )
-        finally:
-            auth_log.setLevel(level)
         return
     try:
         ray.init(address=address, **options)
@@ -407,17 +402,17 @@ def _trial_dirname(trial: Any) -> str:
 
 
 @contextlib.contextmanager
-def _quiet_tune_logs() -> Iterator[None]:
-    """Trial errors are reported by the progress display and the summary, not as tracebacks."""
-    loggers = [logging.getLogger(name) for name in ("ray.tune", "ray.train", "ray.air")]
-    levels = [lg.level for lg in loggers]
+def _quiet_loggers(*names: str, level: int = logging.CRITICAL) -> Iterator[None]:
+    """Raise these loggers' levels for the duration of the block."""
+    loggers = [logging.getLogger(name) for name in names]
+    saved = [lg.level for lg in loggers]
     for lg in loggers:
-        lg.setLevel(logging.CRITICAL)
+        lg.setLevel(level)
     try:
         yield
     finally:
-        for lg, level in zip(loggers, levels, strict=True):
-            lg.setLevel(level)
+        for lg, old in zip(loggers, saved, strict=True):
+            lg.setLevel(old)
 
 
 # ----------------------------------------------------------------------------- progress
@@ -531,18 +526,6 @@ def _remove_stale_checkpoints(root: Path, finished: set[str]) -> None:
     """A driver killed between write_cell and the checkpoint removal leaves one behind."""
     for cell_id in finished:
         shutil.rmtree(root / "_checkpoints" / cell_id, ignore_errors=True)
-
-
-def _torch_threads() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
-def _restore_torch_threads(threads: int) -> None:
-    import torch
-
-    torch.set_num_threads(threads)
 
 
 def _last_line(text: str) -> str:
