@@ -92,8 +92,10 @@ def test_warmup_actions_are_uniform_and_deterministic_policy_is_not(algorithm):
     assert greedy.std() < 0.5
 
 
-def test_exploration_noise_is_added_after_warmup():
-    learner = make_learner("ma_td3", MA_SPEC, smoke(warmup_steps=0, exploration_noise=0.1), seed=0)
+@pytest.mark.parametrize("algorithm", ["ma_td3", "ma_sd3"])
+def test_exploration_noise_is_added_after_warmup(algorithm):
+    cfg = smoke(warmup_steps=0, exploration_noise=0.1)
+    learner = make_learner(algorithm, MA_SPEC, cfg, seed=0)
     obs, state = RandomEnv(MA_SPEC, 500, 0).observe()
     diff = learner.act(obs, state, explore=True) - learner.act(obs, state, explore=False)
     inside = np.abs(learner.act(obs, state, explore=False)) < 0.7  # away from the clip

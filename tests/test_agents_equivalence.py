@@ -11,7 +11,7 @@ from uavsearch.agents import EnvSpec, LearnerConfig, make_learner
 SPEC = EnvSpec(n_agents=3, obs_dim=5, state_dim=7, action_dim=2)
 
 
-def _learner(algorithm: str, **overrides):
+def _learner(algorithm: str, spec: EnvSpec = SPEC, **overrides):
     cfg = LearnerConfig.from_scale(
         "smoke",
         hidden_sizes=(8, 6, 5),
@@ -20,8 +20,8 @@ def _learner(algorithm: str, **overrides):
         warmup_steps=0,
         **overrides,
     )
-    learner = make_learner(algorithm, SPEC, cfg, seed=3, dtype=torch.float64)
-    learner.store(**random_transitions(SPEC, 40, seed=1))
+    learner = make_learner(algorithm, spec, cfg, seed=3, dtype=torch.float64)
+    learner.store(**random_transitions(spec, 40, seed=1))
     return learner
 
 
@@ -41,6 +41,17 @@ def test_batched_update_equals_per_agent_reference(algorithm, overrides):
     reference = reference_for(learner)
     reference.assert_matches(learner, atol=0.0)  # same init weights copied in
     for _ in range(4):  # covers TD3's delayed actor/target steps
+        plan = learner.draw_plan()
+        learner.update_with(plan)
+        reference.update(plan)
+    reference.assert_matches(learner, atol=1e-10)
+
+
+@pytest.mark.parametrize("algorithm", ["sd3", "td3", "ddpg"])
+def test_single_agent_learners_equal_the_reference(algorithm):
+    learner = _learner(algorithm, EnvSpec(n_agents=1, obs_dim=3, state_dim=3, action_dim=1))
+    reference = reference_for(learner)
+    for _ in range(3):
         plan = learner.draw_plan()
         learner.update_with(plan)
         reference.update(plan)
