@@ -2,9 +2,10 @@
 
 Shapes: N = agents, Bm = minibatch per agent, S = softmax samples K, A = action_dim,
 Ds = state_dim. Each agent k has actors pi_k^1, pi_k^2 (local obs), centralized critics
-Q_k^1, Q_k^2 (global state + joint action), four targets; all agents of one half are one stacked
-network (one batched matmul per layer). Targets of both critics are one stacked [2N] network so
-min(Q1', Q2') over the S samples is a single pass. Single-agent SD3 is N = 1 with obs = state.
+Q_k^1, Q_k^2 (global state + joint action) and four targets. Stacked networks (one batched
+matmul per layer, members h * N + k): the actors of both halves [2N], each half's critics [N]
+(own Adam each), the target actors [2N] and target critics [2N], so min(Q1', Q2') over all S
+samples of all agents is one pass. Single-agent SD3 is N = 1 with obs = state.
 """
 
 from __future__ import annotations
