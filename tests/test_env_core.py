@@ -427,3 +427,36 @@ def test_fast_single_env_bad_actions():
     fast.reset([0])
     with pytest.raises(UserInputError, match="actions"):
         fast.step(np.zeros((2, 4, 7)))
+
+
+def test_batch_of_twenty_equals_separate_runs_through_both_step_paths():
+    """Rows finish at different times, so the batch runs the masked path (>= 90 % running) and
+    then the compacted path; both must reproduce the single-episode runs exactly."""
+    cfg = PAPER
+    b = 20
+    rng = np.random.default_rng(5)
+    actions = rng.uniform(-1, 1, size=(cfg.max_slots, b, cfg.pairs, 7))
+    local = rng.random((cfg.max_slots, b, cfg.pairs, 2)) < np.linspace(0.5, 1.0, b)[:, None, None]
+    actions[..., 2:4] = np.where(local, -1.0, actions[..., 2:4])
+    batched = BatchedSearchEnv(cfg, b)
+    batched.reset(list(range(b)))
+    outs, running = [], []
+    for a in actions:
+        if batched.done.all():
+            break
+        running.append(int((~batched.done).sum()))
+        outs.append(batched.step(a))
+    assert any(b > r >= 0.9 * b for r in running) and any(0 < r < 0.9 * b for r in running)
+    for i in range(b):
+        single = BatchedSearchEnv(cfg, 1)
+        single.reset([i])
+        for t, a in enumerate(actions):
+            if single.done[0]:
+                break
+            one = single.step(a[i : i + 1])
+            np.testing.assert_array_equal(one.obs[0], outs[t].obs[i])
+            np.testing.assert_array_equal(one.rewards[0], outs[t].rewards[i])
+            for key, value in one.info.items():
+                np.testing.assert_array_equal(value[0], outs[t].info[key][i])
+        for name, value in single.episode_metrics().items():
+            np.testing.assert_array_equal(value[0], batched.episode_metrics()[name][i])

@@ -35,6 +35,7 @@ E / E_b per pair] (+ jammer (x, y) / side and the interference feature with
 
 from __future__ import annotations
 
+import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -171,32 +172,90 @@ class BatchedSearchEnv:
         self._reset_done = True
 
     # ------------------------------------------------------------------ step
+    _STATE = (
+        "cells",
+        "altitude_m",
+        "energy_j",
+        "u",
+        "time_left_s",
+        "slots",
+        "done",
+        "jammer_xy",
+        "interference_w",
+        "_sum_slot_s",
+        "_sum_offload_uav",
+        "_count_offload_uav",
+        "_sum_offload_gv",
+        "_return",
+    )
+
     def step(self, actions: np.ndarray) -> StepResult:
         """Advance every unfinished episode by one slot; ``actions`` [B, K, 7] proxies."""
         if not self._reset_done:
             raise RuntimeError("call reset(seeds) before step()")
         actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (self.batch_size, self.n_agents, self.action_dim):
+        b, k = self.batch_size, self.n_agents
+        if actions.shape != (b, k, self.action_dim):
             raise UserInputError(
-                "actions",
-                f"expected shape {(self.batch_size, self.n_agents, self.action_dim)}, "
-                f"got {actions.shape}",
+                "actions", f"expected shape {(b, k, self.action_dim)}, got {actions.shape}"
             )
+        slot_idx = np.minimum(self.slots, self.cfg.max_slots - 1)
+        first = int(slot_idx[0])
+        if (slot_idx == first).all():  # episodes in lockstep (the usual case): views, no gather
+            g_gv, g_jam = self._fading_gv[:, first], self._fading_jam[:, first]
+        else:
+            g_gv, g_jam = (
+                self._fading_gv[self._rows, slot_idx],
+                self._fading_jam[self._rows, slot_idx],
+            )
+        running = np.flatnonzero(~self.done)
+        if running.size >= 0.9 * b:  # (nearly) all running: one pass, finished rows masked
+            rewards, info = self._advance(actions, g_gv, g_jam)
+        else:  # run the slot on the running episodes only and scatter the result back
+            sub = copy.copy(self)
+            sub.batch_size = running.size
+            sub._rows = np.arange(running.size)
+            sub._rows_k = sub._rows[:, None]
+            for name in self._STATE:
+                setattr(sub, name, getattr(self, name)[running])
+            sub_rewards, sub_info = sub._advance(actions[running], g_gv[running], g_jam[running])
+            for name in self._STATE:
+                getattr(self, name)[running] = getattr(sub, name)
+            rewards = np.zeros((b, k))
+            rewards[running] = sub_rewards
+            info = {
+                "slot_s": np.zeros(b),
+                "discarded": np.zeros(b, bool),
+                "completed": np.zeros(b, bool),
+                "uncertainty_reduction": np.zeros((b, k)),
+                "uav_alive": self.energy_j < self.cfg.battery_j,  # frozen rows: current state
+            }
+            for key, value in sub_info.items():
+                info[key][running] = value
+        return StepResult(
+            self._observe(),
+            self._global_state(),
+            rewards.astype(np.float32),
+            self.done.copy(),
+            info,
+        )
+
+    def _advance(
+        self, actions: np.ndarray, g_gv: np.ndarray, g_jam: np.ndarray
+    ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """The slot of env_model §2/§6 for every row (finished rows are masked); updates the
+        state in place and returns (rewards [B, K], info). ``g_gv`` [B, K, M] and ``g_jam``
+        [B, M] are this slot's fading draws."""
         cfg = self.cfg
         b, m = self.batch_size, cfg.gbs_count
-        rows, rows_k = self._rows, self._rows_k
+        rows_k = self._rows_k
         active = ~self.done
         dec = codec.decode(actions, self.cells, self.altitude_m, cfg)
         alive = self.energy_j < cfg.battery_j  # participation at the start of the slot (A1)
         new_alt = np.where(alive, dec.next_altitude_m, self.altitude_m)
         climb = new_alt - self.altitude_m
         move_s = dec.move_s
-        slot_idx = np.minimum(self.slots, cfg.max_slots - 1)
-        first = int(slot_idx[0])
-        if (slot_idx == first).all():  # episodes in lockstep (the usual case): views, no gather
-            g_gv_slot, g_jam = self._fading_gv[:, first], self._fading_jam[:, first]
-        else:
-            g_gv_slot, g_jam = self._fading_gv[rows, slot_idx], self._fading_jam[rows, slot_idx]
+        g_gv_slot = g_gv
 
         lam_min = cfg.min_offload_fraction
         lam_u = np.where(alive & (dec.offload_uav > lam_min), dec.offload_uav, 0.0)
@@ -338,13 +397,7 @@ class BatchedSearchEnv:
             "uncertainty_reduction": share,
             "uav_alive": alive,
         }
-        return StepResult(
-            self._observe(),
-            self._global_state(),
-            rewards.astype(np.float32),
-            self.done.copy(),
-            info,
-        )
+        return rewards, info
 
     # ------------------------------------------------------------------ views
     def _pair_features(self) -> np.ndarray:
