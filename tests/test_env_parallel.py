@@ -86,3 +86,19 @@ def test_wrong_action_length_and_missing_agents():
     # a missing agent acts with the zero proxy; lists are accepted too
     obs, rew, term, _, _ = env.step({"pair_1": [0.0] * 7})
     assert set(obs) == set(rew) == set(term) == set(env.possible_agents)
+
+
+def test_unseeded_resets_follow_the_last_seed():
+    def first_obs_after(seed):
+        env = parallel_env()
+        env.reset(seed=seed)
+        fading = []
+        for _ in range(3):
+            env.reset()
+            fading.append(env.core._fgv_rows[0])
+        return fading
+
+    a, b = first_obs_after(7), first_obs_after(7)
+    assert a == b  # deterministic
+    assert a[0] != a[1] != a[2]  # distinct episodes
+    assert first_obs_after(8) != a

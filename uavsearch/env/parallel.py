@@ -21,6 +21,15 @@ from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv
 from uavsearch.errors import UserInputError
 
 _CELL_PX = 24
+_MASK64 = (1 << 64) - 1
+
+
+def _splitmix64(x: int) -> int:
+    """SplitMix64 finaliser: a cheap bijective mix of a 64-bit integer."""
+    x = (x + 0x9E3779B97F4A7C15) & _MASK64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return x ^ (x >> 31)
 
 
 class SearchParallelEnv(ParallelEnv):
@@ -43,7 +52,8 @@ class SearchParallelEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (self.core.state_dim,), np.float32)
-        self._seeds = np.random.default_rng()
+        self._seed_base = int(np.random.SeedSequence().entropy) & _MASK64  # until reset(seed)
+        self._unseeded = 0
         self._zero = [0.0] * self.core.action_dim
         self._state: np.ndarray | None = np.zeros(self.core.state_dim, np.float32)
 
@@ -58,10 +68,11 @@ class SearchParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """New episode; ``seed`` seeds it and the seeds of later unseeded resets."""
         if seed is not None:
-            self._seeds = np.random.default_rng(seed)
+            self._seed_base, self._unseeded = int(seed) & _MASK64, 0
             episode_seed = int(seed)
-        else:
-            episode_seed = int(self._seeds.integers(2**31 - 1))
+        else:  # a deterministic, well-mixed successor of the last explicit seed
+            self._unseeded += 1
+            episode_seed = _splitmix64(self._seed_base ^ (self._unseeded << 32)) >> 33
         obs, state = self.core.reset([episode_seed])
         self.agents = list(self.possible_agents)
         self._state = state[0]
