@@ -170,6 +170,8 @@ def main() -> None:
         "long_cell_s": long_serial_s / len(long_cells),
         "parallel_speedup_vs_serial": long_serial_s / par_s,
         "parallel_speedup_without_startup": long_serial_s / max(par_s - startup, 1e-9),
+        "parallel_in_trial_inflation": runs["ray_parallel_long"]["in_trial_s"]
+        / max(runs["long_serial"]["in_trial_s"], 1e-9),
         "quick_learner_cell_s": quick,
         "overhead_share_of_quick_cell": None if quick is None else overhead / quick,
     }
@@ -234,7 +236,13 @@ def _markdown(machine: dict, runs: dict, d: dict, serial_s: float, long_budget: 
         f"- Cells of {d['long_cell_s']:.1f} s, {machine['cores']} concurrent trials: "
         f"{d['parallel_speedup_vs_serial']:.2f}x the plain loop's speed including Ray's "
         f"start-up, {d['parallel_speedup_without_startup']:.2f}x without it (ideal: "
-        f"{machine['cores']}x on idle cores).",
+        f"{machine['cores']}x on idle cores). The cells' own compute time was "
+        f"{d['parallel_in_trial_inflation']:.2f}x the serial one when run concurrently"
+        + (
+            ": most of the shortfall is CPU contention (other jobs on the shared cores)."
+            if d["parallel_in_trial_inflation"] > 1.2
+            else "; the shortfall is Ray's own scheduling cost."
+        ),
     ]
     if quick is not None:
         speedup = machine["cores"] * quick / (quick + d["ray_overhead_s_per_trial"])
@@ -242,7 +250,7 @@ def _markdown(machine: dict, runs: dict, d: dict, serial_s: float, long_budget: 
             f"- A quick-scale learner cell takes {quick:.1f} s on average "
             "(`benchmarks/results/bench_train.json`), so the per-trial overhead is "
             f"{100 * share:.0f}% of a cell, and a quick sweep should run about {speedup:.1f}x "
-            f"the plain loop's speed on {machine['cores']} cores (estimate, not measured here)."
+            f"the plain loop's speed on {machine['cores']} idle cores (estimate, not measured here)."
         )
     return "\n".join(lines) + "\n"
 
