@@ -228,12 +228,16 @@ def main() -> None:
         f"Medians over {args.rounds} rounds; resets included; ratio = median over rounds of "
         "(candidate / MPE in the same round).",
         "",
-        "| candidate | env-steps/s | x MPE |",
-        "|---|---:|---:|",
+        "| candidate | env-steps/s | x MPE | x MPE, min-max over rounds |",
+        "|---|---:|---:|---:|",
     ]
     for key, label in labels.items():
-        x = "1.0" if key == "mpe" else f"{ratios[key]:.1f}"
-        lines.append(f"| {label} | {summary[key]:,.0f} | {x} |")
+        if key == "mpe":
+            x, spread = "1.0", "-"
+        else:
+            per_round = [r[key] / r["mpe"] for r in rounds]
+            x, spread = f"{ratios[key]:.1f}", f"{min(per_round):.1f}-{max(per_round):.1f}"
+        lines.append(f"| {label} | {summary[key]:,.0f} | {x} | {spread} |")
     lines += [
         "",
         f"- Goal parallel env >= {GOAL_PARALLEL:.0f}x MPE (greedy proxies): "

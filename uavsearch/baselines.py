@@ -240,7 +240,11 @@ class GreedyPolicy(Policy):
         return _assemble(comm, direction, u_z)
 
 
-_POLICIES = {"random": RandomPolicy, "lawnmower": LawnmowerPolicy, "greedy": GreedyPolicy}
+_POLICIES: dict[str, type[RandomPolicy | LawnmowerPolicy | GreedyPolicy]] = {
+    "random": RandomPolicy,
+    "lawnmower": LawnmowerPolicy,
+    "greedy": GreedyPolicy,
+}
 
 
 def make_policy(name: str, env: BatchedSearchEnv, seed: int = 0) -> Policy:

@@ -87,7 +87,7 @@ def inverse_power_scalar(d2: float, exponent: float) -> float:
 def rate_bps(
     bandwidth_hz: float,
     connections: Array,
-    tx_power_w: Array,
+    tx_power_w: Array | float,
     gain: Array,
     noise_w: float,
     interference_w: Array,

@@ -52,7 +52,9 @@ class SearchParallelEnv(ParallelEnv):
         self.observation_spaces = {a: obs_space for a in self.possible_agents}
         self.action_spaces = {a: act_space for a in self.possible_agents}
         self.state_space = spaces.Box(0.0, 1.0, (self.core.state_dim,), np.float32)
-        self._seed_base = int(np.random.SeedSequence().entropy) & _MASK64  # until reset(seed)
+        entropy = np.random.SeedSequence().entropy
+        assert isinstance(entropy, int)
+        self._seed_base = entropy & _MASK64  # until the first reset(seed)
         self._unseeded = 0
         self._zero = [0.0] * self.core.action_dim
         self._state: np.ndarray | None = np.zeros(self.core.state_dim, np.float32)
