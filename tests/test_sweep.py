@@ -295,6 +295,16 @@ def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
 
 
 @pytest.mark.ray
+def test_more_cpus_per_trial_than_the_cluster_has_is_refused(tmp_path, ray_local):
+    spec, _ = _spec(tmp_path)
+    out = tmp_path / "res"
+    with pytest.raises(UserInputError) as info:
+        sweep.run_sweep(spec, "smoke", out, cpus_per_trial=3, progress=False)
+    assert info.value.field == "cpus_per_trial" and "2 CPUs" in info.value.message
+    assert not out.exists()
+
+
+@pytest.mark.ray
 def test_ray_failure_is_retried_then_recorded(tmp_path, ray_local, capsys):
     spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
     good, bad = spec.cells("smoke")

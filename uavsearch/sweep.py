@@ -115,8 +115,8 @@ def run_cells(
     """Run the cells not yet in ``results_dir``; returns what happened.
 
     ``backend="ray"`` runs one Tune trial per cell: on the cluster at ``address`` if given
-    (``"auto"`` or ``host:port``), else on an embedded local Ray with every core (a Ray already
-    initialised in this process is reused and left running). ``backend="serial"`` runs the same
+    (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
+    with every core (a Ray already initialised in this process is reused and left running). ``backend="serial"`` runs the same
     cells in this process, one after another. Options are checked before anything is written.
     """
     check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
@@ -333,7 +333,9 @@ def _run_ray(
 
 
 def _init_ray(ray: Any, address: str | None) -> None:
-    """Join ``address`` or start a local Ray with every core; workers can import uavsearch."""
+    """Join ``address`` (default: ``RAY_ADDRESS`` if set, as in a Ray job) or start a private
+    local Ray with every core; either way the workers can import uavsearch."""
+    address = address or os.environ.get("RAY_ADDRESS") or None
     path = os.pathsep.join(p for p in (_PACKAGE_ROOT, os.environ.get("PYTHONPATH", "")) if p)
     runtime_env = {"env_vars": {"PYTHONPATH": path}}
     options: dict[str, Any] = dict(

@@ -28,7 +28,10 @@ def sweep(
         "scale so shared cells are computed once). On a cluster: shared storage.",
     ),
     address: str | None = typer.Option(
-        None, "--address", help="Join a Ray cluster ('auto' or head host:port); default: local Ray."
+        None,
+        "--address",
+        help="Join a Ray cluster ('auto' or head host:port; default RAY_ADDRESS if set, "
+        "else a private local Ray). See docs/cluster.md for token auth.",
     ),
     max_concurrent: int | None = typer.Option(
         None, "--max-concurrent", help="At most this many trials at once (default: as CPUs allow)."
