@@ -49,8 +49,8 @@ def sweep(
 ) -> None:
     """Run every cell of SPEC_FILE at --scale that the results folder does not hold yet.
 
-    Re-running the same command resumes: finished cells are skipped, partly-done cells resume
-    from their checkpoints; added seeds or grid values run only the new cells.
+    Re-running the same command resumes: finished cells are skipped, partly-done ones resume.
+    Added seeds or grid values run only the new cells. Cluster use: docs/cluster.md.
     """
     with user_errors():
         from uavsearch.spec import load_spec
