@@ -357,9 +357,13 @@ class BatchedSearchEnv:
         same = cell[:, :, None] == cell[:, None, :]
         if np.count_nonzero(same) == b * cfg.pairs:  # nobody shares a cell: 1 - rho_k, m = 1
             factor, sharing = 1.0 - acc, 1
-        else:
-            factor = np.where(same, (1.0 - acc)[:, :, None], 1.0).prod(1)
-            sharing = same.sum(1)
+        else:  # factor_k = prod_j (1 - rho_j) over the pairs j entering k's cell, j ascending
+            keep = (1.0 - acc)[:, :, None]
+            factor = np.where(same[:, 0], keep[:, 0], 1.0)
+            sharing = same[:, 0].astype(np.int64)
+            for j in range(1, cfg.pairs):
+                factor = factor * np.where(same[:, j], keep[:, j], 1.0)
+                sharing += same[:, j]
         u_flat = self.u.reshape(b, n * n)
         u_cell = u_flat[rows_k, cell]
         c2 = complete[:, None]
