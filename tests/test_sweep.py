@@ -171,6 +171,18 @@ def test_serial_failure_is_retried_then_recorded_and_the_sweep_goes_on(tmp_path,
     assert results.failed_cells(out) == {}  # write_cell clears the record
 
 
+def test_trial_threads_follow_cpus_per_trial_and_are_restored(tmp_path):
+    import torch
+
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    out = tmp_path / "res"
+    before = torch.get_num_threads()
+    sweep.run_sweep(spec, "smoke", out, backend="serial", cpus_per_trial=2, progress=False)
+    assert torch.get_num_threads() == before
+    for part in out.glob("algorithm=*/part-*.parquet"):
+        assert results.read_metadata(part)["cell_meta"]["torch_threads"] == 2
+
+
 @pytest.mark.parametrize(
     ("options", "field"),
     [
