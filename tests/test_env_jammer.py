@@ -121,3 +121,22 @@ def test_static_and_off_jammers():
         np.testing.assert_allclose(env.jammer_xy, [[0.0, 0.0]])
     off = CFG.model_copy(update={"jammer": "off"})
     assert (jammer.interference_w(GBS, GBS, off) == 0).all()
+
+
+def test_many_gbs_layout_matches_the_scalar_path():
+    """More than 32 GBSs takes the gather fallback instead of np.choose."""
+    from uavsearch.env.core import FastSingleEnv
+
+    gbs = tuple((float(5 + 5 * i), float(10 + (i % 3) * 80)) for i in range(34))
+    cfg = CFG.model_copy(update={"gbs_positions_m": gbs})
+    ref, fast = BatchedSearchEnv(cfg, 1), FastSingleEnv(cfg)
+    ref.reset([3])
+    fast.reset([3])
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        a = rng.uniform(-1, 1, (1, 4, 7))
+        a[..., 2:4] = rng.uniform(0.0, 0.5, (1, 4, 2))  # everybody offloads a little
+        ref.step(a)
+        fast.step(a)
+        np.testing.assert_allclose(fast.jammer_xy, ref.jammer_xy, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(ref.jammer_xy, 0.0)

@@ -80,7 +80,8 @@ def greedy_move(
     rows = np.arange(jammer_xy.shape[0])[:, None]
     step = cfg.jammer_speed_mps * tau_s  # [B]
     cand_x, cand_y = candidate_xy(jammer_xy, step, cfg.area_side_m)  # [B, C] each
-    noise_plus = cfg.noise_power_w + interference_grid(cand_x, cand_y, gbs_xy, cfg)  # [B, M, C]
+    noise_plus = interference_grid(cand_x, cand_y, gbs_xy, cfg)  # [B, M, C]
+    noise_plus += cfg.noise_power_w
     sending = load_bits > 0
     eps = np.maximum(connections[rows, device_gbs], 1)  # [B, D]
     # per-device numerator lambda D eps ln2 / W (0 for silent devices, whose signal is set to 1)
@@ -111,7 +112,11 @@ def candidate_xy(
     """Candidate x and y, each [B, 17], clipped to [0, area] (same values as ``candidates``)."""
     x = jammer_xy[:, 0, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 0]
     y = jammer_xy[:, 1, None] + step_m[:, None] * CANDIDATE_OFFSETS[:, 1]
-    return np.minimum(np.maximum(x, 0.0), area_side_m), np.minimum(np.maximum(y, 0.0), area_side_m)
+    np.maximum(x, 0.0, out=x)
+    np.minimum(x, area_side_m, out=x)
+    np.maximum(y, 0.0, out=y)
+    np.minimum(y, area_side_m, out=y)
+    return x, y
 
 
 def interference_grid(
@@ -120,11 +125,20 @@ def interference_grid(
     """Expected-fading jamming power [B, M, C] at every GBS for candidate positions [B, C]."""
     if cfg.jammer == "off" or cfg.jammer_power_w == 0.0:
         return np.zeros((x.shape[0], gbs_xy.shape[0], x.shape[1]))
-    dx = x[:, None, :] - gbs_xy[None, :, 0, None]
+    d2 = x[:, None, :] - gbs_xy[None, :, 0, None]
     dy = y[:, None, :] - gbs_xy[None, :, 1, None]
-    d2 = dx * dx + dy * dy + cfg.gbs_height_m**2
-    gain = cfg.jammer_power_w * cfg.reference_gain_1m
-    return gain * model.inverse_power(d2, cfg.pathloss_exponent_jammer)
+    np.multiply(d2, d2, out=d2)  # in place: the same operations as model.inverse_power
+    np.multiply(dy, dy, out=dy)
+    np.add(d2, dy, out=d2)
+    d2 += cfg.gbs_height_m**2
+    if cfg.pathloss_exponent_jammer == 3.0:
+        power = np.sqrt(d2)
+        power *= d2
+        np.divide(1.0, power, out=power)
+    else:
+        power = model.inverse_power(d2, cfg.pathloss_exponent_jammer)
+    power *= cfg.jammer_power_w * cfg.reference_gain_1m
+    return power
 
 
 def tie_move(
