@@ -124,7 +124,7 @@ def test_static_and_off_jammers():
 
 
 def test_many_gbs_layout_matches_the_scalar_path():
-    """More than 32 GBSs takes the gather fallback instead of np.choose."""
+    """34 GBSs: association bins and the jammer objective agree with the scalar path."""
     from uavsearch.env.core import FastSingleEnv
 
     gbs = tuple((float(5 + 5 * i), float(10 + (i % 3) * 80)) for i in range(34))
