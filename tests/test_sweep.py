@@ -410,6 +410,7 @@ def test_cluster_joined_by_address_with_token_auth(tmp_path):
     with log.open("wb") as handle:
         head = subprocess.Popen(
             [ray_exe, "start", "--head", "--node-ip-address=127.0.0.1", f"--port={port}",
+             f"--dashboard-agent-listen-port={_free_port()}",  # no clash with other Rays here
              "--num-cpus=2", "--include-dashboard=false", "--disable-usage-stats", "--block"],
             env=_pythonpath_env(**auth),
             start_new_session=True,
