@@ -350,13 +350,12 @@ run.checkpoint_every = 2
     out = tmp_path / "res"
     cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep", str(path),
            "--scale", "smoke", "--results", str(out), "--quiet"]  # fmt: skip
-    driver = subprocess.Popen(
-        cmd,
-        env=_pythonpath_env(),
-        start_new_session=True,
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-    )
+    log = tmp_path / "driver.log"
+    with log.open("wb") as handle:  # a file, not a pipe: a full pipe would stall the driver
+        driver = subprocess.Popen(
+            cmd, env=_pythonpath_env(), start_new_session=True, stdout=handle, stderr=handle
+        )
+    done: set[str] = set()
     partial: set[str] = set()
     try:
         deadline = time.monotonic() + 150
@@ -374,8 +373,9 @@ run.checkpoint_every = 2
         with contextlib.suppress(ProcessLookupError):
             os.killpg(driver.pid, signal.SIGKILL)
         driver.wait(timeout=30)
-    stderr = driver.stderr.read().decode() if driver.stderr else ""
-    assert partial, f"never saw a finished cell next to a partly-done one: {stderr[-2000:]}"
+    assert partial, (
+        f"never saw a finished cell next to a partly-done one: {log.read_text()[-2000:]}"
+    )
     assert done < ids
 
     summary = sweep.run_sweep(spec, "smoke", out, progress=False)
