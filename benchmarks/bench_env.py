@@ -104,6 +104,26 @@ def profile_parallel(env, episodes: list[tuple[int, list[dict]]], steps: int = 1
     return "\n".join(lines[start : start + 7])
 
 
+def step_costs(cfg: ScenarioConfig, actions: np.ndarray) -> dict[str, float]:
+    """Microseconds per batched step (all episodes running) by batch size and jammer mode."""
+    out = {}
+    for batch, mode in ((16, "greedy"), (64, "greedy"), (256, "greedy"), (256, "static")):
+        env = BatchedSearchEnv(cfg.model_copy(update={"jammer": mode}), batch)
+        env.reset(list(range(batch)))
+        a = actions[0, :batch]
+        best = float("inf")
+        for _ in range(5):
+            t0 = time.perf_counter()
+            for _ in range(10):
+                env.done[:] = False
+                env.time_left_s[:] = cfg.mission_time_s
+                env.slots[:] = 0
+                env.step(a)
+            best = min(best, (time.perf_counter() - t0) / 10 * 1e6)
+        out[f"B={batch}, jammer={mode}"] = best
+    return out
+
+
 def time_core_b1(env: BatchedSearchEnv, recorded: np.ndarray, steps: int) -> float:
     """Env-steps/s of the numpy core at B = 1 replaying the recorded greedy episodes."""
     done = 0
@@ -182,6 +202,8 @@ def main() -> None:
     summary = {key: med(key) for key in rounds[0]}
     ratios = {key: ratio(key) for key in rounds[0] if key != "mpe"}
     profile = profile_parallel(ours, pools["greedy"])
+    profile = profile.replace(str(Path(__file__).resolve().parent.parent) + "/", "")
+    costs = step_costs(cfg, batched_pool["greedy"])
     mean_slots = float(np.mean([len(a) for _, a in greedy_eps]))
     machine = {
         "cpu_count": os.cpu_count(),
@@ -202,6 +224,7 @@ def main() -> None:
                 "machine": machine,
                 "rounds": rounds,
                 "median_steps_per_s": summary,
+                "step_cost_us": costs,
                 "median_ratio_vs_mpe": ratios,
                 "goals": {"parallel": GOAL_PARALLEL, "batched": GOAL_BATCHED},
             },
@@ -251,6 +274,11 @@ def main() -> None:
         "- The B=1 PettingZoo env runs `core.FastSingleEnv`, a scalar twin of the batched step "
         "(same formulas and order of operations, checked against the numpy core in "
         "`tests/test_env_core.py`); the numpy core at B=1 is shown for comparison.",
+        "",
+        "Batched step cost (best of 5, all episodes running, microseconds): "
+        + ", ".join(f"{key}: {value:,.0f}" for key, value in costs.items())
+        + ". A step has a fixed numpy-call cost plus a per-episode cost; the greedy jammer's "
+        "17 candidates x 8 devices rate evaluations are the largest single part.",
         "",
         "cProfile of the parallel env step (greedy proxies, top entries by own time):",
         "",
