@@ -171,6 +171,25 @@ def test_serial_failure_is_retried_then_recorded_and_the_sweep_goes_on(tmp_path,
     assert results.failed_cells(out) == {}  # write_cell clears the record
 
 
+def test_a_results_folder_takes_one_launch_at_a_time(tmp_path):
+    import fcntl
+
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    out = tmp_path / "res"
+    out.mkdir()
+    with (out / ".sweep.lock").open("a+") as other:  # as another live driver would hold it
+        other.write("pid 4242 on elsewhere")
+        other.flush()
+        fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        with pytest.raises(UserInputError) as info:
+            sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+        assert info.value.field == "results" and "pid 4242" in info.value.message
+        assert results.finished_cells(out) == set()
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)  # released
+    assert summary.ok and len(summary.finished) == 2
+    assert pd.read_parquet(out)["cell_id"].nunique() == 2  # the lock file is not a part
+
+
 def test_trial_threads_follow_cpus_per_trial_and_are_restored(tmp_path):
     import torch
 

@@ -21,6 +21,7 @@ import datetime as _dt
 import logging
 import os
 import shutil
+import socket
 import sys
 import time
 import traceback
@@ -33,6 +34,11 @@ from typing import Any
 import torch
 
 from uavsearch import results, train
+
+try:
+    import fcntl
+except ImportError:  # not POSIX: sweeps of one results folder are not locked
+    fcntl = None  # type: ignore[assignment]
 from uavsearch.errors import UserInputError
 from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
@@ -133,21 +139,26 @@ def run_cells(
         results_dir=root, backend=backend, requested=len(unique), skipped=len(unique) - len(pending)
     )
     if pending:
-        summary.launch = _launch_name()
-        tracker = _Progress(len(pending), enabled=progress)
-        if backend == "serial":
-            _run_serial(pending, root, cpus_per_trial, max_failures, tracker, summary)
-        else:
-            _run_ray(
-                pending,
-                root,
-                address,
-                max_concurrent,
-                cpus_per_trial,
-                max_failures,
-                tracker,
-                summary,
-            )
+        with _exclusive(root):
+            done_now = results.finished_cells(root)  # another launch may have just finished some
+            pending = [cfg for cfg in pending if cfg.cell_id() not in done_now]
+            summary.skipped = len(unique) - len(pending)
+            if pending:
+                summary.launch = _launch_name()
+                tracker = _Progress(len(pending), enabled=progress)
+                if backend == "serial":
+                    _run_serial(pending, root, tracker, summary, cpus_per_trial, max_failures)
+                else:
+                    _run_ray(
+                        pending,
+                        root,
+                        tracker,
+                        summary,
+                        address=address,
+                        max_concurrent=max_concurrent,
+                        cpus=cpus_per_trial,
+                        max_failures=max_failures,
+                    )
         with contextlib.suppress(OSError):  # only if empty: partly-done cells keep theirs
             (root / "_checkpoints").rmdir()
     summary.wall_s = time.perf_counter() - t0
@@ -234,10 +245,10 @@ def _tune_trainable(config: dict[str, Any]) -> None:
 def _run_serial(
     pending: list[RunConfig],
     root: Path,
-    cpus: int,
-    max_failures: int,
     tracker: _Progress,
     summary: SweepSummary,
+    cpus: int,
+    max_failures: int,
 ) -> None:
     """The same cells in this process: retries resume from the cell's checkpoint."""
     saved_threads = torch.get_num_threads()
@@ -270,12 +281,13 @@ def _run_serial(
 def _run_ray(
     pending: list[RunConfig],
     root: Path,
+    tracker: _Progress,
+    summary: SweepSummary,
+    *,
     address: str | None,
     max_concurrent: int | None,
     cpus: int,
     max_failures: int,
-    tracker: _Progress,
-    summary: SweepSummary,
 ) -> None:
     for key, value in _TUNE_ENV.items():
         os.environ.setdefault(key, value)
@@ -521,6 +533,39 @@ def _launch_name() -> str:
     """Unique per launch (reusing a Tune name overwrites its state files, ray #35812)."""
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%S")
     return f"sweep-{stamp}-{uuid.uuid4().hex[:6]}"
+
+
+@contextlib.contextmanager
+def _exclusive(root: Path) -> Iterator[None]:
+    """One launch at a time per results folder (two would train the same cells twice, on the
+    same checkpoints): an advisory lock on ``<results>/.sweep.lock``, released by the OS when
+    the driver dies. A folder this call created and left holding only the lock is removed, so
+    an error (e.g. too many CPUs per trial for the cluster) leaves nothing behind."""
+    created = not root.exists()
+    root.mkdir(parents=True, exist_ok=True)
+    lock_path = root / ".sweep.lock"
+    with lock_path.open("a+") as handle:
+        if fcntl is not None:
+            try:
+                fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                handle.seek(0)
+                holder = handle.read().strip() or "unknown"
+                raise UserInputError(
+                    "results",
+                    f"{root} is in use by another sweep ({holder}); wait for it to end or give "
+                    "another --results folder",
+                ) from None
+        handle.seek(0)
+        handle.truncate()
+        handle.write(f"pid {os.getpid()} on {socket.gethostname()}")
+        handle.flush()
+        try:
+            yield
+        except BaseException:
+            if created and [p.name for p in root.iterdir()] == [lock_path.name]:
+                shutil.rmtree(root, ignore_errors=True)
+            raise
 
 
 def _remove_stale_checkpoints(root: Path, finished: set[str]) -> None:
