@@ -556,6 +556,8 @@ def _exclusive(root: Path) -> Iterator[None]:
                     f"{root} is in use by another sweep ({holder}); wait for it to end or give "
                     "another --results folder",
                 ) from None
+            except OSError:  # a file system without flock (some network mounts): no lock
+                pass
         handle.seek(0)
         handle.truncate()
         handle.write(f"pid {os.getpid()} on {socket.gethostname()}")
