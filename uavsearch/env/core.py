@@ -218,11 +218,15 @@ class BatchedSearchEnv:
             sub._rows_k = sub._rows[:, None]
             for name in self._STATE:
                 setattr(sub, name, getattr(self, name)[running])
-            sub_rewards, sub_info = sub._advance(actions[running], g_gv[running], g_jam[running])
-            for name in self._STATE:
-                getattr(self, name)[running] = getattr(sub, name)
             rewards = np.zeros((b, k))
-            rewards[running] = sub_rewards
+            sub_info = {}
+            if running.size:
+                sub_rewards, sub_info = sub._advance(
+                    actions[running], g_gv[running], g_jam[running]
+                )
+                for name in self._STATE:
+                    getattr(self, name)[running] = getattr(sub, name)
+                rewards[running] = sub_rewards
             info = {
                 "slot_s": np.zeros(b),
                 "discarded": np.zeros(b, bool),
