@@ -430,7 +430,7 @@ class BatchedSearchEnv:
         """[B, K, obs_dim] float32: u (row-major), T_r/T, x, y, h, E/E_b (+ extensions)."""
         cfg, b, k, c = self.cfg, self.batch_size, self.n_agents, self.cfg.cells
         obs = np.empty((b, k, self.obs_dim), np.float32)
-        obs[:, :, :c] = self.u.reshape(b, 1, c)
+        obs[:, :, :c] = self.u.reshape(b, c).astype(np.float32)[:, None, :]  # cast once
         obs[:, :, c] = (self.time_left_s / cfg.mission_time_s)[:, None]
         pair = self._pair_features()
         obs[:, :, c + 1 : c + 4] = pair
