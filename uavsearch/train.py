@@ -87,8 +87,8 @@ SCALES: dict[str, ScaleBudget] = {
     ),
     "quick": ScaleBudget(
         episodes=300,
-        eval_every=50,
-        eval_episodes=4,
+        eval_every=25,
+        eval_episodes=5,
         checkpoint_every=50,
         gym_steps=5_000,
         gym_eval_every=1_000,

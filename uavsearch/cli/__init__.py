@@ -13,6 +13,9 @@ import typer
 
 from uavsearch.errors import UserInputError
 
+# typer >= 0.26 vendors click; its UsageError is the base of every parse error
+UsageError: type[Exception] = typer.BadParameter.__mro__[1]
+
 app = typer.Typer(
     name="uavsearch",
     help="Simulate, train, sweep and reproduce the MA-SD3 target-search paper's figures.",
@@ -34,9 +37,22 @@ for _name in _COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point: one-line errors for bad input, exit status 2."""
+    """Console-script entry point: every bad input ends in one ``error: ...`` line and exit 2."""
     try:
-        app()
+        code = app(standalone_mode=False)
+    except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...
+        ctx = getattr(exc, "ctx", None)
+        message = exc.format_message()  # type: ignore[attr-defined]
+        if not message and ctx is not None:  # no arguments at all: show the help
+            typer.echo(ctx.get_help(), err=True)
+        else:
+            hint = f" (see: {ctx.command_path} --help)" if ctx is not None else ""
+            typer.echo(f"error: {message}{hint}", err=True)
+        sys.exit(2)
+    except typer.Abort:
+        typer.echo("aborted", err=True)
+        sys.exit(130)
     except UserInputError as exc:
         typer.echo(f"error: {exc}", err=True)
         sys.exit(2)
+    sys.exit(code if isinstance(code, int) else 0)
