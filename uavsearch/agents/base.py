@@ -47,6 +47,10 @@ class Learner:
         self.spec = spec
         self.config = config
         self.seed = int(seed)
+        # Adam moments of dead units decay into float32 denormals, which are ~10-100x slower on
+        # x86 CPUs (a Pendulum TD3 update slowed from 2.8 to 4.7 ms within 1.5k updates).
+        # Process-wide setting; it only changes values below 1.2e-38 to 0.
+        torch.set_flush_denormal(True)
         self.device = torch.device(device)
         self.dtype = dtype
         self.n_agents = spec.n_agents
