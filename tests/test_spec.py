@@ -76,11 +76,11 @@ def test_shipped_specs_define_every_scale(name):
         ("convergence", "quick", 8 * 1 * 3),
         ("convergence", "paper", 8 * 1 * 10),
         ("accuracy", "smoke", 2 * 2 * 1),
-        ("accuracy", "quick", 8 * 7 * 3),
+        ("accuracy", "quick", 8 * 5 * 3),
         ("accuracy", "paper", 8 * 7 * 10),
-        ("pairs", "quick", 8 * 6 * 3),
+        ("pairs", "quick", 8 * 4 * 3),
         ("pairs", "paper", 8 * 6 * 10),
-        ("jammer", "quick", 8 * 4 * 3),
+        ("jammer", "quick", 8 * 3 * 3),
         ("jammer", "paper", 8 * 7 * 10),
         ("beta", "smoke", 1 * 2 * 1),
         ("beta", "quick", 1 * 3 * 3),
@@ -130,7 +130,7 @@ def test_convergence_cell_is_shared_by_every_sweep(scale):
 def test_cells_follow_the_grid_and_the_scale_budget():
     spec = _spec("pairs")
     cells = spec.cells("quick")
-    assert sorted({c.scenario.pairs for c in cells}) == [1, 2, 3, 4, 5, 6]
+    assert sorted({c.scenario.pairs for c in cells}) == [1, 2, 4, 6]
     assert {c.scenario.detection_accuracy for c in cells} == {0.6}
     assert {c.seed for c in cells} == {0, 1, 2}
     assert {c.budget for c in cells} == {SCALES["quick"].episodes}

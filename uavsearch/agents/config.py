@@ -65,7 +65,7 @@ class LearnerConfig(BaseModel):
         0.005, gt=0.0, le=1.0, description="Polyak rate: target <- tau*online + (1-tau)*target"
     )
     warmup_steps: int = Field(
-        500,
+        256,
         ge=0,
         description="stored transitions before learning; actions are uniform until then",
     )
@@ -80,7 +80,7 @@ class LearnerConfig(BaseModel):
         False, description="SD3 importance weights (official default off)"
     )
     policy_delay: int = Field(2, ge=1, le=100, description="TD3: critic updates per actor update")
-    update_every: int = Field(1, ge=1, le=10_000, description="learn on every n-th update() call")
+    update_every: int = Field(2, ge=1, le=10_000, description="learn on every n-th update() call")
 
     @field_validator("hidden_sizes")
     @classmethod
@@ -124,15 +124,19 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
         buffer_size=5_000,
         warmup_steps=64,
         softmax_samples=4,
+        update_every=1,
     ),
-    # a 2-core machine: ~200 runs in an hour (a quick run is ~1.5-2k env steps, so a short
-    # warm-up); one ma_sd3 update (4 pairs) costs ~10 ms of one core (benchmarks/results/update.md)
+    # a 2-core machine: every quick figure (~160 learner runs) in well under an hour. A quick
+    # run is 300 episodes = ~4-6k env steps; warm-up episodes of uniform actions last ~3 slots,
+    # so a short warm-up (256 steps, ~90 episodes). One update every 2 env steps: one ma_sd3
+    # update (4 pairs, batch 64) costs ~15 ms of one core (benchmarks/results/update.md).
     "quick": dict(
         hidden_sizes=(64, 64, 64),
         batch_size=64,
         buffer_size=20_000,
-        warmup_steps=500,
+        warmup_steps=256,
         softmax_samples=8,
+        update_every=2,
     ),
     # paper-size nets (3 hidden layers), SD3 official K=50 and batch 100; buffer below SD3's 1e6
     # (1e6 joint 4-pair transitions would take ~4.4 GB of float32)
@@ -142,5 +146,6 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
         buffer_size=200_000,
         warmup_steps=10_000,
         softmax_samples=50,
+        update_every=1,
     ),
 }
