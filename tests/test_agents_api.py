@@ -280,3 +280,11 @@ def test_scales_and_overrides():
         LearnerConfig.from_scale("quick", importance_sampling=True, target_noise=0.0)
     with pytest.raises(Exception, match="frozen"):
         quick.gamma = 0.5  # type: ignore[misc]
+
+
+def test_update_flushes_denormals_only_inside_and_restores_them():
+    learner = make_learner("ma_td3", MA_SPEC, smoke(warmup_steps=0), seed=0)
+    learner.store(**random_transitions(MA_SPEC, 16, seed=0))
+    assert learner.update()
+    tiny = float(np.float64(1e-310))  # a float64 subnormal
+    assert tiny * 1.0 != 0.0  # would be 0 if the flush-to-zero flag leaked out of update()

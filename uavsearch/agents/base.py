@@ -47,10 +47,6 @@ class Learner:
         self.spec = spec
         self.config = config
         self.seed = int(seed)
-        # Adam moments of dead units decay into float32 denormals, which are ~10-100x slower on
-        # x86 CPUs (a Pendulum TD3 update slowed from 2.8 to 4.7 ms within 1.5k updates).
-        # Process-wide setting; it only changes values below 1.2e-38 to 0.
-        torch.set_flush_denormal(True)
         self.device = torch.device(device)
         self.dtype = dtype
         self.n_agents = spec.n_agents
@@ -198,7 +194,15 @@ class Learner:
         self.update_calls += 1
         if (self.update_calls - 1) % self.config.update_every != 0:
             return {}
-        return self.update_with(self.draw_plan())
+        # Adam moments of dead units decay into float32 denormals, ~10-100x slower on x86 CPUs
+        # (a Pendulum TD3 update slowed from 2.8 to 4.7 ms within 1.5k updates without this).
+        # The flag is per thread and also affects Python floats (hypothesis refuses to run under
+        # it), so it is on only inside the update and reset to the default (off) afterwards.
+        torch.set_flush_denormal(True)
+        try:
+            return self.update_with(self.draw_plan())
+        finally:
+            torch.set_flush_denormal(False)
 
     # ------------------------------------------------------------------ helpers for subclasses
     def _randn(self, shape: tuple[int, ...], generator: str) -> torch.Tensor:
