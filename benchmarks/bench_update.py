@@ -121,6 +121,14 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
         repeats,
     )
     batched, plain = times["batched"], times["reference"]
+    sample_loop = None
+    if algorithm == "ma_sd3" and scale == "quick":  # context: a reference that also loops over K
+        looping = reference_for(learner, loop_samples=True)
+        sample_loop = time_interleaved(
+            {"loop": lambda: looping.update(learner.draw_plan())},
+            {"loop": max(2, updates // 4)},
+            repeats,
+        )["loop"]
     key = "cpu_min_ms" if torch.get_num_threads() == 1 else "min_ms"
     flops_b = update_flops(algorithm, cfg, SPEC, batched=True)
     flops_r = update_flops(algorithm, cfg, SPEC, batched=False)
@@ -132,6 +140,7 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
         "softmax_samples": cfg.softmax_samples,
         "batched_ms": batched,
         "reference_ms": plain,
+        "reference_sample_loop_ms": sample_loop,
         "speedup_median": plain["median_ms"] / batched["median_ms"],
         "speedup_cpu_median": plain["cpu_median_ms"] / batched["cpu_median_ms"],
         "batched_gflop": flops_b / 1e9,
@@ -196,6 +205,18 @@ def to_markdown(results: dict) -> str:
         for r in run["rows"]
         if r["scale"] == "quick"
     ]
+    for run in results["runs"]:
+        for r in run["rows"]:
+            if r.get("reference_sample_loop_ms"):
+                loop = r["reference_sample_loop_ms"]
+                lines += [
+                    "",
+                    f"For context ({run['threads']} thread(s), ma_sd3 quick): a per-agent reference "
+                    f"that also loops over the K={r['softmax_samples']} samples costs "
+                    f"{loop['cpu_median_ms']:.1f} ms CPU per update (median), "
+                    f"{loop['cpu_median_ms'] / r['batched_ms']['cpu_median_ms']:.1f}x the batched "
+                    "learner; the goal below is judged against the stronger one-pass baseline.",
+                ]
     lines += ["", "Goals (1 thread, quick sizes, CPU time):"]
     for r in quick:
         ok = "met" if r["speedup_cpu_median"] >= 3 else "MISSED"
