@@ -1,7 +1,9 @@
 """Learning-quality checks (minutes): a cooperative one-step game and Gymnasium Pendulum-v1.
 
 Run with ``pytest -m slow tests/test_agents_learning_slow.py``. The loops here are tiny and
-local on purpose (the real train loop lives in uavsearch.train).
+local on purpose (the real train loop lives in uavsearch.train). One core: the coop game takes
+~1 min per learner; Pendulum ~4 min per seed for td3/ddpg and ~10 min per seed for sd3 (K = 50
+samples on 400-300 critics). One Pendulum run: ``python tests/test_agents_learning_slow.py td3 0``.
 """
 
 from __future__ import annotations
