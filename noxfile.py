@@ -50,7 +50,7 @@ def typecheck(session: nox.Session) -> None:
 def bench(session: nox.Session) -> None:
     """Environment, learner-update and Ray-overhead benchmarks; rewrites BENCHMARKS.md."""
     _install(session, "test,bench")
-    for script in ("bench_env.py", "bench_update.py", "bench_ray.py"):
+    for script in ("bench_env.py", "bench_update.py", "bench_train.py", "bench_ray.py"):
         session.run("python", f"benchmarks/{script}")
     session.run("python", "benchmarks/make_report.py")
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-ORDER = ("env", "update", "ray", "reproduce")
+ORDER = ("env", "update", "bench_train", "ray", "reproduce")
 
 HEADER = """# Benchmarks
 

@@ -219,7 +219,7 @@ class BatchedSearchEnv:
             for name in self._STATE:
                 setattr(sub, name, getattr(self, name)[running])
             rewards = np.zeros((b, k))
-            sub_info = {}
+            sub_info: dict[str, np.ndarray] = {}
             if running.size:
                 sub_rewards, sub_info = sub._advance(
                     actions[running], g_gv[running], g_jam[running]
