@@ -86,8 +86,8 @@ SCALES: dict[str, ScaleBudget] = {
         gym_eval_episodes=1,
     ),
     "quick": ScaleBudget(
-        episodes=300,
-        eval_every=25,
+        episodes=240,
+        eval_every=20,
         eval_episodes=5,
         checkpoint_every=50,
         gym_steps=5_000,

@@ -127,7 +127,7 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
         update_every=1,
     ),
     # a 2-core machine: every quick figure (~160 learner runs) in well under an hour. A quick
-    # run is 300 episodes = ~4-6k env steps; warm-up episodes of uniform actions last ~3 slots,
+    # run is 240 episodes = ~3-4k env steps; warm-up episodes of uniform actions last ~3 slots,
     # so a short warm-up (256 steps, ~90 episodes). One update every 2 env steps: one ma_sd3
     # update (4 pairs, batch 64) costs ~15 ms of one core (benchmarks/results/update.md).
     "quick": dict(
