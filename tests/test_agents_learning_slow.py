@@ -68,7 +68,12 @@ def test_multi_agent_learners_reach_the_coop_optimum(algorithm):
     torch.set_num_threads(1)
     game, rng = CoopGame(), np.random.default_rng(2)
     cfg = LearnerConfig.from_scale(
-        "quick", hidden_sizes=(64, 64), batch_size=64, warmup_steps=500, buffer_size=10_000
+        "quick",
+        hidden_sizes=(64, 64),
+        batch_size=64,
+        warmup_steps=500,
+        buffer_size=10_000,
+        update_every=1,
     )
     learner = make_learner(algorithm, game.spec, cfg, seed=0)
     envs = 4  # parallel one-step episodes per env step
@@ -112,6 +117,7 @@ PENDULUM = dict(
     softmax_beta=0.5,  # lockwo/replicating_sd3 Pendulum setting
     softmax_samples=50,
     policy_delay=2,
+    update_every=1,  # one update per env step (official); the quick preset uses 2
 )
 
 
