@@ -64,7 +64,9 @@ def test_mean_ci_rejects_bad_input():
 @given(st.lists(st.floats(1e-6, 1.0), min_size=2, max_size=8))
 def test_mean_ci_interval_lies_within_the_sample_range(values):
     ci = stats.mean_ci(values, n_resamples=500)
-    assert min(values) - 1e-12 <= ci.low <= ci.high <= max(values) + 1e-12
+    tol = 1e-12  # resample means of near-equal values differ by rounding (an ulp), not more
+    assert min(values) - tol <= ci.low <= ci.high + tol
+    assert ci.high <= max(values) + tol
 
 
 # --- relative_reduction --------------------------------------------------------------------
