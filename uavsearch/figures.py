@@ -23,11 +23,9 @@ import hashlib
 import io
 import json
 import math
-import subprocess
 import textwrap
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any, cast
 
@@ -39,7 +37,7 @@ from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.axes3d import Axes3D
 
-from uavsearch import results, stats
+from uavsearch import provenance, results, stats
 from uavsearch.errors import ResultsError, UserInputError
 
 FIGURES = ("convergence", "accuracy", "pairs", "jammer", "beta", "trajectory")
@@ -870,36 +868,13 @@ def sha256_file(path: Path) -> str:
 
 
 def package_versions() -> dict[str, str]:
-    import uavsearch
-
-    out = {}
-    for name in MANIFEST_PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:  # e.g. uavsearch run from a checkout
-            out[name] = uavsearch.__version__ if name == "uavsearch" else "not installed"
-    return out
+    return provenance.package_versions(MANIFEST_PACKAGES)
 
 
 def code_revision() -> dict[str, Any]:
     """``git rev-parse HEAD`` of the checkout and whether tracked files differ from it."""
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
-        )
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return {"commit": None, "dirty": None}
-    if rev.returncode != 0:
-        return {"commit": None, "dirty": None}
-    return {"commit": rev.stdout.strip(), "dirty": bool(status.stdout.strip())}
+    commit, dirty = provenance.git_revision()
+    return {"commit": commit, "dirty": dirty}
 
 
 def parquet_parts(

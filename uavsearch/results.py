@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import subprocess
 import tempfile
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -38,6 +37,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from uavsearch import provenance
 from uavsearch.errors import ResultsError
 
 if TYPE_CHECKING:
@@ -602,38 +602,15 @@ def _load_side(path: str | os.PathLike[str], kind: str, schema: pa.Schema, stric
 
 @functools.cache
 def _package_versions() -> dict[str, str]:
-    from importlib import metadata
-
-    out = {}
-    for name in ("uavsearch", "numpy", "torch", "pandas", "pyarrow", "gymnasium", "pydantic"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = "not installed"
-    return out
+    names = ("uavsearch", "numpy", "torch", "pandas", "pyarrow", "gymnasium", "pydantic")
+    return provenance.package_versions(names)
 
 
 @functools.cache
 def _git_revision() -> dict[str, Any]:
     """The checkout's git revision and dirty flag, or "unknown" outside a git checkout."""
-    here = Path(__file__).resolve().parent
-    try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
-        )
-        if rev.returncode != 0:
-            return {"revision": "unknown", "dirty": None}
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-        dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
-        return {"revision": rev.stdout.strip(), "dirty": dirty}
-    except (OSError, subprocess.SubprocessError):
-        return {"revision": "unknown", "dirty": None}
+    revision, dirty = provenance.git_revision()
+    return {"revision": revision or "unknown", "dirty": dirty}
 
 
 def _cell_label(cell_id: str, cfg: RunConfig) -> dict[str, Any]:
