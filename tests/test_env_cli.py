@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import pytest
 from typer.testing import CliRunner
 
@@ -58,11 +60,19 @@ def test_bound_prints_table_value():
         (["simulate", "--pairs", "9"], "error: --pairs: must be in 1..6"),
         (["simulate", "--policy", "smart"], "error: --policy: must be one of random"),
         (["simulate", "--detection-accuracy", "1.5"], "error: --detection-accuracy: must be in"),
-        (["simulate", "--jammer-power-w", "-1"], "error: --jammer-power-w: must be >= 0"),
+        (
+            ["simulate", "--jammer-power-w", "-1"],
+            "error: --jammer-power-w: must be >= 0 and <= 100 W",
+        ),
         (["simulate", "--preset", "huge"], "error: --preset: must be one of paper, extended"),
         (["simulate", "--episodes", "0"], "error: --episodes: must be >= 1"),
-        (["bound", "--mean-slot-s", "0"], "error: --mean-slot-s: must be > 0"),
-        (["bound", "--pairs", "0"], "error: --pairs: must be an integer >= 1"),
+        (["simulate", "--jammer-power-w", "1e308"], "error: --jammer-power-w: must be >= 0 and"),
+        (["simulate", "--seed", "-3"], "error: --seed: must be >= 0, got -3"),
+        (["bound", "--mean-slot-s", "0"], "error: --mean-slot-s: must be a finite number > 0"),
+        (["bound", "--mean-slot-s", "inf"], "error: --mean-slot-s: must be a finite number > 0"),
+        (["bound", "--pairs", "0"], "error: --pairs: must be in 1..6"),
+        (["bound", "--pairs", "99"], "error: --pairs: must be in 1..6"),
+        (["bound", "--mission-time-s", "inf"], "error: --mission-time-s: must be finite"),
     ],
 )
 def test_bad_options_exit_2_with_one_line(args, message):
@@ -70,3 +80,23 @@ def test_bad_options_exit_2_with_one_line(args, message):
     assert result.exit_code == 2
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith(message), result.output
+
+
+def test_mean_slot_duration_skips_episodes_without_slots():
+    from uavsearch.cli.env_cmds import mean_slot_duration
+
+    rows = [
+        {"slots": 2.0, "mean_slot_duration_s": 3.0},
+        {"slots": 0.0, "mean_slot_duration_s": float("nan")},  # ended before its first slot
+        {"slots": 1.0, "mean_slot_duration_s": 6.0},
+    ]
+    assert mean_slot_duration(rows) == pytest.approx(4.0)  # (2*3 + 1*6) / 3 slots
+    assert math.isnan(mean_slot_duration(rows[1:2]))
+
+
+def test_simulate_random_20_episodes_prints_a_finite_slot_duration():
+    # random seed 16 ends before its first slot completes (0 slots, NaN mean duration)
+    result = runner.invoke(app, ["simulate", "--policy", "random", "--episodes", "20"])
+    assert result.exit_code == 0, result.output
+    line = next(x for x in result.output.splitlines() if x.startswith("mean slot duration"))
+    assert "nan" not in line and float(line.split(":")[1]) > 0

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -42,26 +43,29 @@ def test_train_gym_with_steps(tmp_path: Path):
     assert "episode_return" in res.output
 
 
-BAD_OPTIONS = [
-    (["--algo", "ma_ppo"], "algorithm"),
-    (["--algo", "ma_sd3", "--scale", "huge"], "scale"),
-    (["--algo", "ma_sd3", "--pairs", "9"], "pairs"),
-    (["--algo", "ma_sd3", "--detection-accuracy", "1.2"], "detection_accuracy"),
-    (["--algo", "ma_sd3", "--jammer-power-w", "-1"], "jammer_power_w"),
-    (["--algo", "ma_sd3", "--preset", "fancy"], "preset"),
-    (["--algo", "ma_sd3", "--beta", "0"], "learner:softmax_beta"),
-    (["--algo", "ma_td3", "--beta", "2"], "beta"),
-    (["--algo", "ma_sd3", "--steps", "100"], "steps"),
-    (["--algo", "ma_sd3", "--episodes", "0"], "episodes"),
-    (["--algo", "ma_sd3", "--seed", "-1"], "seed"),
-    (["--algo", "ma_sd3", "--device", "tpu"], "device"),
-    (["--algo", "ma_sd3", "--threads", "0"], "threads"),
-    (["--algo", "sd3", "--task", "gym:NoSuchEnv-v0"], "task"),
-    (["--algo", "sd3", "--task", "gym:CartPole-v1"], "task"),  # Discrete actions
-    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--episodes", "3"], "episodes"),
-    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--pairs", "2"], "pairs"),
-    (["--algo", "ma_sd3", "--task", "gym:Pendulum-v1"], "algorithm"),
-    (["--algo", "ma_sd3", "--task", "mujoco"], "task"),
+BAD_OPTIONS = [  # the error names the option as typed on the command line
+    (["--algo", "ma_ppo"], "--algo"),
+    (["--algo", "ma_sd3", "--scale", "huge"], "--scale"),
+    (["--algo", "ma_sd3", "--pairs", "9"], "--pairs"),
+    (["--algo", "ma_sd3", "--detection-accuracy", "1.2"], "--detection-accuracy"),
+    (["--algo", "ma_sd3", "--jammer-power-w", "-1"], "--jammer-power-w"),
+    (["--algo", "ma_sd3", "--jammer-power-w", "1e308"], "--jammer-power-w"),
+    (["--algo", "ma_sd3", "--jammer-power-w", "nan"], "--jammer-power-w"),
+    (["--algo", "ma_sd3", "--preset", "fancy"], "--preset"),
+    (["--algo", "ma_sd3", "--beta", "0"], "--beta"),
+    (["--algo", "ma_td3", "--beta", "2"], "--beta"),
+    (["--algo", "ma_sd3", "--steps", "100"], "--steps"),
+    (["--algo", "ma_sd3", "--episodes", "0"], "--episodes"),
+    (["--algo", "ma_sd3", "--eval-every", "0"], "--eval-every"),
+    (["--algo", "ma_sd3", "--seed", "-1"], "--seed"),
+    (["--algo", "ma_sd3", "--device", "tpu"], "--device"),
+    (["--algo", "ma_sd3", "--threads", "0"], "--threads"),
+    (["--algo", "sd3", "--task", "gym:NoSuchEnv-v0"], "--task"),
+    (["--algo", "sd3", "--task", "gym:CartPole-v1"], "--task"),  # Discrete actions
+    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--episodes", "3"], "--episodes"),
+    (["--algo", "sd3", "--task", "gym:Pendulum-v1", "--pairs", "2"], "--pairs"),
+    (["--algo", "ma_sd3", "--task", "gym:Pendulum-v1"], "--algo"),
+    (["--algo", "ma_sd3", "--task", "mujoco"], "--task"),
 ]
 
 
@@ -83,7 +87,57 @@ def test_results_path_that_is_a_file_is_refused(tmp_path: Path):
     f = tmp_path / "res"
     f.write_text("x")
     res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--results", str(f))
-    assert res.exit_code == 2 and "error: results:" in res.output
+    assert res.exit_code == 2 and "error: --results:" in res.output
+
+
+def unwritable_folder(tmp_path: Path) -> Path:
+    """A folder nobody can create files in: read-only bits, or /proc when running as root."""
+    if os.geteuid() == 0:
+        return Path("/proc")
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    return locked
+
+
+@pytest.mark.parametrize("option", ["--results", "--checkpoint"])
+def test_unwritable_output_is_refused_before_training(tmp_path: Path, monkeypatch, option: str):
+    from uavsearch import train
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("trained although the output folder is not writable")
+
+    monkeypatch.setattr(train, "run", must_not_run)
+    locked = unwritable_folder(tmp_path)
+    args = ["train", "--algo", "greedy", "--scale", "smoke", "--results", str(tmp_path / "r")]
+    res = invoke(*args, option, str(locked / "uavsearch-sub"))
+    assert res.exit_code == 2, res.output
+    assert f"error: {option}: " in res.output and "not writable" in res.output
+    assert not (locked / "uavsearch-sub").exists() and not (tmp_path / "r").exists()
+
+
+def test_plain_progress_lines_outside_a_terminal(tmp_path: Path):
+    res = runner.invoke(app, ["train", "--algo", "ma_td3", "--scale", "smoke", "--episodes", "4",
+                              "--results", str(tmp_path / "r")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    lines = [line for line in res.output.splitlines() if line.startswith("ma_td3 seed 0:")]
+    assert [line.split(",")[0] for line in lines] == [
+        f"ma_td3 seed 0: {i}/4 episodes" for i in range(1, 5)
+    ]
+    assert "0:0" not in res.output and "━" not in res.output
+
+
+def test_results_takes_the_folder_as_option_or_positional(tmp_path: Path):
+    out = tmp_path / "res"
+    assert invoke("train", "--algo", "greedy", "--scale", "smoke", "--results", str(out),
+                  "--quiet").exit_code == 0  # fmt: skip
+    by_option, by_position = invoke("results", "--results", str(out)), invoke("results", str(out))
+    assert by_option.exit_code == 0 and by_position.exit_code == 0
+    assert by_option.output == by_position.output and "cells: 1" in by_option.output
+    both = invoke("results", str(out), "--results", str(tmp_path / "other"))
+    assert both.exit_code == 2 and "error: --results: two folders given" in both.output
+    none = invoke("results")
+    assert none.exit_code == 2 and "error: --results:" in none.output
 
 
 def test_divergence_exits_1_and_writes_nothing(tmp_path: Path, monkeypatch):

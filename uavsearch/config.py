@@ -48,6 +48,21 @@ def start_cells(cells_per_side: int) -> tuple[tuple[int, int], ...]:
     return ((1, 1), (n, n), (1, n), (n, 1), (1, n // 2 + 1), (n, n // 2))
 
 
+#: Transmit powers [W] and their documented range [0, MAX_POWER_W]: 100 W (50 dBm) is far above
+#: any UAV, GV or portable jammer; beyond it float64 SINRs lose meaning (1e308 W gave NaN slots).
+POWER_FIELDS = ("jammer_power_w", "uav_tx_power_w", "gv_tx_power_w")
+MAX_POWER_W = 100.0
+
+
+def _flat_floats(value: Any) -> list[float]:
+    """Every float inside a (nested) tuple; [] for anything else."""
+    if isinstance(value, float):
+        return [value]
+    if isinstance(value, tuple | list):
+        return [v for item in value for v in _flat_floats(item)]
+    return []
+
+
 class ScenarioConfig(BaseModel):
     """One simulator scenario. Defaults are env_model §1; see the module docstring for presets."""
 
@@ -56,7 +71,9 @@ class ScenarioConfig(BaseModel):
     # --- sweep axes -------------------------------------------------------------------------
     pairs: int = Field(default=4, description="Number K of UAV-GV pairs (agents), 1..6.")
     detection_accuracy: float = Field(default=0.6, description="Detection accuracy rho, in (0, 1).")
-    jammer_power_w: float = Field(default=0.15, description="Jammer transmit power P_J [W], >= 0.")
+    jammer_power_w: float = Field(
+        default=0.15, description="Jammer transmit power P_J [W], in [0, 100]."
+    )
 
     # --- area, time ---------------------------------------------------------------------------
     area_side_m: float = Field(default=200.0, description="Side of the square search area [m].")
@@ -115,8 +132,10 @@ class ScenarioConfig(BaseModel):
     )
 
     # --- devices and computation (eqs. 3-4) -------------------------------------------------
-    uav_tx_power_w: float = Field(default=0.1, description="UAV transmit power P_U [W].")
-    gv_tx_power_w: float = Field(default=0.2, description="GV transmit power P_V [W].")
+    uav_tx_power_w: float = Field(
+        default=0.1, description="UAV transmit power P_U [W], in [0, 100]."
+    )
+    gv_tx_power_w: float = Field(default=0.2, description="GV transmit power P_V [W], in [0, 100].")
     cycles_per_bit: float = Field(default=1000.0, description="CPU cycles per bit C.")
     uav_cpu_hz: float = Field(default=1e9, description="UAV local CPU frequency f_U [Hz].")
     gv_cpu_hz: float = Field(default=2e9, description="GV local CPU frequency f_V [Hz].")
@@ -166,6 +185,14 @@ class ScenarioConfig(BaseModel):
     def _check_ranges(self) -> ScenarioConfig:  # noqa: C901 - one check per field
         def bad(field: str, message: str) -> None:
             raise ValueError(f"{field}: {message}")
+
+        for name, value in self:  # NaN / inf in any number poisons every slot duration
+            numbers = [value] if isinstance(value, float) else _flat_floats(value)
+            if not all(math.isfinite(v) for v in numbers):
+                bad(name, f"must be finite, got {value}")
+        for name in POWER_FIELDS:
+            if not 0.0 <= getattr(self, name) <= MAX_POWER_W:
+                bad(name, f"must be >= 0 and <= {MAX_POWER_W:g} W, got {getattr(self, name)}")
 
         if not 0.0 < self.detection_accuracy < 1.0:
             bad("detection_accuracy", f"must be in (0, 1), got {self.detection_accuracy}")

@@ -22,6 +22,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # plain help: rich markup would eat units such as "[s]" and print "<bool>" after flags
+    rich_markup_mode=None,
 )
 
 _COMMAND_MODULES = ("env_cmds", "train_cmds", "sweep_cmds", "figure_cmds")

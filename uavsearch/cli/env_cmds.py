@@ -2,36 +2,13 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
+import math
 
 import numpy as np
 import typer
 
 from uavsearch.cli._common import user_errors
 from uavsearch.errors import UserInputError
-
-_OPTION_FIELDS = {
-    "policy",
-    "preset",
-    "pairs",
-    "detection_accuracy",
-    "jammer_power_w",
-    "mean_slot_s",
-    "mission_time_s",
-    "episodes",
-}
-
-
-@contextlib.contextmanager
-def _as_options() -> Iterator[None]:
-    """Name the command-line option (``--pairs``) instead of the config field (``pairs``)."""
-    try:
-        yield
-    except UserInputError as exc:
-        if exc.field in _OPTION_FIELDS:
-            raise UserInputError("--" + exc.field.replace("_", "-"), exc.message) from None
-        raise
 
 
 def simulate_cmd(
@@ -44,7 +21,7 @@ def simulate_cmd(
     jammer_power_w: float | None = typer.Option(None, help="Jammer power [W], >= 0."),
 ) -> None:
     """Run baseline episodes and print the final average uncertainty and slot statistics."""
-    with user_errors(), _as_options():
+    with user_errors():
         from uavsearch.baselines import BASELINES
         from uavsearch.config import ScenarioConfig
         from uavsearch.env import simulate
@@ -53,6 +30,8 @@ def simulate_cmd(
             raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
         if episodes < 1:
             raise UserInputError("episodes", f"must be >= 1, got {episodes}")
+        if seed < 0:
+            raise UserInputError("seed", f"must be >= 0, got {seed}")
         overrides = {
             name: value
             for name, value in (
@@ -65,6 +44,7 @@ def simulate_cmd(
         scenario = ScenarioConfig.from_preset(preset, **overrides)
         rows = [simulate(policy, scenario, seed + i) for i in range(episodes)]
         mean = {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
+        slot_s = mean_slot_duration(rows)
         typer.echo(
             f"policy={policy} preset={preset} pairs={scenario.pairs} "
             f"detection_accuracy={scenario.detection_accuracy} "
@@ -72,7 +52,10 @@ def simulate_cmd(
         )
         typer.echo(f"final average uncertainty: {mean['avg_uncertainty']:.4f}")
         typer.echo(f"slots: {mean['slots']:.1f}")
-        typer.echo(f"mean slot duration [s]: {mean['mean_slot_duration_s']:.3f}")
+        typer.echo(
+            "mean slot duration [s]: "
+            + ("n/a (no episode completed a slot)" if math.isnan(slot_s) else f"{slot_s:.3f}")
+        )
         typer.echo(f"UAV energy [J] (mean over UAVs): {mean['uav_energy_j']:.0f}")
         typer.echo(f"battery depletions: {mean['battery_depletions']:.2f}")
         typer.echo(f"episode return: {mean['episode_return']:.3f}")
@@ -80,15 +63,26 @@ def simulate_cmd(
 
 def bound_cmd(
     detection_accuracy: float = typer.Option(0.6, help="Detection accuracy in (0, 1)."),
-    pairs: int = typer.Option(4, help="Number of UAV-GV pairs."),
+    pairs: int = typer.Option(4, help="Number of UAV-GV pairs (1..6)."),
     mean_slot_s: float | None = typer.Option(
         None, help="Mean slot length [s]; default: the 180-slot cap (all straight, no delay)."
     ),
-    mission_time_s: float = typer.Option(240.0, help="Mission time [s]."),
+    mission_time_s: float = typer.Option(240.0, help="Mission time [s], finite and > 0."),
 ) -> None:
     """Print the analytic lower bound on the final average uncertainty (env_model §5)."""
-    with user_errors(), _as_options():
+    with user_errors():
         from uavsearch.baselines import uncertainty_lower_bound
+        from uavsearch.config import ScenarioConfig
+
+        # the same ranges as every other command (pairs 1..6, accuracy in (0, 1), ...)
+        ScenarioConfig.from_preset(
+            "paper",
+            pairs=pairs,
+            detection_accuracy=detection_accuracy,
+            mission_time_s=mission_time_s,
+        )
+        if mean_slot_s is not None and not (mean_slot_s > 0 and math.isfinite(mean_slot_s)):
+            raise UserInputError("mean_slot_s", f"must be a finite number > 0, got {mean_slot_s}")
 
         joint = uncertainty_lower_bound(pairs, detection_accuracy, mean_slot_s, mission_time_s)
         two = uncertainty_lower_bound(
@@ -100,6 +94,20 @@ def bound_cmd(
         )
         typer.echo(f"lower bound on average uncertainty (A, joint detection): {joint:.4e}")
         typer.echo(f"lower bound, two independent detections (B): {two:.4e}")
+
+
+def mean_slot_duration(rows: list[dict[str, float]]) -> float:
+    """Mean slot duration over all slots of all episodes (episodes with 0 slots add nothing).
+
+    NaN only when no episode has a slot. A plain mean of per-episode means would be NaN as soon
+    as one episode ends before its first slot completes.
+    """
+    slots = np.array([r["slots"] for r in rows], dtype=float)
+    durations = np.array([r["mean_slot_duration_s"] for r in rows], dtype=float)
+    has = slots > 0
+    if not has.any():
+        return math.nan
+    return float(np.sum(durations[has] * slots[has]) / np.sum(slots[has]))
 
 
 def register(app: typer.Typer) -> None:

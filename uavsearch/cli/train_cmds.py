@@ -14,7 +14,7 @@ from typing import Any
 
 import typer
 
-from uavsearch.cli._common import user_errors
+from uavsearch.cli._common import EXIT_INTERRUPTED, check_writable, user_errors
 from uavsearch.errors import UserInputError
 
 #: Exit status of a run that diverged (not a user-input error, so not 2).
@@ -86,9 +86,10 @@ def train(
         )
         if threads < 1:
             raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
-        for name, path in (("results", results_dir), ("checkpoint", checkpoint_dir)):
-            if path is not None and path.exists() and not path.is_dir():
-                raise UserInputError(name, f"{path} exists and is not a folder")
+        # every output location is checked before any work: a run is never lost at the end
+        check_writable(results_dir, "results")
+        if checkpoint_dir is not None:
+            check_writable(checkpoint_dir, "checkpoint")
 
         import torch
 
@@ -111,22 +112,39 @@ def train(
         except KeyboardInterrupt:
             hint = "rerun the same command to resume" if checkpoint_dir else "nothing was written"
             typer.echo(f"interrupted; {hint}", err=True)
-            raise typer.Exit(code=130) from None
+            raise typer.Exit(code=EXIT_INTERRUPTED) from None
         part = results.write_cell(results_dir, result, {"command": "uavsearch train"})
         typer.echo(_run_summary(result, part))
 
 
 def results_cmd(
-    dataset: Path = typer.Argument(..., help="Results dataset folder."),
+    dataset: Path | None = typer.Argument(
+        None, help="Results dataset folder (the same as --results; kept for old scripts)."
+    ),
+    results_dir: Path | None = typer.Option(
+        None, "--results", help="Results dataset folder (like every other command)."
+    ),
     spec_file: Path | None = typer.Option(
         None, "--spec", help="Sweep spec (sweeps/X.toml): also list its missing cells."
     ),
     scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
-    """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells."""
+    """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells.
+
+    The folder is given with --results (as for train, sweep, figure); a positional folder
+    still works.
+    """
     with user_errors():
         from uavsearch import results
+
+        if dataset is not None and results_dir is not None and dataset != results_dir:
+            raise UserInputError(
+                "results", f"two folders given ({dataset} and --results {results_dir}); give one"
+            )
+        dataset = dataset if dataset is not None else results_dir
+        if dataset is None:
+            raise UserInputError("results", "give the results folder: --results DIR")
 
         expected = None
         if spec_file is not None:
@@ -224,16 +242,32 @@ def _build_config(
 
 
 class _ProgressBar:
-    """A rich progress bar fed by ``train.Progress`` callbacks (on stderr)."""
+    """Progress on stderr fed by ``train.Progress`` callbacks.
 
-    def __init__(self, enabled: bool) -> None:
+    On a terminal: a rich progress bar. Elsewhere (a log file, a pipe, CI): one plain line at
+    the start, at every tenth of the budget and at the end, never bar fragments.
+    """
+
+    #: plain mode: lines at every 1/PLAIN_LINES of the budget
+    PLAIN_LINES = 10
+
+    def __init__(self, enabled: bool, terminal: bool | None = None) -> None:
         self.enabled = enabled
+        self._terminal = terminal
         self._progress: Any = None
         self._task: Any = None
+        self._plain = False
+        self._last_tenth = -1
 
     def __enter__(self) -> _ProgressBar:
         if self.enabled:
             from rich.console import Console
+
+            console = Console(stderr=True)
+            terminal = console.is_terminal if self._terminal is None else self._terminal
+            if not terminal:
+                self._plain = True
+                return self
             from rich.progress import (
                 BarColumn,
                 MofNCompleteColumn,
@@ -251,7 +285,7 @@ class _ProgressBar:
                 TextColumn("{task.fields[metrics]}"),
                 TimeElapsedColumn(),
                 TimeRemainingColumn(),
-                console=Console(stderr=True),
+                console=console,
                 transient=False,
             )
             self._progress.__enter__()
@@ -262,6 +296,9 @@ class _ProgressBar:
             self._progress.__exit__(*exc)
 
     def update(self, p: Any) -> None:
+        if self._plain:
+            self._plain_line(p)
+            return
         if self._progress is None:
             return
         if self._task is None:
@@ -274,6 +311,19 @@ class _ProgressBar:
             f"{p.steps_per_s:.0f} steps/s"
         )
         self._progress.update(self._task, completed=p.done, metrics=metrics)
+
+    def _plain_line(self, p: Any) -> None:
+        tenth = self.PLAIN_LINES * p.done // max(p.total, 1)
+        if tenth == self._last_tenth:
+            return
+        self._last_tenth = tenth
+        short = "u" if p.metric == "avg_uncertainty" else "return"
+        typer.echo(
+            f"{p.algorithm} seed {p.seed}: {p.done}/{p.total} {p.unit}, "
+            f"train {short} {_fmt(p.last_train)}, eval {short} {_fmt(p.last_eval)}, "
+            f"{p.steps_per_s:.0f} steps/s",
+            err=True,
+        )
 
 
 def _strict_json(obj: Any) -> Any:
