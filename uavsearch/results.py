@@ -6,11 +6,18 @@ A results folder is a Hive-partitioned dataset, one part per finished sweep cell
                                                        the partition column ``algorithm``)
     <dataset>/_trajectories/part-<cell_id>.parquet    final-eval trajectory (TRAJECTORY_SCHEMA)
     <dataset>/_maps/part-<cell_id>.parquet            final-eval uncertainty map (MAP_SCHEMA)
+    <dataset>/_diagnostics/part-<cell_id>.parquet     learning diagnostics per evaluation
+                                                       (DIAGNOSTIC_SCHEMA)
     <dataset>/_failed/<cell_id>.json                  a failed cell (error text + config)
+    <dataset>/_damaged/<utc stamp>/...                parts that did not read back complete,
+                                                       moved aside by a sweep (never deleted)
 
 Every part is written to a temp file whose name starts with ``.`` in the same folder, fsynced
 and renamed with ``os.replace``, so a reader never sees half a file and the episode part's
-presence means the cell is finished. Readers (``pandas.read_parquet``, ``pyarrow.dataset``)
+presence means the cell is finished -- if it reads back complete and matches its cell
+(:func:`check_cell`): schema version, kind, cell id, algorithm, columns, every row readable, the
+row counts recorded at write time and, for uavsearch runs, the row count the RunConfig implies.
+Parts are written with the mode the umask gives (not mkstemp's 0600). Readers (``pandas.read_parquet``, ``pyarrow.dataset``)
 skip names starting with ``.`` or ``_``.
 
 ``pandas.read_parquet(dataset)`` loads every episode as one tidy table; the partition column
@@ -30,6 +37,7 @@ import re
 import tempfile
 import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -38,7 +46,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from uavsearch import provenance
-from uavsearch.errors import ResultsError
+from uavsearch.errors import ResultsError, UserInputError
 
 if TYPE_CHECKING:
     from uavsearch.train import RunConfig, RunResult
@@ -116,11 +124,48 @@ MAP_SCHEMA = pa.schema(
     ]
 )
 
+#: Direction names of the codec's 8 headings (env/codec.py DIRECTION_NAMES), column suffixes.
+_DIRECTIONS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
+
+#: One row per evaluation of a learner run: what the learner did and how its critic fits
+#: (issue 8). Column meanings: ``uavsearch.train.DIAGNOSTIC_COLUMNS``; saturated_share_d<i>:
+#: share of proxy action dimension i at +-1; direction_share_<dir>: share of moves per heading.
+DIAGNOSTIC_SCHEMA = pa.schema(
+    [
+        ("cell_id", pa.string()),
+        ("algorithm", pa.string()),
+        ("seed", pa.int64()),
+        ("evaluation", pa.int64()),
+        ("train_episodes_done", pa.int64()),
+        ("env_steps", pa.int64()),
+        *[(f"saturated_share_d{i}", pa.float64()) for i in range(7)],
+        *[(f"direction_share_{d}", pa.float64()) for d in _DIRECTIONS],
+        ("reversal_share", pa.float64()),
+        ("cells_per_pair", pa.float64()),
+        ("cells_per_slot", pa.float64()),
+        ("slots", pa.float64()),
+        ("discard_rate", pa.float64()),
+        ("mean_offload_uav", pa.float64()),
+        ("mean_offload_gv", pa.float64()),
+        ("critic_loss", pa.float64()),
+        ("actor_loss", pa.float64()),
+        ("q_t0", pa.float64()),
+        ("mc_return_t0", pa.float64()),
+        ("q_return_corr", pa.float64()),
+    ]
+)
+
+#: Side parts written before the episode part, in this order (folder ``_<kind>``).
+SIDE_KINDS = ("trajectories", "maps", "diagnostics")
+#: Where a sweep moves parts that do not read back complete (``_damaged/<utc stamp>/...``).
+DAMAGED_DIR = "_damaged"
+
 _PART_RE = re.compile(r"^part-([0-9a-f]{16})\.parquet$")
 _KIND_SCHEMA = {
     "episodes": EPISODE_FILE_SCHEMA,
     "trajectories": TRAJECTORY_SCHEMA,
     "maps": MAP_SCHEMA,
+    "diagnostics": DIAGNOSTIC_SCHEMA,
 }
 _SUMMARY_COLUMNS = [
     "cell_id",
@@ -147,11 +192,11 @@ def write_cell(
 ) -> Path:
     """Write one finished cell; returns the episode part's path.
 
-    Trajectory and map parts are written first, the episode part last (its presence marks the
-    cell finished), each atomically. Writing a cell again replaces its parts, and a recorded
-    failure of that cell is cleared. ``cell_meta`` (JSON-able, e.g. a sweep id) is stored in the
-    key-value metadata next to the RunConfig JSON, schema version, package versions and git
-    revision.
+    Trajectory, map and diagnostics parts are written first, the episode part last (its
+    presence marks the cell finished), each atomically. Writing a cell again replaces its
+    parts, and a recorded failure of that cell is cleared. ``cell_meta`` (JSON-able, e.g. a
+    sweep id) is stored in the key-value metadata next to the RunConfig JSON, schema version,
+    package versions, git revision and the row count of every part (checked on read back).
     """
     config = result.config
     cell_id = config.cell_id()
@@ -164,15 +209,24 @@ def write_cell(
     _check_constant(episodes, "algorithm", algorithm)
     _check_constant(episodes, "schema_version", SCHEMA_VERSION)
     episodes = episodes.drop_columns([PARTITION_COLUMN])
-    trajectories = _table(result.trajectories, TRAJECTORY_SCHEMA, "trajectories")
-    maps = _table(result.maps, MAP_SCHEMA, "maps")
+    sides = {
+        "trajectories": _table(result.trajectories, TRAJECTORY_SCHEMA, "trajectories"),
+        "maps": _table(result.maps, MAP_SCHEMA, "maps"),
+        "diagnostics": _table(
+            getattr(result, "diagnostics", None) or [], DIAGNOSTIC_SCHEMA, "diagnostics"
+        ),
+    }
+    for table in sides.values():
+        if len(table):
+            _check_constant(table, "cell_id", cell_id)
 
     root = Path(dataset_dir)
     meta = _metadata(config, cell_meta)
+    meta["rows"] = {"episodes": len(episodes), **{k: len(t) for k, t in sides.items()}}
     json.dumps(meta)  # cell_meta must be JSON-able: fail before anything is written
     name = f"part-{cell_id}.parquet"
-    for kind, table in (("trajectories", trajectories), ("maps", maps)):
-        target = root / f"_{kind}" / name
+    for kind in SIDE_KINDS:
+        table, target = sides[kind], root / f"_{kind}" / name
         if len(table):
             _atomic_write_table(table, target, {**meta, "kind": kind})
         else:  # a rewrite without them (gym tasks) must not leave a stale part behind
@@ -229,8 +283,157 @@ def failed_cells(dataset_dir: str | os.PathLike[str]) -> dict[str, dict[str, Any
 
 
 def finished_cells(dataset_dir: str | os.PathLike[str]) -> set[str]:
-    """Cell ids with a complete episode part (parts only appear complete, by atomic rename)."""
-    return {cell_id for cell_id, _ in _episode_parts(Path(dataset_dir))}
+    """Cell ids whose parts read back complete and match their cell (:func:`check_cell`)."""
+    return scan(dataset_dir).finished
+
+
+@dataclass
+class Scan:
+    """What :func:`scan` found: finished cells, and the damaged ones with the reason."""
+
+    finished: set[str] = field(default_factory=set)
+    damaged: dict[str, str] = field(default_factory=dict)
+
+
+def scan(dataset_dir: str | os.PathLike[str], cell_ids: Iterable[str] | None = None) -> Scan:
+    """Check the episode part of every cell (or of ``cell_ids`` only) with :func:`check_cell`.
+
+    A cell with no episode part is neither finished nor damaged (it has not run yet).
+    """
+    root = Path(dataset_dir)
+    wanted = None if cell_ids is None else set(cell_ids)
+    out = Scan()
+    for cell_id, part in _episode_parts(root):
+        if wanted is not None and cell_id not in wanted:
+            continue
+        reason = check_cell(root, cell_id, part)
+        if reason is None:
+            out.finished.add(cell_id)
+        else:
+            out.damaged[cell_id] = reason
+    return out
+
+
+def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) -> str | None:
+    """Why the cell whose episode part is ``part`` is not finished, or None when it is.
+
+    Finished means: the episode part reads back in full with this version's schema, its
+    metadata names this cell, kind and algorithm, its rows carry this cell id, its row counts
+    equal the ones recorded at write time, a uavsearch run has the rows its RunConfig implies
+    (``budget`` train rows for a learner, ``eval_episodes`` per evaluation), and every side part
+    the metadata lists (or that exists) reads back complete too.
+    """
+    root = Path(dataset_dir)
+    try:
+        table, meta = _read_part_and_metadata(part, "episodes", cell_id)
+        rows = meta.get("rows") or {}
+        if "episodes" in rows and rows["episodes"] != len(table):
+            return f"{part}: {len(table)} episode rows, {rows['episodes']} were written"
+        if set(table.column("cell_id").to_pylist()) != {cell_id}:
+            return f"{part}: rows of another cell"
+        expected = expected_episode_rows(meta.get("config") or {})
+        if expected is not None:
+            phases = table.column("phase").to_pylist()
+            got = (phases.count("train"), phases.count("eval"))
+            if got != expected:
+                return (
+                    f"{part}: {got[0]} train and {got[1]} eval rows, its RunConfig implies "
+                    f"{expected[0]} and {expected[1]}"
+                )
+        for kind in SIDE_KINDS:
+            side = root / f"_{kind}" / part.name
+            want = rows.get(kind)
+            if not side.exists():
+                if want:
+                    return f"{side}: missing ({want} {kind} rows were written)"
+                continue
+            side_table = _read_part(side, kind, cell_id)
+            if want is not None and len(side_table) != want:
+                return f"{side}: {len(side_table)} rows, {want} were written"
+    except ResultsError as exc:
+        return str(exc)
+    return None
+
+
+def expected_episode_rows(config: Mapping[str, Any]) -> tuple[int, int] | None:
+    """(train rows, eval rows) a uavsearch RunConfig (as JSON) implies, None if not knowable.
+
+    The schedule of ``train.run``: one evaluation before training, one every ``eval_every``
+    training episodes and one at the end (``budget`` not a multiple of ``eval_every``), each of
+    ``eval_episodes`` episodes; a learner adds one train row per training episode, a baseline
+    none. Gymnasium tasks count env steps, so their episode count is not knowable.
+    """
+    try:
+        if config.get("task", "uavsearch") != "uavsearch":
+            return None
+        budget, every = int(config["budget"]), int(config["eval_every"])
+        per_eval = int(config["eval_episodes"])
+        learner = config.get("learner")
+    except (KeyError, TypeError, ValueError):
+        return None
+    if budget < 1 or every < 1:
+        return None
+    evaluations = 1 + budget // every + (1 if budget % every else 0)
+    return (budget if learner is not None else 0, evaluations * per_eval)
+
+
+def move_damaged(dataset_dir: str | os.PathLike[str], damaged: Mapping[str, str]) -> Path | None:
+    """Move every part of each damaged cell to ``_damaged/<utc stamp>/`` (same relative paths,
+    never deleted) with a ``reasons.json``; returns that folder (None if nothing to move)."""
+    root = Path(dataset_dir)
+    if not damaged:
+        return None
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    target = root / DAMAGED_DIR / stamp
+    suffix = 1
+    while target.exists():
+        suffix += 1
+        target = root / DAMAGED_DIR / f"{stamp}-{suffix}"
+    moved: dict[str, dict[str, Any]] = {}
+    for cell_id, reason in sorted(damaged.items()):
+        _check_cell_id(cell_id)
+        name = f"part-{cell_id}.parquet"
+        paths = [p for _, p in _episode_parts(root) if p.name == name]
+        paths += [root / f"_{kind}" / name for kind in SIDE_KINDS]
+        files = []
+        for path in paths:
+            if not path.exists():
+                continue
+            rel = path.relative_to(root)
+            (target / rel).parent.mkdir(parents=True, exist_ok=True)
+            os.replace(path, target / rel)
+            files.append(str(rel))
+        moved[cell_id] = {"reason": reason, "files": files}
+    with _atomic_file(target / "reasons.json") as handle:
+        handle.write(json.dumps(moved, indent=2, sort_keys=True).encode())
+    return target
+
+
+def check_writable(path: str | os.PathLike[str], field: str) -> Path:
+    """Raise :class:`UserInputError` (field ``field``) unless a folder can be written at
+    ``path``: it is a folder, or can be made in its nearest existing parent. Probes with a
+    temp file removed at once (``os.access`` says yes to root on read-only mounts). Call it
+    before any work; returns the path."""
+    target = Path(path).expanduser()
+    if target.exists() and not target.is_dir():
+        raise UserInputError(field, f"{target} is a file; give a folder")
+    existing = target
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():
+        raise UserInputError(field, f"{target} cannot be made: {existing} is a file")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".uavsearch-write-check-", dir=existing)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        where = "" if existing == target else f" (its parent {existing} is not writable)"
+        raise UserInputError(
+            field,
+            f"{target} cannot be written{where}: {exc.strerror or exc}; give a folder you "
+            "can write to",
+        ) from None
+    return target
 
 
 # ----------------------------------------------------------------------------- reading
@@ -287,19 +490,16 @@ def load_maps(path: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame
     return _load_side(path, "maps", MAP_SCHEMA, strict)
 
 
+def load_diagnostics(path: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame:
+    """All learning-diagnostics rows (DIAGNOSTIC_SCHEMA) of a results folder; empty if none."""
+    return _load_side(path, "diagnostics", DIAGNOSTIC_SCHEMA, strict)
+
+
 def read_metadata(part: str | os.PathLike[str]) -> dict[str, Any]:
     """The uavsearch key-value metadata of one part (schema version, config, versions)."""
     path = Path(part)
-    try:
-        raw = pq.read_schema(path).metadata or {}
-    except (OSError, pa.ArrowException) as exc:
-        raise ResultsError(str(path), f"not a readable Parquet file ({exc})") from None
-    if METADATA_KEY not in raw:
-        raise ResultsError(str(path), "not a uavsearch results part (no uavsearch metadata)")
-    try:
-        return json.loads(raw[METADATA_KEY])
-    except ValueError:
-        raise ResultsError(str(path), "corrupt uavsearch metadata (not JSON)") from None
+    with _open_part(path) as handle:
+        return _part_metadata(path, handle)
 
 
 # ----------------------------------------------------------------------------- summary
@@ -318,11 +518,11 @@ def summary(
     rows = []
     bad_parts: list[str] = []
     for cell_id, part in _episode_parts(root):
-        try:
-            table = _read_part(part, "episodes", cell_id, columns=_SUMMARY_COLUMNS)
-        except ResultsError as exc:
-            bad_parts.append(str(exc))
+        problem = check_cell(root, cell_id, part)
+        if problem is not None:
+            bad_parts.append(problem)
             continue
+        table = _read_part(part, "episodes", cell_id, columns=_SUMMARY_COLUMNS)
         frame = table.to_pandas()
         first = frame.iloc[0]
         phases = frame["phase"].value_counts()
@@ -494,6 +694,7 @@ def _atomic_file(target: Path) -> Iterator[Any]:
         with os.fdopen(fd, "wb") as handle:
             yield handle
             handle.flush()
+            os.chmod(handle.fileno(), _file_mode())  # mkstemp's 0600 would hide it from others
             os.fsync(handle.fileno())
         os.replace(tmp, target)
     except BaseException:
@@ -501,6 +702,13 @@ def _atomic_file(target: Path) -> Iterator[Any]:
             tmp.unlink()
         raise
     _fsync_dir(target.parent)
+
+
+def _file_mode() -> int:
+    """The mode ``open()`` would give a new file: 0o666 less the umask."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def _atomic_write_table(table: pa.Table, target: Path, meta: Mapping[str, Any]) -> None:
@@ -546,30 +754,67 @@ def _episode_parts(root: Path) -> list[tuple[str, Path]]:
     return out
 
 
+@contextlib.contextmanager
+def _open_part(path: Path) -> Iterator[pq.ParquetFile]:
+    """An open Parquet file, or ResultsError naming it (an empty or truncated file has no
+    footer)."""
+    with contextlib.suppress(OSError):
+        if path.stat().st_size == 0:
+            raise ResultsError(str(path), "empty file (0 bytes)")
+    try:
+        handle = pq.ParquetFile(path)
+    except (OSError, pa.ArrowException) as exc:
+        raise ResultsError(str(path), f"not a readable Parquet file ({exc})") from None
+    with handle:
+        yield handle
+
+
+def _part_metadata(path: Path, handle: pq.ParquetFile) -> dict[str, Any]:
+    raw = handle.schema_arrow.metadata or {}
+    if METADATA_KEY not in raw:
+        raise ResultsError(str(path), "not a uavsearch results part (no uavsearch metadata)")
+    try:
+        meta = json.loads(raw[METADATA_KEY])
+    except ValueError:
+        raise ResultsError(str(path), "corrupt uavsearch metadata (not JSON)") from None
+    if not isinstance(meta, dict):
+        raise ResultsError(str(path), "corrupt uavsearch metadata (not a JSON object)")
+    return meta
+
+
 def _read_part(part: Path, kind: str, cell_id: str, columns: list[str] | None = None) -> pa.Table:
     """Read one part and check it is ours: readable, metadata, schema version, schema, cell."""
-    meta = read_metadata(part)
-    version = meta.get("schema_version")
-    if version != SCHEMA_VERSION:
-        raise ResultsError(
-            str(part), f"schema version {version}, this uavsearch reads version {SCHEMA_VERSION}"
-        )
-    if meta.get("kind") != kind or meta.get("cell_id") != cell_id:
-        raise ResultsError(
-            str(part),
-            f"holds {meta.get('kind')} of cell {meta.get('cell_id')}, "
-            f"expected {kind} of cell {cell_id}",
-        )
-    if kind == "episodes":
-        algorithm = part.parent.name.split("=", 1)[1]
-        if meta.get("algorithm") != algorithm:
+    return _read_part_and_metadata(part, kind, cell_id, columns)[0]
+
+
+def _read_part_and_metadata(
+    part: Path, kind: str, cell_id: str, columns: list[str] | None = None
+) -> tuple[pa.Table, dict[str, Any]]:
+    with _open_part(part) as handle:
+        meta = _part_metadata(part, handle)
+        version = meta.get("schema_version")
+        if version != SCHEMA_VERSION:
             raise ResultsError(
-                str(part), f"holds algorithm {meta.get('algorithm')} but lies under {algorithm}"
+                str(part),
+                f"schema version {version}, this uavsearch reads version {SCHEMA_VERSION}",
             )
-    try:
-        table = pq.read_table(part, columns=columns)
-    except (OSError, pa.ArrowException) as exc:
-        raise ResultsError(str(part), f"not a readable Parquet file ({exc})") from None
+        if meta.get("kind") != kind or meta.get("cell_id") != cell_id:
+            raise ResultsError(
+                str(part),
+                f"holds {meta.get('kind')} of cell {meta.get('cell_id')}, "
+                f"expected {kind} of cell {cell_id}",
+            )
+        if kind == "episodes":
+            algorithm = part.parent.name.split("=", 1)[1]
+            if meta.get("algorithm") != algorithm:
+                raise ResultsError(
+                    str(part),
+                    f"holds algorithm {meta.get('algorithm')} but lies under {algorithm}",
+                )
+        try:  # every page decoded: a file damaged inside fails here
+            table = handle.read(columns=columns, use_threads=False)
+        except (OSError, pa.ArrowException) as exc:
+            raise ResultsError(str(part), f"not a readable Parquet file ({exc})") from None
     expected = _KIND_SCHEMA[kind]
     if columns is not None:
         expected = pa.schema([expected.field(c) for c in columns])
@@ -577,7 +822,7 @@ def _read_part(part: Path, kind: str, cell_id: str, columns: list[str] | None = 
         raise ResultsError(str(part), f"columns differ from the schema version {SCHEMA_VERSION}")
     if kind == "episodes" and len(table) == 0:
         raise ResultsError(str(part), "holds no episode rows")
-    return table.replace_schema_metadata(None)
+    return table.replace_schema_metadata(None), meta
 
 
 def _load_side(path: str | os.PathLike[str], kind: str, schema: pa.Schema, strict: bool):
