@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import tracemalloc
 from pathlib import Path
 
 import pytest
@@ -10,7 +11,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uavsearch.errors import UserInputError
-from uavsearch.spec import ALGORITHMS, AXES, RUN_OVERRIDES, load_spec, spec_from_dict
+from uavsearch.spec import (
+    ALGORITHMS,
+    AXES,
+    MAX_CELLS,
+    RUN_OVERRIDES,
+    load_spec,
+    spec_from_dict,
+)
 from uavsearch.train import SCALES, RunConfig
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
@@ -242,6 +250,12 @@ BAD_SPECS = [
     # (what, TOML text, expected key in the field, words the message must contain)
     ("malformed", 'name = "x"\nalgorithms = [', "", ["malformed TOML"]),
     ("unknown top key", "colour = 1\n" + TINY, "colour", ["unknown key", "algorithms", "grid"]),
+    (
+        "misspelt required key",
+        TINY.replace("algorithms =", "algoritms ="),
+        "algoritms",
+        ["unknown key", "did you mean 'algorithms'", "seeds"],
+    ),
     ("unknown scale key", TINY + "tweak = 1\n", "scales.smoke.tweak", ["unknown key", "seeds"]),
     (
         "unknown algorithm",
@@ -372,3 +386,64 @@ def test_missing_file_and_unknown_scale(tmp_path):
 def test_axes_are_the_documented_four():
     assert AXES == ("detection_accuracy", "pairs", "jammer_power_w", "softmax_beta")
     assert not math.isnan(_spec("jammer").cells("smoke")[0].scenario.jammer_power_w)
+
+
+# ----------------------------------------------------------------------------- huge grids
+
+
+def _huge_text(values: int) -> str:
+    accuracies = ", ".join(f"{0.05 + 0.9 * i / values:.6f}" for i in range(values))
+    powers = ", ".join(f"{0.01 * (i + 1):g}" for i in range(values))
+    return f"""
+name = "huge"
+algorithms = ["ma_sd3", "ma_td3", "greedy"]
+seeds = 10
+[scenario]
+pairs = 2
+[grid]
+detection_accuracy = [{accuracies}]
+jammer_power_w = [{powers}]
+softmax_beta = [1.0, 2.0]
+[scales.smoke]
+algorithms = ["ma_sd3"]
+"""
+
+
+def test_cell_count_comes_from_the_axes_and_matches_cells(tmp_path):
+    spec = load_spec(_write(tmp_path, TINY + "[scales.quick]\nseeds = 3\n", "t.toml"))
+    assert spec.cell_count("smoke") == len(spec.cells("smoke")) == 2 * 2 * 2
+    assert spec.cell_count("quick") == len(spec.cells("quick")) == 2 * 2 * 3
+    for name in SPEC_NAMES:
+        for scale in ("smoke", "quick"):
+            assert _spec(name).cell_count(scale) == len(_spec(name).cells(scale)), (name, scale)
+
+
+def test_a_huge_grid_is_counted_and_refused_without_building_it(tmp_path):
+    """18 million cells: the count comes from the axes, the refusal names the option; loading
+    and refusing use little memory (before: 3.9 GB and minutes before the first line)."""
+    path = _write(tmp_path, _huge_text(950), "huge.toml")
+    tracemalloc.start()
+    try:
+        spec = load_spec(path)
+        assert spec.cell_count("smoke") == 950 * 950 * 2 * 10  # 18,050,000
+        with pytest.raises(UserInputError) as info:
+            spec.cells("smoke")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert peak < 50 * 2**20, f"peak {peak / 2**20:.0f} MiB"
+    assert info.value.field == "max_cells"
+    assert "18,050,000 cells" in info.value.message and "--max-cells 18050000" in info.value.message
+    assert f"{MAX_CELLS:,}" in info.value.message
+
+
+def test_max_cells_raises_or_lowers_the_limit(tmp_path):
+    spec = load_spec(_write(tmp_path, TINY, "t.toml"))
+    with pytest.raises(UserInputError, match="8 cells at scale smoke, above the limit of 7"):
+        spec.cells("smoke", max_cells=7)
+    assert len(spec.cells("smoke", max_cells=8)) == 8
+    big = load_spec(_write(tmp_path, _huge_text(80), "big.toml"))
+    assert big.cell_count("smoke") == 80 * 80 * 2 * 10 > MAX_CELLS
+    with pytest.raises(UserInputError, match="max_cells"):
+        big.cells("smoke")
+    assert big.check_size("smoke", max_cells=None) == 128_000

@@ -24,12 +24,13 @@ cell_id and is computed once. Every problem in a file raises
 
 from __future__ import annotations
 
+import difflib
 import hashlib
 import itertools
 import json
 import math
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -59,6 +60,10 @@ RUN_OVERRIDES: tuple[str, ...] = ("budget", "eval_every", "eval_episodes", "chec
 SCENARIO_AXES: tuple[str, ...] = ("detection_accuracy", "pairs", "jammer_power_w")
 LEARNER_AXES: tuple[str, ...] = ("softmax_beta",)
 AXES: tuple[str, ...] = SCENARIO_AXES + LEARNER_AXES
+#: Most cells :meth:`SweepSpec.cells` builds unless its ``max_cells`` raises the limit
+#: (``uavsearch sweep --max-cells``): a typo such as 1000 grid values fails fast instead of
+#: filling memory and a night of compute.
+MAX_CELLS = 10_000
 
 Number = StrictInt | StrictFloat
 #: ``bad(key, message)`` raises UserInputError(f"{file}:{key}", message).
@@ -138,18 +143,48 @@ class SweepSpec(BaseModel):
 
     def points(self, scale: str) -> list[dict[str, Any]]:
         """Every grid point at ``scale`` (cartesian product, axes in file order)."""
+        return list(self.iter_points(scale))
+
+    def iter_points(self, scale: str) -> Iterator[dict[str, Any]]:
+        """The grid points of :meth:`points`, one at a time (nothing is built up front)."""
         grid = self.grid_for(scale)
         axes = list(grid)
-        return [
-            dict(zip(axes, values, strict=True)) for values in itertools.product(*grid.values())
-        ]
+        for values in itertools.product(*grid.values()):
+            yield dict(zip(axes, values, strict=True))
 
-    def cells(self, scale: str) -> list[RunConfig]:
-        """One RunConfig per (algorithm, grid point, seed) at ``scale``, without duplicates."""
+    def point_count(self, scale: str) -> int:
+        """Number of grid points at ``scale``, from the axis lengths alone."""
+        return math.prod(len(values) for values in self.grid_for(scale).values())
+
+    def cell_count(self, scale: str) -> int:
+        """Number of cells at ``scale`` (algorithms x grid points x seeds), counted from the
+        axes without building any cell; :meth:`cells` returns at most this many."""
+        return (
+            len(self.algorithms_for(scale)) * self.point_count(scale) * len(self.seeds_for(scale))
+        )
+
+    def check_size(self, scale: str, max_cells: int | None = MAX_CELLS) -> int:
+        """The cell count at ``scale``; UserInputError above ``max_cells`` (None: no limit)."""
+        count = self.cell_count(scale)
+        if max_cells is not None and count > max_cells:
+            raise UserInputError(
+                "max_cells",
+                f"{self.source} has {count:,} cells at scale {scale}, above the limit of "
+                f"{max_cells:,}; check its grid and seeds, or pass --max-cells {count} to run "
+                "them all",
+            )
+        return count
+
+    def cells(self, scale: str, max_cells: int | None = MAX_CELLS) -> list[RunConfig]:
+        """One RunConfig per (algorithm, grid point, seed) at ``scale``, without duplicates.
+
+        The count is checked first (:meth:`check_size`): above ``max_cells`` nothing is built.
+        """
+        self.check_size(scale, max_cells)
         section = self._section(scale)
         out: dict[str, RunConfig] = {}
         for algorithm in self.algorithms_for(scale):
-            for point in self.points(scale):
+            for point in self.iter_points(scale):
                 scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
                 learner = _pick(point, LEARNER_AXES)
                 for seed in self.seeds_for(scale):
@@ -326,18 +361,25 @@ def _check_values(spec: SweepSpec, scale: str, where: str, bad: Bad) -> None:
                     LearnerConfig.from_scale(scale, **{axis: value})
             except UserInputError as exc:
                 bad(key, f"value {value}: {exc}")
-    for point in spec.points(scale):
+    # every combination of the scenario axes must build too; a grid too big to check point by
+    # point here is refused by cells() anyway (MAX_CELLS), or built and checked there
+    scenario_grid = {axis: v for axis, v in grid.items() if axis in SCENARIO_AXES}
+    if math.prod(len(v) for v in scenario_grid.values()) > MAX_CELLS:
+        return
+    axes = list(scenario_grid)
+    for values in itertools.product(*scenario_grid.values()):
+        point = dict(zip(axes, values, strict=True))
         try:
-            ScenarioConfig.from_preset(
-                spec.preset, **{**spec.scenario, **_pick(point, SCENARIO_AXES)}
-            )
+            ScenarioConfig.from_preset(spec.preset, **{**spec.scenario, **point})
         except UserInputError as exc:
             bad(f"{where}.grid", f"grid point {point}: {exc}")
 
 
 def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
     """The first pydantic error as ``<file>:<key>: <message>``, naming the allowed keys."""
-    first = exc.errors()[0]
+    errors = exc.errors()
+    # an unknown key first: a misspelt required key (`algoritms`) is also reported "missing"
+    first = next((e for e in errors if e.get("type") == "extra_forbidden"), errors[0])
     loc = _input_path(raw, first.get("loc", ()))
     key = ".".join(loc) or "spec"
     kind = first.get("type", "")
@@ -345,8 +387,11 @@ def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
         model: type[BaseModel] = (
             ScaleSection if loc[:1] == ["scales"] and len(loc) >= 3 else SweepSpec
         )
+        allowed = list(model.model_fields)
+        close = difflib.get_close_matches(str(loc[-1]) if loc else "", allowed, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
         return UserInputError(
-            f"{source}:{key}", f"unknown key; allowed keys: {', '.join(model.model_fields)}"
+            f"{source}:{key}", f"unknown key; {hint}allowed keys: {', '.join(allowed)}"
         )
     if kind == "missing":
         return UserInputError(f"{source}:{key}", "required key is missing")
