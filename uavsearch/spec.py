@@ -367,8 +367,8 @@ def _check_values(spec: SweepSpec, scale: str, where: str, bad: Bad) -> None:
     if math.prod(len(v) for v in scenario_grid.values()) > MAX_CELLS:
         return
     axes = list(scenario_grid)
-    for values in itertools.product(*scenario_grid.values()):
-        point = dict(zip(axes, values, strict=True))
+    for combination in itertools.product(*scenario_grid.values()):
+        point = dict(zip(axes, combination, strict=True))
         try:
             ScenarioConfig.from_preset(spec.preset, **{**spec.scenario, **point})
         except UserInputError as exc:
