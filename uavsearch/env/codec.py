@@ -1,14 +1,30 @@
-"""Proxy action codec (algorithms.md d.1): ``[.., 7]`` in [-1, 1] -> always-feasible action.
+"""Proxy action codecs (algorithms.md d.1): ``[.., 7]`` in [-1, 1] -> always-feasible action.
 
-Proxy layout per agent: ``[u_bU, u_bV, u_lamU, u_lamV, u_hx, u_hy, u_z]``.
+Proxy layout per agent: ``[u_bU, u_bV, u_lamU, u_lamV, u_hx, u_hy, u_z]``. Two codecs
+(``CODECS``; an interface choice, DESIGN.md decision 7, never physics):
+
+``"landed"`` (the default, the original codec):
 
 - association: GBS index = bin of u in M equal bins of [-1, 1] (C3: exactly one GBS per device);
 - offloading: lambda = (u + 1) / 2;
 - direction: the valid compass direction maximising <(u_hx, u_hy), unit(d)> (masked nearest
   angle, C2, env_model A18); ties go to the first direction in ``DIRECTIONS`` order (N, NE, E,
-  SE, S, SW, W, NW), so a zero heading is deterministic;
+  SE, S, SW, W, NW), so a zero heading is deterministic. Under uniform input each diagonal gets
+  14.6 % and each straight move 10.4 %;
 - altitude: relative coding dH = u_z V^z_max t_move(d), H' = clip(H + dH, H_min, H_max)
   (C4 and C5 by construction, A17).
+
+``"unbiased"`` (association and altitude as above):
+
+- offloading with dead zones: lambda = clip(0.6 (u + 1) - 0.1, 0, 1), so every u <= -5/6
+  computes locally and every u >= 5/6 offloads everything (a safe "compute locally" is a region
+  of the box, not its edge);
+- perimeter direction map: the heading is projected radially onto the edge of the square
+  [-1, 1]^2, whose perimeter (length 8) is cut into 8 equal arcs centred on the compass points
+  (edge midpoints for straight moves, corners for diagonals). Radial projection of a uniform
+  point of the square is uniform on the perimeter, so uniform input gives 12.5 % per direction.
+  Invalid moves are masked as in "landed": the valid direction whose arc centre is nearest along
+  the perimeter wins, first in compass order on ties; a zero heading counts as north.
 
 NaN inputs are treated as 0 and values outside [-1, 1] are clipped, so C2-C5 hold for any input.
 Ambiguity resolutions: A16 (the association of a device that does not offload has no effect;
@@ -25,8 +41,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from uavsearch.config import ScenarioConfig
+from uavsearch.errors import UserInputError
 
 ACTION_DIM = 7
+CODECS = ("landed", "unbiased")
+#: unbiased offloading lambda = clip(_SLOPE (u + 1) - _DEAD, 0, 1)
+UNBIASED_SLOPE, UNBIASED_DEAD = 0.6, 0.1
 #: Compass moves (dx, dy) in cells; "north" is +y (env_model §1).
 DIRECTIONS = np.array(
     [[0, 1], [1, 1], [1, 0], [1, -1], [0, -1], [-1, -1], [-1, 0], [-1, 1]], dtype=np.int64
@@ -84,27 +104,117 @@ def decode_direction(heading: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return np.argmax(np.where(valid, score, -np.inf), axis=-1)
 
 
+def perimeter_position(heading: np.ndarray) -> np.ndarray:
+    """Position t in [0, 8) along the edge of [-1, 1]^2 of the heading's radial projection,
+    clockwise from north (0, 1): compass point ``i`` of ``DIRECTIONS`` sits at t = i.
+    A zero heading is t = 0 (north). ``FastSingleEnv`` repeats these operations on floats."""
+    hx, hy = heading[..., 0], heading[..., 1]
+    ax, ay = np.abs(hx), np.abs(hy)
+    m = np.maximum(ax, ay)
+    zero = m == 0.0
+    safe = np.where(zero, 1.0, m)
+    px = np.where(zero, 0.0, hx / safe)  # the projection p = h / max(|hx|, |hy|)
+    py = np.where(zero, 1.0, hy / safe)
+    vertical = ay >= ax  # on the top or bottom edge (corners included)
+    t = np.where(
+        vertical,
+        np.where(py > 0.0, px, 4.0 - px),  # top: t = px; bottom: t = 4 - px
+        np.where(px > 0.0, 2.0 - py, 6.0 + py),  # right: t = 2 - py; left: t = 6 + py
+    )
+    return np.where(t < 0.0, t + 8.0, t)
+
+
+_COMPASS_T = np.arange(8, dtype=np.float64)
+
+
+def decode_direction_perimeter(heading: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """[B, K] valid direction whose perimeter arc centre is nearest to the heading's projection
+    (first in compass order on ties): the "unbiased" map."""
+    gap = np.abs(perimeter_position(heading)[..., None] - _COMPASS_T)
+    gap = np.minimum(gap, 8.0 - gap)
+    return np.argmin(np.where(valid, gap, np.inf), axis=-1)
+
+
+@dataclass(frozen=True)
+class Codec:
+    """One proxy <-> action map; ``get_codec(name)`` returns the shared instances."""
+
+    name: str
+
+    @property
+    def unbiased(self) -> bool:
+        return self.name == "unbiased"
+
+    def offload(self, u: np.ndarray) -> np.ndarray:
+        """Offloading fraction in [0, 1] from a proxy in [-1, 1]."""
+        if self.unbiased:
+            return np.clip(UNBIASED_SLOPE * (u + 1.0) - UNBIASED_DEAD, 0.0, 1.0)
+        return (u + 1.0) * 0.5
+
+    def direction(self, heading: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """[B, K] direction index from a heading proxy [B, K, 2] and the valid moves [B, K, 8]."""
+        if self.unbiased:
+            return decode_direction_perimeter(heading, valid)
+        return decode_direction(heading, valid)
+
+    def decode(
+        self, proxy: np.ndarray, cells: np.ndarray, altitude_m: np.ndarray, cfg: ScenarioConfig
+    ) -> DecodedAction:
+        """Decode proxy actions ``[B, K, 7]`` at the current cells and altitudes."""
+        u = sanitize(proxy)
+        m = cfg.gbs_count
+        direction = self.direction(u[..., 4:6], valid_directions(cells, cfg.cells_per_side))
+        move_s = _STEP_CELLS[direction] * (cfg.cell_side_m / cfg.horizontal_speed_mps)
+        climb = u[..., 6] * cfg.max_vertical_speed_mps * move_s
+        return DecodedAction(
+            gbs_uav=association(u[..., 0], m),
+            gbs_gv=association(u[..., 1], m),
+            offload_uav=self.offload(u[..., 2]),
+            offload_gv=self.offload(u[..., 3]),
+            direction=direction,
+            next_cells=cells + DIRECTIONS[direction],
+            move_s=move_s,
+            next_altitude_m=np.minimum(
+                np.maximum(altitude_m + climb, cfg.altitude_min_m), cfg.altitude_max_m
+            ),
+        )
+
+    def encode_offload(self, offload: np.ndarray) -> np.ndarray:
+        """A proxy that decodes to the offloading fraction ``offload`` (to rounding); with
+        "unbiased", 0 and 1 map to the ends of the box, deep inside the dead zones."""
+        lam = np.clip(np.asarray(offload, dtype=np.float64), 0.0, 1.0)
+        if self.unbiased:
+            inner = (lam + UNBIASED_DEAD) / UNBIASED_SLOPE - 1.0
+            return np.where(lam <= 0.0, -1.0, np.where(lam >= 1.0, 1.0, inner))
+        return 2.0 * lam - 1.0
+
+    def encode_direction(self, direction: np.ndarray) -> np.ndarray:
+        """[..., 2] heading proxy for a direction index: its unit vector, which is the arc
+        centre of the perimeter map as well as the best-aligned heading of the landed map."""
+        return _UNIT[np.asarray(direction)]
+
+
+_CODECS = {name: Codec(name) for name in CODECS}
+
+
+def get_codec(name: str | Codec) -> Codec:
+    """The codec called ``name`` (one of ``CODECS``); a ``Codec`` passes through."""
+    if isinstance(name, Codec):
+        return name
+    if name not in _CODECS:
+        raise UserInputError("codec", f"must be one of {', '.join(CODECS)}, got {name!r}")
+    return _CODECS[name]
+
+
 def decode(
-    proxy: np.ndarray, cells: np.ndarray, altitude_m: np.ndarray, cfg: ScenarioConfig
+    proxy: np.ndarray,
+    cells: np.ndarray,
+    altitude_m: np.ndarray,
+    cfg: ScenarioConfig,
+    codec: str | Codec = "landed",
 ) -> DecodedAction:
     """Decode proxy actions ``[B, K, 7]`` at the current cells and altitudes."""
-    u = sanitize(proxy)
-    m = cfg.gbs_count
-    direction = decode_direction(u[..., 4:6], valid_directions(cells, cfg.cells_per_side))
-    move_s = _STEP_CELLS[direction] * (cfg.cell_side_m / cfg.horizontal_speed_mps)
-    climb = u[..., 6] * cfg.max_vertical_speed_mps * move_s
-    return DecodedAction(
-        gbs_uav=association(u[..., 0], m),
-        gbs_gv=association(u[..., 1], m),
-        offload_uav=(u[..., 2] + 1.0) * 0.5,
-        offload_gv=(u[..., 3] + 1.0) * 0.5,
-        direction=direction,
-        next_cells=cells + DIRECTIONS[direction],
-        move_s=move_s,
-        next_altitude_m=np.minimum(
-            np.maximum(altitude_m + climb, cfg.altitude_min_m), cfg.altitude_max_m
-        ),
-    )
+    return get_codec(codec).decode(proxy, cells, altitude_m, cfg)
 
 
 # --- encoders (for baselines and MA-SD3-TP): the inverse maps onto a bin / value ----------
@@ -114,7 +224,8 @@ def encode_association(gbs: np.ndarray, gbs_count: int) -> np.ndarray:
 
 
 def encode_offload(offload: np.ndarray) -> np.ndarray:
-    """Proxy 2 lambda - 1 for an offloading fraction in [0, 1]."""
+    """Proxy 2 lambda - 1 for an offloading fraction in [0, 1] (landed codec; see
+    ``Codec.encode_offload`` for either codec)."""
     return 2.0 * np.clip(offload, 0.0, 1.0) - 1.0
 
 

@@ -46,7 +46,14 @@ from uavsearch.config import ScenarioConfig
 from uavsearch.env import codec, jammer, model
 from uavsearch.errors import UserInputError
 
+_codec = codec  # the module, where a method's argument is called ``codec``
+
 _INTERFERENCE_RANGE_DB = 50.0  # normalisation of the observed interference-plus-noise
+OBSERVATIONS = ("paper", "egocentric")
+#: side of the egocentric window of the uncertainty map (odd; centred on the pair's cell)
+WINDOW = 5
+#: value of the window's cells that lie outside the grid: 0, "nothing left to find there"
+WINDOW_OUTSIDE = 0.0
 
 
 @dataclass
@@ -97,11 +104,24 @@ class BatchedSearchEnv:
 
     action_dim = codec.ACTION_DIM
 
-    def __init__(self, scenario: ScenarioConfig, batch_size: int) -> None:
+    def __init__(
+        self,
+        scenario: ScenarioConfig,
+        batch_size: int,
+        *,
+        codec: str = "landed",
+        observation: str = "paper",
+    ) -> None:
         if not isinstance(batch_size, int) or batch_size < 1:
             raise UserInputError("batch_size", f"must be an integer >= 1, got {batch_size!r}")
+        if observation not in OBSERVATIONS:
+            raise UserInputError(
+                "observation", f"must be one of {', '.join(OBSERVATIONS)}, got {observation!r}"
+            )
         self.cfg = cfg = scenario
         self.batch_size = batch_size
+        self.codec = _codec.get_codec(codec)
+        self.observation = observation
         self.n_agents = cfg.pairs
         k, m, n = cfg.pairs, cfg.gbs_count, cfg.cells_per_side
         self._gbs_xy = np.asarray(cfg.gbs_positions_m, dtype=np.float64)
@@ -119,6 +139,8 @@ class BatchedSearchEnv:
         self.obs_dim += 3 * (k - 1) if cfg.observe_other_pairs else 0
         self.obs_dim += m if cfg.observe_interference else 0
         self.obs_dim += m if cfg.fading == "block_csi" else 0
+        self._window_at = self.obs_dim
+        self.obs_dim += WINDOW * WINDOW if observation == "egocentric" else 0
         self.state_dim = n * n + 1 + 4 * k
         self.state_dim += 2 + m if cfg.observe_interference else 0
         self.state_dim += k * m if cfg.fading == "block_csi" else 0
@@ -126,12 +148,61 @@ class BatchedSearchEnv:
         self._rows_k = self._rows[:, None]
         self._agents = np.arange(k)
         self._others = np.array([[j for j in range(k) if j != i] for i in range(k)], dtype=int)
+        self._jammer_start = np.asarray(cfg.jammer_start_m, dtype=np.float64)
+        # "previous slot" interference at reset: jammer at its start, expected fading
+        self._reset_interference = (
+            jammer.interference_w(self._jammer_start[None], self._gbs_xy, cfg)[0]
+            + cfg.noise_power_w
+        )
         self._reset_done = False
 
     # ------------------------------------------------------------------ reset
     def reset(self, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Start B episodes; ``seeds`` (length B) seed each episode's fading generator."""
         self._reset_state(seeds)
+        return self._observe(), self._global_state()
+
+    def reset_rows(
+        self, rows: Sequence[int] | np.ndarray, seeds: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Start new episodes in the given rows only; the other rows carry on mid-episode.
+
+        ``rows``: row indices, or a [B] bool mask; ``seeds``: one per selected row, in row order
+        (with a mask, a length-B sequence indexed by row is accepted too). The rows' state,
+        fading draws, metrics and accumulators are re-initialised exactly as ``reset`` does, so
+        an episode run in row i equals, bit for bit, the same episode in a B = 1 env (rows
+        never interact). Returns the observation and state of every row, [B, K, O] and [B, S].
+        """
+        b = self.batch_size
+        mask = np.asarray(rows)
+        if mask.dtype == bool:
+            if mask.shape != (b,):
+                raise UserInputError("rows", f"a bool mask needs shape ({b},), got {mask.shape}")
+            index = np.flatnonzero(mask)
+            seeds = list(seeds)
+            if len(seeds) == b and index.size != b:
+                seeds = [seeds[i] for i in index]
+        else:
+            index = mask.astype(np.int64).reshape(-1)
+            if mask.size and not np.issubdtype(mask.dtype, np.integer):
+                raise UserInputError(
+                    "rows", f"must be int indices or a bool mask, got {mask.dtype}"
+                )
+            if ((index < 0) | (index >= b)).any():
+                raise UserInputError("rows", f"indices must be in 0..{b - 1}, got {index.tolist()}")
+            if np.unique(index).size != index.size:
+                raise UserInputError("rows", f"indices must be distinct, got {index.tolist()}")
+        seeds = list(seeds)
+        if len(seeds) != index.size:
+            raise UserInputError(
+                "seeds", f"needs one seed per reset row ({index.size}), got {len(seeds)}"
+            )
+        if not self._reset_done:
+            if index.size != b:
+                raise RuntimeError("call reset(seeds) before resetting a subset of rows")
+            self._allocate()
+        self._init_rows(index, seeds)
+        self._reset_done = True
         return self._observe(), self._global_state()
 
     def _reset_state(self, seeds: Sequence[int]) -> None:
@@ -141,35 +212,60 @@ class BatchedSearchEnv:
             raise UserInputError(
                 "seeds", f"needs exactly batch_size={self.batch_size} seeds, got {len(seeds)}"
             )
+        self._allocate()
+        self._init_rows(self._rows, seeds)
+        self._reset_done = True
+
+    def _allocate(self) -> None:
+        """State arrays for B rows (their values are set by ``_init_rows``)."""
         cfg, b, k = self.cfg, self.batch_size, self.n_agents
         m, n, s = cfg.gbs_count, cfg.cells_per_side, cfg.max_slots
-        self.cells = np.broadcast_to(self._start_cells, (b, k, 2)).copy()
-        self.altitude_m = np.full((b, k), cfg.initial_altitude_m)
-        self.energy_j = np.zeros((b, k))
-        self.u = np.ones((b, n, n))
-        self.time_left_s = np.full(b, cfg.mission_time_s)
-        self.slots = np.zeros(b, dtype=np.int64)
-        self.done = np.zeros(b, dtype=bool)
-        self.jammer_xy = np.broadcast_to(np.asarray(cfg.jammer_start_m, float), (b, 2)).copy()
+        self.cells = np.empty((b, k, 2), dtype=np.int64)
+        self.altitude_m = np.empty((b, k))
+        self.energy_j = np.empty((b, k))
+        self.u = np.empty((b, n, n))
+        self.time_left_s = np.empty(b)
+        self.slots = np.empty(b, dtype=np.int64)
+        self.done = np.empty(b, dtype=bool)
+        self.jammer_xy = np.empty((b, 2))
         # one Exp(1) stream per episode: S*K*M GV gains (floored at g_min), then S*M jammer gains
-        draws = np.ones((b, s * (k * m + m)))
+        self._draws = np.ones((b, s * (k * m + m)))
+        self._fading_gv = self._draws[:, : s * k * m].reshape(b, s, k, m)  # views
+        self._fading_jam = self._draws[:, s * k * m :].reshape(b, s, m)
+        self.interference_w = np.empty((b, m))
+        self._sum_slot_s = np.empty(b)
+        self._sum_offload_uav = np.empty(b)
+        self._count_offload_uav = np.empty(b)
+        self._sum_offload_gv = np.empty(b)
+        self._return = np.empty(b)
+
+    def _init_rows(self, rows: np.ndarray, seeds: Sequence[int]) -> None:
+        """Initial state of episodes ``rows`` (int indices) seeded by ``seeds``."""
+        cfg = self.cfg
+        self.cells[rows] = self._start_cells
+        self.altitude_m[rows] = cfg.initial_altitude_m
+        self.energy_j[rows] = 0.0
+        self.u[rows] = 1.0
+        self.time_left_s[rows] = cfg.mission_time_s
+        self.slots[rows] = 0
+        self.done[rows] = False
+        self.jammer_xy[rows] = self._jammer_start
         if cfg.fading != "mean":
-            for i, seed in enumerate(seeds):
-                np.random.default_rng(int(seed)).standard_exponential(out=draws[i])
-        self._fading_gv = draws[:, : s * k * m].reshape(b, s, k, m)
-        self._fading_jam = draws[:, s * k * m :].reshape(b, s, m)
-        if cfg.fading != "mean":
-            np.maximum(self._fading_gv, cfg.fading_floor, out=self._fading_gv)
-        # "previous slot" interference at reset: jammer at its start, expected fading
-        self.interference_w = (
-            jammer.interference_w(self.jammer_xy, self._gbs_xy, cfg) + cfg.noise_power_w
-        )
-        self._sum_slot_s = np.zeros(b)
-        self._sum_offload_uav = np.zeros(b)
-        self._count_offload_uav = np.zeros(b)
-        self._sum_offload_gv = np.zeros(b)
-        self._return = np.zeros(b)
-        self._reset_done = True
+            draws, gv_end = self._draws, cfg.max_slots * cfg.pairs * cfg.gbs_count
+            floor = cfg.fading_floor
+            for i, seed in zip(rows.tolist(), seeds, strict=True):
+                row = draws[i]
+                np.random.default_rng(int(seed)).standard_exponential(out=row)
+                np.maximum(row[:gv_end], floor, out=row[:gv_end])
+        self.interference_w[rows] = self._reset_interference
+        for acc in (
+            self._sum_slot_s,
+            self._sum_offload_uav,
+            self._count_offload_uav,
+            self._sum_offload_gv,
+            self._return,
+        ):
+            acc[rows] = 0.0
 
     # ------------------------------------------------------------------ step
     _STATE = (
@@ -231,8 +327,10 @@ class BatchedSearchEnv:
                 "slot_s": np.zeros(b),
                 "discarded": np.zeros(b, bool),
                 "completed": np.zeros(b, bool),
+                "truncated": np.zeros(b, bool),
                 "uncertainty_reduction": np.zeros((b, k)),
                 "uav_alive": self.energy_j < self.cfg.battery_j,  # frozen rows: current state
+                "direction": np.full((b, k), -1, dtype=np.int64),
             }
             for key, value in sub_info.items():
                 info[key][running] = value
@@ -254,7 +352,7 @@ class BatchedSearchEnv:
         b, m = self.batch_size, cfg.gbs_count
         rows_k = self._rows_k
         active = ~self.done
-        dec = codec.decode(actions, self.cells, self.altitude_m, cfg)
+        dec = self.codec.decode(actions, self.cells, self.altitude_m, cfg)
         alive = self.energy_j < cfg.battery_j  # participation at the start of the slot (A1)
         new_alt = np.where(alive, dec.next_altitude_m, self.altitude_m)
         climb = new_alt - self.altitude_m
@@ -393,17 +491,17 @@ class BatchedSearchEnv:
         self._count_offload_uav += alive_c.sum(1)
         self._sum_offload_gv += pick(dec.offload_gv, 0.0, c2).sum(1)
         self._return += rewards.sum(1)
-        self.done = (
-            self.done
-            | discard
-            | (complete & ((self.time_left_s <= 1e-9) | (self.slots >= cfg.max_slots)))
-        )
+        out_of_time = self.time_left_s <= 1e-9
+        capped = complete & (self.slots >= cfg.max_slots)
+        self.done = self.done | discard | (complete & out_of_time) | capped
         info = {
             "slot_s": charged_s,
             "discarded": discard,
             "completed": complete,
+            "truncated": capped & ~out_of_time,  # ended by the N_max cap only: not a terminal
             "uncertainty_reduction": share,
             "uav_alive": alive,
+            "direction": np.where(c2, dec.direction, -1),  # compass index moved, -1: no move
         }
         return rewards, info
 
@@ -443,8 +541,23 @@ class BatchedSearchEnv:
             obs[:, :, at : at + cfg.gbs_count] = self._interference_feature()[:, None]
             at += cfg.gbs_count
         if cfg.fading == "block_csi":
-            obs[:, :, at:] = self._fading_feature()
+            obs[:, :, at : at + cfg.gbs_count] = self._fading_feature()
+        if self.observation == "egocentric":
+            obs[:, :, self._window_at :] = self._window()
         return obs
+
+    def _window(self) -> np.ndarray:
+        """[B, K, 25] float32: the 5 x 5 window of u centred on each pair's cell, row-major
+        (dy = -2..2 outer, dx = -2..2 inner, the map's own orientation); cells outside the grid
+        read ``WINDOW_OUTSIDE``."""
+        b, n, r = self.batch_size, self.cfg.cells_per_side, WINDOW // 2
+        padded = np.full((b, n + 2 * r, n + 2 * r), WINDOW_OUTSIDE, np.float32)
+        padded[:, r : r + n, r : r + n] = self.u
+        span = np.arange(WINDOW)
+        ys = self.cells[..., 1, None] + span  # [B, K, 5] rows of the padded map
+        xs = self.cells[..., 0, None] + span
+        window = padded[self._rows[:, None, None, None], ys[..., :, None], xs[..., None, :]]
+        return window.reshape(b, self.n_agents, WINDOW * WINDOW)
 
     def _global_state(self) -> np.ndarray:
         """[B, state_dim] float32: u, T_r/T, (x, y, h) per pair, E/E_b per pair
@@ -511,11 +624,11 @@ class BatchedSearchEnv:
         association (from the cell the pair moves to) and offloading 0.5 (DESIGN.md 4)."""
         traj = codec.sanitize(traj)
         valid = codec.valid_directions(self.cells, self.cfg.cells_per_side)
-        direction = codec.decode_direction(traj[..., 0:2], valid)
+        direction = self.codec.direction(traj[..., 0:2], valid)
         nxt = (self.cells + codec.DIRECTIONS[direction] + 0.5) * self.cfg.cell_side_m
         nearest = np.argmin(((nxt[..., None, :] - self._gbs_xy) ** 2).sum(-1), axis=-1)
         assoc = codec.encode_association(nearest, self.cfg.gbs_count)
-        half = np.zeros_like(assoc)
+        half = np.zeros_like(assoc)  # offloading 0.5 under either codec
         return np.stack(
             [assoc, assoc, half, half, traj[..., 0], traj[..., 1], traj[..., 2]], axis=-1
         )
@@ -545,15 +658,19 @@ class FastSingleEnv:
     batch_size = 1
     action_dim = codec.ACTION_DIM
 
-    def __init__(self, scenario: ScenarioConfig) -> None:
+    def __init__(
+        self, scenario: ScenarioConfig, *, codec: str = "landed", observation: str = "paper"
+    ) -> None:
         self.cfg = cfg = scenario
-        self._ref = ref = BatchedSearchEnv(scenario, 1)
+        self._ref = ref = BatchedSearchEnv(scenario, 1, codec=codec, observation=observation)
         self.n_agents, self.obs_dim, self.state_dim = ref.n_agents, ref.obs_dim, ref.state_dim
+        self.codec, self.observation = ref.codec, ref.observation
+        self._unbiased = ref.codec.unbiased
         self._gbs = [tuple(map(float, g)) for g in cfg.gbs_positions_m]
-        self._dirs = [tuple(int(v) for v in d) for d in codec.DIRECTIONS]
-        self._unit = [tuple(float(v) for v in u) for u in codec._UNIT]
+        self._dirs = [tuple(int(v) for v in d) for d in _codec.DIRECTIONS]
+        self._unit = [tuple(float(v) for v in u) for u in _codec._UNIT]
         step_s = cfg.cell_side_m / cfg.horizontal_speed_mps
-        self._move = [float(v) * step_s for v in codec._STEP_CELLS]
+        self._move = [float(v) * step_s for v in _codec._STEP_CELLS]
         self._offsets = [tuple(float(v) for v in o) for o in jammer.CANDIDATE_OFFSETS]
         self._fs = 4.0 * math.pi * cfg.carrier_frequency_hz / cfg.speed_of_light_mps
         self._jam_gain = cfg.jammer_power_w * cfg.reference_gain_1m
@@ -563,7 +680,7 @@ class FastSingleEnv:
         # compass order, and per GBS the squared horizontal distance and the GV mean gain
         # (the same expressions, in the same order, as the batched core)
         n, lc = cfg.cells_per_side, cfg.cell_side_m
-        valid = codec._valid_table(n)
+        valid = _codec._valid_table(n)
         self._moves_from = [
             [(i, *self._unit[i], *self._dirs[i], self._move[i]) for i in range(8) if valid[x, y, i]]
             for x in range(n)
@@ -669,8 +786,10 @@ class FastSingleEnv:
                 "slot_s": 0.0,
                 "discarded": False,
                 "completed": False,
+                "truncated": False,
                 "uncertainty_reduction": [0.0] * k_n,
                 "uav_alive": alive_now,
+                "direction": [-1] * k_n,
             }
             return (*self._observe_fast(with_state), [0.0] * k_n, True, info)
         acts = [
@@ -688,19 +807,37 @@ class FastSingleEnv:
         hb2 = hb**2
         inv_pow = model.inverse_power_scalar
 
-        alive, nxt, move, new_alt, climb = [], [], [], [], []
+        alive, nxt, move, new_alt, climb, heading = [], [], [], [], [], []
         bu, bv, off_u, off_v, lam_u, lam_v, h_u, h_vm, h_v = [], [], [], [], [], [], [], [], []
         moves_from, dh2_to, hvm_to, fs = self._moves_from, self._dh2_to, self._hvm_to, self._fs
         exp, atan2, sqrt, degrees = math.exp, math.atan2, math.sqrt, math.degrees
+        unbiased, slope, dead = self._unbiased, codec.UNBIASED_SLOPE, codec.UNBIASED_DEAD
         for k in range(k_n):
             ub, vb, ul, vl, hx, hy, uz = acts[k]
             x, y = self._cells[k]
-            best = -math.inf
-            for option in moves_from[x * n + y]:  # valid moves only (C2), compass order
-                score = hx * option[1] + hy * option[2]
-                if score > best:
-                    best, chosen = score, option
-            _, _, _, cx, cy, mv = chosen
+            if unbiased:  # codec.decode_direction_perimeter on floats
+                ax, ay = abs(hx), abs(hy)
+                top = ax if ax > ay else ay
+                px, py = (0.0, 1.0) if top == 0.0 else (hx / top, hy / top)
+                if ay >= ax:
+                    t = px if py > 0.0 else 4.0 - px
+                else:
+                    t = 2.0 - py if px > 0.0 else 6.0 + py
+                t = t + 8.0 if t < 0.0 else t
+                best = math.inf
+                for option in moves_from[x * n + y]:  # valid moves only (C2), compass order
+                    gap = abs(t - option[0])
+                    gap = min(gap, 8.0 - gap)
+                    if gap < best:
+                        best, chosen = gap, option
+            else:
+                best = -math.inf
+                for option in moves_from[x * n + y]:  # valid moves only (C2), compass order
+                    score = hx * option[1] + hy * option[2]
+                    if score > best:
+                        best, chosen = score, option
+            d_i, _, _, cx, cy, mv = chosen
+            heading.append(d_i)
             cx, cy = x + cx, y + cy
             alt = self._alt[k]
             ok = self._energy[k] < cfg.battery_j
@@ -713,7 +850,13 @@ class FastSingleEnv:
             qu = m - 1 if qu > m - 1 else qu
             qv = int((vb + 1.0) * 0.5 * m)
             qv = m - 1 if qv > m - 1 else qv
-            lu, lv = (ul + 1.0) * 0.5, (vl + 1.0) * 0.5
+            if unbiased:  # Codec.offload: clip(0.6 (u + 1) - 0.1, 0, 1)
+                lu = slope * (ul + 1.0) - dead
+                lu = 0.0 if lu < 0.0 else (1.0 if lu > 1.0 else lu)
+                lv = slope * (vl + 1.0) - dead
+                lv = 0.0 if lv < 0.0 else (1.0 if lv > 1.0 else lv)
+            else:
+                lu, lv = (ul + 1.0) * 0.5, (vl + 1.0) * 0.5
             cell = cx * n + cy
             dh2, dz = dh2_to[cell][qu], h_new - hb
             theta = degrees(atan2(dz, sqrt(dh2)))
@@ -792,8 +935,10 @@ class FastSingleEnv:
                 "slot_s": charged,
                 "discarded": True,
                 "completed": False,
+                "truncated": False,
                 "uncertainty_reduction": [0.0] * k_n,
                 "uav_alive": alive,
+                "direction": [-1] * k_n,
             }
             return (*self._observe_fast(with_state), rewards, True, info)
 
@@ -839,7 +984,9 @@ class FastSingleEnv:
         self._noise_plus = noise_plus
         self._time_left -= slot_s
         self._slots += 1
-        self._done = self._time_left <= 1e-9 or self._slots >= cfg.max_slots
+        out_of_time = self._time_left <= 1e-9
+        capped = self._slots >= cfg.max_slots
+        self._done = out_of_time or capped
         acc_ = self._acc  # slot sum, UAV offload sum and count, GV offload sum, return
         acc_[0] += slot_s
         acc_[1] += sum(off_u[k] for k in range(k_n) if alive[k])
@@ -850,8 +997,10 @@ class FastSingleEnv:
             "slot_s": slot_s,
             "discarded": False,
             "completed": True,
+            "truncated": capped and not out_of_time,
             "uncertainty_reduction": shares,
             "uav_alive": alive,
+            "direction": heading,
         }
         return (*self._observe_fast(with_state), rewards, self._done, info)
 
@@ -967,7 +1116,15 @@ class FastSingleEnv:
             rows.append(row)
         obs = np.empty((1, k_n, self.obs_dim), np.float32)
         obs[0, :, :c] = self._u
-        obs[0, :, c:] = rows
+        at = self._ref._window_at
+        obs[0, :, c:at] = rows
+        if self.observation == "egocentric":  # BatchedSearchEnv._window
+            r = WINDOW // 2
+            padded = np.full((n + 2 * r, n + 2 * r), WINDOW_OUTSIDE, np.float32)
+            padded[r : r + n, r : r + n] = self._u.reshape(n, n)
+            for k in range(k_n):
+                x, y = self._cells[k]
+                obs[0, k, at:] = padded[y : y + WINDOW, x : x + WINDOW].reshape(-1)
         if not with_state:
             return obs, None
         tail = [t_r]

@@ -146,7 +146,7 @@ def tie_move(
 ) -> np.ndarray:
     """Full step toward the GBS with most associated devices (then nearest, then lowest index)."""
     dist = np.linalg.norm(gbs_xy[None, :, :] - jammer_xy[:, None, :], axis=-1)  # [B, M]
-    score = associated.astype(np.float64) - dist / (1e3 * (1.0 + dist.max()))
+    score = associated.astype(np.float64) - dist / (1e3 * (1.0 + dist.max(1, keepdims=True)))
     target = np.argmax(score, axis=1)
     rows = np.arange(jammer_xy.shape[0])
     goal = gbs_xy[target]
