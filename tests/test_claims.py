@@ -176,5 +176,5 @@ def test_claims_cli(dataset, tmp_path):
             str(spec.parent),
         ],
     )
-    assert result.exit_code == 2 and "error: results:" in result.output
+    assert result.exit_code == 2 and "error: --results:" in result.output
     assert not (tmp_path / "x").exists()

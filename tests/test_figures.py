@@ -619,7 +619,7 @@ def test_cli_errors_exit_2_and_write_nothing(tmp_path):
     more_seeds = _real_spec(tmp_path / "more", seeds=3)  # seed 2 has no results
     result = _cli([*base, "--spec", str(more_seeds)])
     assert result.exit_code == 2
-    assert "error: results:" in result.output and "4 of 12 cells have no results" in result.output
+    assert "error: --results:" in result.output and "4 of 12 cells have no results" in result.output
 
     other = _real_spec(tmp_path / "other", jammer=0.3)  # another spec: no matching cells
     result = _cli([*base, "--spec", str(other)])

@@ -23,7 +23,7 @@ from typing import Any
 
 import pandas as pd
 
-from uavsearch import figures, stats
+from uavsearch import figures, results, stats
 from uavsearch.errors import ResultsError
 
 TREATMENT = "ma_sd3"
@@ -359,8 +359,23 @@ def claims_markdown(report: ClaimsReport) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_claims(report: ClaimsReport, out_dir: str | Path) -> tuple[Path, Path]:
-    """Write ``claims.md`` and ``claims.json`` into ``out_dir``."""
+def write_claims(
+    report: ClaimsReport,
+    out_dir: str | Path,
+    *,
+    overwrite: bool = False,
+    revision: dict[str, Any] | None = None,
+) -> tuple[Path, Path]:
+    """Write ``claims.md`` and ``claims.json`` into ``out_dir``.
+
+    Claims made from another results folder or scale are never replaced unless ``overwrite``
+    (:func:`uavsearch.figures.check_overwrite`). ``revision``: the code revision to record
+    (default: now, ignoring changes inside ``out_dir`` and the results folder).
+    """
+    results.check_writable(out_dir, "out")
+    figures.check_overwrite(out_dir, ["claims"], report.results_dir, report.scale, overwrite)
+    if revision is None:
+        revision = figures.code_revision([out_dir, report.results_dir])
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = out / "claims.md"
@@ -368,18 +383,29 @@ def write_claims(report: ClaimsReport, out_dir: str | Path) -> tuple[Path, Path]
     js = out / "claims.json"
     payload = report.to_dict()
     payload["claims_md_sha256"] = hashlib.sha256(md.read_bytes()).hexdigest()
-    payload["code_revision"] = figures.code_revision()
+    payload["code_revision"] = revision
     payload["package_versions"] = figures.package_versions()
     text = json.dumps(figures.json_safe(payload), indent=2, sort_keys=True, allow_nan=False)
     js.write_text(text + "\n")
     return md, js
 
 
+def short_verdict(verdict: str) -> str:
+    """The head of a verdict ("not reproduced", "direction reproduced, magnitude smaller")."""
+    return verdict.split(":", 1)[0]
+
+
 def rich_table(report: ClaimsReport):  # -> rich.table.Table
-    """The summary table for the terminal."""
+    """The summary table for the terminal: short verdicts, so it fits 80 columns.
+
+    The full verdict sentences are in ``claims.md``.
+    """
     from rich.table import Table
 
-    table = Table(title=f"MA-SD3 vs the paper's claims ({report.results_dir}, {report.scale})")
+    table = Table(
+        title=f"MA-SD3 vs the paper's claims ({report.results_dir}, {report.scale})",
+        caption="full verdicts: claims.md",
+    )
     for name in (
         "sweep",
         "baseline",
@@ -389,7 +415,7 @@ def rich_table(report: ClaimsReport):  # -> rich.table.Table
         "sig.",
         "verdict",
     ):
-        table.add_column(name, overflow="fold")
+        table.add_column(name, overflow="fold", no_wrap=name in ("lower", "sig."))
     for v in report.verdicts:
         table.add_row(
             v.sweep,
@@ -398,6 +424,6 @@ def rich_table(report: ClaimsReport):  # -> rich.table.Table
             "–" if v.best_reduction is None else f"{_ci_text(v.best_reduction)} @ {v.best_x:g}",
             f"{v.lower_at}/{v.n_values}",
             f"{v.significant_lower}/{v.n_values}",
-            v.verdict,
+            short_verdict(v.verdict),
         )
     return table

@@ -288,6 +288,59 @@ def final_eval_rows(episodes: pd.DataFrame) -> pd.DataFrame:
     return evals[evals["train_episodes_done"] == last].reset_index(drop=True)
 
 
+#: columns of :func:`final_evaluation`, one row per (cell, seed)
+FINAL_EVALUATION_COLUMNS = (
+    "cell_id",
+    "algorithm",
+    "seed",
+    *SCENARIO_AXES,
+    "softmax_beta",
+    "train_episodes_done",
+    "episodes",
+    "avg_uncertainty",
+    "episode_return",
+)
+
+
+def final_evaluation(
+    results_dir: str | Path,
+    spec: str | Path,
+    scale: str = "quick",
+    allow_missing: bool = False,
+) -> pd.DataFrame:
+    """The final evaluation of one spec's (one figure's) cells, tidy: one row per (cell, seed).
+
+    ``spec``: a spec file (``sweeps/accuracy.toml``) or a figure name (``"accuracy"``, its
+    default spec). Only the cells of that spec at ``scale`` are used, so cells of other pair
+    counts, jammer powers or betas in a shared results folder never mix in. Each row holds the
+    per-seed mean of the cell's evaluation episodes at its last evaluation point (the number
+    every figure and the claims plot), ``episodes`` how many were averaged. Columns:
+    :data:`FINAL_EVALUATION_COLUMNS`. Bad input raises :class:`UserInputError`.
+    """
+    spec_path = Path(spec)
+    if spec_path.suffix != ".toml" and str(spec) in FIGURES:
+        spec_path = default_spec_path(str(spec))
+    inputs = load_inputs(results_dir, spec_path, scale, allow_missing)
+    final = final_eval_rows(inputs.episodes)
+    keys = ["cell_id", "algorithm", "seed", *SCENARIO_AXES, "softmax_beta", "train_episodes_done"]
+    table = (
+        final.groupby(keys, sort=True, dropna=False)
+        .agg(
+            episodes=("avg_uncertainty", "size"),
+            avg_uncertainty=("avg_uncertainty", "mean"),
+            episode_return=("episode_return", "mean"),
+        )
+        .reset_index()
+    )
+    table["algorithm"] = table["algorithm"].astype(str)
+    order = {a: i for i, a in enumerate(_ordered(table["algorithm"].unique()))}
+    table = table.sort_values(
+        ["algorithm", *SCENARIO_AXES, "softmax_beta", "seed"],
+        key=lambda c: c.map(order) if c.name == "algorithm" else c,
+    )
+    return table[list(FINAL_EVALUATION_COLUMNS)].reset_index(drop=True)
+
+
 def _ordered(algorithms: Sequence[str]) -> list[str]:
     known = [a for a in (*LEARNER_ORDER, *BASELINE_ORDER) if a in set(algorithms)]
     return known + sorted(set(algorithms) - set(known))
@@ -328,6 +381,7 @@ def _series(table: pd.DataFrame, x_column: str, algorithm: str) -> dict[str, Any
         "n_seeds": [int(v) for v in part["n_seeds"]],
         "few_seeds": [bool(v) for v in part["few_seeds"]],
         "seeds": [list(v) for v in part["seeds"]],
+        "identical_seeds": [bool(v) for v in part["identical_seeds"]],
     }
 
 
@@ -430,6 +484,7 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
                 "n_seeds": int(row.n_seeds),
                 "few_seeds": bool(row.few_seeds),
                 "seeds": list(row.seeds),
+                "identical_seeds": bool(row.identical_seeds),
             }
         )
     eval_episodes = per_point.groupby("algorithm")["episodes"].max().to_dict()
@@ -526,6 +581,22 @@ def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     return ", ".join(parts), flagged
 
 
+def _identical_note(series: Sequence[dict[str, Any]]) -> str:
+    """Caption text naming the series whose seeds all gave the same evaluation (n = 1)."""
+    names = []
+    for s in series:
+        flags = s.get("identical_seeds", [])
+        flags = flags if isinstance(flags, list) else [flags]
+        if flags and any(flags):
+            names.append(s["label"] if all(flags) else f"{s['label']} (at some x)")
+    if not names:
+        return ""
+    return (
+        f" {', '.join(names)}: every seed gives the same evaluation (a deterministic policy on "
+        "the fixed evaluation seeds), so n = 1 and no interval."
+    )
+
+
 def _point_count(series: Sequence[dict[str, Any]]) -> int:
     return sum(len(s["n_seeds"]) if isinstance(s["n_seeds"], list) else 1 for s in series)
 
@@ -609,7 +680,7 @@ def caption_for(data: dict[str, Any]) -> str:
     )
     return (
         f"{METRIC_TEXT}. {what}; {fixed_text}. Statistic: {_interval_text()}. "
-        f"Seeds: {seeds_text}.{flag_text}{tests_text}{missing_text}"
+        f"Seeds: {seeds_text}.{_identical_note(series)}{flag_text}{tests_text}{missing_text}"
     )
 
 
@@ -636,6 +707,10 @@ def _label(series: dict[str, Any]) -> str:
     counts = series["n_seeds"] if isinstance(series["n_seeds"], list) else [series["n_seeds"]]
     mark = FEW_SEEDS_MARK if min(counts) < stats.FEW_SEEDS else ""
     n = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}"
+    flags = series.get("identical_seeds", [])
+    flags = flags if isinstance(flags, list) else [flags]
+    if flags and all(flags):
+        return f"{series['label']} (n=1: deterministic{mark})"
     return f"{series['label']} (n={n}{mark})"
 
 
@@ -871,9 +946,13 @@ def package_versions() -> dict[str, str]:
     return provenance.package_versions(MANIFEST_PACKAGES)
 
 
-def code_revision() -> dict[str, Any]:
-    """``git rev-parse HEAD`` of the checkout and whether tracked files differ from it."""
-    commit, dirty = provenance.git_revision()
+def code_revision(ignore: Sequence[str | Path] = ()) -> dict[str, Any]:
+    """``git rev-parse HEAD`` of the checkout and whether tracked files differ from it.
+
+    Changes under the ``ignore`` folders (the output folder a render writes into, the results
+    folder) do not make the checkout dirty: they are outputs, not code.
+    """
+    commit, dirty = provenance.git_revision(ignore=ignore)
     return {"commit": commit, "dirty": dirty}
 
 
@@ -902,8 +981,12 @@ def build_manifest(
     files: dict[str, bytes],
     command: str,
     used_cell_ids: Sequence[str] | None = None,
+    revision: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Every field a reader needs to trace a figure back to code, spec, data and statistic."""
+    """Every field a reader needs to trace a figure back to code, spec, data and statistic.
+
+    ``revision``: the code revision to record (default: now, ignoring the results folder).
+    """
     used = set(used_cell_ids) if used_cell_ids is not None else {c["cell_id"] for c in inputs.cells}
     cells = [c for c in inputs.cells if c["cell_id"] in used]
     seeds: dict[str, list[int]] = {}
@@ -920,7 +1003,7 @@ def build_manifest(
             for ext, blob in files.items()
         },
         "command": command,
-        "code_revision": code_revision(),
+        "code_revision": revision if revision is not None else code_revision([inputs.results_dir]),
         "spec": spec,
         "scale": inputs.scale,
         "results_dir": str(inputs.results_dir),
@@ -950,6 +1033,84 @@ def build_manifest(
         "caption": caption,
         "data": data,
     }
+
+
+# ----------------------------------------------------------------------------- overwriting
+
+
+def _same_folder(recorded: str | None, current: str | Path) -> bool:
+    if recorded is None:
+        return False
+    a, b = Path(recorded), Path(current)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False
+
+
+def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
+    """Every Parquet part the old output read is in ``current`` with the same sha256."""
+    if not recorded_parts:
+        return False
+    root = Path(current)
+    for part in recorded_parts:
+        path = root / part["path"]
+        if not path.is_file() or sha256_file(path) != part["sha256"]:
+            return False
+    return True
+
+
+def check_overwrite(
+    out_dir: str | Path,
+    names: Sequence[str],
+    results_dir: str | Path,
+    scale: str,
+    overwrite: bool = False,
+) -> None:
+    """Refuse to replace outputs made from another dataset or scale (unless ``overwrite``).
+
+    For each output ``name`` (a figure; ``claims``; ``reproduce_timing``) already in
+    ``out_dir``, its JSON record says which results folder and scale it was made from. It is
+    the same dataset when the scale matches and the folder is the same (same path, or every
+    Parquet part the old figure read is there unchanged). PNG/PDF without a record are
+    refused too: where they came from is unknown. Raises :class:`UserInputError` ("out").
+    """
+    if overwrite:
+        return
+    out = Path(out_dir)
+    for name in names:
+        record_path = out / f"{name}.json"
+        drawn = [
+            out / f"{name}.{ext}"
+            for ext in ("png", "pdf", "md")
+            if (out / f"{name}.{ext}").exists()
+        ]
+        if not record_path.exists():
+            if drawn:
+                raise UserInputError(
+                    "out",
+                    f"{drawn[0]} exists without its record {record_path.name}, so it may come "
+                    "from another dataset; pass --overwrite to replace it, or choose another --out",
+                )
+            continue
+        try:
+            record = json.loads(record_path.read_text())
+        except (OSError, ValueError):
+            record = {}
+        recorded_dir, recorded_scale = record.get("results_dir"), record.get("scale")
+        same = recorded_scale == scale and (
+            _same_folder(recorded_dir, results_dir)
+            or _same_parts(record.get("parquet_parts"), results_dir)
+        )
+        if not same:
+            raise UserInputError(
+                "out",
+                f"{record_path} was made from {recorded_dir or 'an unknown dataset'} at scale "
+                f"{recorded_scale or '?'}, not {results_dir} at scale {scale}; pass --overwrite "
+                "to replace it, or choose another --out",
+            )
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -1014,13 +1175,22 @@ def render(
     command: str = "",
     allow_missing: bool = False,
     seed: int | None = None,
+    *,
+    overwrite: bool = False,
+    revision: dict[str, Any] | None = None,
 ) -> RenderedFigure:
     """Render figure ``name``: PNG, PDF and ``<name>.json`` in ``out_dir``.
 
     Everything is validated and drawn in memory first; nothing is written on any error.
+    Outputs in ``out_dir`` made from another dataset or scale are never replaced unless
+    ``overwrite`` (:func:`check_overwrite`). ``revision``: the code revision to record (default:
+    now, ignoring changes inside ``out_dir`` and ``results_dir``; ``reproduce`` passes the one
+    taken at its start).
     """
     check_figure(name)
     spec = Path(spec_path) if spec_path is not None else default_spec_path(name)
+    results.check_writable(out_dir, "out")
+    check_overwrite(out_dir, [name], results_dir, scale, overwrite)
     inputs = load_inputs(results_dir, spec, scale, allow_missing)
     with (
         matplotlib.rc_context(),
@@ -1032,7 +1202,9 @@ def render(
         caption = caption_for(data)
         fig = _DRAW[name](data, caption)
         blobs = _to_bytes(fig)
-    manifest = build_manifest(name, inputs, data, caption, blobs, command, used)
+    if revision is None:
+        revision = code_revision([out_dir, results_dir])
+    manifest = build_manifest(name, inputs, data, caption, blobs, command, used, revision)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {ext: out / f"{name}.{ext}" for ext in blobs}

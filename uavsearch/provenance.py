@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 from collections.abc import Iterable
 from importlib import metadata
@@ -21,26 +22,54 @@ def package_versions(names: Iterable[str]) -> dict[str, str]:
     return out
 
 
-def git_revision() -> tuple[str | None, bool | None]:
+def git_revision(ignore: Iterable[str | os.PathLike[str]] = ()) -> tuple[str | None, bool | None]:
     """(``git rev-parse HEAD``, whether tracked files differ from it) of this checkout.
 
-    ``(None, None)`` outside a git checkout or without git.
+    Changed files inside the ``ignore`` folders do not count as dirty: a command's own output
+    (``figures/`` re-rendered, ``results/quick`` topped up) is not a change of the code that
+    computed it. ``(None, None)`` outside a git checkout or without git.
     """
     here = Path(__file__).resolve().parent
     try:
-        rev = subprocess.run(
-            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
-        )
+        rev = _git(here, "rev-parse", "HEAD")
         if rev.returncode != 0:
             return None, None
-        status = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
+        top = _git(here, "rev-parse", "--show-toplevel")
+        status = _git(here, "status", "--porcelain=v1", "-z", "--untracked-files=no")
     except (OSError, subprocess.SubprocessError):
         return None, None
-    dirty = bool(status.stdout.strip()) if status.returncode == 0 else None
+    if status.returncode != 0 or top.returncode != 0:
+        return rev.stdout.strip(), None
+    root = Path(top.stdout.strip()).resolve()
+    skip = [Path(p).resolve() for p in ignore]
+    changed = _porcelain_paths(status.stdout)
+    dirty = any(not _inside(root / path, skip) for path in changed)
     return rev.stdout.strip(), dirty
+
+
+def _git(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=10)
+
+
+def _porcelain_paths(text: str) -> list[str]:
+    """Paths of ``git status --porcelain=v1 -z`` (both sides of a rename)."""
+    entries = text.split("\0")
+    paths: list[str] = []
+    i = 0
+    while i < len(entries):
+        entry = entries[i]
+        i += 1
+        if len(entry) < 4:
+            continue
+        code, path = entry[:2], entry[3:]
+        paths.append(path)
+        if "R" in code or "C" in code:  # the next entry is the original path
+            if i < len(entries) and entries[i]:
+                paths.append(entries[i])
+            i += 1
+    return paths
+
+
+def _inside(path: Path, folders: list[Path]) -> bool:
+    resolved = path.resolve()
+    return any(resolved == f or f in resolved.parents for f in folders)

@@ -20,6 +20,10 @@ Choices (stated in every figure manifest through :func:`method_description`):
   fewer than 6 seeds it can never reach p < 0.05 (:func:`wilcoxon_min_p`).
 - Multiple comparisons: Holm step-down across the values of one sweep axis.
 - Cells with fewer than :data:`FEW_SEEDS` seeds are flagged (rliable recommends at least 5).
+- No fake replication: a group whose seeds all give exactly the same value (a deterministic
+  baseline evaluated on the same fixed evaluation seeds) is one observation, not ``S``: it
+  counts as ``n = 1``, has no interval, and says so (``identical_seeds``;
+  :func:`identical_seeds`).
 """
 
 from __future__ import annotations
@@ -268,6 +272,16 @@ def seed_means(
     return out.rename(columns={"mean": value, "size": "episodes"})
 
 
+def identical_seeds(per_seed: Sequence[float] | np.ndarray) -> bool:
+    """True when two or more seeds give exactly the same value: one evaluation, not ``S``.
+
+    A deterministic policy (greedy, lawnmower) on the fixed evaluation seeds returns the same
+    episodes whatever its run seed, so its "seeds" replicate nothing. ``per_seed`` [S].
+    """
+    x = np.asarray(per_seed, dtype=np.float64)
+    return bool(x.size >= 2 and np.all(x == x[0]))
+
+
 def summarize(
     per_seed: pd.DataFrame,
     by: Sequence[str],
@@ -278,12 +292,18 @@ def summarize(
 ) -> pd.DataFrame:
     """Mean over seeds with bootstrap CI per ``by`` group of a :func:`seed_means` table.
 
-    Columns: ``by``..., ``mean``, ``ci_low``, ``ci_high``, ``n_seeds``, ``few_seeds``, ``seeds``.
+    Columns: ``by``..., ``mean``, ``ci_low``, ``ci_high``, ``n_seeds``, ``few_seeds``, ``seeds``,
+    ``identical_seeds``. A group whose seeds all give the same value (:func:`identical_seeds`)
+    has ``n_seeds = 1`` and no interval (NaN); ``seeds`` still lists every seed run.
     """
     rows = []
     for key, group in per_seed.groupby(list(by), sort=True, dropna=False):
         key_tuple = key if isinstance(key, tuple) else (key,)
-        interval = mean_ci(group[value].to_numpy(), confidence, n_resamples, random_state)
+        values = group[value].to_numpy()
+        identical = identical_seeds(values)
+        interval = mean_ci(
+            values[:1] if identical else values, confidence, n_resamples, random_state
+        )
         rows.append(
             {
                 **dict(zip(by, key_tuple, strict=True)),
@@ -293,9 +313,10 @@ def summarize(
                 "n_seeds": interval.n_seeds,
                 "few_seeds": interval.few_seeds,
                 "seeds": sorted(int(s) for s in group["seed"]),
+                "identical_seeds": identical,
             }
         )
-    columns = [*by, "mean", "ci_low", "ci_high", "n_seeds", "few_seeds", "seeds"]
+    columns = [*by, "mean", "ci_low", "ci_high", "n_seeds", "few_seeds", "seeds", "identical_seeds"]
     return pd.DataFrame(rows, columns=columns)
 
 
@@ -383,6 +404,8 @@ def method_description(
         "bootstrap_resamples": n_resamples,
         "bootstrap_seed": random_state,
         "few_seeds_threshold": FEW_SEEDS,
+        "identical_seeds": "a group whose seeds all give exactly the same value (a deterministic "
+        "baseline on the fixed evaluation seeds) counts as n = 1, without an interval",
         "paired_test": "paired t-test on log(avg_uncertainty) over matched seeds, two-sided",
         "secondary_test": "exact Wilcoxon signed-rank over matched seeds, two-sided",
         "multiple_comparisons": "Holm step-down across the values of one sweep axis",

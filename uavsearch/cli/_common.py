@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import os
-import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -90,32 +88,10 @@ def user_errors(interrupt_hint: str | None = None) -> Iterator[None]:
 
 
 def check_writable(path: Path, field: str) -> None:
-    """Refuse, before any work, a folder that cannot be created or written.
+    """Refuse, before any work, a folder that cannot be created or written (creates nothing).
 
-    ``path`` may not exist yet: then its nearest existing parent must be a writable folder.
-    Creates nothing. Raises :class:`UserInputError` naming ``field``.
+    :func:`uavsearch.results.check_writable`, imported here so ``--help`` stays fast.
     """
-    try:
-        from uavsearch.results import check_writable as library_check  # engineer A's, if landed
-    except ImportError:
-        library_check = None
-    if library_check is not None:
-        library_check(path, field)
-        return
-    path = Path(path)
-    if path.exists() and not path.is_dir():
-        raise UserInputError(field, f"{path} exists and is not a folder")
-    probe = path
-    while not probe.exists():
-        if probe.parent == probe:
-            break
-        probe = probe.parent
-    if not probe.is_dir():
-        raise UserInputError(field, f"{path}: {probe} is not a folder")
-    if not os.access(probe, os.W_OK | os.X_OK):
-        raise UserInputError(field, f"{path} is not writable (no write permission on {probe})")
-    try:  # permission bits can lie (read-only mounts, root, /proc): try a temp file
-        with tempfile.TemporaryFile(dir=probe):
-            pass
-    except OSError as exc:
-        raise UserInputError(field, f"{path} is not writable ({probe}: {exc.strerror})") from None
+    from uavsearch.results import check_writable as library_check
+
+    library_check(path, field)

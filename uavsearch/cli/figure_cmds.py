@@ -65,6 +65,12 @@ def _figure_command(name: str):
         seed: int | None = typer.Option(
             None, "--seed", help="trajectory only: which seed's episode (default: lowest)."
         ),
+        overwrite: bool = typer.Option(
+            False,
+            "--overwrite",
+            help="Replace this figure in --out even if it was made from another results "
+            "folder or scale (otherwise refused).",
+        ),
     ) -> None:
         with user_errors():
             from uavsearch import figures
@@ -83,7 +89,15 @@ def _figure_command(name: str):
                 seed=seed,
             )
             rendered = figures.render(
-                name, results_dir, out_dir, spec_path, scale, cmd, allow_missing, seed
+                name,
+                results_dir,
+                out_dir,
+                spec_path,
+                scale,
+                cmd,
+                allow_missing,
+                seed,
+                overwrite=overwrite,
             )
         typer.echo(f"wrote {rendered.png}, {rendered.pdf}, {rendered.manifest}")
 
@@ -98,24 +112,51 @@ def _figure_command(name: str):
     return command
 
 
-def _spec_paths(sweeps_dir: Path) -> dict[str, Path]:
-    return {name: sweeps_dir / f"{name}.toml" for name in ("accuracy", "pairs", "jammer")}
+SWEEPS_HELP = (
+    "Folder of the spec files (default: sweeps/ in the working directory if there, else the "
+    "checkout's sweeps/, so any working directory works)."
+)
+
+
+def spec_path(name: str, sweeps_dir: Path | None) -> Path:
+    """``<sweeps_dir>/<name>.toml``; without ``sweeps_dir`` the figure's default spec.
+
+    The default is found in the working directory's ``sweeps/``, else next to the package (the
+    checkout), so ``claims`` and ``reproduce`` run from any working directory.
+    """
+    if sweeps_dir is not None:
+        return sweeps_dir / f"{name}.toml"
+    from uavsearch import figures
+
+    return figures.default_spec_path(name)
+
+
+def _spec_paths(sweeps_dir: Path | None) -> dict[str, Path]:
+    return {name: spec_path(name, sweeps_dir) for name in ("accuracy", "pairs", "jammer")}
 
 
 def claims(
     results_dir: Path = typer.Option(..., "--results", help="Results dataset folder."),
     out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder for claims.md."),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
-    sweeps_dir: Path = typer.Option(Path("sweeps"), "--sweeps", help="Folder of the spec files."),
+    sweeps_dir: Path | None = typer.Option(None, "--sweeps", help=SWEEPS_HELP),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace claims.md/json in --out even if made from another results folder or scale.",
+    ),
 ) -> None:
     """MA-SD3's reduction of final average uncertainty vs each baseline, against the paper."""
     with user_errors():
         from rich.console import Console
 
         from uavsearch import claims as claims_module
+        from uavsearch import figures, results
 
+        results.check_writable(out_dir, "out")
+        figures.check_overwrite(out_dir, ["claims"], results_dir, scale, overwrite)
         report = claims_module.build_claims(results_dir, scale, _spec_paths(sweeps_dir))
-        md, _ = claims_module.write_claims(report, out_dir)
+        md, _ = claims_module.write_claims(report, out_dir, overwrite=overwrite)
     Console().print(claims_module.rich_table(report))
     typer.echo(f"wrote {md}")
 
@@ -127,15 +168,24 @@ def run_reproduce(
     out_dir: Path,
     max_concurrent: int | None,
     backend: str,
-    sweeps_dir: Path,
+    sweeps_dir: Path | None,
     progress: bool = True,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run the union of the target's spec cells once, then every figure and the claims table.
 
-    Returns the timing/outcome record that is also written to ``out_dir/reproduce_timing.json``.
+    Before any work: the specs are read, the output folders checked writable, and outputs in
+    ``out_dir`` made from another dataset or scale refused (unless ``overwrite``). The code
+    revision is taken once, at the start, ignoring changes inside ``out_dir`` and
+    ``results_dir`` (this call's own outputs), and recorded in every manifest.
+
+    Returns the timing/outcome record of this call. ``out_dir/reproduce_timing.json`` keeps
+    the record of the run that computed cells at its top level; a call that computed nothing
+    (a re-render) is appended to its ``rerenders`` list instead of replacing it
+    (:func:`merge_timing`).
     """
     from uavsearch import claims as claims_module
-    from uavsearch import figures
+    from uavsearch import figures, results
     from uavsearch.spec import load_spec
 
     if target not in REPRODUCE_TARGETS:
@@ -147,14 +197,17 @@ def run_reproduce(
     cells: dict[str, Any] = {}
     spec_files = {}
     for name in spec_names:
-        path = sweeps_dir / f"{name}.toml"
+        path = spec_path(name, sweeps_dir)
         if not path.is_file():
-            raise UserInputError(
-                "sweeps", f"{path} not found; run from the repository root or pass --sweeps"
-            )
+            raise UserInputError("sweeps", f"{path} not found; pass --sweeps <folder of specs>")
         for cfg in load_spec(path).cells(scale):
             cells.setdefault(cfg.cell_id(), cfg)
         spec_files[name] = path
+    results.check_writable(results_dir, "results")
+    results.check_writable(out_dir, "out")
+    outputs = [*figure_names, *(["claims"] if with_claims else []), "reproduce_timing"]
+    figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite)
+    revision = figures.code_revision([out_dir, results_dir])  # before this call writes anything
     from uavsearch.sweep import run_cells
 
     t0 = time.perf_counter()
@@ -165,6 +218,8 @@ def run_reproduce(
         backend=backend,
         progress=progress,
     )
+    if getattr(summary, "interrupted", False):  # Ray Tune stopped on Ctrl-C and returned
+        raise KeyboardInterrupt
     record: dict[str, Any] = {
         "target": target,
         "scale": scale,
@@ -175,6 +230,7 @@ def run_reproduce(
         "cells_finished_now": len(summary.finished),
         "cells_failed": sorted(summary.failed),
         "cells_incomplete": sorted(summary.incomplete),
+        "code_revision": revision,
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
@@ -186,18 +242,28 @@ def run_reproduce(
     }
     for name in figure_names:
         t0 = time.perf_counter()
-        spec_path = spec_files["convergence" if name == "trajectory" else name]
+        spec_file = spec_files["convergence" if name == "trajectory" else name]
         cmd = _command(
             "figure",
             name,
             results=results_dir,
             out=out_dir,
-            spec=spec_path,
+            spec=spec_file,
             scale=scale,
             allow_missing=True,
         )
         try:
-            rendered = figures.render(name, results_dir, out_dir, spec_path, scale, cmd, True)
+            rendered = figures.render(
+                name,
+                results_dir,
+                out_dir,
+                spec_file,
+                scale,
+                cmd,
+                True,
+                overwrite=overwrite,
+                revision=revision,
+            )
             record["figures"][name] = str(rendered.png)
         except ResultsError as exc:  # e.g. every cell of this figure failed: go on, report
             record["errors"][name] = str(exc)
@@ -206,7 +272,9 @@ def run_reproduce(
         t0 = time.perf_counter()
         try:
             report = claims_module.build_claims(results_dir, scale, _spec_paths(sweeps_dir))
-            md, _ = claims_module.write_claims(report, out_dir)
+            md, _ = claims_module.write_claims(
+                report, out_dir, overwrite=overwrite, revision=revision
+            )
             record["claims"] = str(md)
             record["claims_table"] = report
         except ResultsError as exc:
@@ -217,8 +285,33 @@ def run_reproduce(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     payload = {k: v for k, v in record.items() if k != "claims_table"}
-    (out / "reproduce_timing.json").write_text(json.dumps(payload, indent=2, sort_keys=True) + "\n")
+    timing = out / "reproduce_timing.json"
+    previous = None
+    if timing.is_file():
+        try:
+            previous = json.loads(timing.read_text())
+        except ValueError:
+            previous = None
+    merged = merge_timing(previous, payload)
+    timing.write_text(json.dumps(merged, indent=2, sort_keys=True) + "\n")
     return record
+
+
+def merge_timing(previous: dict[str, Any] | None, current: dict[str, Any]) -> dict[str, Any]:
+    """The ``reproduce_timing.json`` after ``current``: the computing run's record is kept.
+
+    A call that computed no cell (every cell already finished: a re-render) is appended to
+    the ``rerenders`` list of the record that computed them. A call that computed cells
+    becomes the top-level record; the previous computing record moves into ``earlier_runs``.
+    """
+    if previous is None or not isinstance(previous, dict) or "cells_finished_now" not in previous:
+        return {**current, "rerenders": [], "earlier_runs": []}
+    if current.get("cells_finished_now", 0) == 0:
+        rerenders = [*previous.get("rerenders", []), current]
+        return {**previous, "rerenders": rerenders}
+    earlier = [*previous.get("earlier_runs", [])]
+    earlier.append({k: v for k, v in previous.items() if k not in ("earlier_runs",)})
+    return {**current, "rerenders": [], "earlier_runs": earlier}
 
 
 def reproduce(
@@ -234,18 +327,32 @@ def reproduce(
         None, "--max-concurrent", help="At most this many cells at once (default: as CPUs allow)."
     ),
     backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
-    sweeps_dir: Path = typer.Option(Path("sweeps"), "--sweeps", help="Folder of the spec files."),
+    sweeps_dir: Path | None = typer.Option(None, "--sweeps", help=SWEEPS_HELP),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace figures/claims in --out even if made from another results folder or "
+        "scale (otherwise refused before any work).",
+    ),
 ) -> None:
     """Run the sweeps of TARGET once (resumable, shared cells once), then every figure + claims.
 
     Prints a per-stage wall-time breakdown and writes it to <out>/reproduce_timing.json. Exit
     status 1 when cells failed or a figure could not be rendered (the rest is still written).
     """
-    with user_errors():
+    with user_errors("re-run the same command to resume"):
         target_dir = results_dir if results_dir is not None else Path("results") / scale
         record = run_reproduce(
-            target, scale, target_dir, out_dir, max_concurrent, backend, sweeps_dir, not quiet
+            target,
+            scale,
+            target_dir,
+            out_dir,
+            max_concurrent,
+            backend,
+            sweeps_dir,
+            not quiet,
+            overwrite,
         )
     from rich.console import Console
     from rich.table import Table
@@ -278,6 +385,7 @@ def register(app: typer.Typer) -> None:
     figure_app = typer.Typer(
         help="Render one figure (PNG + PDF + JSON manifest) from a results folder.",
         no_args_is_help=True,
+        rich_markup_mode=None,
     )
     for name in FIGURE_NAMES:
         figure_app.command(name)(_figure_command(name))
