@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from uavsearch import results, train
+from uavsearch import results, stacked, train
 from uavsearch.agents import SD3Learner
 from uavsearch.config import ScenarioConfig
 from uavsearch.env import BatchedSearchEnv, simulate
@@ -166,8 +166,8 @@ def test_finished_checkpoint_returns_without_recomputing(tmp_path: Path, monkeyp
     def fail(*args, **kwargs):
         raise AssertionError("recomputed")
 
-    monkeypatch.setattr(train._EnvLoop, "_train_episode", fail)
-    monkeypatch.setattr(train._EnvLoop, "_evaluate", fail)
+    monkeypatch.setattr(stacked._Stack, "_run_learner", fail)
+    monkeypatch.setattr(stacked._Stack, "_evaluate_group", fail)
     again = run(cfg, checkpoint_dir=tmp_path)
     assert same_rows(again.episodes, first.episodes) and again.maps == first.maps
 

@@ -19,7 +19,7 @@ import json
 import math
 import os
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -32,12 +32,11 @@ from uavsearch.agents import (
     DEVICES,
     MULTI_AGENT_LEARNERS,
     SINGLE_AGENT_LEARNERS,
-    TRAJECTORY_ACTION_DIM,
     EnvSpec,
     LearnerConfig,
     make_learner,
 )
-from uavsearch.baselines import BASELINES, make_policy
+from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
 
@@ -52,10 +51,45 @@ ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS + GYM_LEARNERS
 #: Algorithms whose rows carry the SD3 softmax beta (NaN for the others).
 SD3_FAMILY = frozenset({"ma_sd3", "sd3_joint", "ma_sd3_tp", "sd3"})
 
+#: Columns of ``RunResult.diagnostics``: one row per evaluation point of a seed (issue 8, item 1).
+#: ``saturated_share_d<i>``: share of the deterministic eval actions with |a| > 0.99 in proxy
+#: dim i (NaN for baselines and for dims a learner does not output; ma_sd3_tp's 3 values are
+#: dims 4-6). ``direction_share_<X>``: share of the executed moves. ``reversal_share``: moves
+#: that reverse the same pair's previous move, over moves that have one. ``cells_per_pair``:
+#: mean distinct cells per pair per episode (start cell included); ``cells_per_slot`` =
+#: cells_per_pair / slots (mean). ``discard_rate``: share of episodes whose last slot was
+#: discarded. ``critic_loss`` / ``actor_loss``: mean update losses since the previous evaluation
+#: (NaN if none). ``q_t0``: the critic's Q at t = 0 for the eval actions; ``mc_return_t0``: the
+#: discounted return from t = 0 with the learner's gamma, in the learner's reward units (x
+#: reward_scale; sd3_joint: the team return); both means over agents and episodes;
+#: ``q_return_corr``: their correlation over episodes x agents (NaN if undefined).
+DIAGNOSTIC_COLUMNS: tuple[str, ...] = (
+    "cell_id",
+    "algorithm",
+    "seed",
+    "evaluation",
+    "train_episodes_done",
+    "env_steps",
+    *(f"saturated_share_d{i}" for i in range(7)),
+    *(f"direction_share_{d}" for d in ("N", "NE", "E", "SE", "S", "SW", "W", "NW")),
+    "reversal_share",
+    "cells_per_pair",
+    "cells_per_slot",
+    "slots",
+    "discard_rate",
+    "mean_offload_uav",
+    "mean_offload_gv",
+    "critic_loss",
+    "actor_loss",
+    "q_t0",
+    "mc_return_t0",
+    "q_return_corr",
+)
+
 EVAL_SEED_BASE = 1_000_000
 _TRAIN_SEED_BASE = 1 << 24  # training reset seeds are >= this, so never an eval seed
 CHECKPOINT_NAME = "checkpoint.pt"
-_CHECKPOINT_FORMAT = 1
+_CHECKPOINT_FORMAT = 2  # 2: per-seed checkpoints of the stacked loop
 
 
 class ScaleBudget(BaseModel):
@@ -181,6 +215,13 @@ class RunConfig(BaseModel):
     def cell_id(self) -> str:
         """Stable 16-hex sha256 of everything that affects the rows (not device/checkpoints)."""
         payload = self.model_dump(mode="json", exclude={"device", "checkpoint_every"})
+        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+    def stack_key(self) -> str:
+        """16-hex hash of everything but ``seed`` / ``device`` / ``checkpoint_every``: configs
+        with one stack key can train together in :func:`run_stack`."""
+        payload = self.model_dump(mode="json", exclude={"seed", "device", "checkpoint_every"})
         canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
@@ -321,6 +362,7 @@ class RunResult:
     maps: list[dict[str, Any]] = field(default_factory=list)
     wall_s: float = 0.0
     resumed_from: int | None = None  # training episodes already done in the checkpoint used
+    diagnostics: list[dict[str, Any]] = field(default_factory=list)  # DIAGNOSTIC_COLUMNS rows
 
 
 @dataclass(frozen=True)
@@ -350,11 +392,80 @@ def run(
 ) -> RunResult:
     """Run one (algorithm, scenario, seed); resumes from ``checkpoint_dir`` if it holds one.
 
-    A learner's :class:`DivergenceError` is re-raised naming the run and the env step.
-    ``torch.set_num_threads`` is the caller's job.
+    ``checkpoint_dir`` is this run's own folder (it holds ``checkpoint.pt``). For task
+    ``uavsearch`` this is ``run_stack([cfg])[0]`` (one code path); Gymnasium tasks run
+    their own loop. A learner's :class:`DivergenceError` is re-raised naming the run and the
+    env step. ``torch.set_num_threads`` is the caller's job.
     """
-    loop = _GymLoop(cfg) if cfg.is_gym else _EnvLoop(cfg)
-    return loop.run(None if checkpoint_dir is None else Path(checkpoint_dir), progress)
+    folder = None if checkpoint_dir is None else Path(checkpoint_dir)
+    if cfg.is_gym:
+        return _GymLoop(cfg).run(folder, progress)
+    return run_stack([cfg], progress=progress, checkpoint_dirs=[folder])[0]
+
+
+def run_stack(
+    cfgs: Sequence[RunConfig],
+    checkpoint_dir: str | os.PathLike[str] | None = None,
+    progress: ProgressCallback | None = None,
+    on_seed_done: Callable[[RunResult], None] | None = None,
+    *,
+    checkpoint_dirs: Sequence[str | os.PathLike[str] | None] | None = None,
+) -> list[RunResult]:
+    """Train S runs that differ only in ``seed`` together; one :class:`RunResult` per config.
+
+    Task ``uavsearch`` (learners and baselines): the seeds' training episodes are the rows of
+    one batched env and one stacked learner acts, stores and updates for all of them
+    (``uavsearch/stacked.py``); each seed keeps its own schedule, rows and checkpoint, and its
+    rows equal those of ``run`` on that seed alone (DESIGN.md decision 9). Gymnasium tasks run
+    the seeds one after another.
+
+    ``checkpoint_dir`` is a folder: seed s keeps ``checkpoint_dir/<cell_id>/checkpoint.pt``
+    (the sweep's ``results/_checkpoints/<cell_id>`` layout); ``checkpoint_dirs`` instead names
+    each config's own folder (what :func:`run` passes). Any mix of fresh, part-done and finished
+    seeds resumes. ``progress`` gets every seed's :class:`Progress` (``Progress.seed`` says
+    which); ``on_seed_done(result)`` is called as soon as a seed has finished (also for seeds
+    already finished in their checkpoint), so a caller can write its part at once.
+
+    Configs that differ in more than ``seed`` / ``device`` / ``checkpoint_every`` (see
+    :meth:`RunConfig.stack_key`), repeated seeds, or an empty list raise
+    :class:`UserInputError`. The stack runs on the first config's device.
+    """
+    cfgs = list(cfgs)
+    if not cfgs:
+        raise UserInputError("cfgs", "needs at least one RunConfig")
+    keys = {c.stack_key() for c in cfgs}
+    if len(keys) > 1:
+        raise UserInputError(
+            "cfgs",
+            "a stack's configs may differ only in seed, device and checkpoint_every; "
+            f"got {len(keys)} different stack keys",
+        )
+    seeds = [c.seed for c in cfgs]
+    if len(set(seeds)) != len(seeds):
+        raise UserInputError("cfgs", f"each seed may appear once in a stack, got {seeds}")
+    if checkpoint_dirs is not None and checkpoint_dir is not None:
+        raise UserInputError("checkpoint_dir", "give checkpoint_dir or checkpoint_dirs, not both")
+    if checkpoint_dirs is not None:
+        folders = [None if d is None else Path(d) for d in checkpoint_dirs]
+        if len(folders) != len(cfgs):
+            raise UserInputError(
+                "checkpoint_dirs", f"needs one folder per config ({len(cfgs)}), got {len(folders)}"
+            )
+    elif checkpoint_dir is not None:
+        folders = [Path(checkpoint_dir) / c.cell_id() for c in cfgs]
+    else:
+        folders = [None] * len(cfgs)
+    if cfgs[0].is_gym:
+        out = []
+        for cfg, folder in zip(cfgs, folders, strict=True):
+            result = _GymLoop(cfg).run(folder, progress)
+            if on_seed_done is not None:
+                on_seed_done(result)
+            out.append(result)
+        return out
+    from uavsearch import stacked
+
+    return stacked.run_stack(cfgs, folders, progress, on_seed_done)
 
 
 # ----------------------------------------------------------------------------- the loops
@@ -478,36 +589,13 @@ class _Loop:
                 "torch": torch.get_rng_state(),
             },
         }
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        try:
-            torch.save(payload, tmp)
-            with open(tmp, "rb") as handle:
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            with contextlib.suppress(FileNotFoundError):
-                tmp.unlink()
-            raise
+        atomic_torch_save(payload, path)
 
     def _load(self, folder: Path | None) -> bool:
         """Restore from ``folder``'s checkpoint; False if there is none."""
-        path = self._checkpoint_path(folder)
-        if path is None or not path.is_file():
+        payload = read_checkpoint(self._checkpoint_path(folder), self.cell_id)
+        if payload is None:
             return False
-        try:
-            payload = torch.load(path, weights_only=True, map_location="cpu")
-        except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-            raise UserInputError(
-                "checkpoint_dir", f"{path} is not a readable checkpoint ({exc})"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != _CHECKPOINT_FORMAT:
-            raise UserInputError("checkpoint_dir", f"{path} is not a uavsearch run checkpoint")
-        if payload["cell_id"] != self.cell_id:
-            raise UserInputError(
-                "checkpoint_dir",
-                f"{path} holds run {payload['cell_id']}, not {self.cell_id}; use one folder per run",
-            )
         if self.learner is not None:
             self.learner.load_state_dict(_decode(payload["learner"]))
         self.rows = list(payload["rows"])
@@ -545,121 +633,8 @@ class _Loop:
             )
         )
 
-    def _result(self, resumed_from: int | None) -> RunResult:
-        return RunResult(
-            config=self.cfg,
-            episodes=self.rows,
-            trajectories=self.trajectories,
-            maps=self.maps,
-            wall_s=self.wall_s(),
-            resumed_from=resumed_from,
-        )
-
-
-class _EnvLoop(_Loop):
-    """The uavsearch env: B=1 training env, batched evaluation env."""
-
-    def __init__(self, cfg: RunConfig) -> None:
-        super().__init__(cfg)
-        from uavsearch.env.core import BatchedSearchEnv
-
-        assert cfg.scenario is not None  # RunConfig fills it for task uavsearch
-        self.env = env = BatchedSearchEnv(cfg.scenario, 1)  # training (unused by baselines)
-        self.eval_env = BatchedSearchEnv(cfg.scenario, cfg.eval_episodes)
-        self.trajectory_only = cfg.algorithm == "ma_sd3_tp"
-        self.policy = None
-        if cfg.is_baseline:
-            self.policy = make_policy(cfg.algorithm, self.eval_env, cfg.seed)
-        else:
-            assert cfg.learner is not None  # RunConfig fills it for learners
-            spec = EnvSpec(
-                n_agents=env.n_agents,
-                obs_dim=env.obs_dim,
-                state_dim=env.state_dim,
-                action_dim=TRAJECTORY_ACTION_DIM if self.trajectory_only else env.action_dim,
-            )
-            self.learner = make_learner(cfg.algorithm, spec, cfg.learner, cfg.seed, cfg.device)
-
-    def run(self, checkpoint_dir: Path | None, progress: ProgressCallback | None) -> RunResult:
-        cfg = self.cfg
-        resumed = self._load(checkpoint_dir)
-        resumed_from = self.train_episodes_done if resumed else None
-        if self.finished:
-            return self._result(resumed_from)
-        if self.evaluations_done == 0:
-            self._evaluate(record=False)
-        while self.train_episodes_done < cfg.budget:
-            if not cfg.is_baseline:
-                self._train_episode()
-            self.train_episodes_done += 1
-            done = self.train_episodes_done
-            last = done == cfg.budget
-            if done % cfg.eval_every == 0 or last:
-                self._evaluate(record=last)
-            self.finished = last
-            if done % cfg.checkpoint_every == 0 or last:
-                self._save(checkpoint_dir)
-            self._progress(progress, done, cfg.budget)
-        return self._result(resumed_from)
-
-    def _act(self, obs: np.ndarray, state: np.ndarray, env: Any, explore: bool) -> tuple:
-        """(stored action, env action): the TP learner's [B,K,3] expands to [B,K,7]."""
-        if self.policy is not None:
-            actions = self.policy.act(env)
-            return actions, actions
-        actions = self.learner.act(obs, state, explore=explore)
-        if self.trajectory_only:
-            return actions, env.trajectory_only_actions(actions)
-        return actions, actions
-
-    def _train_episode(self) -> None:
-        env = self.env
-        episode = self.train_episodes_done
-        obs, state = env.reset([train_reset_seed(self.cfg.seed, episode)])
-        while not bool(env.done[0]):
-            stored, executed = self._act(obs, state, env, explore=True)
-            step = env.step(executed)
-            self.learner.store(obs, state, stored, step.rewards, step.obs, step.state, step.done)
-            self.env_steps += 1
-            self._update()
-            obs, state = step.obs, step.state
-        metrics = _scalars(env.episode_metrics(), 0)
-        self.rows.append(self._row("train", episode, -1, metrics))
-        self.last_train = metrics["avg_uncertainty"]
-
-    def _evaluate(self, record: bool) -> None:
-        """``eval_episodes`` deterministic episodes at once; ``record``: trajectory + map."""
-        env = self.eval_env
-        seeds = eval_seeds(self.cfg.eval_episodes)
-        obs, state = env.reset(seeds)
-        if self.policy is not None:
-            self.policy.reset(seeds)
-        trajectory = [self._snapshot_rows(env, 0, seeds[0])] if record else []
-        slot = 0
-        while not bool(np.all(env.done)):
-            first_active = not bool(env.done[0])
-            _, executed = self._act(obs, state, env, explore=False)
-            step = env.step(executed)
-            obs, state = step.obs, step.state
-            # a discarded last slot (complete-or-discard, env_model §6) moves nobody
-            completed = step.info.get("completed")
-            if record and first_active and (completed is None or bool(completed[0])):
-                slot += 1
-                trajectory.append(self._snapshot_rows(env, slot, seeds[0]))
-        metrics = env.episode_metrics()
-        means = []
-        for i, seed in enumerate(seeds):
-            m = _scalars(metrics, i)
-            self.rows.append(self._row("eval", self.eval_episodes_done, seed, m))
-            self.eval_episodes_done += 1
-            means.append(m["avg_uncertainty"])
-        self.last_eval = float(np.mean(means))
-        self.evaluations_done += 1
-        if record:
-            self.trajectories = [row for rows in trajectory for row in rows]
-            self.maps = self._map_rows(env, seeds[0])
-
-    def _snapshot_rows(self, env: Any, slot: int, eval_seed: int) -> list[dict[str, Any]]:
+    # --- trajectory / map rows of eval-env row `row` ----------------------------------
+    def _snapshot_rows(self, env: Any, row: int, slot: int, eval_seed: int) -> list[dict[str, Any]]:
         snap = env.snapshot()
         common = {
             "cell_id": self.cell_id,
@@ -669,11 +644,11 @@ class _EnvLoop(_Loop):
             "slot": slot,
         }
         out = []
-        for k, (x, y, z) in enumerate(np.asarray(snap["pairs_xyz"][0], dtype=np.float64)):
+        for k, (x, y, z) in enumerate(np.asarray(snap["pairs_xyz"][row], dtype=np.float64)):
             out.append(
                 {**common, "entity": "pair", "entity_index": k, "x_m": x, "y_m": y, "z_m": z}
             )
-        jx, jy = np.asarray(snap["jammer_xy"][0], dtype=np.float64)
+        jx, jy = np.asarray(snap["jammer_xy"][row], dtype=np.float64)
         out.append(
             {**common, "entity": "jammer", "entity_index": 0, "x_m": jx, "y_m": jy, "z_m": 0.0}
         )
@@ -681,8 +656,8 @@ class _EnvLoop(_Loop):
             {k: (float(v) if isinstance(v, np.floating) else v) for k, v in r.items()} for r in out
         ]
 
-    def _map_rows(self, env: Any, eval_seed: int) -> list[dict[str, Any]]:
-        grid = np.asarray(env.snapshot()["uncertainty"][0], dtype=np.float64)  # [iy, ix]
+    def _map_rows(self, env: Any, row: int, eval_seed: int) -> list[dict[str, Any]]:
+        grid = np.asarray(env.snapshot()["uncertainty"][row], dtype=np.float64)  # [iy, ix]
         return [
             {
                 "cell_id": self.cell_id,
@@ -696,6 +671,16 @@ class _EnvLoop(_Loop):
             for iy in range(grid.shape[0])
             for ix in range(grid.shape[1])
         ]
+
+    def _result(self, resumed_from: int | None) -> RunResult:
+        return RunResult(
+            config=self.cfg,
+            episodes=self.rows,
+            trajectories=self.trajectories,
+            maps=self.maps,
+            wall_s=self.wall_s(),
+            resumed_from=resumed_from,
+        )
 
 
 class _GymLoop(_Loop):
@@ -881,6 +866,50 @@ def _decode(obj: Any) -> Any:
     if isinstance(obj, list):
         return [_decode(v) for v in obj]
     return obj
+
+
+def atomic_torch_save(payload: Mapping[str, Any], path: Path) -> None:
+    """``torch.save`` to a temp name starting with ``.``, fsync, then rename over ``path``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        torch.save(dict(payload), tmp)
+        with open(tmp, "rb") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def read_checkpoint(path: Path | None, cell_id: str) -> dict[str, Any] | None:
+    """The checkpoint at ``path`` of run ``cell_id``; None if there is none.
+
+    Unreadable files, other formats and other runs' checkpoints are a :class:`UserInputError`.
+    """
+    if path is None or not path.is_file():
+        return None
+    try:
+        payload = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+        raise UserInputError(
+            "checkpoint_dir", f"{path} is not a readable checkpoint ({exc})"
+        ) from None
+    if not isinstance(payload, dict) or "format" not in payload or "cell_id" not in payload:
+        raise UserInputError("checkpoint_dir", f"{path} is not a uavsearch run checkpoint")
+    if payload["format"] != _CHECKPOINT_FORMAT:
+        raise UserInputError(
+            "checkpoint_dir",
+            f"{path} has checkpoint format {payload['format']}, this version reads "
+            f"{_CHECKPOINT_FORMAT}; delete it to start the run afresh",
+        )
+    if payload["cell_id"] != cell_id:
+        raise UserInputError(
+            "checkpoint_dir",
+            f"{path} holds run {payload['cell_id']}, not {cell_id}; use one folder per run",
+        )
+    return payload
 
 
 def _run_config_error(exc: ValidationError) -> UserInputError:

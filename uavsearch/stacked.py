@@ -1,0 +1,697 @@
+"""The stacked uavsearch training loop behind ``train.run_stack`` (and ``train.run``).
+
+S runs that differ only in their seed train together: seed s's training episodes are row s of
+one ``BatchedSearchEnv(B=S)`` and one stacked learner holds every seed's networks, optimisers,
+replay buffer and generators. Per iteration: one ``act`` for the seeds still training, one env
+step, one ``store``, one ``update``. A seed whose episode ended resets its own row (reset seed
+``train_reset_seed(seed, episode)``); a seed whose budget is spent leaves the seed mask.
+
+Each seed keeps the single-run schedule of ``train`` (evaluate before training, every
+``eval_every`` of *its* training episodes and at its end, checkpoint every ``checkpoint_every``
+of its episodes) and its own counters, rows and checkpoint, so its rows do not depend on the
+other seeds of the stack (DESIGN.md decision 9; tests/test_train_stack.py). Evaluations that
+fall due in the same iteration run together in one batched eval env (rows ``j * E + i`` =
+evaluation episode i of the j-th due seed) with ``act(seed_mask=those seeds)``.
+
+Shapes: S seeds, B episodes per seed, N agents (pairs), O obs, Ds state, A stored action size
+(7, or 3 for ma_sd3_tp), E evaluation episodes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from uavsearch import train as _train
+from uavsearch.agents import TRAJECTORY_ACTION_DIM, EnvSpec
+from uavsearch.baselines import make_policy
+from uavsearch.env import codec
+from uavsearch.env.core import BatchedSearchEnv
+from uavsearch.errors import DivergenceError
+
+#: ``warmup="local_offload"``: share of warm-up steps whose offloading proxies are forced to -1.
+LOCAL_OFFLOAD_SHARE = 0.9
+#: ``warmup="heuristic"``: Gaussian std added to the greedy_local proxies during warm-up.
+HEURISTIC_NOISE = 0.3
+#: |a| above this counts as a saturated tanh output (diagnostics).
+SATURATION = 0.99
+HEURISTIC_POLICY = "greedy_local"
+_OFFLOAD_DIMS = (2, 3)  # u_lamU, u_lamV in the 7-value proxy
+_TP_DIMS = (4, 5, 6)  # ma_sd3_tp's (hx, hy, z) are proxy dims 4..6
+_WARMUP_STREAM = 0x776D  # "wm": the loop's warm-up generator, seeded [seed, this]
+_CRITIC_KEY = re.compile(r"critic\d*_loss")
+_ACTOR_KEY = re.compile(r"actor\d*_loss")
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+def run_stack(
+    cfgs: Sequence[_train.RunConfig],
+    checkpoint_dirs: Sequence[Path | None],
+    progress: _train.ProgressCallback | None,
+    on_seed_done: Callable[[_train.RunResult], None] | None,
+) -> list[_train.RunResult]:
+    """Train the uavsearch runs ``cfgs`` (same stack key) together; see ``train.run_stack``."""
+    return _Stack(cfgs, checkpoint_dirs).run(progress, on_seed_done)
+
+
+# ----------------------------------------------------------------------------- one seed
+
+
+class _Seed(_train._Loop):
+    """One seed's bookkeeping: rows, counters, schedule, loss means, warm-up generator."""
+
+    def __init__(self, cfg: _train.RunConfig, index: int, folder: Path | None) -> None:
+        super().__init__(cfg)
+        self.index = index
+        self.folder = folder
+        self.diagnostics: list[dict[str, Any]] = []
+        self.warmup_rng = np.random.default_rng([cfg.seed, _WARMUP_STREAM])
+        self.loss_sums = {"critic": 0.0, "actor": 0.0}
+        self.loss_counts = {"critic": 0, "actor": 0}
+        self.policy: Any = None  # baselines: the seed's policy on its eval env
+        self.resumed_from: int | None = None
+
+    @property
+    def training(self) -> bool:
+        return not self.finished and self.train_episodes_done < self.cfg.budget
+
+    def add_losses(self, stats: dict[str, float]) -> None:
+        for kind, pattern in (("critic", _CRITIC_KEY), ("actor", _ACTOR_KEY)):
+            values = [v for k, v in stats.items() if pattern.fullmatch(k)]
+            if values:
+                self.loss_sums[kind] += float(np.mean(values))
+                self.loss_counts[kind] += 1
+
+    def take_losses(self) -> tuple[float, float]:
+        """Mean critic / actor loss since the previous evaluation (NaN if none), then reset."""
+        out = tuple(
+            self.loss_sums[k] / self.loss_counts[k] if self.loss_counts[k] else math.nan
+            for k in ("critic", "actor")
+        )
+        self.loss_sums = {"critic": 0.0, "actor": 0.0}
+        self.loss_counts = {"critic": 0, "actor": 0}
+        return out[0], out[1]
+
+    def result(self) -> _train.RunResult:
+        res = self._result(self.resumed_from)
+        res.diagnostics = self.diagnostics
+        return res
+
+
+# ----------------------------------------------------------------------------- the stack
+
+
+class _Stack:
+    """S seeds of one stack key: a training env of S rows, one stacked learner."""
+
+    def __init__(self, cfgs: Sequence[_train.RunConfig], folders: Sequence[Path | None]) -> None:
+        self.cfgs = list(cfgs)
+        cfg = self.cfg = self.cfgs[0]
+        assert cfg.scenario is not None  # RunConfig fills it for task uavsearch
+        self.scenario = cfg.scenario
+        self.n_seeds = s = len(self.cfgs)
+        self.seeds = [_Seed(c, i, f) for i, (c, f) in enumerate(zip(cfgs, folders, strict=True))]
+        self.is_baseline = cfg.is_baseline
+        self.trajectory_only = cfg.algorithm == "ma_sd3_tp"
+        lc = cfg.learner
+        self.codec = "landed" if lc is None else str(getattr(lc, "codec", "landed"))
+        self.observation = "paper" if lc is None else str(getattr(lc, "observation", "paper"))
+        self.warmup = "uniform" if lc is None else str(getattr(lc, "warmup", "uniform"))
+        self.gamma = math.nan if lc is None else float(lc.gamma)
+        self.reward_scale = 1.0 if lc is None else float(getattr(lc, "reward_scale", 1.0))
+        self._eval_envs: dict[int, BatchedSearchEnv] = {}
+        probe = self._env(1)
+        self.n_agents, self.obs_dim, self.state_dim = probe.n_agents, probe.obs_dim, probe.state_dim
+        self.action_dim = TRAJECTORY_ACTION_DIM if self.trajectory_only else probe.action_dim
+        self.learner: Any = None
+        if self.is_baseline:
+            for seed in self.seeds:
+                seed.policy = make_policy(cfg.algorithm, self._eval_env(1), seed.cfg.seed)
+        else:
+            assert lc is not None
+            spec = EnvSpec(self.n_agents, self.obs_dim, self.state_dim, probe.action_dim)
+            self.learner = make_stacked_learner(
+                cfg.algorithm, spec, lc, [c.seed for c in self.cfgs], cfg.device
+            )
+        self.train_env = None if self.is_baseline else self._env(s)
+        self.heuristic = None
+        if self.warmup == "heuristic" and self.train_env is not None:
+            self.heuristic = make_policy(HEURISTIC_POLICY, self.train_env, 0)
+
+    # ------------------------------------------------------------------ envs
+    def _env(self, batch: int) -> BatchedSearchEnv:
+        return BatchedSearchEnv(
+            self.scenario, batch, codec=self.codec, observation=self.observation
+        )
+
+    def _eval_env(self, seeds: int) -> BatchedSearchEnv:
+        rows = seeds * self.cfg.eval_episodes
+        if rows not in self._eval_envs:
+            self._eval_envs[rows] = self._env(rows)
+        return self._eval_envs[rows]
+
+    # ------------------------------------------------------------------ main loop
+    def run(
+        self,
+        progress: _train.ProgressCallback | None,
+        on_seed_done: Callable[[_train.RunResult], None] | None,
+    ) -> list[_train.RunResult]:
+        for seed in self.seeds:
+            self._load(seed)
+        for seed in self.seeds:
+            if seed.finished and on_seed_done is not None:
+                on_seed_done(seed.result())
+        if all(seed.finished for seed in self.seeds):
+            return [seed.result() for seed in self.seeds]
+        self._evaluate([s for s in self.seeds if not s.finished and s.evaluations_done == 0])
+        if self.is_baseline:
+            self._run_baseline(progress, on_seed_done)
+        else:
+            self._run_learner(progress, on_seed_done)
+        return [seed.result() for seed in self.seeds]
+
+    def _run_baseline(self, progress, on_seed_done) -> None:
+        """No training: the schedule's episode counter advances, evaluations run on time."""
+        while any(s.training for s in self.seeds):
+            ended = [s for s in self.seeds if s.training]
+            for seed in ended:
+                seed.train_episodes_done += 1
+            self._episodes_ended(ended, progress, on_seed_done)
+
+    def _run_learner(self, progress, on_seed_done) -> None:
+        env, learner = self.train_env, self.learner
+        assert env is not None
+        training = np.array([seed.training for seed in self.seeds])
+        rows = np.flatnonzero(training)
+        if rows.size == 0:
+            return
+        obs, state = env.reset_rows(rows, [self._reset_seed(self.seeds[i]) for i in rows])
+        while training.any():
+            warm = np.asarray(learner.in_warmup, dtype=bool) & training
+            stored = self._act_train(obs, state, training, warm)
+            executed = env.trajectory_only_actions(stored) if self.trajectory_only else stored
+            step = env.step(executed)
+            terminal = step.done & ~np.asarray(step.info["truncated"], dtype=bool)
+            learner.store(
+                obs[:, None],
+                state[:, None],
+                stored[:, None],
+                step.rewards[:, None],
+                step.obs[:, None],
+                step.state[:, None],
+                terminal[:, None],
+                training[:, None],
+            )
+            for i in rows:
+                self.seeds[i].env_steps += 1
+            try:
+                stats = learner.update(seed_mask=training)
+            except DivergenceError as exc:
+                raise self._divergence(exc, training) from exc
+            for i in rows:
+                if stats[i]:
+                    self.seeds[i].add_losses(stats[i])
+            obs, state = step.obs, step.state
+            ended_rows = np.flatnonzero(step.done & training)
+            if ended_rows.size == 0:
+                continue
+            metrics = env.episode_metrics()
+            ended = []
+            for i in ended_rows:
+                seed = self.seeds[i]
+                m = _train._scalars(metrics, int(i))
+                seed.rows.append(seed._row("train", seed.train_episodes_done, -1, m))
+                seed.last_train = m["avg_uncertainty"]
+                seed.train_episodes_done += 1
+                ended.append(seed)
+            self._episodes_ended(ended, progress, on_seed_done)
+            training = np.array([seed.training for seed in self.seeds])
+            again = np.array([i for i in ended_rows if training[i]], dtype=np.int64)
+            if again.size:
+                obs, state = env.reset_rows(again, [self._reset_seed(self.seeds[i]) for i in again])
+            rows = np.flatnonzero(training)
+
+    def _episodes_ended(self, ended: list[_Seed], progress, on_seed_done) -> None:
+        """Schedule after a training episode of each seed in ``ended``: eval, checkpoint, report."""
+        due = []
+        for seed in ended:
+            done, cfg = seed.train_episodes_done, seed.cfg
+            if done % cfg.eval_every == 0 or done == cfg.budget:
+                due.append(seed)
+        self._evaluate(due)
+        for seed in ended:
+            done, cfg = seed.train_episodes_done, seed.cfg
+            last = done == cfg.budget
+            seed.finished = last
+            if done % cfg.checkpoint_every == 0 or last:
+                self._save(seed)
+            seed._progress(progress, done, cfg.budget)
+            if last and on_seed_done is not None:
+                on_seed_done(seed.result())
+
+    def _reset_seed(self, seed: _Seed) -> int:
+        return _train.train_reset_seed(seed.cfg.seed, seed.train_episodes_done)
+
+    # ------------------------------------------------------------------ acting
+    def _act_train(
+        self, obs: np.ndarray, state: np.ndarray, training: np.ndarray, warm: np.ndarray
+    ) -> np.ndarray:
+        """Stored actions [S, N, A] of the training rows (zeros elsewhere), warm-up recipe applied."""
+        s, n, a = self.n_seeds, self.n_agents, self.action_dim
+        heuristic = warm if self.heuristic is not None else np.zeros(s, dtype=bool)
+        mask = training & ~heuristic
+        actions = np.zeros((s, n, a), dtype=np.float32)
+        if mask.any():
+            out = self.learner.act(obs[:, None], state[:, None], explore=True, seed_mask=mask)
+            actions = np.asarray(out, dtype=np.float32)[:, 0].copy()
+        if self.warmup == "local_offload" and not self.trajectory_only:
+            for i in np.flatnonzero(warm):
+                force = self.seeds[i].warmup_rng.random((n, len(_OFFLOAD_DIMS)))
+                dims = actions[i][:, list(_OFFLOAD_DIMS)]
+                actions[i][:, list(_OFFLOAD_DIMS)] = np.where(
+                    force < LOCAL_OFFLOAD_SHARE, -1.0, dims
+                )
+        if heuristic.any():
+            assert self.heuristic is not None and self.train_env is not None
+            proxies = np.asarray(self.heuristic.act(self.train_env), dtype=np.float64)
+            if self.trajectory_only:
+                proxies = proxies[..., list(_TP_DIMS)]
+            for i in np.flatnonzero(heuristic):
+                noise = self.seeds[i].warmup_rng.normal(0.0, HEURISTIC_NOISE, (n, a))
+                actions[i] = np.clip(proxies[i] + noise, -1.0, 1.0)
+        return actions
+
+    def _divergence(self, exc: DivergenceError, training: np.ndarray) -> DivergenceError:
+        index = getattr(exc, "seed_index", None)
+        named = [self.seeds[int(index)]] if index is not None else None
+        if named is None:
+            named = [s for s, t in zip(self.seeds, training, strict=True) if t]
+        cfg = named[0].cfg
+        seeds = ", ".join(str(s.cfg.seed) for s in named)
+        cells = ", ".join(s.cell_id for s in named)
+        steps = ", ".join(str(s.env_steps) for s in named)
+        return DivergenceError(
+            f"run {cfg.algorithm} seed {seeds} (cell {cells}, task {cfg.task}) "
+            f"diverged at env step {steps}: {exc}"
+        )
+
+    # ------------------------------------------------------------------ evaluation
+    def _evaluate(self, due: list[_Seed]) -> None:
+        if not due:
+            return
+        if self.is_baseline:  # each baseline seed acts with its own policy on its own env
+            for seed in due:
+                self._evaluate_group([seed])
+        else:
+            self._evaluate_group(due)
+
+    def _evaluate_group(self, group: list[_Seed]) -> None:
+        """``eval_episodes`` deterministic episodes of every seed in ``group`` at once."""
+        e = self.cfg.eval_episodes
+        env = self._eval_env(len(group))
+        eval_seeds = _train.eval_seeds(e)
+        obs, state = env.reset(eval_seeds * len(group))
+        record = [seed.train_episodes_done == seed.cfg.budget for seed in group]
+        first_rows = [j * e for j in range(len(group))]
+        trajectories: list[list[dict[str, Any]]] = [
+            [seed._snapshot_rows(env, first_rows[j], 0, eval_seeds[0])] if record[j] else []
+            for j, seed in enumerate(group)
+        ]
+        slot = [0] * len(group)
+        stats = _EvalStats(env, self.action_dim, self.gamma)
+        policy = group[0].policy
+        if policy is not None:
+            policy.reset(eval_seeds)
+        seed_mask = np.zeros(self.n_seeds, dtype=bool)
+        for seed in group:
+            seed_mask[seed.index] = True
+        t = 0
+        while not bool(np.all(env.done)):
+            running = ~env.done
+            if policy is not None:
+                stored = np.asarray(policy.act(env), dtype=np.float64)
+                executed = stored
+            else:
+                stored = self._act_eval(obs, state, group, seed_mask)
+                executed = env.trajectory_only_actions(stored) if self.trajectory_only else stored
+                if t == 0:
+                    stats.q0 = self._q_values(obs, state, stored, group)
+            step = env.step(executed)
+            stats.add_step(running, stored, step, env)
+            obs, state = step.obs, step.state
+            # a discarded last slot (complete-or-discard, env_model §6) moves nobody
+            completed = step.info.get("completed")
+            for j, seed in enumerate(group):
+                r = first_rows[j]
+                if record[j] and running[r] and (completed is None or bool(completed[r])):
+                    slot[j] += 1
+                    trajectories[j].append(seed._snapshot_rows(env, r, slot[j], eval_seeds[0]))
+            t += 1
+        metrics = env.episode_metrics()
+        for j, seed in enumerate(group):
+            means = []
+            for i, eval_seed in enumerate(eval_seeds):
+                m = _train._scalars(metrics, j * e + i)
+                seed.rows.append(seed._row("eval", seed.eval_episodes_done, eval_seed, m))
+                seed.eval_episodes_done += 1
+                means.append(m["avg_uncertainty"])
+            seed.last_eval = float(np.mean(means))
+            rows = slice(j * e, (j + 1) * e)
+            seed.diagnostics.append(self._diagnostic_row(seed, stats, rows, metrics))
+            seed.evaluations_done += 1
+            if record[j]:
+                seed.trajectories = [row for rows_ in trajectories[j] for row in rows_]
+                seed.maps = seed._map_rows(env, first_rows[j], eval_seeds[0])
+
+    def _full(self, x: np.ndarray, group: list[_Seed]) -> np.ndarray:
+        """Eval-env rows [G*E, ...] -> the learner's layout [S, E, ...] (zeros for other seeds)."""
+        e = self.cfg.eval_episodes
+        out = np.zeros((self.n_seeds, e, *x.shape[1:]), dtype=x.dtype)
+        for j, seed in enumerate(group):
+            out[seed.index] = x[j * e : (j + 1) * e]
+        return out
+
+    def _rows_of(self, x: np.ndarray, group: list[_Seed]) -> np.ndarray:
+        """The learner's [S, E, ...] -> eval-env rows [G*E, ...]."""
+        return np.concatenate([x[seed.index] for seed in group])
+
+    def _act_eval(
+        self, obs: np.ndarray, state: np.ndarray, group: list[_Seed], seed_mask: np.ndarray
+    ) -> np.ndarray:
+        out = self.learner.act(
+            self._full(obs, group), self._full(state, group), explore=False, seed_mask=seed_mask
+        )
+        return self._rows_of(np.asarray(out, dtype=np.float32), group)
+
+    def _q_values(
+        self, obs: np.ndarray, state: np.ndarray, actions: np.ndarray, group: list[_Seed]
+    ) -> np.ndarray:
+        q = self.learner.q_values(
+            self._full(obs, group), self._full(state, group), self._full(actions, group)
+        )
+        return self._rows_of(np.asarray(q, dtype=np.float64), group)
+
+    def _diagnostic_row(
+        self, seed: _Seed, stats: _EvalStats, rows: slice, metrics: dict[str, np.ndarray]
+    ) -> dict[str, Any]:
+        critic, actor = seed.take_losses()
+        row: dict[str, Any] = {
+            "cell_id": seed.cell_id,
+            "algorithm": seed.cfg.algorithm,
+            "seed": seed.cfg.seed,
+            "evaluation": seed.evaluations_done,
+            "train_episodes_done": seed.train_episodes_done,
+            "env_steps": seed.env_steps,
+        }
+        sat = stats.saturated_share(rows)  # [A]
+        dims = list(_TP_DIMS) if self.trajectory_only else list(range(self.action_dim))
+        for d in range(codec.ACTION_DIM):
+            value = math.nan
+            if not self.is_baseline and d in dims:
+                value = float(sat[dims.index(d)])
+            row[f"saturated_share_d{d}"] = value
+        shares = stats.direction_shares(rows)
+        for name, share in zip(codec.DIRECTION_NAMES, shares, strict=True):
+            row[f"direction_share_{name}"] = float(share)
+        slots = float(np.mean(metrics["slots"][rows]))
+        cells = stats.cells_per_pair(rows)
+        row["reversal_share"] = stats.reversal_share(rows)
+        row["cells_per_pair"] = cells
+        row["cells_per_slot"] = cells / slots if slots > 0 else math.nan
+        row["slots"] = slots
+        row["discard_rate"] = float(np.mean(stats.discarded[rows]))
+        row["mean_offload_uav"] = float(np.mean(metrics["mean_offload_uav"][rows]))
+        row["mean_offload_gv"] = float(np.mean(metrics["mean_offload_gv"][rows]))
+        row["critic_loss"] = critic
+        row["actor_loss"] = actor
+        q, mc = math.nan, math.nan
+        corr = math.nan
+        if not self.is_baseline and stats.q0 is not None:
+            q_rows = stats.q0[rows]  # [E, N]
+            g_rows = stats.returns[rows] * self.reward_scale  # [E, N], learner reward units
+            if self.cfg.algorithm == "sd3_joint":  # one critic of the team reward
+                g_rows = np.broadcast_to(g_rows.sum(1, keepdims=True), g_rows.shape)
+            q, mc = float(q_rows.mean()), float(g_rows.mean())
+            corr = _correlation(q_rows.ravel(), g_rows.ravel())
+        row["q_t0"] = q
+        row["mc_return_t0"] = mc
+        row["q_return_corr"] = corr
+        assert tuple(row) == _train.DIAGNOSTIC_COLUMNS
+        return row
+
+    # ------------------------------------------------------------------ checkpoints
+    def _save(self, seed: _Seed) -> None:
+        path = None if seed.folder is None else seed.folder / _train.CHECKPOINT_NAME
+        if path is None:
+            return
+        learner = None
+        if self.learner is not None:
+            learner = _train._encode(self.learner.seed_state_dict(seed.index))
+        payload = {
+            "format": _train._CHECKPOINT_FORMAT,
+            "cell_id": seed.cell_id,
+            "config": seed.cfg.model_dump_json(),
+            "learner": learner,
+            "rows": seed.rows,
+            "trajectories": seed.trajectories,
+            "maps": seed.maps,
+            "diagnostics": seed.diagnostics,
+            "counters": {
+                "train_episodes_done": seed.train_episodes_done,
+                "env_steps": seed.env_steps,
+                "eval_episodes_done": seed.eval_episodes_done,
+                "evaluations_done": seed.evaluations_done,
+                "finished": seed.finished,
+                "wall_s": seed.wall_s(),
+            },
+            "loop": {
+                "warmup_rng": json.dumps(seed.warmup_rng.bit_generator.state),
+                "loss_sums": dict(seed.loss_sums),
+                "loss_counts": dict(seed.loss_counts),
+            },
+        }
+        _train.atomic_torch_save(payload, path)
+
+    def _load(self, seed: _Seed) -> None:
+        path = None if seed.folder is None else seed.folder / _train.CHECKPOINT_NAME
+        payload = _train.read_checkpoint(path, seed.cell_id)
+        if payload is None:
+            return
+        if self.learner is not None:
+            self.learner.load_seed_state_dict(seed.index, _train._decode(payload["learner"]))
+        seed.rows = list(payload["rows"])
+        seed.trajectories = list(payload["trajectories"])
+        seed.maps = list(payload["maps"])
+        seed.diagnostics = list(payload["diagnostics"])
+        counters = payload["counters"]
+        seed.train_episodes_done = int(counters["train_episodes_done"])
+        seed.env_steps = int(counters["env_steps"])
+        seed.eval_episodes_done = int(counters["eval_episodes_done"])
+        seed.evaluations_done = int(counters["evaluations_done"])
+        seed.finished = bool(counters["finished"])
+        seed.wall_offset = float(counters["wall_s"])
+        seed.t0 = time.perf_counter()
+        loop = payload["loop"]
+        seed.warmup_rng.bit_generator.state = json.loads(loop["warmup_rng"])
+        seed.loss_sums = {k: float(v) for k, v in loop["loss_sums"].items()}
+        seed.loss_counts = {k: int(v) for k, v in loop["loss_counts"].items()}
+        seed.resumed_from = seed.train_episodes_done
+        if seed.evaluations_done:  # the last evaluation's mean (Progress.last_eval)
+            evals = [r["avg_uncertainty"] for r in seed.rows if r["phase"] == "eval"]
+            seed.last_eval = float(np.mean(evals[-seed.cfg.eval_episodes :]))
+
+
+# ----------------------------------------------------------------------------- diagnostics
+
+
+class _EvalStats:
+    """Per-row accumulators of one batched evaluation (rows [R] of the eval env)."""
+
+    def __init__(self, env: BatchedSearchEnv, action_dim: int, gamma: float) -> None:
+        r, k = env.batch_size, env.n_agents
+        n = env.cfg.cells_per_side
+        self.n = n
+        self.gamma = gamma
+        self.saturated = np.zeros((r, action_dim))
+        self.decisions = np.zeros(r)
+        self.directions = np.zeros((r, len(codec.DIRECTION_NAMES)))
+        self.previous = np.full((r, k), -1, dtype=np.int64)
+        self.reversals = np.zeros(r)
+        self.follow_ups = np.zeros(r)  # moves that have a previous move of the same pair
+        self.visited = np.zeros((r, k, n * n), dtype=bool)
+        self._visit(env.cells, np.ones(r, dtype=bool))
+        self.discarded = np.zeros(r, dtype=bool)
+        self.returns = np.zeros((r, k))
+        self.discount = 1.0
+        self.q0: np.ndarray | None = None  # [R, N] critic estimate at t = 0
+
+    def _visit(self, cells: np.ndarray, rows: np.ndarray) -> None:
+        flat = cells[..., 1] * self.n + cells[..., 0]  # [R, K]
+        r_idx, k_idx = np.nonzero(np.broadcast_to(rows[:, None], flat.shape))
+        self.visited[r_idx, k_idx, flat[r_idx, k_idx]] = True
+
+    def add_step(self, running: np.ndarray, stored: np.ndarray, step: Any, env: Any) -> None:
+        """One eval slot: ``running`` [R] rows that took part, ``stored`` [R, N, A] actions."""
+        run = running.astype(float)
+        self.saturated += (np.abs(stored) > SATURATION).sum(1) * run[:, None]
+        self.decisions += stored.shape[1] * run
+        direction = np.asarray(step.info["direction"], dtype=np.int64)  # [R, K]
+        moved = (direction >= 0) & running[:, None]
+        for d in range(self.directions.shape[1]):
+            self.directions[:, d] += ((direction == d) & moved).sum(1)
+        has_prev = moved & (self.previous >= 0)
+        self.follow_ups += has_prev.sum(1)
+        self.reversals += (has_prev & (direction == (self.previous + 4) % 8)).sum(1)
+        self.previous = np.where(moved, direction, self.previous)
+        self._visit(env.cells, running)
+        self.discarded |= np.asarray(step.info["discarded"], dtype=bool) & running
+        if math.isfinite(self.gamma):
+            self.returns += self.discount * np.asarray(step.rewards, np.float64) * run[:, None]
+            self.discount *= self.gamma
+
+    def saturated_share(self, rows: slice) -> np.ndarray:
+        return self.saturated[rows].sum(0) / max(self.decisions[rows].sum(), 1.0)
+
+    def direction_shares(self, rows: slice) -> np.ndarray:
+        counts = self.directions[rows].sum(0)
+        total = counts.sum()
+        return counts / total if total > 0 else np.full(counts.shape, math.nan)
+
+    def reversal_share(self, rows: slice) -> float:
+        den = self.follow_ups[rows].sum()
+        return float(self.reversals[rows].sum() / den) if den > 0 else math.nan
+
+    def cells_per_pair(self, rows: slice) -> float:
+        return float(self.visited[rows].sum(-1).mean())
+
+
+def _correlation(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation; NaN when fewer than 2 points or a constant side."""
+    if x.size < 2 or np.ptp(x) == 0 or np.ptp(y) == 0:
+        return math.nan
+    return float(np.corrcoef(x, y)[0, 1])
+
+
+# ----------------------------------------------------------------------------- adapters
+# Until agents.make_stacked_learner lands, S single learners stand in for the stacked learner
+# (PerSeedStack follows its contract; it stays as the reference the stack tests compare with).
+
+
+def make_stacked_learner(
+    algorithm: str, spec: EnvSpec, config: Any, seeds: Sequence[int], device: str
+) -> Any:
+    from uavsearch import agents
+
+    factory = getattr(agents, "make_stacked_learner", None)
+    if factory is not None:
+        return factory(algorithm, spec, config, list(seeds), device)
+    return PerSeedStack(algorithm, spec, config, seeds, device)
+
+
+class PerSeedStack:
+    """S single learners (``make_learner``) behind the stacked-learner API (a reference)."""
+
+    def __init__(
+        self, algorithm: str, spec: EnvSpec, config: Any, seeds: Sequence[int], device: str
+    ) -> None:
+        from uavsearch.agents import make_learner
+
+        self.learners = [make_learner(algorithm, spec, config, int(s), device) for s in seeds]
+        first = self.learners[0]
+        self.n_agents = first.n_agents
+        self.action_dim = first.action_dim
+
+    @property
+    def in_warmup(self) -> np.ndarray:
+        return np.array([bool(lr.in_warmup) for lr in self.learners])
+
+    def _mask(self, seed_mask: Any) -> np.ndarray:
+        if seed_mask is None:
+            return np.ones(len(self.learners), dtype=bool)
+        return np.asarray(seed_mask, dtype=bool)
+
+    def act(self, obs, state, explore: bool, seed_mask=None) -> np.ndarray:
+        obs = np.asarray(obs)
+        s, b = obs.shape[:2]
+        out = np.zeros((s, b, self.n_agents, self.action_dim), dtype=np.float32)
+        for i in np.flatnonzero(self._mask(seed_mask)):
+            out[i] = self.learners[i].act(obs[i], np.asarray(state)[i], explore)
+        return out
+
+    def store(self, obs, state, actions, rewards, next_obs, next_state, done, active=None):
+        for i, lr in enumerate(self.learners):
+            keep = None if active is None else np.asarray(active)[i]
+            if keep is not None and not keep.any():
+                continue
+            lr.store(
+                obs[i], state[i], actions[i], rewards[i], next_obs[i], next_state[i], done[i], keep
+            )
+
+    def update(self, seed_mask=None) -> list[dict[str, float]]:
+        out: list[dict[str, float]] = []
+        for i, lr in enumerate(self.learners):
+            if not self._mask(seed_mask)[i]:
+                out.append({})
+                continue
+            try:
+                out.append(lr.update())
+            except DivergenceError as exc:
+                exc.seed_index = i  # type: ignore[attr-defined]
+                raise
+        return out
+
+    def q_values(self, obs, state, actions) -> np.ndarray:
+        obs = np.asarray(obs)
+        s, b = obs.shape[:2]
+        out = np.zeros((s, b, self.n_agents))
+        for i, lr in enumerate(self.learners):
+            out[i] = _single_q(lr, np.asarray(state)[i], np.asarray(actions)[i])
+        return out
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"seeds": [lr.state_dict() for lr in self.learners]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for lr, d in zip(self.learners, state["seeds"], strict=True):
+            lr.load_state_dict(d)
+
+    def seed_state_dict(self, i: int) -> dict[str, Any]:
+        return self.learners[i].state_dict()
+
+    def load_seed_state_dict(self, i: int, state: dict[str, Any]) -> None:
+        self.learners[i].load_state_dict(state)
+
+
+def _single_q(learner: Any, state: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Q^1 of each agent at (state [B, Ds], joint actions [B, N, A]) -> [B, N]."""
+    from uavsearch.agents import DDPGLearner, JointSD3Learner, SD3Learner
+    from uavsearch.agents.networks import critic_forward
+
+    b, n = actions.shape[:2]
+    st = torch.as_tensor(state, dtype=torch.float32)
+    joint = torch.as_tensor(actions.reshape(b, -1), dtype=torch.float32)
+    with torch.no_grad():
+        if isinstance(learner, JointSD3Learner):
+            q = critic_forward(learner.inner.critics[0].layers(detach=True), st[None], joint[None])
+            return q[0][:, None].expand(b, n).numpy().astype(np.float64)
+        if isinstance(learner, SD3Learner):
+            layers = learner.critics[0].layers(detach=True)
+        elif isinstance(learner, DDPGLearner):
+            layers = learner.critic.layers(detach=True)
+        else:  # TD3: members [Q1 of every agent, Q2 of every agent]
+            layers = [(w[:n], bb[:n]) for w, bb in learner.critic.layers(detach=True)]
+        q = critic_forward(layers, st.expand(n, b, -1), joint.expand(n, b, -1))  # [N, B]
+    return q.T.numpy().astype(np.float64)
+
+
+__all__ = ["PerSeedStack", "run_stack"]
