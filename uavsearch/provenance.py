@@ -22,14 +22,17 @@ def package_versions(names: Iterable[str]) -> dict[str, str]:
     return out
 
 
-def git_revision(ignore: Iterable[str | os.PathLike[str]] = ()) -> tuple[str | None, bool | None]:
+def git_revision(
+    ignore: Iterable[str | os.PathLike[str]] = (), checkout: str | os.PathLike[str] | None = None
+) -> tuple[str | None, bool | None]:
     """(``git rev-parse HEAD``, whether tracked files differ from it) of this checkout.
 
     Changed files inside the ``ignore`` folders do not count as dirty: a command's own output
     (``figures/`` re-rendered, ``results/quick`` topped up) is not a change of the code that
-    computed it. ``(None, None)`` outside a git checkout or without git.
+    computed it. ``checkout``: a folder inside the git work tree (default: this package's).
+    ``(None, None)`` outside a git checkout or without git.
     """
-    here = Path(__file__).resolve().parent
+    here = Path(checkout) if checkout is not None else Path(__file__).resolve().parent
     try:
         rev = _git(here, "rev-parse", "HEAD")
         if rev.returncode != 0:
