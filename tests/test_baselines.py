@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from uavsearch.baselines import (
     BASELINES,
+    STRAIGHT_MOVE_S,
     make_policy,
+    min_slot_length_s,
     sweep_cycles,
+    tight_lower_bound,
     uncertainty_lower_bound,
 )
 from uavsearch.config import ScenarioConfig
@@ -79,9 +84,24 @@ def test_bound_exact_formula_and_monotonicity():
     ("kwargs", "field"),
     [
         ({"pairs": 0}, "pairs"),
+        ({"pairs": 7}, "pairs"),
+        ({"pairs": 99}, "pairs"),
+        ({"pairs": 2.0}, "pairs"),
+        ({"pairs": True}, "pairs"),
         ({"detection_accuracy": 1.2}, "detection_accuracy"),
+        ({"detection_accuracy": 0.0}, "detection_accuracy"),
+        ({"detection_accuracy": 1.0}, "detection_accuracy"),
+        ({"detection_accuracy": math.nan}, "detection_accuracy"),
         ({"mean_slot_s": 0.0}, "mean_slot_s"),
+        ({"mean_slot_s": -2.0}, "mean_slot_s"),
+        ({"mean_slot_s": math.nan}, "mean_slot_s"),
+        ({"mean_slot_s": math.inf}, "mean_slot_s"),
         ({"mission_time_s": -1.0}, "mission_time_s"),
+        ({"mission_time_s": 0.0}, "mission_time_s"),
+        ({"mission_time_s": math.inf}, "mission_time_s"),
+        ({"mission_time_s": math.nan}, "mission_time_s"),
+        ({"cells": 0}, "cells"),
+        ({"max_slots": 0}, "max_slots"),
     ],
 )
 def test_bound_errors(kwargs, field):
@@ -89,13 +109,104 @@ def test_bound_errors(kwargs, field):
     with pytest.raises(UserInputError) as info:
         uncertainty_lower_bound(**args)
     assert info.value.field == field
+    assert "must be" in str(info.value)  # the message names the allowed range
+
+
+def test_bound_uses_the_mission_time_without_a_slot_length():
+    # T = 120 s: 90 straight slots, V = 360 = K = 2 at 240 s (the §5 table's 4.096 / 100)
+    assert uncertainty_lower_bound(4, 0.6, mission_time_s=120.0) == pytest.approx(
+        (40 * 0.4**3 + 60 * 0.4**4) / 100, rel=1e-12
+    )
+    assert uncertainty_lower_bound(4, 0.6, mission_time_s=120.0) == uncertainty_lower_bound(
+        4, 0.6, mission_time_s=120.0, mean_slot_s=STRAIGHT_MOVE_S
+    )
+    assert uncertainty_lower_bound(4, 0.6, mission_time_s=120.0) > uncertainty_lower_bound(4, 0.6)
+    # the max_slots cap still binds for long missions
+    assert uncertainty_lower_bound(4, 0.6, mission_time_s=480.0) == uncertainty_lower_bound(4, 0.6)
+    assert pytest.approx(20 / 15) == STRAIGHT_MOVE_S
+
+
+# --- the minimum slot length and the tight bound ------------------------------------------
+def test_min_slot_length_by_hand_at_the_defaults():
+    cfg = ScenarioConfig()
+    # best UAV link: above the GBS (its cell centre), H_min = 50 m -> d = 25 m, P_LoS = 1
+    fs = 4 * math.pi * 2e9 / 3e8
+    h = 10 ** (-1 / 10) / (fs * 25.0) ** 2
+    rate = 1e6 * math.log2(1 + 0.1 * h / 1e-14)
+    assert rate == pytest.approx(20.79e6, rel=1e-3)
+    # K = 4: all 8 devices offload, 4 per GBS (GVs computing locally would take 0.5 s)
+    four = 3e6 / (rate / 4 + 1e9 / 1000)
+    assert four == pytest.approx(0.4841, abs=1e-4) and four < 0.5
+    assert min_slot_length_s(cfg) == pytest.approx(20 / 15 + four, rel=1e-12)
+    # one live UAV: alone on a GBS, the GVs on the other
+    assert min_slot_length_s(cfg, 1) == pytest.approx(20 / 15 + 3e6 / (rate + 1e6), rel=1e-12)
+    assert min_slot_length_s(cfg, 0) == pytest.approx(20 / 15)  # unbounded GV fading
+    # fading "mean": the GV link is bounded too (d = 25 m, g = 1)
+    mean = cfg.model_copy(update={"fading": "mean"})
+    rate_v = 1e6 * math.log2(1 + 0.2 * 1e-6 * 25.0**-3 / 1e-14)
+    assert min_slot_length_s(mean, 0) == pytest.approx(20 / 15 + 1e6 / (rate_v / 2 + 2e6))
+    # K = 6: 12 devices on 2 GBSs cost more than the GVs' 0.5 s of local computing
+    assert min_slot_length_s(ScenarioConfig(pairs=6)) == pytest.approx(20 / 15 + 0.5)
+    slots = [min_slot_length_s(cfg, j) for j in range(5)]
+    assert slots == sorted(slots)
+    with pytest.raises(UserInputError, match="uavs_alive"):
+        min_slot_length_s(cfg, 5)
+
+
+def test_tight_bound_at_the_defaults():
+    cfg = ScenarioConfig()
+    x = 240 * 4 * -math.log(0.4) / min_slot_length_s(cfg)  # all UAVs alive is the best rate
+    assert tight_lower_bound(cfg) == pytest.approx(math.exp(-x / 100), rel=1e-12)
+    assert tight_lower_bound(cfg) == pytest.approx(7.907e-3, rel=1e-3)
+    assert tight_lower_bound(cfg) > 5 * uncertainty_lower_bound(4, 0.6)
+    # the integer spread over floor(240 / 1.817) = 132 slots is higher (all UAVs flying)
+    assert uncertainty_lower_bound(4, 0.6, mean_slot_s=min_slot_length_s(cfg)) == pytest.approx(
+        (72 * 0.4**5 + 28 * 0.4**6) / 100
+    )
+
+
+SCENARIOS = [
+    ("paper", {}),
+    ("extended", {}),
+    ("paper", {"pairs": 1}),
+    ("paper", {"pairs": 2, "detection_accuracy": 0.9}),
+    ("paper", {"pairs": 6, "detection_accuracy": 0.3}),
+    ("paper", {"fading": "mean", "jammer": "off"}),
+    ("paper", {"battery_j": 8000.0, "jammer": "off"}),  # UAVs die early: GV-only slots
+    ("extended", {"jammer": "off", "mission_time_s": 120.0}),
+]
+
+
+@pytest.mark.parametrize(("preset", "overrides"), SCENARIOS)
+def test_no_baseline_episode_goes_below_the_tight_bound(preset, overrides):
+    cfg = ScenarioConfig.from_preset(preset, **overrides)
+    tight = tight_lower_bound(cfg)
+    zero_delay = uncertainty_lower_bound(
+        cfg.pairs, cfg.detection_accuracy, mission_time_s=cfg.mission_time_s
+    )
+    assert tight >= zero_delay
+    shortest = min_slot_length_s(cfg, 0)
+    for name in BASELINES:
+        env = BatchedSearchEnv(cfg, 6)
+        policy = make_policy(name, env, 0)
+        seeds = list(range(6))
+        env.reset(seeds)
+        policy.reset(seeds)
+        while not env.done.all():
+            out = env.step(policy.act(env))
+            done_slots = out.info["completed"]
+            assert (out.info["slot_s"][done_slots] >= shortest - 1e-9).all()
+        final = env.episode_metrics()["avg_uncertainty"]
+        assert (final >= tight).all(), (name, final.min(), tight)
 
 
 def test_unknown_policy():
     env = BatchedSearchEnv(ScenarioConfig(), 1)
-    with pytest.raises(UserInputError, match="policy: must be one of random, lawnmower, greedy"):
+    with pytest.raises(
+        UserInputError, match="policy: must be one of random, lawnmower, greedy, greedy_local"
+    ):
         make_policy("smart", env, 0)
-    assert BASELINES == ("random", "lawnmower", "greedy")
+    assert BASELINES == ("random", "lawnmower", "greedy", "greedy_local")
 
 
 @pytest.mark.parametrize("pairs", range(1, 7))
@@ -113,10 +224,11 @@ def test_lawnmower_tours_are_straight_closed_and_cover_the_grid(pairs):
     assert sum(len(set(t)) for t in tours) == 100  # disjoint regions
 
 
-def test_policies_give_valid_proxies_and_greedy_avoids_collisions():
+@pytest.mark.parametrize("codec", ["landed", "unbiased"])
+def test_policies_give_valid_proxies_and_greedy_avoids_collisions(codec):
     cfg = ScenarioConfig()
     for name in BASELINES:
-        env = BatchedSearchEnv(cfg, 3)
+        env = BatchedSearchEnv(cfg, 3, codec=codec)
         policy = make_policy(name, env, 0)
         env.reset([0, 1, 2])
         policy.reset([0, 1, 2])
@@ -124,7 +236,7 @@ def test_policies_give_valid_proxies_and_greedy_avoids_collisions():
             a = policy.act(env)
             assert a.shape == (3, 4, 7) and (np.abs(a) <= 1).all()
             env.step(a)
-            if name == "greedy":
+            if name.startswith("greedy"):
                 flat = env.cells[..., 1] * 10 + env.cells[..., 0]
                 for row in flat:
                     assert len(set(row.tolist())) == 4
@@ -173,3 +285,46 @@ def test_random_policy_is_seeded():
     a.reset([0])
     b.reset([0])
     assert not np.array_equal(a.act(env), b.act(env))
+
+
+def test_greedy_local_keeps_the_gv_local_and_beats_greedy():
+    cfg = ScenarioConfig()
+    local = _mean_metrics("greedy_local", cfg)
+    greedy = _mean_metrics("greedy", cfg)
+    assert local["mean_offload_gv"] == 0.0 and local["mean_offload_uav"] > 0.5
+    assert local["avg_uncertainty"] < 0.2 * greedy["avg_uncertainty"]
+    assert local["slots"] > 2 * greedy["slots"]
+    # its UAV proxies are lambda* from the expected SINR, counting the transmitting UAVs only
+    env = BatchedSearchEnv(cfg, 1)
+    env.reset([0])
+    a = make_policy("greedy_local", env, 0).act(env)
+    assert (a[..., 3] == -1.0).all() and (a[..., 2] > -1.0).all()
+
+
+@pytest.mark.parametrize("name", ["lawnmower", "greedy", "greedy_local"])
+def test_baselines_act_alike_under_either_codec(name):
+    cfg = ScenarioConfig()
+    for seed in (0, 1):
+        landed = simulate(name, cfg, seed)
+        unbiased = simulate(name, cfg, seed, codec="unbiased")
+        assert landed["slots"] == unbiased["slots"]
+        assert landed["avg_uncertainty"] == pytest.approx(unbiased["avg_uncertainty"], rel=1e-9)
+        assert landed["mean_offload_uav"] == pytest.approx(unbiased["mean_offload_uav"], rel=1e-9)
+
+
+def test_deterministic_baselines_ignore_the_run_seed():
+    """Issue 10 item 7: the run seed does not change what a heuristic evaluates; only the env
+    seeds (the fading) do. So n run seeds of one heuristic are one evaluation, not n."""
+    cfg = ScenarioConfig()
+    for name in ("lawnmower", "greedy", "greedy_local"):
+        results = []
+        for run_seed in (0, 1, 2):
+            env = BatchedSearchEnv(cfg, 2)
+            policy = make_policy(name, env, run_seed)
+            env.reset([1_000_000, 1_000_001])
+            policy.reset([1_000_000, 1_000_001])
+            while not env.done.all():
+                env.step(policy.act(env))
+            results.append(env.episode_metrics()["avg_uncertainty"])
+        assert all(np.array_equal(results[0], r) for r in results[1:])
+    assert simulate("greedy", cfg, 0) != simulate("greedy", cfg, 1)  # env seeds do matter

@@ -10,16 +10,21 @@ from hypothesis.extra.numpy import arrays
 
 from uavsearch.config import ScenarioConfig
 from uavsearch.env import codec
+from uavsearch.errors import UserInputError
 
 CFG = ScenarioConfig()
 STRAIGHT = 20 / 15
 DIAGONAL = 20 * np.sqrt(2) / 15
 
 
-def _decode(proxy, cells, alt, cfg=CFG):
+def _decode(proxy, cells, alt, cfg=CFG, codec_name="landed"):
     proxy = np.asarray(proxy, dtype=float).reshape(1, -1, 7)
     return codec.decode(
-        proxy, np.asarray(cells).reshape(1, -1, 2), np.asarray(alt, float).reshape(1, -1), cfg
+        proxy,
+        np.asarray(cells).reshape(1, -1, 2),
+        np.asarray(alt, float).reshape(1, -1),
+        cfg,
+        codec=codec_name,
     )
 
 
@@ -100,11 +105,12 @@ finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
     cells=arrays(np.int64, (3, 4, 2), elements=st.integers(0, 9)),
     alt=arrays(np.float64, (3, 4), elements=st.floats(50, 100)),
     gbs_count=st.integers(1, 4),
+    name=st.sampled_from(codec.CODECS),
 )
-def test_decoded_actions_are_always_feasible(proxy, cells, alt, gbs_count):
+def test_decoded_actions_are_always_feasible(proxy, cells, alt, gbs_count, name):
     gbs = tuple((20.0 * q + 10, 10.0) for q in range(gbs_count))
     cfg = CFG.model_copy(update={"gbs_positions_m": gbs})
-    d = codec.decode(proxy, cells, alt, cfg)
+    d = codec.decode(proxy, cells, alt, cfg, codec=name)
     # C2: moves stay in the grid and are one of the 8 compass moves
     assert ((d.next_cells >= 0) & (d.next_cells <= 9)).all()
     step = np.abs(d.next_cells - cells)
@@ -118,3 +124,82 @@ def test_decoded_actions_are_always_feasible(proxy, cells, alt, gbs_count):
     for lam in (d.offload_uav, d.offload_gv):
         assert ((lam >= 0) & (lam <= 1)).all()
     np.testing.assert_allclose(d.move_s, np.where(step.sum(-1) == 2, DIAGONAL, STRAIGHT))
+
+
+# --- the "unbiased" codec -------------------------------------------------------------------
+UNBIASED = codec.get_codec("unbiased")
+
+
+def test_unbiased_direction_shares_are_equal_under_uniform_input():
+    rng = np.random.default_rng(0)
+    heading = rng.uniform(-1, 1, (1, 400_000, 2))
+    valid = np.ones((1, 400_000, 8), dtype=bool)
+    share = np.bincount(UNBIASED.direction(heading, valid).ravel(), minlength=8) / 400_000
+    np.testing.assert_allclose(share, 0.125, atol=0.002)  # binomial sd 0.0005
+    landed = np.bincount(codec.get_codec("landed").direction(heading, valid).ravel()) / 400_000
+    np.testing.assert_allclose(landed[1::2], 0.146, atol=0.002)  # the bias it removes
+    np.testing.assert_allclose(landed[0::2], 0.104, atol=0.002)
+
+
+@pytest.mark.parametrize(
+    ("heading", "name"),
+    [
+        ((0.0, 1.0), "N"),
+        ((0.49, 1.0), "N"),  # the top edge's middle half is north
+        ((0.51, 1.0), "NE"),
+        ((1.0, 0.51), "NE"),  # the corner arcs straddle the corner
+        ((1.0, 0.49), "E"),
+        ((0.2, 0.1), "NE"),  # radial projection: (1, 0.5) -> boundary of NE and E
+        ((0.2, 0.09), "E"),
+        ((-0.3, -0.3), "SW"),
+        ((-1.0, 0.2), "W"),
+        ((0.1, -1.0), "S"),
+        ((0.0, 0.0), "N"),  # zero heading counts as north
+    ],
+)
+def test_unbiased_direction_pinned_cases(heading, name):
+    d = _decode([[0, 0, 0, 0, *heading, 0]], [[4, 4]], [75], codec_name="unbiased")
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == name
+
+
+def test_unbiased_direction_masking_takes_the_nearest_arc():
+    # top edge: heading N is invalid; NE/NW are too; E and W are two arcs away -> E (first)
+    d = _decode([[0, 0, 0, 0, 0.0, 1.0, 0]], [[4, 9]], [75], codec_name="unbiased")
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "E"
+    # heading just west of north at the top edge -> W (nearer along the perimeter than E)
+    d = _decode([[0, 0, 0, 0, -0.2, 1.0, 0]], [[4, 9]], [75], codec_name="unbiased")
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "W"
+    # corner (0, 0), heading SW (t = 5): valid N, NE, E are 3, 4 and 3 arcs away -> N (first)
+    d = _decode([[0, 0, 0, 0, -1.0, -1.0, 0]], [[0, 0]], [75], codec_name="unbiased")
+    assert codec.DIRECTION_NAMES[d.direction[0, 0]] == "N"
+
+
+def test_unbiased_offloading_dead_zones():
+    u = np.array([-1.0, -0.9, -5 / 6, -0.5, 0.0, 0.5, 5 / 6, 0.9, 1.0])
+    lam = UNBIASED.offload(u)
+    assert (lam[:3] == 0.0).all() and (lam[-3:] == 1.0).all()
+    np.testing.assert_allclose(lam[3:6], [0.2, 0.5, 0.8], rtol=1e-12)
+    # the dead zones are 1/12 of the proxy range each: uniform input is local 8.3 % of the time
+    grid = np.linspace(-1, 1, 120_001)
+    assert np.mean(UNBIASED.offload(grid) == 0.0) == pytest.approx(1 / 12, abs=1e-4)
+    assert np.mean(UNBIASED.offload(grid) == 1.0) == pytest.approx(1 / 12, abs=1e-4)
+    # landed: only the edge point itself is local
+    assert np.mean(codec.get_codec("landed").offload(grid) == 0.0) < 1e-4
+
+
+@pytest.mark.parametrize("name", codec.CODECS)
+def test_encoders_invert_the_decoder(name):
+    c = codec.get_codec(name)
+    lam = np.array([0.0, 1e-4, 0.2, 0.5, 0.77, 1.0])
+    np.testing.assert_allclose(c.offload(c.encode_offload(lam)), lam, rtol=1e-12, atol=1e-15)
+    assert c.offload(c.encode_offload(np.array(0.0))) == 0.0
+    for i in range(8):
+        h = c.encode_direction(np.array([[i]]))
+        assert c.direction(h, np.ones((1, 1, 8), bool))[0, 0] == i
+    if name == "unbiased":  # 0 and 1 sit deep inside the dead zones
+        assert c.encode_offload(np.array(0.0)) == -1.0 and c.encode_offload(np.array(1.0)) == 1.0
+
+
+def test_unknown_codec():
+    with pytest.raises(UserInputError, match="codec"):
+        codec.get_codec("biased")

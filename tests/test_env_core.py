@@ -379,7 +379,7 @@ def test_batched_equals_separate_episodes(seeds, preset):
 
 
 # --- B = 1 fast path ----------------------------------------------------------------------
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=16, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
     overrides=st.sampled_from(
@@ -393,11 +393,19 @@ def test_batched_equals_separate_episodes(seeds, preset):
         ]
     ),
     local_prob=st.floats(0.5, 1.0),
+    options=st.sampled_from(
+        [
+            {},
+            {"codec": "unbiased"},
+            {"observation": "egocentric"},
+            {"codec": "unbiased", "observation": "egocentric"},
+        ]
+    ),
 )
-def test_fast_single_env_matches_the_batched_core(seed, overrides, local_prob):
+def test_fast_single_env_matches_the_batched_core(seed, overrides, local_prob, options):
     preset, kw = overrides
     cfg = ScenarioConfig.from_preset(preset, **kw)
-    ref, fast = BatchedSearchEnv(cfg, 1), FastSingleEnv(cfg)
+    ref, fast = BatchedSearchEnv(cfg, 1, **options), FastSingleEnv(cfg, **options)
     for x, y in zip(ref.reset([seed]), fast.reset([seed]), strict=True):
         np.testing.assert_array_equal(x, y)
     rng = np.random.default_rng(seed)
@@ -411,7 +419,8 @@ def test_fast_single_env_matches_the_batched_core(seed, overrides, local_prob):
         np.testing.assert_allclose(f.rewards, r.rewards, rtol=1e-6, atol=1e-7)
         for key in ("slot_s", "uncertainty_reduction"):
             np.testing.assert_allclose(f.info[key], r.info[key], rtol=1e-12, atol=1e-15)
-        np.testing.assert_array_equal(f.info["uav_alive"], r.info["uav_alive"])
+        for key in ("uav_alive", "direction", "truncated", "completed", "discarded"):
+            np.testing.assert_array_equal(f.info[key], r.info[key], err_msg=key)
         np.testing.assert_allclose(fast.jammer_xy, ref.jammer_xy, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(fast.energy_j, ref.energy_j, rtol=1e-12)
         np.testing.assert_allclose(fast.u, ref.u, rtol=1e-12)

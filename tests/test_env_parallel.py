@@ -102,3 +102,43 @@ def test_unseeded_resets_follow_the_last_seed():
     assert a == b  # deterministic
     assert a[0] != a[1] != a[2]  # distinct episodes
     assert first_obs_after(8) != a
+
+
+def test_options_reach_the_core_and_pass_the_api_test():
+    env = parallel_env(codec="unbiased", observation="egocentric")
+    assert env.core.codec.name == "unbiased" and env.core.obs_dim == 130
+    assert env.observation_space("pair_0").shape == (130,)
+    parallel_api_test(env, num_cycles=100)
+    cfg = ScenarioConfig()
+    env = parallel_env(scenario=cfg, codec="unbiased", observation="egocentric")
+    core = BatchedSearchEnv(cfg, 1, codec="unbiased", observation="egocentric")
+    obs, _ = env.reset(seed=4)
+    ref, _ = core.reset([4])
+    rng = np.random.default_rng(1)
+    while env.agents:
+        a = rng.uniform(-1, 1, (1, 4, 7)).astype(np.float32)
+        for i, agent in enumerate(env.agents):
+            np.testing.assert_array_equal(obs[agent], ref[0, i])
+        obs, _, _, _, infos = env.step({ag: a[0, i] for i, ag in enumerate(env.agents)})
+        out = core.step(a)
+        ref = out.obs
+        assert [infos[f"pair_{i}"]["direction"] for i in range(4)] == out.info["direction"][
+            0
+        ].tolist()
+
+
+def test_the_slot_cap_is_a_truncation_not_a_termination():
+    env = parallel_env(max_slots=3, fading="mean", jammer="off")
+    env.reset(seed=0)
+    local = np.array([-1, -1, -1, -1, 1, 0, 0], np.float32)  # compute locally, head east
+    for step in range(3):
+        _, _, term, trunc, _ = env.step({a: local for a in env.agents})
+        assert not any(term.values())
+        assert all(trunc.values()) == (step == 2)
+    assert not env.agents
+    # an episode that runs out of time terminates instead
+    env = parallel_env(fading="mean", jammer="off")
+    env.reset(seed=0)
+    while env.agents:
+        _, _, term, trunc, _ = env.step({a: local for a in env.agents})
+    assert all(term.values()) and not any(trunc.values())

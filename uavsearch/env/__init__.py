@@ -11,21 +11,28 @@ from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv, StepResult
 
 def parallel_env(**scenario_overrides: Any):
     """PettingZoo ``ParallelEnv`` (B = 1) for ``ScenarioConfig.from_preset(**overrides)``;
-    ``preset=``, ``render_mode=`` and ``scenario=`` (a ready ScenarioConfig) are also accepted."""
+    ``preset=``, ``render_mode=``, ``scenario=`` (a ready ScenarioConfig), ``codec=``
+    ("landed" | "unbiased") and ``observation=`` ("paper" | "egocentric") are also accepted."""
     from uavsearch.env.parallel import SearchParallelEnv
 
     render_mode = scenario_overrides.pop("render_mode", None)
     scenario = scenario_overrides.pop("scenario", None)
+    codec = scenario_overrides.pop("codec", "landed")
+    observation = scenario_overrides.pop("observation", "paper")
     if scenario is None:
         scenario = ScenarioConfig.from_preset(**scenario_overrides)
-    return SearchParallelEnv(scenario, render_mode=render_mode)
+    return SearchParallelEnv(
+        scenario, render_mode=render_mode, codec=codec, observation=observation
+    )
 
 
-def simulate(policy_name: str, scenario: ScenarioConfig, seed: int) -> dict[str, float]:
+def simulate(
+    policy_name: str, scenario: ScenarioConfig, seed: int, *, codec: str = "landed"
+) -> dict[str, float]:
     """Run one episode with a baseline policy; ``env.episode_metrics()`` plus ``episode_return``."""
     from uavsearch.baselines import make_policy  # baselines sit above the env layer
 
-    env = BatchedSearchEnv(scenario, batch_size=1)
+    env = BatchedSearchEnv(scenario, batch_size=1, codec=codec)
     policy = make_policy(policy_name, env, seed)
     env.reset([seed])
     policy.reset([seed])

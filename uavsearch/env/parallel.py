@@ -2,8 +2,10 @@
 
 Agents ``pair_0..pair_{K-1}``; observation spaces ``Box(0, 1, (obs_dim,))``, action spaces
 ``Box(-1, 1, (7,))`` (proxy actions, codec.py); ``state()`` is the global state for centralized
-critics. All agents terminate together when the episode ends (complete-or-discard, A8); there is
-no truncation. ``render_mode="rgb_array"`` draws the uncertainty map (dark = uncertain), the pairs
+critics. All agents end together: a termination when the mission time runs out
+(complete-or-discard, A8), a truncation (``truncations`` True, ``terminations`` False) when the
+N_max slot cap ends the episode first. ``codec=`` and ``observation=`` select the proxy codec and
+the observation encoding (``BatchedSearchEnv``); infos carry ``slot_s`` and ``direction``. ``render_mode="rgb_array"`` draws the uncertainty map (dark = uncertain), the pairs
 (green; light green once the UAV battery is exhausted), the GBSs (blue) and the jammer (red) into
 an RGB ``uint8`` array with numpy only.
 """
@@ -37,12 +39,19 @@ class SearchParallelEnv(ParallelEnv):
 
     metadata = {"render_modes": ["rgb_array"], "name": "uavsearch_v0", "is_parallelizable": True}
 
-    def __init__(self, scenario: ScenarioConfig | None = None, render_mode: str | None = None):
+    def __init__(
+        self,
+        scenario: ScenarioConfig | None = None,
+        render_mode: str | None = None,
+        *,
+        codec: str = "landed",
+        observation: str = "paper",
+    ):
         if render_mode not in (None, "rgb_array"):
             raise UserInputError("render_mode", f"must be None or 'rgb_array', got {render_mode!r}")
         self.scenario = scenario if scenario is not None else ScenarioConfig()
         self.render_mode = render_mode
-        self.core = FastSingleEnv(self.scenario)
+        self.core = FastSingleEnv(self.scenario, codec=codec, observation=observation)
         k = self.core.n_agents
         self.possible_agents = [f"pair_{i}" for i in range(k)]
         self.agents: list[str] = []
@@ -95,13 +104,13 @@ class SearchParallelEnv(ParallelEnv):
         obs, _, rewards, done, info = self.core.advance(rows, with_state=False)
         self._state = None  # built on demand by state()
         agents = self.agents
-        agent_info = {"slot_s": info["slot_s"]}
+        slot_s, direction, truncated = info["slot_s"], info["direction"], info["truncated"]
         result = (
             {a: obs[0, i] for i, a in enumerate(agents)},
             {a: rewards[i] for i, a in enumerate(agents)},
-            dict.fromkeys(agents, done),
-            dict.fromkeys(agents, False),
-            {a: agent_info for a in agents},
+            dict.fromkeys(agents, done and not truncated),
+            dict.fromkeys(agents, truncated),
+            {a: {"slot_s": slot_s, "direction": direction[i]} for i, a in enumerate(agents)},
         )
         if done:
             self.agents = []
