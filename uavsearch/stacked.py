@@ -195,7 +195,11 @@ class _Stack:
         rows = np.flatnonzero(training)
         if rows.size == 0:
             return
-        obs, state = env.reset_rows(rows, [self._reset_seed(self.seeds[i]) for i in rows])
+        # rows of seeds that do not train (finished in their checkpoint) run a placeholder
+        # episode that nothing reads (masked out of act / store / update)
+        obs, state = env.reset(
+            [self._reset_seed(seed) if seed.training else 0 for seed in self.seeds]
+        )
         while training.any():
             warm = np.asarray(learner.in_warmup, dtype=bool) & training
             stored = self._act_train(obs, state, training, warm)

@@ -248,6 +248,8 @@ class RunConfig(BaseModel):
         eval_episodes: int | None = None,
         checkpoint_every: int | None = None,
         device: str = "cpu",
+        recipe: str | None = None,
+        tuned: bool = True,
         **overrides: Any,
     ) -> RunConfig:
         """A run with the per-scale defaults; bad input raises :class:`UserInputError`.
@@ -255,7 +257,11 @@ class RunConfig(BaseModel):
         ``overrides`` are routed by name: ScenarioConfig fields (``pairs``,
         ``detection_accuracy``, ``jammer_power_w``, ...) to the scenario built from ``preset``,
         LearnerConfig fields (``softmax_beta``, ``batch_size``, ...) to the learner preset of
-        ``scale``. Learner overrides are ignored for baselines (they have no learner).
+        ``scale``. The learner is ``{**LearnerConfig.from_scale(scale, recipe), **tuned
+        settings, **learner overrides}``: ``recipe`` (None = the learner preset's default) names
+        the learning recipe, ``tuned`` applies ``uavsearch.tuning.tuned_settings(scale,
+        algorithm)`` (the committed ``uavsearch tune`` choices; {} while none exist). Learner
+        overrides, recipe and tuned settings are ignored for baselines (they have no learner).
         """
         if scale not in SCALES:
             raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
@@ -289,7 +295,11 @@ class RunConfig(BaseModel):
         scenario = None if gym else ScenarioConfig.from_preset(preset, **scenario_kw)
         learner = None
         if algorithm not in BASELINES:
-            learner = LearnerConfig.from_scale(scale, **learner_kw)
+            from uavsearch.tuning import tuned_settings
+
+            chosen = tuned_settings(scale, algorithm) if tuned else {}
+            recipe_kw = {} if recipe is None else {"recipe": recipe}
+            learner = LearnerConfig.from_scale(scale, **recipe_kw, **{**chosen, **learner_kw})
         gym_default = (
             scale_budget.gym_steps,
             scale_budget.gym_eval_every,

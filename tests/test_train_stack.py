@@ -1,0 +1,296 @@
+"""Stacked training (train.run_stack): a seed's rows depend on its seed alone (DESIGN.md 9).
+
+Every comparison is exact (all columns except wall_s): seed s alone == seed s in a stack of 3;
+an interrupted stack resumed == uninterrupted; a stack mixing a resumed seed and a fresh seed ==
+each alone. Smoke-size configs with a 6-step warm-up, so learning updates happen.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavsearch import stacked, train
+from uavsearch.env import BatchedSearchEnv
+from uavsearch.errors import UserInputError
+from uavsearch.train import RunConfig, run, run_stack
+
+STACK_ALGOS = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp", "random")
+SEEDS = (0, 1, 2)
+
+
+def cfg_for(algorithm: str, seed: int, **kw) -> RunConfig:
+    kw.setdefault("budget", 4)
+    kw.setdefault("eval_every", 2)
+    kw.setdefault("eval_episodes", 2)
+    kw.setdefault("checkpoint_every", 1)
+    if algorithm not in train.BASELINES:
+        kw.setdefault("warmup_steps", 6)
+        kw.setdefault("batch_size", 4)
+    return RunConfig.from_scale(algorithm, "smoke", seed, **kw)
+
+
+def canon(rows: list[dict]) -> list[dict]:
+    """Rows without wall_s, NaN made comparable."""
+    out = []
+    for r in rows:
+        out.append(
+            {
+                k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in r.items()
+                if k != "wall_s"
+            }
+        )
+    return out
+
+
+def assert_same_result(a: train.RunResult, b: train.RunResult) -> None:
+    assert a.config == b.config
+    assert canon(a.episodes) == canon(b.episodes)
+    assert canon(a.diagnostics) == canon(b.diagnostics)
+    assert a.trajectories == b.trajectories
+    assert a.maps == b.maps
+
+
+@pytest.fixture(scope="module")
+def alone() -> dict[tuple[str, int], train.RunResult]:
+    """Every (algorithm, seed) trained alone, computed once for the module."""
+    return {(a, s): run(cfg_for(a, s)) for a in STACK_ALGOS for s in SEEDS}
+
+
+@pytest.mark.parametrize("algorithm", STACK_ALGOS)
+def test_seed_alone_equals_seed_in_a_stack_of_three(alone, algorithm: str):
+    results = run_stack([cfg_for(algorithm, s) for s in SEEDS])
+    assert [r.config.seed for r in results] == list(SEEDS)
+    for seed, res in zip(SEEDS, results, strict=True):
+        assert_same_result(alone[(algorithm, seed)], res)
+    if algorithm not in train.BASELINES:  # the seeds really trained, and differently
+        assert results[0].episodes[-1]["env_steps"] > 6
+        assert canon(results[0].episodes) != canon(results[1].episodes)
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "random"])
+def test_interrupted_stack_resumed_equals_uninterrupted(alone, tmp_path: Path, algorithm: str):
+    cfgs = [cfg_for(algorithm, s) for s in SEEDS]
+    seen: list[tuple[int, int]] = []
+
+    def stop(p: train.Progress) -> None:
+        seen.append((p.seed, p.done))
+        if p.seed == 1 and p.done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_stack(cfgs, checkpoint_dir=tmp_path, progress=stop)
+    for cfg in cfgs:  # today's layout: one folder per cell
+        assert (tmp_path / cfg.cell_id() / train.CHECKPOINT_NAME).is_file()
+    assert not [p for p in tmp_path.rglob(".*")]  # no temp files left
+    done: list[int] = []
+    resumed = run_stack(
+        cfgs, checkpoint_dir=tmp_path, on_seed_done=lambda r: done.append(r.config.seed)
+    )
+    assert resumed[1].resumed_from == 3  # checkpoint_every=1: the checkpoint after episode 3
+    assert sorted(done) == list(SEEDS)
+    for seed, res in zip(SEEDS, resumed, strict=True):
+        assert_same_result(alone[(algorithm, seed)], res)
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "sd3_joint", "ma_sd3_tp"])
+def test_stack_of_a_resumed_and_a_fresh_seed_equals_each_alone(
+    alone, tmp_path: Path, algorithm: str
+):
+    part_done = cfg_for(algorithm, 0)
+
+    def stop(p: train.Progress) -> None:
+        if p.done == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(part_done, checkpoint_dir=tmp_path / part_done.cell_id(), progress=stop)
+    fresh = cfg_for(algorithm, 2)
+    results = run_stack([fresh, part_done], checkpoint_dir=tmp_path)
+    assert results[0].resumed_from is None and results[1].resumed_from == 2
+    assert_same_result(alone[(algorithm, 2)], results[0])
+    assert_same_result(alone[(algorithm, 0)], results[1])
+
+
+def test_finished_seeds_are_reported_at_once_and_not_recomputed(alone, tmp_path: Path):
+    cfgs = [cfg_for("ma_td3", s) for s in SEEDS[:2]]
+    run_stack(cfgs[:1], checkpoint_dir=tmp_path)  # seed 0 finished, seed 1 fresh
+    order: list[tuple[int, int]] = []
+
+    def progress(p: train.Progress) -> None:
+        order.append((p.seed, p.done))
+
+    done: list[tuple[int, int]] = []
+    results = run_stack(
+        cfgs,
+        checkpoint_dir=tmp_path,
+        progress=progress,
+        on_seed_done=lambda r: done.append((r.config.seed, len(order))),
+    )
+    assert done[0] == (0, 0)  # the finished seed first, before any training
+    assert done[1][0] == 1 and {s for s, _ in order} == {1}
+    assert_same_result(alone[("ma_td3", 0)], results[0])
+    assert_same_result(alone[("ma_td3", 1)], results[1])
+
+
+def test_on_seed_done_is_called_as_soon_as_that_seed_finishes():
+    cfgs = [cfg_for("ma_ddpg", 0, budget=2), cfg_for("ma_ddpg", 1, budget=2)]
+    cfgs.append(cfg_for("ma_ddpg", 2, budget=2))
+    events: list[str] = []
+    run_stack(
+        cfgs,
+        progress=lambda p: events.append(f"p{p.seed}:{p.done}"),
+        on_seed_done=lambda r: events.append(f"done{r.config.seed}"),
+    )
+    for seed in (0, 1, 2):  # right after the seed's last progress report
+        assert events[events.index(f"p{seed}:2") + 1] == f"done{seed}"
+
+
+def test_mixed_duplicate_or_empty_stacks_are_refused():
+    with pytest.raises(UserInputError, match="differ only in seed"):
+        run_stack([cfg_for("ma_sd3", 0), cfg_for("ma_sd3", 1, budget=3)])
+    with pytest.raises(UserInputError, match="differ only in seed"):
+        run_stack([cfg_for("ma_sd3", 0), cfg_for("ma_td3", 1)])
+    with pytest.raises(UserInputError, match="once"):
+        run_stack([cfg_for("ma_sd3", 0), cfg_for("ma_sd3", 0)])
+    with pytest.raises(UserInputError, match="at least one"):
+        run_stack([])
+    a, b = cfg_for("ma_sd3", 0), cfg_for("ma_sd3", 5, checkpoint_every=3)
+    assert a.stack_key() == b.stack_key() != cfg_for("ma_sd3", 0, budget=3).stack_key()
+
+
+def test_one_act_store_update_call_per_iteration_for_the_whole_stack(monkeypatch):
+    calls = {"act": [], "store": 0, "update": []}
+    real_act, real_store = stacked.PerSeedStack.act, stacked.PerSeedStack.store
+    real_update = stacked.PerSeedStack.update
+
+    def act(self, obs, state, explore, seed_mask=None):
+        if explore:
+            calls["act"].append(np.asarray(obs).shape[:2])
+        return real_act(self, obs, state, explore, seed_mask)
+
+    def store(self, *args, **kwargs):
+        calls["store"] += 1
+        return real_store(self, *args, **kwargs)
+
+    def update(self, seed_mask=None):
+        calls["update"].append(np.asarray(seed_mask).tolist())
+        return real_update(self, seed_mask)
+
+    monkeypatch.setattr(stacked.PerSeedStack, "act", act)
+    monkeypatch.setattr(stacked.PerSeedStack, "store", store)
+    monkeypatch.setattr(stacked.PerSeedStack, "update", update)
+    cfgs = [cfg_for("ma_sd3", s, budget=2) for s in SEEDS]
+    results = run_stack(cfgs)
+    steps = [r.episodes[-1]["env_steps"] for r in results]
+    assert len(calls["update"]) == calls["store"] == len(calls["act"]) == max(steps)
+    assert set(calls["act"]) == {(3, 1)}  # [S, B=1] per iteration
+    # a seed leaves the mask once its budget is spent
+    per_seed = np.array(calls["update"]).sum(0)
+    assert per_seed.tolist() == steps
+
+
+def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch):
+    dones = []
+    real_store = stacked.PerSeedStack.store
+
+    def store(self, obs, state, actions, rewards, next_obs, next_state, done, active=None):
+        dones.append((np.asarray(done)[:, 0].copy(), np.asarray(active)[:, 0].copy()))
+        return real_store(self, obs, state, actions, rewards, next_obs, next_state, done, active)
+
+    real_step = BatchedSearchEnv.step
+    truncated = []
+
+    def step(self, actions):
+        out = real_step(self, actions)
+        truncated.append(np.asarray(out.info["truncated"]).copy())
+        return out
+
+    monkeypatch.setattr(stacked.PerSeedStack, "store", store)
+    monkeypatch.setattr(BatchedSearchEnv, "step", step)
+    # a cap of 2 slots truncates the episodes that are not discarded first
+    cfgs = [cfg_for("ma_td3", s, budget=3, max_slots=2) for s in SEEDS]
+    run_stack(cfgs)
+    train_trunc = [t for t in truncated if t.shape == (3,)]  # eval envs have 2 rows
+    assert len(train_trunc) == len(dones)
+    n_truncated = 0
+    for (done, active), trunc in zip(dones, train_trunc, strict=True):
+        n_truncated += int((trunc & active).sum())
+        assert not (done & trunc).any()
+    assert n_truncated > 0
+
+
+def test_diagnostics_rows_at_every_evaluation_point():
+    res = run(cfg_for("ma_sd3", 0))
+    evals = [r for r in res.episodes if r["phase"] == "eval"]
+    points = sorted({(r["train_episodes_done"], r["env_steps"]) for r in evals})
+    assert [(d["train_episodes_done"], d["env_steps"]) for d in res.diagnostics] == points
+    assert [d["evaluation"] for d in res.diagnostics] == list(range(len(points)))
+    for d in res.diagnostics:
+        assert tuple(d) == train.DIAGNOSTIC_COLUMNS
+        shares = [d[f"direction_share_{n}"] for n in ("N", "NE", "E", "SE", "S", "SW", "W", "NW")]
+        assert sum(shares) == pytest.approx(1.0)
+        assert 0.0 <= d["reversal_share"] <= 1.0 and 0.0 <= d["discard_rate"] <= 1.0
+        assert 1.0 <= d["cells_per_pair"] <= d["slots"] + 2
+        assert all(0.0 <= d[f"saturated_share_d{i}"] <= 1.0 for i in range(7))
+        assert math.isfinite(d["q_t0"]) and math.isfinite(d["mc_return_t0"])
+    assert math.isnan(res.diagnostics[0]["critic_loss"])  # before any update
+    assert all(math.isfinite(d["critic_loss"]) for d in res.diagnostics[1:])
+    final = evals[-2:]
+    last = res.diagnostics[-1]
+    assert last["slots"] == np.mean([r["slots"] for r in final])
+    assert last["mean_offload_gv"] == np.mean([r["mean_offload_gv"] for r in final])
+
+
+def test_diagnostics_of_a_baseline_and_of_the_trajectory_only_learner():
+    base = run(cfg_for("greedy", 0)).diagnostics[-1]
+    for name in ("q_t0", "mc_return_t0", "q_return_corr", "critic_loss", "actor_loss"):
+        assert math.isnan(base[name])
+    assert all(math.isnan(base[f"saturated_share_d{i}"]) for i in range(7))
+    assert base["cells_per_pair"] > 1.0 and math.isfinite(base["direction_share_N"])
+    tp = run(cfg_for("ma_sd3_tp", 0)).diagnostics[-1]
+    assert all(math.isnan(tp[f"saturated_share_d{i}"]) for i in range(4))
+    assert all(math.isfinite(tp[f"saturated_share_d{i}"]) for i in range(4, 7))
+
+
+def test_eval_statistics_by_hand():
+    """Directions, reversals, visited cells and the discounted return of a scripted episode."""
+    env = BatchedSearchEnv(cfg_for("greedy", 0).scenario, 1)
+    env.reset([1_000_000])
+    env.cells[0] = [5, 5]  # every pair mid-grid, so the scripted moves stay inside
+    stats = stacked._EvalStats(env, 7, gamma=0.5)
+
+    class Step:
+        def __init__(self, direction, rewards, discarded=False):
+            self.info = {"direction": np.array([direction]), "discarded": np.array([discarded])}
+            self.rewards = np.array([rewards], dtype=np.float32)
+
+    running = np.array([True])
+    k = env.n_agents
+    moves = [[2] * k, [6] * k, [6] * k, [-1] * k]  # E, W (a reversal), W, no move (discarded)
+    rewards = [1.0, 2.0, 4.0, -8.0]
+    for i, (d, r) in enumerate(zip(moves, rewards, strict=True)):
+        env.cells[0] += np.where(np.array(d)[:, None] >= 0, _delta(d), 0)
+        action = np.zeros((1, k, 7))
+        action[..., 0] = 1.0 if i == 0 else 0.5  # saturated in dim 0 once
+        stats.add_step(running, action, Step(d, [r] * k, discarded=d[0] < 0), env)
+    rows = slice(0, 1)
+    shares = stats.direction_shares(rows)
+    assert shares[2] == pytest.approx(1 / 3) and shares[6] == pytest.approx(2 / 3)
+    assert stats.reversal_share(rows) == pytest.approx(1 / 2)  # W after E; W after W is not
+    # start, start + E, back at start, start + W: 3 distinct cells
+    assert stats.cells_per_pair(rows) == 3.0
+    assert bool(stats.discarded[0])
+    np.testing.assert_allclose(stats.returns[0], 1.0 + 0.5 * 2 + 0.25 * 4 - 0.125 * 8)
+    np.testing.assert_allclose(stats.saturated_share(rows)[:2], [1 / 4, 0.0])
+    assert env.cells[0, 0].tolist() == [4, 5]
+
+
+def _delta(directions: list[int]) -> np.ndarray:
+    from uavsearch.env import codec
+
+    return codec.DIRECTIONS[np.array(directions)]
