@@ -95,7 +95,7 @@ def test_unseeded_resets_follow_the_last_seed():
         fading = []
         for _ in range(3):
             env.reset()
-            fading.append(env.core._fgv_rows[0])
+            fading.append(env.core._fgv[0].tolist())
         return fading
 
     a, b = first_obs_after(7), first_obs_after(7)

@@ -277,3 +277,51 @@ def test_egocentric_needs_a_known_name():
         BatchedSearchEnv(PAPER, 1, observation="ego")
     with pytest.raises(UserInputError, match="codec"):
         BatchedSearchEnv(PAPER, 1, codec="fair")
+
+
+# --- cheap resets: same episodes as before --------------------------------------------------
+def test_fading_stream_is_default_rng():
+    from uavsearch.env.core import FadingStream
+
+    stream = FadingStream()
+    out = np.empty(1800)
+    for seed in [0, 1, 7, 2**31 - 1, 2**32 + 5, 2**63 + 11, 10**30, np.int64(42)]:
+        stream.fill(seed, out)
+        np.testing.assert_array_equal(
+            out, np.random.default_rng(int(seed)).standard_exponential(1800)
+        )
+
+
+@pytest.mark.parametrize("preset", ["paper", "extended"])
+def test_reused_fast_env_equals_a_fresh_one(preset):
+    """FastSingleEnv reuses its store and its first observation across resets."""
+    cfg = ScenarioConfig.from_preset(preset)
+    reused = FastSingleEnv(cfg, observation="egocentric")
+    rng = np.random.default_rng(3)
+    for seed in (5, 6, 5, 123456789):
+        fresh = FastSingleEnv(cfg, observation="egocentric")
+        ref = BatchedSearchEnv(cfg, 1, observation="egocentric")
+        first = [reused.reset([seed]), fresh.reset([seed]), ref.reset([seed])]
+        for other in first[1:]:
+            np.testing.assert_array_equal(first[0][0], other[0])
+            np.testing.assert_array_equal(first[0][1], other[1])
+        first[0][0][:] = -1.0  # a caller scribbling on the returned arrays changes nothing
+        while not fresh.done[0]:
+            a = _episode_actions(rng, cfg.pairs, 0.9, 1)[0]
+            x, y, z = reused.step(a), fresh.step(a), ref.step(a)
+            np.testing.assert_array_equal(x.obs, y.obs)
+            np.testing.assert_array_equal(x.rewards, y.rewards)
+            np.testing.assert_allclose(x.obs, z.obs, rtol=1e-6, atol=1e-7)
+        for key, value in fresh.episode_metrics().items():
+            np.testing.assert_array_equal(reused.episode_metrics()[key], value, err_msg=key)
+
+
+def test_seeds_must_be_non_negative_integers():
+    for env in (BatchedSearchEnv(PAPER, 1), FastSingleEnv(PAPER)):
+        for bad in (-3, 1.5, "7", True):
+            with pytest.raises(UserInputError, match="seeds"):
+                env.reset([bad])
+    env = BatchedSearchEnv(PAPER, 2)
+    env.reset([0, 1])
+    with pytest.raises(UserInputError, match="seeds"):
+        env.reset_rows([1], [-1])

@@ -56,6 +56,48 @@ WINDOW = 5
 WINDOW_OUTSIDE = 0.0
 
 
+#: PCG64's 128-bit LCG multiplier (numpy's PCG_DEFAULT_MULTIPLIER_128) and mask
+_PCG_MULTIPLIER = (2549297995355413924 << 64) + 4865540595714422341
+_MASK128 = (1 << 128) - 1
+
+
+def _pcg64_state(seed: int) -> dict:
+    """The state of ``np.random.PCG64(seed)`` (numpy's ``pcg64_set_seed`` on the SeedSequence
+    words), without constructing a bit generator."""
+    words = np.random.SeedSequence(seed).generate_state(4, np.uint64).tolist()
+    initstate, initseq = (words[0] << 64) | words[1], (words[2] << 64) | words[3]
+    inc = ((initseq << 1) | 1) & _MASK128
+    state = (inc + initstate) & _MASK128  # state = 0; step; state += initstate
+    state = (state * _PCG_MULTIPLIER + inc) & _MASK128  # step
+    return {
+        "bit_generator": "PCG64",
+        "state": {"state": state, "inc": inc},
+        "has_uint32": 0,
+        "uinteger": 0,
+    }
+
+
+class FadingStream:
+    """Exp(1) draws exactly equal to ``np.random.default_rng(seed).standard_exponential``, from
+    one PCG64 reseeded in place: building a Generator per episode cost more than a slot."""
+
+    def __init__(self) -> None:
+        self._bits = np.random.PCG64(0)
+        self._generator = np.random.Generator(self._bits)
+
+    def fill(self, seed: int, out: np.ndarray) -> None:
+        """Overwrite the contiguous float64 array ``out`` with seed ``seed``'s stream."""
+        self._bits.state = _pcg64_state(seed)
+        self._generator.standard_exponential(out=out)
+
+
+def _check_seed(seed: object) -> int:
+    """An episode seed: an integer >= 0 (numpy's SeedSequence rule)."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise UserInputError("seeds", f"each seed must be an integer >= 0, got {seed!r}")
+    return int(seed)
+
+
 @dataclass
 class StepResult:
     """Output of one ``BatchedSearchEnv.step``."""
@@ -154,6 +196,7 @@ class BatchedSearchEnv:
             jammer.interference_w(self._jammer_start[None], self._gbs_xy, cfg)[0]
             + cfg.noise_power_w
         )
+        self._stream = FadingStream()
         self._reset_done = False
 
     # ------------------------------------------------------------------ reset
@@ -250,13 +293,8 @@ class BatchedSearchEnv:
         self.slots[rows] = 0
         self.done[rows] = False
         self.jammer_xy[rows] = self._jammer_start
-        if cfg.fading != "mean":
-            draws, gv_end = self._draws, cfg.max_slots * cfg.pairs * cfg.gbs_count
-            floor = cfg.fading_floor
-            for i, seed in zip(rows.tolist(), seeds, strict=True):
-                row = draws[i]
-                np.random.default_rng(int(seed)).standard_exponential(out=row)
-                np.maximum(row[:gv_end], floor, out=row[:gv_end])
+        for i, seed in zip(rows.tolist(), seeds, strict=True):
+            self._fill_fading(i, seed)
         self.interference_w[rows] = self._reset_interference
         for acc in (
             self._sum_slot_s,
@@ -266,6 +304,18 @@ class BatchedSearchEnv:
             self._return,
         ):
             acc[rows] = 0.0
+
+    def _fill_fading(self, row: int, seed: int) -> None:
+        """Row ``row``'s fading draws for ``seed``: the stream of ``default_rng(seed)``, S*K*M GV
+        gains floored at g_min, then S*M jammer gains (all ones with fading "mean")."""
+        seed = _check_seed(seed)
+        cfg = self.cfg
+        if cfg.fading == "mean":
+            return
+        draws = self._draws[row]
+        self._stream.fill(seed, draws)
+        gv = draws[: cfg.max_slots * cfg.pairs * cfg.gbs_count]
+        np.maximum(gv, cfg.fading_floor, out=gv)
 
     # ------------------------------------------------------------------ step
     _STATE = (
@@ -701,6 +751,10 @@ class FastSingleEnv:
                         for d in dh2
                     ]
                 )
+        self._start = [tuple(int(v) for v in c) for c in ref._start_cells]
+        self._jammer_start = [float(v) for v in ref._jammer_start]
+        self._reset_noise_plus = [float(v) for v in ref._reset_interference]
+        self._first_view: tuple[np.ndarray, np.ndarray] | None = None
         self._reset_done = False
 
     # --- state views (delegated to the B = 1 store after syncing it) -------------------------
@@ -733,27 +787,42 @@ class FastSingleEnv:
 
     # --- episode -----------------------------------------------------------------------------
     def reset(self, seeds: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Start one episode (``seeds`` has length 1)."""
-        self._ref._reset_state(seeds)
+        """Start one episode (``seeds`` has length 1).
+
+        As cheap as a slot: the store's arrays are allocated once (the scalar state is written
+        into them by ``_sync`` when they are read), the fading stream is drawn by a reseeded
+        generator (``FadingStream``), each slot's gains are read when the slot runs, and the
+        initial observation, which no seed changes unless the fading is observed
+        (``block_csi``), is computed once and copied."""
+        seeds = list(seeds)
+        if len(seeds) != 1:
+            raise UserInputError("seeds", f"needs exactly batch_size=1 seeds, got {len(seeds)}")
         ref, cfg = self._ref, self.cfg
-        self._cells = ref.cells[0].tolist()
-        self._alt = ref.altitude_m[0].tolist()
+        if not self._reset_done:
+            ref._reset_state(seeds)
+            self._u = ref.u.reshape(-1)  # a view: scalar writes update the store
+            self._fgv = ref._fading_gv[0]
+            self._fjam = ref._fading_jam[0]
+        else:
+            ref._fill_fading(0, seeds[0])
+            self._u.fill(1.0)
+        self._cells = [list(c) for c in self._start]
+        self._alt = [float(cfg.initial_altitude_m)] * self.n_agents
         self._energy = [0.0] * self.n_agents
-        self._jxy = ref.jammer_xy[0].tolist()
-        self._noise_plus = ref.interference_w[0].tolist()
+        self._jxy = list(self._jammer_start)
+        self._noise_plus = list(self._reset_noise_plus)
         self._time_left = float(cfg.mission_time_s)
         self._slots = 0
         self._done = False
-        self._u = ref.u.reshape(-1)  # a view: scalar writes update the store
-        self._fgv = ref._fading_gv[0]
-        self._fjam = ref._fading_jam[0]
-        self._fgv_rows = self._fgv.tolist()  # [S][K][M] Python floats
-        self._fjam_rows = self._fjam.tolist()  # [S][M]
         self._acc = [0.0, 0.0, 0, 0.0, 0.0]
         self._reset_done = True
-        obs, state = self._observe_fast(True)
-        assert state is not None
-        return obs, state
+        if self._first_view is None or cfg.fading == "block_csi":
+            obs, state = self._observe_fast(True)
+            assert state is not None
+            if cfg.fading != "block_csi":
+                self._first_view = (obs.copy(), state.copy())
+            return obs, state
+        return self._first_view[0].copy(), self._first_view[1].copy()
 
     def step(self, actions: np.ndarray) -> StepResult:
         """One slot; ``actions`` [1, K, 7] proxies (``advance`` is the list-based core)."""
@@ -801,8 +870,8 @@ class FastSingleEnv:
         lam_min, hb = cfg.min_offload_fraction, cfg.gbs_height_m
         gbs = self._gbs
         si = min(self._slots, cfg.max_slots - 1)
-        g_gv = self._fgv_rows[si]
-        g_jam = self._fjam_rows[si]
+        g_gv = self._fgv[si].tolist()  # [K][M] Python floats of this slot
+        g_jam = self._fjam[si].tolist()
         a1, a2, el, en = cfg.los_a1, cfg.los_a2, cfg.eta_los_db, cfg.eta_nlos_db
         hb2 = hb**2
         inv_pow = model.inverse_power_scalar
