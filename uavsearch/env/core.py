@@ -39,6 +39,7 @@ import copy
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -61,7 +62,7 @@ _PCG_MULTIPLIER = (2549297995355413924 << 64) + 4865540595714422341
 _MASK128 = (1 << 128) - 1
 
 
-def _pcg64_state(seed: int) -> dict:
+def _pcg64_state(seed: int) -> Any:
     """The state of ``np.random.PCG64(seed)`` (numpy's ``pcg64_set_seed`` on the SeedSequence
     words), without constructing a bit generator."""
     words = np.random.SeedSequence(seed).generate_state(4, np.uint64).tolist()
@@ -755,6 +756,8 @@ class FastSingleEnv:
         self._jammer_start = [float(v) for v in ref._jammer_start]
         self._reset_noise_plus = [float(v) for v in ref._reset_interference]
         self._first_view: tuple[np.ndarray, np.ndarray] | None = None
+        self._cells: list[Any] = []  # the scalar state, set by reset()
+        self._alt: list[float] = []
         self._reset_done = False
 
     # --- state views (delegated to the B = 1 store after syncing it) -------------------------
