@@ -37,3 +37,58 @@ def test_good_input_exits_0():
     proc = _run("bound", "--detection-accuracy", "0.6", "--pairs", "4")
     assert proc.returncode == 0, proc.stderr
     assert "1.4418e-03" in proc.stdout
+
+
+def test_help_keeps_units_and_shows_no_bool_metavar():
+    bound = _run("bound", "--help")
+    assert bound.returncode == 0
+    assert "Mission time [s]" in bound.stdout and "Mean slot length [s]" in bound.stdout
+    train = _run("train", "--help")
+    assert "<bool>" not in train.stdout and "--quiet" in train.stdout
+
+
+def _interrupt(args: list[str], ready: str, tmp_path) -> subprocess.CompletedProcess[str]:
+    """Start ``uavsearch ARGS``, wait for ``ready`` on stderr, send SIGINT (Ctrl-C)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "uavsearch", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert proc.stderr is not None
+    seen = ""
+    deadline = time.monotonic() + 120
+    while ready not in seen and time.monotonic() < deadline:
+        line = proc.stderr.readline()
+        if not line and proc.poll() is not None:
+            break
+        seen += line
+    assert ready in seen, seen
+    time.sleep(1.0)  # inside the training loop
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(proc.args, proc.returncode, out, seen + err)
+
+
+def test_ctrl_c_in_train_exits_130(tmp_path):
+    args = ["train", "--algo", "ma_td3", "--scale", "quick", "--results", "res"]
+    proc = _interrupt(args, "cell ", tmp_path)
+    assert proc.returncode == 130, proc.stderr
+    assert "interrupted; nothing was written" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "res").exists()
+
+
+def test_ctrl_c_in_reproduce_exits_130(tmp_path):
+    from pathlib import Path
+
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    args = ["reproduce", "convergence", "--scale", "quick", "--backend", "serial",
+            "--results", "res", "--out", "figs", "--sweeps", str(sweeps)]  # fmt: skip
+    proc = _interrupt(args, "] start ", tmp_path)
+    assert proc.returncode == 130, proc.stderr
+    assert "interrupted; re-run the same command to resume" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "figs").exists()

@@ -41,7 +41,7 @@ for _name in _COMMAND_MODULES:
 def main() -> None:
     """Console-script entry point: every bad input ends in one ``error: ...`` line and exit 2."""
     try:
-        code = app(standalone_mode=False)
+        code = app(prog_name="uavsearch", standalone_mode=False)
     except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...
         ctx = getattr(exc, "ctx", None)
         message = exc.format_message()  # type: ignore[attr-defined]

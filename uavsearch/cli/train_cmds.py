@@ -151,7 +151,12 @@ def results_cmd(
             from uavsearch.spec import load_spec
 
             expected = load_spec(spec_file).cells(scale)
-        info = results.summary(dataset, expected)
+        try:
+            info = results.summary(dataset, expected)
+        except UserInputError as exc:  # the library names the folder; the user typed --results
+            if exc.field != str(dataset):
+                raise
+            raise UserInputError("results", f"{dataset}: {exc.message}") from None
         if not info["cells"] and not info["failed"] and not info["bad_parts"]:
             raise UserInputError(
                 "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
