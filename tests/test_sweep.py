@@ -276,8 +276,8 @@ def test_cli_serial_smoke_uses_results_scale_by_default(tmp_path, monkeypatch):
         (SMALL.format(seeds=1), ["--scale", "huge"], ["scale", "smoke"]),
         (SMALL.format(seeds=1), ["--backend", "dask"], ["backend", "ray, serial"]),
         (SMALL.format(seeds=1), ["--max-concurrent", "0"], ["max_concurrent", ">= 1"]),
-        (SMALL.format(seeds=1), ["--cpus-per-trial", "0"], ["cpus_per_trial"]),
-        (SMALL.format(seeds=1), ["--max-failures", "-2"], ["max_failures"]),
+        (SMALL.format(seeds=1), ["--cpus-per-trial", "0"], ["--cpus-per-trial"]),
+        (SMALL.format(seeds=1), ["--max-failures", "-2"], ["--max-failures"]),
         (SMALL.format(seeds=1), ["--backend", "serial", "--address", "auto"], ["address"]),
     ],
 )

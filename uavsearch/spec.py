@@ -181,27 +181,33 @@ class SweepSpec(BaseModel):
         The count is checked first (:meth:`check_size`): above ``max_cells`` nothing is built.
         """
         self.check_size(scale, max_cells)
-        section = self._section(scale)
         out: dict[str, RunConfig] = {}
         for algorithm in self.algorithms_for(scale):
             for point in self.iter_points(scale):
-                scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
-                learner = _pick(point, LEARNER_AXES)
-                for seed in self.seeds_for(scale):
-                    cfg = RunConfig.from_scale(
-                        algorithm,
-                        scale,
-                        seed,
-                        preset=self.preset,
-                        budget=section.run.get("budget"),
-                        eval_every=section.run.get("eval_every"),
-                        eval_episodes=section.run.get("eval_episodes"),
-                        checkpoint_every=section.run.get("checkpoint_every"),
-                        **scenario,
-                        **learner,
-                    )
+                for cfg in self.cells_at(scale, algorithm, point):
                     out.setdefault(cfg.cell_id(), cfg)
         return list(out.values())
+
+    def cells_at(self, scale: str, algorithm: str, point: dict[str, Any]) -> list[RunConfig]:
+        """The cells of one (algorithm, grid point) at ``scale``: one per seed (a stack)."""
+        section = self._section(scale)
+        scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
+        learner = _pick(point, LEARNER_AXES)
+        return [
+            RunConfig.from_scale(
+                algorithm,
+                scale,
+                seed,
+                preset=self.preset,
+                budget=section.run.get("budget"),
+                eval_every=section.run.get("eval_every"),
+                eval_episodes=section.run.get("eval_episodes"),
+                checkpoint_every=section.run.get("checkpoint_every"),
+                **scenario,
+                **learner,
+            )
+            for seed in self.seeds_for(scale)
+        ]
 
     def spec_hash(self) -> str:
         """Stable 16-hex sha256 of the validated content (not of the file's text)."""

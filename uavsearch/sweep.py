@@ -44,6 +44,11 @@ from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
 BACKENDS = ("ray", "serial")
+#: Seconds to wait for a TCP answer from ``--address`` before giving up with one line.
+CONNECT_TIMEOUT_S = 5.0
+#: Trials per ``Tuner.fit``: a sweep of many cells runs as several Tune experiments, so Tune's
+#: per-launch state (and the time it takes to save it on Ctrl-C) stays small.
+TRIALS_PER_TUNER = 500
 #: Training episodes between two ``tune.report`` calls (few scalars, not every episode: Tune's
 #: event loop backlogs on frequent reports, framework_anchors §b pitfall 5).
 REPORT_EVERY = 5
@@ -53,6 +58,10 @@ _TUNE_ENV = {
     "RAY_AIR_NEW_OUTPUT": "0",
     "RAY_CHDIR_TO_TRIAL_DIR": "0",
     "TUNE_WARN_EXCESSIVE_EXPERIMENT_CHECKPOINT_SYNC_THRESHOLD_S": "1000",
+    # the first Ctrl-C raises KeyboardInterrupt at once (Tune's own handler would first save
+    # its whole experiment state: 8 minutes for 91k trials); the Parquet ledger and the cell
+    # checkpoints are what a re-run resumes from
+    "TUNE_DISABLE_SIGINT_HANDLER": "1",
 }
 #: Reuse trial actors (worker processes) across cells: saves a process start and the torch
 #: import per trial (benchmarks/results/ray.md); each cell still builds its env and learner
@@ -76,11 +85,15 @@ class SweepSummary:
     cell_wall_s: dict[str, float] = field(default_factory=dict)
     wall_s: float = 0.0
     launch: str = ""
+    #: cells whose parts did not read back complete (cell id -> why), moved to damaged_dir
+    damaged: dict[str, str] = field(default_factory=dict)
+    damaged_dir: Path | None = None
+    interrupted: bool = False
 
     @property
     def ok(self) -> bool:
         """Every requested cell has its Parquet part."""
-        return not self.failed and not self.incomplete
+        return not self.failed and not self.incomplete and not self.interrupted
 
     def format(self) -> str:
         """A few lines for the terminal."""
@@ -90,13 +103,37 @@ class SweepSummary:
             f"{len(self.finished)} finished now, {len(self.failed)} failed, "
             f"{len(self.incomplete)} unfinished; {self.wall_s:.1f} s",
         ]
+        if self.damaged:
+            lines.append(
+                f"  {len(self.damaged)} damaged parts (not readable in full, or not matching "
+                f"their cell) moved to {self.damaged_dir} and recomputed:"
+            )
+            for cell_id, why in sorted(self.damaged.items())[:10]:
+                lines.append(f"    {cell_id}: {_last_line(why)}")
+            if len(self.damaged) > 10:
+                lines.append(
+                    f"    ... {len(self.damaged) - 10} more ({self.damaged_dir}/reasons.json)"
+                )
         for cell_id, error in sorted(self.failed.items()):
             lines.append(f"  failed {cell_id}: {_last_line(error)}")
         if self.failed:
             lines.append(f"  (full errors in {self.results_dir / '_failed'}/<cell_id>.json)")
-        if self.incomplete:
+        if self.interrupted:
+            lines.append(
+                "  interrupted: re-run the same command to resume (finished cells are kept, "
+                "partly-done cells go on from their checkpoints)"
+            )
+        elif self.incomplete:
             lines.append("  re-run the same command to resume the unfinished cells")
         return "\n".join(lines)
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`run_cells`; ``summary`` says what was finished before it."""
+
+    def __init__(self, summary: SweepSummary) -> None:
+        super().__init__("sweep interrupted")
+        self.summary = summary
 
 
 def run_sweep(
@@ -116,23 +153,35 @@ def run_cells(
     max_failures: int = 1,
     backend: str = "ray",
     progress: bool = True,
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> SweepSummary:
     """Run the cells not yet in ``results_dir``; returns what happened.
 
     ``backend="ray"`` runs one Tune trial per cell: on the cluster at ``address`` if given
     (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
-    with every core (a Ray already initialised in this process is reused and left running). ``backend="serial"`` runs the same
-    cells in this process, one after another. Options are checked before anything is written.
+    with every core (a Ray already initialised in this process is reused and left running).
+    ``backend="serial"`` runs the same cells in this process, one after another.
+
+    Options, the results folder (writable) and the cluster address (answers within
+    ``connect_timeout_s``) are checked before anything is written. A cell is finished when its
+    parts read back complete (:func:`results.scan`); parts that do not are moved to
+    ``<results>/_damaged/<stamp>/`` (never deleted) and their cells run again. Ctrl-C raises
+    :class:`SweepInterrupted` (a KeyboardInterrupt) carrying the summary so far.
     """
     check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+    if connect_timeout_s <= 0:
+        raise UserInputError("connect_timeout", f"must be > 0 seconds, got {connect_timeout_s}")
     t0 = time.perf_counter()
     root = Path(results_dir).expanduser().resolve()
-    if root.exists() and not root.is_dir():
-        raise UserInputError("results", f"{root} is a file; give a folder for the results")
+    results.check_writable(root, "results")
+    if backend == "ray":
+        joined = address or os.environ.get("RAY_ADDRESS") or None
+        if joined is not None:
+            check_address(joined, connect_timeout_s)
     unique: dict[str, RunConfig] = {}
     for cfg in cells:
         unique.setdefault(cfg.cell_id(), cfg)
-    done_before = results.finished_cells(root) if root.is_dir() else set()
+    done_before = results.scan(root, unique).finished if root.is_dir() else set()
     pending = [cfg for cid, cfg in unique.items() if cid not in done_before]
     _remove_stale_checkpoints(root, unique.keys() & done_before)
     summary = SweepSummary(
@@ -140,29 +189,131 @@ def run_cells(
     )
     if pending:
         with _exclusive(root):
-            done_now = results.finished_cells(root)  # another launch may have just finished some
-            pending = [cfg for cfg in pending if cfg.cell_id() not in done_now]
+            # another launch may have just finished some; damaged parts move aside under the lock
+            scan = results.scan(root, unique)
+            if scan.damaged:
+                summary.damaged = dict(scan.damaged)
+                summary.damaged_dir = results.move_damaged(root, scan.damaged)
+            pending = [cfg for cid, cfg in unique.items() if cid not in scan.finished]
             summary.skipped = len(unique) - len(pending)
             if pending:
                 summary.launch = _launch_name()
                 tracker = _Progress(len(pending), enabled=progress)
-                if backend == "serial":
-                    _run_serial(pending, root, tracker, summary, cpus_per_trial, max_failures)
-                else:
-                    _run_ray(
-                        pending,
-                        root,
-                        tracker,
-                        summary,
-                        address=address,
-                        max_concurrent=max_concurrent,
-                        cpus=cpus_per_trial,
-                        max_failures=max_failures,
-                    )
+                try:
+                    if backend == "serial":
+                        _run_serial(pending, root, tracker, summary, cpus_per_trial, max_failures)
+                    else:
+                        _run_ray(
+                            pending,
+                            root,
+                            tracker,
+                            summary,
+                            address=address,
+                            max_concurrent=max_concurrent,
+                            cpus=cpus_per_trial,
+                            max_failures=max_failures,
+                        )
+                except KeyboardInterrupt:
+                    summary.interrupted = True
+                    _settle(pending, root, summary, record_failures=backend == "ray")
         with contextlib.suppress(OSError):  # only if empty: partly-done cells keep theirs
             (root / "_checkpoints").rmdir()
     summary.wall_s = time.perf_counter() - t0
+    if summary.interrupted:
+        raise SweepInterrupted(summary)
     return summary
+
+
+def _settle(
+    pending: Sequence[RunConfig], root: Path, summary: SweepSummary, record_failures: bool
+) -> None:
+    """Fill ``summary.finished`` / ``incomplete`` from the Parquet ledger (after Tune, or after
+    an interrupt); ``record_failures``: write the failures Tune reported to ``_failed/``."""
+    finished_now = results.scan(root, [cfg.cell_id() for cfg in pending]).finished
+    listed = set(summary.finished)
+    for cfg in pending:
+        cell_id = cfg.cell_id()
+        if cell_id in finished_now:
+            if cell_id not in listed:
+                summary.finished.append(cell_id)
+            summary.failed.pop(cell_id, None)
+        elif cell_id in summary.failed:
+            if record_failures:
+                error = summary.failed[cell_id]
+                results.record_failure(root, cell_id, cfg.model_dump_json(), error)
+        elif cell_id not in summary.incomplete:
+            summary.incomplete.append(cell_id)
+
+
+# ----------------------------------------------------------------------------- dry run
+
+
+def stack_key(cfg: RunConfig) -> str:
+    """Cells with the same key differ only in their seed: they train as one stack."""
+    key = getattr(cfg, "stack_key", None)
+    if callable(key):
+        return str(key())
+    return cfg.model_copy(update={"seed": 0}).cell_id()
+
+
+def group_stacks(cells: Sequence[RunConfig]) -> list[list[RunConfig]]:
+    """Cells grouped by :func:`stack_key`, seeds ascending, groups in first-seen order."""
+    groups: dict[str, list[RunConfig]] = {}
+    for cfg in cells:
+        groups.setdefault(stack_key(cfg), []).append(cfg)
+    return [sorted(group, key=lambda c: c.seed) for group in groups.values()]
+
+
+def dry_run_text(
+    spec: SweepSpec,
+    scale: str,
+    results_dir: str | os.PathLike[str],
+    max_cells: int | None,
+    nodes: int,
+) -> str:
+    """What ``sweep --dry-run`` prints: cells (finished / damaged / to run), stacks and the
+    estimated wall time (:mod:`uavsearch.cost`). Reads the results folder, writes nothing. A
+    spec above ``max_cells`` is counted and estimated from its axes without building it."""
+    from uavsearch import cost
+
+    count = spec.cell_count(scale)
+    cores = cost.available_cores()
+    lines = []
+    if max_cells is not None and count > max_cells:
+        lines.append(
+            f"cells: {count:,}, above the limit of {max_cells:,} (a run needs --max-cells "
+            f"{count}); none built, results folder not read"
+        )
+        seeds = len(spec.seeds_for(scale))
+        points = spec.point_count(scale)
+        first = next(spec.iter_points(scale))
+        stacks, multiplicity = [], []
+        for algorithm in spec.algorithms_for(scale):
+            sample = spec.cells_at(scale, algorithm, first)
+            stacks.append(sample)
+            multiplicity.append(points)
+        lines.append(f"stacks: {len(stacks) * points:,} of {seeds} seeds")
+        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
+        return "\n".join(lines)
+    cells = spec.cells(scale, max_cells=None)
+    root = Path(results_dir).expanduser()
+    scan = results.scan(root, [c.cell_id() for c in cells]) if root.is_dir() else results.Scan()
+    pending = [c for c in cells if c.cell_id() not in scan.finished]
+    stacks = group_stacks(pending)
+    lines.append(
+        f"cells: {len(cells):,} ({len(scan.finished):,} finished, {len(scan.damaged):,} damaged "
+        f"and to be recomputed, {len(pending):,} to run) in {root}"
+    )
+    sizes = sorted({len(s) for s in stacks})
+    size_text = "-".join(str(n) for n in (sizes[0], sizes[-1]) if sizes) if sizes else "0"
+    if len(sizes) == 1:
+        size_text = str(sizes[0])
+    lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
+    for cell_id, why in sorted(scan.damaged.items())[:5]:
+        lines.append(f"  damaged {cell_id}: {_last_line(why)}")
+    if stacks:
+        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes)
+    return "\n".join(lines)
 
 
 # ----------------------------------------------------------------------------- one cell
@@ -225,16 +376,18 @@ def _progress_callback(report: Callable[[dict[str, Any]], None]) -> Callable[[An
     return callback
 
 
-def _tune_trainable(config: dict[str, Any]) -> None:
-    """The Tune function trainable: one cell (config: cell JSON, absolute results dir, cpus)."""
+def _tune_trainable(config: dict[str, Any], jobs: dict[str, str], settings: dict[str, Any]):
+    """The Tune function trainable: one cell. The trial's config holds only the cell id (Tune
+    keeps every trial's config in its experiment state); the cell JSONs and the shared
+    settings come once per experiment through ``tune.with_parameters``."""
     from ray import tune
 
     out = run_one_cell(
-        config["cell"],
-        config["results_dir"],
-        int(config["cpus"]),
+        jobs[config["cell_id"]],
+        settings["results_dir"],
+        int(settings["cpus"]),
         report=tune.report,
-        cell_meta={"launch": config["launch"]},
+        cell_meta={"launch": settings["launch"]},
     )
     tune.report(out)
 
@@ -304,43 +457,38 @@ def _run_ray(
                 "cpus_per_trial",
                 f"must be <= the {cluster_cpus} CPUs of the Ray cluster, got {cpus}",
             )
-        by_json = {cfg.model_dump_json(): cfg for cfg in pending}
-        tuner = tune.Tuner(
-            tune.with_resources(_tune_trainable, {"cpu": cpus}),
-            param_space={
-                "cell": tune.grid_search(list(by_json)),
-                "results_dir": str(root),
-                "cpus": cpus,
-                "launch": summary.launch,
-            },
-            tune_config=tune.TuneConfig(
-                max_concurrent_trials=max_concurrent,
-                trial_dirname_creator=_trial_dirname,
-                reuse_actors=REUSE_ACTORS,
-            ),
-            run_config=tune.RunConfig(
-                name=summary.launch,
-                storage_path=str(root / "_tune"),
-                failure_config=tune.FailureConfig(max_failures=max_failures),
-                verbose=0,
-                callbacks=[_tune_callback(tune, tracker, by_json, summary)],
-            ),
-        )
-        with _quiet_loggers("ray.tune", "ray.train", "ray.air"):  # errors: progress + summary
-            tuner.fit()  # outcomes come from the callback and the Parquet ledger
+        by_id = {cfg.cell_id(): cfg for cfg in pending}
+        settings = {"results_dir": str(root), "cpus": cpus, "launch": summary.launch}
+        ids = list(by_id)
+        for batch, start in enumerate(range(0, len(ids), TRIALS_PER_TUNER)):
+            chunk = ids[start : start + TRIALS_PER_TUNER]
+            trainable = tune.with_parameters(
+                _tune_trainable,
+                jobs={cid: by_id[cid].model_dump_json() for cid in chunk},
+                settings=settings,
+            )
+            tuner = tune.Tuner(
+                tune.with_resources(trainable, {"cpu": cpus}),
+                param_space={"cell_id": tune.grid_search(chunk)},
+                tune_config=tune.TuneConfig(
+                    max_concurrent_trials=max_concurrent,
+                    trial_dirname_creator=_trial_dirname,
+                    reuse_actors=REUSE_ACTORS,
+                ),
+                run_config=tune.RunConfig(
+                    name=f"batch-{batch:04d}",
+                    storage_path=str(root / "_tune" / summary.launch),
+                    failure_config=tune.FailureConfig(max_failures=max_failures),
+                    verbose=0,
+                    callbacks=[_tune_callback(tune, tracker, by_id, summary)],
+                ),
+            )
+            with _quiet_loggers("ray.tune", "ray.train", "ray.air"):  # errors: progress + summary
+                tuner.fit()  # outcomes come from the callback and the Parquet ledger
     finally:
         if started_here:
             ray.shutdown()
-    finished_now = results.finished_cells(root)
-    for cfg in pending:
-        cell_id = cfg.cell_id()
-        if cell_id in finished_now:
-            summary.finished.append(cell_id)
-            summary.failed.pop(cell_id, None)
-        elif cell_id in summary.failed:
-            results.record_failure(root, cell_id, cfg.model_dump_json(), summary.failed[cell_id])
-        else:
-            summary.incomplete.append(cell_id)
+    _settle(pending, root, summary, record_failures=True)
 
 
 def _init_ray(ray: Any, address: str | None) -> None:
@@ -371,26 +519,26 @@ def _init_ray(ray: Any, address: str | None) -> None:
 
 
 def _tune_callback(
-    tune: Any, tracker: _Progress, by_json: dict[str, RunConfig], summary: SweepSummary
+    tune: Any, tracker: _Progress, by_id: dict[str, RunConfig], summary: SweepSummary
 ) -> Any:
     """A Tune callback: progress lines, and each trial's final error or wall time into
     ``summary`` (built here because Ray is imported lazily)."""
 
     class _SweepCallback(tune.Callback):
         def on_trial_start(self, iteration, trials, trial, **info):
-            tracker.started(by_json[trial.config["cell"]])
+            tracker.started(by_id[trial.config["cell_id"]])
 
         def on_trial_recover(self, iteration, trials, trial, **info):
-            tracker.retrying(by_json[trial.config["cell"]], _trial_error_text(trial))
+            tracker.retrying(by_id[trial.config["cell_id"]], _trial_error_text(trial))
 
         def on_trial_complete(self, iteration, trials, trial, **info):
-            cfg = by_json[trial.config["cell"]]
+            cfg = by_id[trial.config["cell_id"]]
             wall = float((trial.last_result or {}).get("cell_wall_s", float("nan")))
             summary.cell_wall_s[cfg.cell_id()] = wall
             tracker.finished(cfg, wall)
 
         def on_trial_error(self, iteration, trials, trial, **info):
-            cfg = by_json[trial.config["cell"]]
+            cfg = by_id[trial.config["cell_id"]]
             error = _trial_error_text(trial)
             summary.failed[cfg.cell_id()] = error
             tracker.failed(cfg, error)
@@ -521,6 +669,80 @@ def check_options(
         raise UserInputError("address", "only the ray backend joins a cluster; drop --address")
     if address is not None and not address.strip():
         raise UserInputError("address", "must be 'auto' or host:port of a Ray head node")
+    if address is not None and address != "auto":
+        _split_address(address)
+
+
+def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+    """Raise UserInputError unless ``address`` ("auto", ``host:port``, ``ray://host:port``)
+    has something answering TCP within ``timeout_s`` (Ray itself would retry for minutes,
+    printing warnings, or raise a traceback for a host it cannot resolve)."""
+    if address == "auto":
+        return  # Ray looks for a head started on this machine and says so quickly
+    host, port = _split_address(address)
+    fix = (
+        f"start the head there with `ray start --head --port={port}`, or give the head's "
+        "address (docs/cluster.md)"
+    )
+    try:
+        socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise UserInputError(
+            "address",
+            f"cannot resolve host {host!r} of {address!r} ({getattr(exc, 'strerror', exc)}); "
+            "give the head node's IP or host name and port, e.g. --address 10.0.0.5:6379",
+        ) from None
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s) as conn:
+            speaks_grpc = _answers_http2(conn)
+    except TimeoutError:
+        raise UserInputError(
+            "address", f"no answer from {address} within {timeout_s:g} s; {fix}"
+        ) from None
+    except OSError as exc:
+        raise UserInputError(
+            "address", f"no Ray head at {address} ({exc.strerror or exc}); {fix}"
+        ) from None
+    if not speaks_grpc:  # Ray would retry this for ever, printing warnings
+        raise UserInputError(
+            "address",
+            f"something at {address} accepts connections but is not a Ray head (no gRPC "
+            f"answer within {timeout_s:g} s); give the head's GCS port (`ray start --head "
+            "--port`, 6379 by default) (docs/cluster.md)",
+        )
+
+
+#: HTTP/2 client connection preface plus an empty SETTINGS frame (RFC 9113 §3.4, §6.5).
+_H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"
+
+
+def _answers_http2(conn: socket.socket) -> bool:
+    """True when the peer answers the HTTP/2 preface with a SETTINGS frame, as Ray's GCS (a
+    gRPC server) does; the socket's timeout bounds the wait."""
+    try:
+        conn.sendall(_H2_PREFACE)
+        header = b""
+        while len(header) < 9:
+            chunk = conn.recv(9 - len(header))
+            if not chunk:
+                return False
+            header += chunk
+    except OSError:  # includes the timeout
+        return False
+    return header[3] == 0x04  # frame type SETTINGS
+
+
+def _split_address(address: str) -> tuple[str, int]:
+    """``host:port`` (optionally ``ray://`` and ``[v6]``) -> (host, port); else UserInputError."""
+    text = address.strip().removeprefix("ray://")
+    host, sep, port_text = text.rpartition(":")
+    host = host.strip("[]")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise UserInputError(
+            "address",
+            f"{address!r} is not 'auto' or host:port of a Ray head node (e.g. 10.0.0.5:6379)",
+        )
+    return host, int(port_text)
 
 
 def _available_cores() -> int:

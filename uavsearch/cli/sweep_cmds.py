@@ -1,8 +1,8 @@
 """``uavsearch sweep SPEC --scale quick``: run a sweep spec's cells through Ray Tune (or serially).
 
 Parsing only: the spec is :func:`uavsearch.spec.load_spec`, the run is
-:func:`uavsearch.sweep.run_cells`. Both are imported inside the command, so ``uavsearch --help``
-does not pay for importing torch and Ray.
+:func:`uavsearch.sweep.run_cells`, the dry run :func:`uavsearch.sweep.plan`. They are imported
+inside the command, so ``uavsearch --help`` does not pay for importing torch and Ray.
 """
 
 from __future__ import annotations
@@ -11,11 +11,10 @@ from pathlib import Path
 
 import typer
 
-from uavsearch.cli._common import user_errors
+from uavsearch.cli._common import EXIT_INTERRUPTED, user_errors
 
 #: Exit status when the sweep ran but some cells failed or were left unfinished.
 EXIT_INCOMPLETE = 1
-EXIT_INTERRUPTED = 130
 
 
 def sweep(
@@ -33,6 +32,9 @@ def sweep(
         help="Join a Ray cluster ('auto' or head host:port; default RAY_ADDRESS if set, "
         "else a private local Ray). See docs/cluster.md for token auth.",
     ),
+    connect_timeout: float = typer.Option(
+        5.0, "--connect-timeout", help="Seconds to wait for the --address head to answer."
+    ),
     max_concurrent: int | None = typer.Option(
         None, "--max-concurrent", help="At most this many trials at once (default: as CPUs allow)."
     ),
@@ -44,29 +46,49 @@ def sweep(
         "--max-failures",
         help="Retries of a failing cell (from its checkpoint) before it is recorded.",
     ),
+    max_cells: int = typer.Option(
+        10_000,
+        "--max-cells",
+        help="Refuse a spec with more cells than this (counted before any is built).",
+    ),
     backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="Print the cells, the stacks and the estimated wall time; run and write nothing.",
+    ),
+    nodes: int = typer.Option(4, "--nodes", help="Cluster size for the dry run's N-node estimate."),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
 ) -> None:
     """Run every cell of SPEC_FILE at --scale that the results folder does not hold yet.
 
-    Re-running the same command resumes: finished cells are skipped, partly-done ones resume.
-    Added seeds or grid values run only the new cells. Cluster use: docs/cluster.md.
+    Re-running the same command resumes: finished cells are skipped, partly-done ones resume,
+    damaged parts are moved to <results>/_damaged/ and recomputed. Added seeds or grid values
+    run only the new cells. Ctrl-C stops at once (exit 130). Cluster use: docs/cluster.md.
     """
-    with user_errors():
+    with user_errors(interrupt_hint="re-run the same command to resume"):
+        from uavsearch import sweep as sweep_module
         from uavsearch.spec import load_spec
-        from uavsearch.sweep import check_options, run_cells
 
-        check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+        sweep_module.check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+        if max_cells < 1:
+            raise _bad("max_cells", f"must be >= 1, got {max_cells}")
+        if nodes < 1:
+            raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
-        cells = spec.cells(scale)
         target = results_dir if results_dir is not None else Path("results") / scale
+        count = spec.cell_count(scale)
         typer.echo(
             f"{spec.name} ({spec_file}, spec {spec.spec_hash()}) at scale {scale}: "
-            f"{len(cells)} cells -> {target}",
+            f"{count:,} cells -> {target}",
             err=True,
         )
+        if dry_run:
+            typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes))
+            return
+        cells = spec.cells(scale, max_cells=max_cells)
         try:
-            summary = run_cells(
+            summary = sweep_module.run_cells(
                 cells,
                 target,
                 address=address,
@@ -75,13 +97,20 @@ def sweep(
                 max_failures=max_failures,
                 backend=backend,
                 progress=not quiet,
+                connect_timeout_s=connect_timeout,
             )
-        except KeyboardInterrupt:  # serial backend (Ray Tune handles Ctrl-C itself)
-            typer.echo("interrupted: re-run the same command to resume", err=True)
+        except sweep_module.SweepInterrupted as stop:
+            typer.echo(stop.summary.format(), err=True)
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
     typer.echo(summary.format())
     if not summary.ok:
         raise typer.Exit(code=EXIT_INCOMPLETE)
+
+
+def _bad(field: str, message: str) -> Exception:
+    from uavsearch.errors import UserInputError
+
+    return UserInputError(field, message)
 
 
 def register(app: typer.Typer) -> None:

@@ -1,0 +1,224 @@
+"""Sweep cost model: estimated wall time of a sweep from measured costs (``sweep --dry-run``).
+
+Inputs, all read from ``benchmarks/results/`` (nothing is invented: a missing number makes the
+estimate "unknown", naming what is missing):
+
+- ``reproduce.json`` ``cell_seconds_by_algorithm``: the measured mean wall seconds of one cell
+  per algorithm in the committed quick reproduction (``results/quick``, 1 CPU per trial); the
+  reference RunConfig of each algorithm (budget, evaluation schedule, update_every) is read
+  from one of that folder's parts.
+- ``update.json``: measured CPU milliseconds per learner update (1 thread, batched learner) per
+  (algorithm, scale); rows with ``"device": "cuda"`` give GPU costs.
+- any ``benchmarks/results/*.json`` with a top-level ``stacked_seeds_ratio`` (issue 9's
+  stacked-vs-sequential benchmark): the speed-up of a stack of seeds; without it a stack costs
+  the sum of its seeds (no gain assumed, and the text says so).
+
+Formula, for a cell of algorithm a (reference cell r of the same algorithm):
+
+    learner:  t = t_r * (budget / budget_r) * (u(a, scale, device) / update_every)
+                                            / (u(a, scale_r, cpu) / update_every_r)
+    baseline: t = t_r * (evaluation episodes / evaluation episodes_r)
+
+(the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters; the cost
+of a learner cell is taken to scale with its updates: a quick update costs ~10 ms against
+~0.5 ms of env step). A stack of S seeds costs ``sum(t) / stacked_seeds_ratio``. Wall time with
+W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
+(one CPU per trial), or N times that for an N-node cluster of such machines; one GPU runs the
+stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
+3197 s against the measured 3237 s sweep stage.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uavsearch.train import RunConfig
+
+_ROOT = Path(__file__).resolve().parent.parent
+BENCH_DIR = _ROOT / "benchmarks" / "results"
+REFERENCE_RESULTS = _ROOT / "results" / "quick"
+
+
+@dataclass
+class Measurements:
+    """What the cost model knows, from benchmarks/results/ (see the module docstring)."""
+
+    cell_s: dict[str, float] = field(default_factory=dict)
+    reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # algorithm -> config
+    update_ms: dict[tuple[str, str, str], float] = field(default_factory=dict)
+    stacked_seeds_ratio: float | None = None
+    sources: list[str] = field(default_factory=list)
+
+
+def load_measurements(
+    bench_dir: Path = BENCH_DIR, reference_results: Path = REFERENCE_RESULTS
+) -> Measurements:
+    """Read every measured number the model uses; missing files leave gaps (never raise)."""
+    from uavsearch import results
+
+    m = Measurements()
+    reproduce = _read_json(bench_dir / "reproduce.json")
+    for row in (reproduce or {}).get("cell_seconds_by_algorithm", []):
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            m.cell_s[str(row["algorithm"])] = float(row["mean"])
+    if m.cell_s:
+        m.sources.append(str(bench_dir / "reproduce.json"))
+        for algorithm in m.cell_s:
+            folder = reference_results / f"algorithm={algorithm}"
+            part = (
+                next(iter(sorted(folder.glob("part-*.parquet"))), None) if folder.is_dir() else None
+            )
+            if part is None:
+                continue
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                m.reference[algorithm] = results.read_metadata(part)["config"]
+    update = _read_json(bench_dir / "update.json")
+    for run in (update or {}).get("runs", []):
+        if int(run.get("threads", 1)) != 1:
+            continue
+        for row in run.get("rows", []):
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                key = (str(row["algorithm"]), str(row["scale"]), str(row.get("device", "cpu")))
+                timing = row["batched_ms"]
+                m.update_ms[key] = float(timing.get("cpu_median_ms", timing["median_ms"]))
+    if m.update_ms:
+        m.sources.append(str(bench_dir / "update.json"))
+    for path in sorted(bench_dir.glob("*.json")) if bench_dir.is_dir() else []:
+        data = _read_json(path)
+        ratio = data.get("stacked_seeds_ratio") if isinstance(data, dict) else None
+        if isinstance(ratio, int | float) and ratio > 0:
+            m.stacked_seeds_ratio = float(ratio)
+            m.sources.append(str(path))
+            break
+    return m
+
+
+def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[float | None, str]:
+    """Estimated wall seconds of one cell (1 CPU, or one GPU), and why when unknown."""
+    a = cfg.algorithm
+    if cfg.is_gym:
+        return None, f"no measured cost for gym tasks ({cfg.task})"
+    base, ref = m.cell_s.get(a), m.reference.get(a)
+    if base is None or ref is None:
+        return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
+    if cfg.learner is None:  # evaluation episodes only, on the CPU whatever the device
+        return base * _eval_episodes(cfg.model_dump()) / _eval_episodes(ref), ""
+    ref_scale = str(ref.get("scale", "quick"))
+    ref_every = int((ref.get("learner") or {}).get("update_every", 1))
+    ratio = ref_every / cfg.learner.update_every
+    if cfg.scale != ref_scale or device != "cpu":
+        mine = m.update_ms.get((a, cfg.scale, device))
+        theirs = m.update_ms.get((a, ref_scale, "cpu"))
+        if mine is None or theirs is None:
+            missing = (a, cfg.scale, device) if mine is None else (a, ref_scale, "cpu")
+            return None, "no measured update cost for {} at {} on {}".format(*missing)
+        ratio *= mine / theirs
+    return base * cfg.budget / int(ref["budget"]) * ratio, ""
+
+
+@dataclass
+class Estimate:
+    """Estimated wall seconds (None: unknown, ``why`` says what is missing)."""
+
+    seconds: float | None
+    why: str = ""
+    parallel: int = 1
+
+
+def estimate(
+    stacks: Sequence[Sequence[RunConfig]],
+    m: Measurements,
+    *,
+    workers: int,
+    device: str = "cpu",
+    multiplicity: Sequence[int] | None = None,
+) -> Estimate:
+    """Wall time of running ``stacks`` (each one trial), ``workers`` at a time (a GPU: 1).
+
+    ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
+    too big to build counts them instead)."""
+    ratio = m.stacked_seeds_ratio or 1.0
+    total, longest = 0.0, 0.0
+    for i, stack in enumerate(stacks):
+        seconds = 0.0
+        for cfg in stack:
+            t, why = cell_seconds(cfg, m, device)
+            if t is None:
+                return Estimate(None, why, workers)
+            seconds += t
+        seconds /= ratio if len(stack) > 1 else 1.0
+        total += seconds * (1 if multiplicity is None else multiplicity[i])
+        longest = max(longest, seconds)
+    return Estimate(max(total / workers, longest), "", workers)
+
+
+def format_duration(seconds: float | None) -> str:
+    """``3h12m``, ``4m05s``, ``12s``; "unknown" for None."""
+    if seconds is None or not math.isfinite(seconds):
+        return "unknown"
+    seconds = int(round(seconds))
+    days, rest = divmod(seconds, 86400)
+    hours, rest = divmod(rest, 3600)
+    minutes, secs = divmod(rest, 60)
+    if days:
+        return f"{days}d{hours:02d}h"
+    if hours:
+        return f"{hours}h{minutes:02d}m"
+    return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
+
+
+def cost_lines(
+    stacks: Sequence[Sequence[RunConfig]],
+    *,
+    cores: int,
+    nodes: int,
+    multiplicity: Sequence[int] | None = None,
+    m: Measurements | None = None,
+) -> list[str]:
+    """The dry run's estimate lines: this machine, one GPU, an N-node cluster."""
+    m = load_measurements() if m is None else m
+    here = estimate(stacks, m, workers=cores, multiplicity=multiplicity)
+    gpu = estimate(stacks, m, workers=1, device="cuda", multiplicity=multiplicity)
+    cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity)
+    gain = (
+        f"stacks {m.stacked_seeds_ratio:g}x faster than their seeds one by one"
+        if m.stacked_seeds_ratio
+        else "no stacked-seeds benchmark: a stack costs the sum of its seeds"
+    )
+    lines = [f"estimated wall time (uavsearch/cost.py; {gain}):"]
+    for label, est in (
+        (f"this machine ({cores} cores, 1 per trial)", here),
+        ("one GPU (stacks one after another)", gpu),
+        (f"{nodes}-node cluster ({cores * nodes} cores)", cluster),
+    ):
+        text = format_duration(est.seconds)
+        lines.append(f"  {label}: {text}" + (f" ({est.why})" if est.seconds is None else ""))
+    return lines
+
+
+def _eval_episodes(config: dict[str, Any]) -> int:
+    budget, every = int(config["budget"]), int(config["eval_every"])
+    evaluations = 1 + budget // every + (1 if budget % every else 0)
+    return evaluations * int(config["eval_episodes"])
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def available_cores() -> int:
+    """CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
