@@ -1,0 +1,94 @@
+"""The recipe ablation: variants, cells and the table (uavsearch.ablation)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from uavsearch import ablation as ab
+from uavsearch.agents.config import RECIPES
+from uavsearch.errors import UserInputError
+
+
+def test_variants_remove_one_element_each():
+    vs = {v.name: v for v in ab.variants("v1")}
+    assert list(vs)[0] == ab.FULL and list(vs)[-1] == ab.PAPER
+    full, paper = RECIPES["v1"], RECIPES["paper"]
+    for name, v in vs.items():
+        if name in (ab.FULL, ab.PAPER):
+            continue
+        element = name[1:]
+        fields = ab.RECIPE_ELEMENTS[element]
+        # the removed element is paper-literal, everything else is the full recipe
+        for key, value in v.learner.items():
+            expected = paper[key] if key in fields else full[key]
+            assert value == expected, (name, key)
+        assert any(full[f] != paper[f] for f in fields)
+    assert vs[ab.PAPER].learner == paper
+
+
+def test_unknown_recipe_is_refused():
+    with pytest.raises(UserInputError, match="recipe"):
+        ab.variants("nope")
+
+
+def test_cells_share_seeds_and_differ_in_the_learner():
+    by_variant = ab.cells("ma_td3", "smoke", [0, 1], "v1")
+    assert set(by_variant) == {v.name for v in ab.variants("v1")}
+    ids = [c.cell_id() for cfgs in by_variant.values() for c in cfgs]
+    assert len(ids) == len(set(ids))  # every variant x seed is its own cell
+    for cfgs in by_variant.values():
+        assert [c.seed for c in cfgs] == [0, 1]
+    full = by_variant[ab.FULL][0].learner
+    assert full is not None and full.codec == RECIPES["v1"]["codec"]
+    with pytest.raises(UserInputError, match="algorithm"):
+        ab.cells("greedy", "smoke", [0], "v1")
+
+
+def _episodes(by_variant, finals):
+    rows = []
+    for name, cfgs in by_variant.items():
+        for cfg in cfgs:
+            for done, value in ((0, 0.9), (2, finals[name][cfg.seed])):
+                for e in range(2):
+                    rows.append(
+                        dict(
+                            cell_id=cfg.cell_id(),
+                            seed=cfg.seed,
+                            phase="eval",
+                            train_episodes_done=done,
+                            avg_uncertainty=value + 0.001 * e,
+                            slots=10,
+                            mean_offload_gv=0.0,
+                            mean_offload_uav=0.2,
+                        )
+                    )
+    return pd.DataFrame(rows)
+
+
+def test_table_uses_the_final_evaluation_and_pairs_seeds():
+    seeds = [0, 1, 2, 3, 4]
+    by_variant = ab.cells("ma_td3", "smoke", seeds, "v1")
+    rng = np.random.default_rng(0)
+    finals = {name: {s: 0.3 + 0.01 * rng.random() for s in seeds} for name in by_variant}
+    finals["paper"] = {s: 0.8 + 0.01 * s for s in seeds}  # clearly worse on every seed
+    table = ab.ablation_table(_episodes(by_variant, finals), by_variant, "ma_td3", "smoke", "v1")
+    rows = {r["variant"]: r for r in table.rows}
+    expected = np.mean([finals["recipe"][s] + 0.0005 for s in seeds])
+    assert rows["recipe"]["mean"] == pytest.approx(expected)
+    assert rows["recipe"]["n_seeds"] == 5
+    assert rows["paper"]["change_vs_recipe"] > 1.0
+    assert rows["paper"]["t_p_value"] < 0.01
+    assert rows["paper"]["holm_p_value"] >= rows["paper"]["t_p_value"]
+    md = ab.table_markdown(table, "K = 4")
+    assert "| paper | 5 |" in md and "Holm" in md
+
+
+def test_table_refuses_unfinished_variants():
+    by_variant = ab.cells("ma_td3", "smoke", [0, 1], "v1")
+    finals = {name: {0: 0.3, 1: 0.3} for name in by_variant}
+    episodes = _episodes(by_variant, finals)
+    drop = by_variant["paper"][0].cell_id()
+    with pytest.raises(UserInputError, match="not finished"):
+        ab.ablation_table(episodes[episodes.cell_id != drop], by_variant, "ma_td3", "smoke", "v1")

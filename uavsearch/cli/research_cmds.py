@@ -1,0 +1,225 @@
+"""``uavsearch ablation`` and ``uavsearch tune``: the learning-recipe research commands.
+
+Parsing only: the ablation is :mod:`uavsearch.ablation` on top of :func:`uavsearch.sweep.run_cells`;
+tuning is :mod:`uavsearch.tuning` (Ray Tune search algorithms and schedulers).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from uavsearch.cli._common import check_writable, user_errors
+
+EXIT_INCOMPLETE = 1
+
+
+def parse_seeds(text: str, field: str = "seeds") -> list[int]:
+    """``"0-4"``, ``"0,2,5-7"`` -> sorted unique seeds (each in 0..2**31-1)."""
+    from uavsearch.errors import UserInputError
+
+    seeds: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            a, b = (int(lo), int(hi)) if sep else (int(part), int(part))
+        except ValueError:
+            raise UserInputError(
+                field, f"expected seeds like 0-4 or 0,2,5-7, got {text!r}"
+            ) from None
+        if a < 0 or b < a or b > 2**31 - 1:
+            raise UserInputError(
+                field, f"ranges must be ascending within 0..2147483647, got {part!r}"
+            )
+        if b - a > 10_000:
+            raise UserInputError(field, f"at most 10001 seeds per range, got {part!r}")
+        seeds.update(range(a, b + 1))
+    if not seeds:
+        raise UserInputError(field, f"no seeds in {text!r}")
+    return sorted(seeds)
+
+
+def ablation(
+    algorithm: str = typer.Option("ma_sd3", "--algo", help="The learner to ablate."),
+    scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+    seeds: str = typer.Option("0-4", "--seeds", help="Reporting seeds, e.g. 0-4 or 0,2,5-7."),
+    recipe: str = typer.Option("v1", "--recipe", help="The recipe preset to ablate."),
+    results_dir: Path | None = typer.Option(
+        None, "--results", help="Results folder (default results/ablation-<scale>/)."
+    ),
+    out_dir: Path = typer.Option(Path("figures"), "--out", help="Where ablation.md/.json go."),
+    backend: str = typer.Option("ray", "--backend", help="ray or serial."),
+    cpus_per_trial: int = typer.Option(1, "--cpus-per-trial", help="CPUs per trial."),
+    quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
+) -> None:
+    """The recipe with each element removed in turn, on the default scenario, with CIs and tests.
+
+    Runs (or resumes) every variant x seed cell, then writes OUT/ablation.md and ablation.json.
+    """
+    with user_errors(interrupt_hint="re-run the same command to resume"):
+        from uavsearch import ablation as ab
+        from uavsearch import results
+        from uavsearch.sweep import check_options, run_cells
+
+        check_options(backend, None, cpus_per_trial, 1, None)
+        seed_list = parse_seeds(seeds)
+        variant_cells = ab.cells(algorithm, scale, seed_list, recipe)
+        target = results_dir if results_dir is not None else Path("results") / f"ablation-{scale}"
+        check_writable(target, "results")
+        check_writable(out_dir, "out")
+        flat = [c for cfgs in variant_cells.values() for c in cfgs]
+        typer.echo(
+            f"ablation of {algorithm} (recipe {recipe}) at scale {scale}: "
+            f"{len(variant_cells)} variants x {len(seed_list)} seeds = {len(flat)} cells -> {target}",
+            err=True,
+        )
+        summary = run_cells(
+            flat, target, backend=backend, cpus_per_trial=cpus_per_trial, progress=not quiet
+        )
+        typer.echo(summary.format(), err=True)
+        if not summary.ok:
+            raise typer.Exit(code=EXIT_INCOMPLETE)
+        episodes = results.load(target, include={c.cell_id() for c in flat})
+        table = ab.ablation_table(episodes, variant_cells, algorithm, scale, recipe)
+        sc = flat[0].scenario
+        assert sc is not None
+        scenario_text = (
+            f"K = {sc.pairs}, rho = {sc.detection_accuracy}, P_J = {sc.jammer_power_w} W, "
+            f"preset paper; {len(seed_list)} seeds ({seeds})"
+        )
+        for path in ab.write_table(table, out_dir, scenario_text):
+            typer.echo(str(path))
+
+
+def tune(
+    algorithms: str = typer.Option(
+        "all", "--algo", help="Learners to tune, comma-separated, or 'all' (every env learner)."
+    ),
+    scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
+    recipe: str = typer.Option("v1", "--recipe", help="Recipe preset the search starts from."),
+    trials: int = typer.Option(8, "--trials", help="Trials per learner (the same for all)."),
+    budget: int | None = typer.Option(
+        None, "--budget", help="Training episodes per trial (default: the scale's budget)."
+    ),
+    eval_every: int | None = typer.Option(
+        None, "--eval-every", help="Episodes between evaluations (default: the scale's)."
+    ),
+    seeds: str = typer.Option(
+        "100-102", "--seeds", help="Tuning seeds (>= 100; disjoint from reporting seeds)."
+    ),
+    search: str = typer.Option("random", "--search", help="random or optuna (Ray Tune search)."),
+    scheduler: str = typer.Option("asha", "--scheduler", help="asha or fifo."),
+    search_seed: int = typer.Option(0, "--search-seed", help="Seed of the search algorithm."),
+    out: Path | None = typer.Option(
+        None, "--out", help="Tuned settings file (default sweeps/tuned/<scale>.toml)."
+    ),
+) -> None:
+    """Tune every learner with the same Ray Tune search, trials and budget; write the choices.
+
+    The file is read by train and sweep: a learner's defaults at that scale become the chosen
+    settings. Learners not tuned in this call keep their entry from an earlier file only if that
+    entry was made with the same trials and budget (else the call is refused: budgets must match).
+    """
+    with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
+        from uavsearch import tuning
+        from uavsearch.agents.config import RECIPES
+        from uavsearch.errors import UserInputError
+        from uavsearch.train import ENV_LEARNERS, SCALES
+
+        if scale not in SCALES:
+            raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
+        if recipe not in RECIPES:
+            raise UserInputError(
+                "recipe", f"unknown recipe {recipe!r}; allowed: {', '.join(RECIPES)}"
+            )
+        names = (
+            list(ENV_LEARNERS)
+            if algorithms == "all"
+            else [a.strip() for a in algorithms.split(",")]
+        )
+        bad = [a for a in names if a not in ENV_LEARNERS]
+        if bad or not names:
+            raise UserInputError(
+                "algorithm", f"{bad or algorithms!r}: allowed {', '.join(ENV_LEARNERS)} or all"
+            )
+        seed_list = tuning.check_tuning_seeds(parse_seeds(seeds))
+        if trials < 1 or trials > 1000:
+            raise UserInputError("trials", f"must be in 1..1000, got {trials}")
+        budget = SCALES[scale].episodes if budget is None else budget
+        eval_every = SCALES[scale].eval_every if eval_every is None else eval_every
+        if budget < 1 or eval_every < 1 or eval_every > budget:
+            raise UserInputError(
+                "budget", f"need 1 <= eval_every <= budget, got {eval_every}, {budget}"
+            )
+        target = out if out is not None else tuning.TUNED_DIR / f"{scale}.toml"
+        check_writable(target.parent, "out")
+        meta = {
+            "scale": scale,
+            "recipe": recipe,
+            "trials": trials,
+            "budget_episodes": budget,
+            "eval_every": eval_every,
+            "tuning_seeds": list(seed_list),
+            "search": search,
+            "scheduler": scheduler,
+            "search_seed": search_seed,
+            "metric": "final avg uncertainty, mean over tuning seeds (lower is better)",
+            "space": {k: [str(x) for x in v] for k, v in tuning.SEARCH_SPACE.items()},
+        }
+        chosen: dict[str, dict] = {}
+        if target.is_file():
+            import tomllib
+
+            old = tomllib.loads(target.read_text())
+            same = all(
+                old.get("meta", {}).get(k) == meta[k]
+                for k in ("trials", "budget_episodes", "recipe", "search", "scheduler")
+            )
+            kept = {a: v for a, v in old.items() if a in ENV_LEARNERS and a not in names}
+            if kept and not same:
+                raise UserInputError(
+                    "algo",
+                    f"{target} holds {', '.join(kept)} tuned with another budget/search; tune all "
+                    "learners together (--algo all) so every learner gets the same budget",
+                )
+            chosen.update(kept)
+        recipe_fields = dict(RECIPES[recipe])
+        for name in names:
+            typer.echo(
+                f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} seeds",
+                err=True,
+            )
+            outcome = tuning.tune_learner(
+                name,
+                scale,
+                trials=trials,
+                budget=budget,
+                eval_every=eval_every,
+                recipe_fields=recipe_fields,
+                seeds=seed_list,
+                searcher=search,
+                scheduler=scheduler,
+                search_seed=search_seed,
+            )
+            chosen[name] = {
+                **recipe_fields,
+                **outcome.best,
+                "result": {
+                    "best_avg_uncertainty": outcome.best_metric,
+                    "trials": outcome.trials,
+                    "trials_stopped_early": outcome.trials_stopped_early,
+                },
+            }
+            typer.echo(f"  best {outcome.best_metric:.4f}: {outcome.best}", err=True)
+        tuning.write_tuned(target, meta, chosen)
+        typer.echo(str(target))
+
+
+def register(app: typer.Typer) -> None:
+    """Add the research commands to the uavsearch app."""
+    app.command("ablation")(ablation)
+    app.command("tune")(tune)

@@ -1,0 +1,338 @@
+"""Equal-budget hyper-parameter tuning on Ray Tune, and the committed tuned settings (issue 8).
+
+Fairness rules (DESIGN.md decision 8), enforced here rather than by convention:
+
+- every learner is searched over the same space (:data:`SEARCH_SPACE`), with the same number of
+  trials, the same training budget per trial, the same scheduler and the same search seed;
+- trials train on *tuning seeds* (:data:`TUNING_SEEDS`, 100 and up) that are disjoint from the
+  reporting seeds of the sweep specs (0-99): :func:`check_tuning_seeds` refuses an overlap;
+- the metric is the mean over the tuning seeds of the final-evaluation average uncertainty
+  (lower is better), reported to Tune after every evaluation so ASHA can stop weak trials early.
+
+The chosen settings are written to ``sweeps/tuned/<scale>.toml`` (one table per learner plus a
+``[meta]`` table that records the budget); :func:`tuned_settings` reads them, and
+``RunConfig.from_scale`` applies them (explicit overrides win). Ray is imported only inside
+:func:`tune_learner`, like :mod:`uavsearch.sweep`.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import functools
+import math
+import os
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from uavsearch.errors import UserInputError
+
+#: Seeds the tuner trains on; the sweep specs report seeds below this (checked).
+TUNING_SEEDS: tuple[int, ...] = (100, 101, 102)
+REPORTING_SEED_LIMIT = 100
+#: The folder of the committed per-scale files (``<repo>/sweeps/tuned``).
+TUNED_DIR = Path(__file__).resolve().parent.parent / "sweeps" / "tuned"
+#: Environment variable that points at another folder of tuned files (or "off" for none).
+TUNED_DIR_ENV = "UAVSEARCH_TUNED_DIR"
+
+#: The search space, the same for every learner: (kind, low, high) or ("choice", values).
+SEARCH_SPACE: dict[str, tuple[Any, ...]] = {
+    "actor_lr": ("loguniform", 1e-4, 3e-3),
+    "critic_lr": ("loguniform", 1e-4, 3e-3),
+    "actor_preact_penalty": ("loguniform", 1e-4, 3e-2),
+    "exploration_noise": ("uniform", 0.05, 0.3),
+    "gamma": ("choice", (0.9, 0.95, 0.99)),
+    "update_every": ("choice", (1, 2)),
+}
+SEARCHERS = ("random", "optuna")
+SCHEDULERS = ("asha", "fifo")
+METRIC = "eval_avg_uncertainty"
+
+
+def check_tuning_seeds(seeds: Sequence[int]) -> tuple[int, ...]:
+    """Tuning seeds must be >= :data:`REPORTING_SEED_LIMIT` (disjoint from reporting seeds)."""
+    seeds = tuple(int(s) for s in seeds)
+    if not seeds:
+        raise UserInputError("tuning_seeds", "needs at least one seed")
+    low = [s for s in seeds if s < REPORTING_SEED_LIMIT]
+    if low:
+        raise UserInputError(
+            "tuning_seeds",
+            f"must be >= {REPORTING_SEED_LIMIT} (seeds below are reporting seeds), got {low}",
+        )
+    return seeds
+
+
+# ----------------------------------------------------------------------------- tuned files
+
+
+def tuned_dir() -> Path | None:
+    """The folder of tuned files in use (None when ``UAVSEARCH_TUNED_DIR=off``)."""
+    value = os.environ.get(TUNED_DIR_ENV)
+    if value is None:
+        return TUNED_DIR
+    return None if value.lower() == "off" else Path(value)
+
+
+@functools.lru_cache(maxsize=16)
+def _read(path: Path, mtime_ns: int) -> dict[str, Any]:
+    try:
+        with open(path, "rb") as handle:
+            return tomllib.load(handle)
+    except tomllib.TOMLDecodeError as exc:
+        raise UserInputError("tuned", f"{path} is not valid TOML ({exc})") from None
+
+
+def tuned_settings(scale: str, algorithm: str) -> dict[str, Any]:
+    """LearnerConfig overrides chosen by ``uavsearch tune`` for ``algorithm`` at ``scale`` ({} if none)."""
+    folder = tuned_dir()
+    if folder is None:
+        return {}
+    path = folder / f"{scale}.toml"
+    if not path.is_file():
+        return {}
+    data = _read(path, path.stat().st_mtime_ns)
+    table = data.get(algorithm, {})
+    settings = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    if "hidden_sizes" in settings:
+        settings["hidden_sizes"] = tuple(settings["hidden_sizes"])
+    return settings
+
+
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else ("nan" if value != value else "inf")
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} to TOML")
+
+
+def write_tuned(
+    path: Path, meta: Mapping[str, Any], chosen: Mapping[str, Mapping[str, Any]]
+) -> None:
+    """Write (atomically) ``[meta]`` and one table per learner; nested dicts become subtables."""
+    lines = ["# Written by `uavsearch tune`; read by train and sweep (uavsearch.tuning).", ""]
+
+    def table(name: str, values: Mapping[str, Any]) -> None:
+        lines.append(f"[{name}]")
+        subtables = {k: v for k, v in values.items() if isinstance(v, Mapping)}
+        for key, value in values.items():
+            if key not in subtables:
+                lines.append(f"{key} = {_toml_value(value)}")
+        lines.append("")
+        for key, value in subtables.items():
+            table(f"{name}.{key}", value)
+
+    table("meta", meta)
+    for algorithm in sorted(chosen):
+        table(algorithm, chosen[algorithm])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("\n".join(lines))
+    os.replace(tmp, path)
+
+
+# ----------------------------------------------------------------------------- tuning
+
+
+@dataclass
+class TuneOutcome:
+    """What one learner's search found."""
+
+    algorithm: str
+    best: dict[str, Any]
+    best_metric: float
+    trials: int
+    trials_stopped_early: int
+    table: list[dict[str, Any]] = field(default_factory=list)
+
+
+def _param_space(tune: Any) -> dict[str, Any]:
+    space: dict[str, Any] = {}
+    for name, spec in SEARCH_SPACE.items():
+        kind = spec[0]
+        if kind == "loguniform":
+            space[name] = tune.loguniform(spec[1], spec[2])
+        elif kind == "uniform":
+            space[name] = tune.uniform(spec[1], spec[2])
+        else:
+            space[name] = tune.choice(list(spec[1]))
+    return space
+
+
+def _trial(config: dict[str, Any]) -> None:
+    """Tune function trainable: train the tuning seeds as one stack, report after evaluations."""
+    from ray import tune
+
+    from uavsearch import train
+    from uavsearch.sweep import _limit_torch_threads
+
+    _limit_torch_threads(int(config["cpus"]))
+    learner = {k: config[k] for k in SEARCH_SPACE}
+    cfgs = [
+        train.RunConfig.from_scale(
+            config["algorithm"],
+            config["scale"],
+            seed=int(s),
+            budget=int(config["budget"]),
+            eval_every=int(config["eval_every"]),
+            tuned=False,
+            **config["scenario"],
+            **config["recipe_fields"],
+            **learner,
+        )
+        for s in config["seeds"]
+    ]
+    last: dict[int, tuple[int, float]] = {}
+    reported = [-1]
+
+    def progress(p: Any) -> None:
+        if math.isnan(p.last_eval):
+            return
+        last[p.seed] = (p.train_episodes_done, p.last_eval)
+        if len(last) < len(cfgs):
+            return
+        done = min(v[0] for v in last.values())
+        if done > reported[0] and done % int(config["eval_every"]) == 0:
+            reported[0] = done
+            mean = sum(v[1] for v in last.values()) / len(last)
+            tune.report({METRIC: mean, "train_episodes": done})
+
+    results = train.run_stack(cfgs, progress=progress)
+    finals = []
+    for result in results:
+        rows = [r for r in result.episodes if r["phase"] == "eval"]
+        end = max(r["train_episodes_done"] for r in rows)
+        finals.append(
+            sum(r["avg_uncertainty"] for r in rows if r["train_episodes_done"] == end)
+            / sum(1 for r in rows if r["train_episodes_done"] == end)
+        )
+    tune.report({METRIC: sum(finals) / len(finals), "train_episodes": int(config["budget"])})
+
+
+def tune_learner(
+    algorithm: str,
+    scale: str,
+    *,
+    trials: int,
+    budget: int,
+    eval_every: int,
+    recipe_fields: Mapping[str, Any],
+    scenario: Mapping[str, Any] | None = None,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    searcher: str = "random",
+    scheduler: str = "asha",
+    search_seed: int = 0,
+    cpus_per_trial: int = 1,
+    storage: Path | None = None,
+) -> TuneOutcome:
+    """Search :data:`SEARCH_SPACE` for ``algorithm`` with Ray Tune; return the best trial."""
+    seeds = check_tuning_seeds(seeds)
+    if searcher not in SEARCHERS:
+        raise UserInputError("search", f"must be one of {', '.join(SEARCHERS)}, got {searcher!r}")
+    if scheduler not in SCHEDULERS:
+        raise UserInputError(
+            "scheduler", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}"
+        )
+    if trials < 1:
+        raise UserInputError("trials", f"must be >= 1, got {trials}")
+    from uavsearch import sweep
+
+    for key, value in sweep._TUNE_ENV.items():
+        os.environ.setdefault(key, value)
+    import ray
+    from ray import tune
+
+    started_here = not ray.is_initialized()
+    if started_here:
+        sweep._init_ray(ray, None)
+    try:
+        if searcher == "optuna":
+            try:
+                from ray.tune.search.optuna import OptunaSearch
+            except ImportError as exc:
+                raise UserInputError(
+                    "search", f"optuna is not installed ({exc}); pip install optuna"
+                ) from None
+            search_alg: Any = OptunaSearch(metric=METRIC, mode="min", seed=search_seed)
+        else:
+            from ray.tune.search.basic_variant import BasicVariantGenerator
+
+            search_alg = BasicVariantGenerator(random_state=search_seed)
+        sched: Any = None
+        if scheduler == "asha":
+            from ray.tune.schedulers import ASHAScheduler
+
+            sched = ASHAScheduler(
+                time_attr="train_episodes",
+                max_t=budget,
+                grace_period=max(eval_every, budget // 4),
+                reduction_factor=3,
+            )
+        space = {
+            **_param_space(tune),
+            "algorithm": algorithm,
+            "scale": scale,
+            "budget": budget,
+            "eval_every": eval_every,
+            "seeds": list(seeds),
+            "scenario": dict(scenario or {}),
+            "recipe_fields": dict(recipe_fields),
+            "cpus": cpus_per_trial,
+        }
+        name = f"tune-{algorithm}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
+        tuner = tune.Tuner(
+            tune.with_resources(_trial, {"cpu": cpus_per_trial}),
+            param_space=space,
+            tune_config=tune.TuneConfig(
+                metric=METRIC,
+                mode="min",
+                num_samples=trials,
+                search_alg=search_alg,
+                scheduler=sched,
+            ),
+            run_config=tune.RunConfig(
+                name=name,
+                storage_path=str(storage or Path("results") / "_tune-search"),
+                verbose=0,
+            ),
+        )
+        grid = tuner.fit()
+    finally:
+        if started_here:
+            ray.shutdown()
+    table = []
+    stopped = 0
+    for i in range(len(grid)):
+        res = grid[i]
+        if res.metrics is None or METRIC not in res.metrics:
+            continue
+        episodes = int(res.metrics.get("train_episodes", 0))
+        stopped += episodes < budget
+        table.append(
+            {
+                **{k: res.config[k] for k in SEARCH_SPACE},
+                METRIC: float(res.metrics[METRIC]),
+                "train_episodes": episodes,
+            }
+        )
+    complete = [r for r in table if r["train_episodes"] >= budget] or table
+    if not complete:
+        raise UserInputError("tune", f"no trial of {algorithm} reported a metric")
+    best = min(complete, key=lambda r: r[METRIC])
+    return TuneOutcome(
+        algorithm=algorithm,
+        best={k: best[k] for k in SEARCH_SPACE},
+        best_metric=best[METRIC],
+        trials=len(table),
+        trials_stopped_early=stopped,
+        table=sorted(table, key=lambda r: r[METRIC]),
+    )
