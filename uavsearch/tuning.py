@@ -319,7 +319,7 @@ def tune_learner(
         stopped += episodes < budget
         table.append(
             {
-                **{k: res.config[k] for k in SEARCH_SPACE},
+                **{k: (res.config or {})[k] for k in SEARCH_SPACE},
                 METRIC: float(res.metrics[METRIC]),
                 "train_episodes": episodes,
             }
