@@ -1,18 +1,30 @@
-"""Seconds per training run at a scale (default ``quick``), one seed per algorithm, one thread.
+"""Training-run benchmarks, one torch thread.
 
+Default mode: seconds per training run at a scale (default ``quick``), one seed per algorithm.
 Goal (C_train brief): at ``quick`` ~200 runs must fit in an hour on 2 cores, i.e. a learner run
 should take ~15-30 s on one core (<= 36 s on average). Writes
 ``benchmarks/results/bench_train.md`` (Markdown section) and ``bench_train.json`` (raw numbers).
 
+``--stacked``: issue 9's "10 seeds stacked >= 5x the env-steps/s (and updates/s) of 10
+sequential single-seed runs of the same work", measured side by side in one run: the same
+configs through ``train.run`` one after another and through one ``train.run_stack``; the rows
+must be identical (checked). Writes ``train_stacked.json`` (key ``stacked_seeds_ratio``) and
+``train_stacked.md``; ``--profile`` adds the stacked run's top functions (cProfile).
+
     python benchmarks/bench_train.py [--scale quick] [--algos ma_sd3,greedy,...] [--seed 0]
+    python benchmarks/bench_train.py --stacked [--algos ma_sd3] [--seeds 10] [--episodes 120]
 """
 
 from __future__ import annotations
 
 import argparse
+import cProfile
+import io
 import json
+import math
 import os
 import platform
+import pstats
 import statistics
 import time
 from pathlib import Path
@@ -115,6 +127,129 @@ def _num(x: float | None) -> str:
     return "-" if x is None else f"{x:.4g}"
 
 
+STACKED_GOAL = 5.0
+
+
+def _updates(cfg: train.RunConfig, env_steps: int) -> int:
+    """Learning updates a run of ``env_steps`` made: one update() per step, learning on every
+    ``update_every``-th call once ``warmup_steps`` transitions are stored."""
+    assert cfg.learner is not None
+    calls = max(env_steps - cfg.learner.warmup_steps + 1, 0)
+    return math.ceil(calls / cfg.learner.update_every)
+
+
+def _same(a: list[dict], b: list[dict]) -> bool:
+    def canon(rows: list[dict]) -> list[dict]:
+        return [
+            {
+                k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in r.items()
+                if k != "wall_s"
+            }
+            for r in rows
+        ]
+
+    return canon(a) == canon(b)
+
+
+def measure_stacked(
+    algorithm: str, scale: str, seeds: int, episodes: int | None, profile: bool
+) -> dict:
+    cfgs = [train.RunConfig.from_scale(algorithm, scale, s, budget=episodes) for s in range(seeds)]
+    t0 = time.perf_counter()
+    sequential = [train.run(c) for c in cfgs]
+    seq_s = time.perf_counter() - t0
+    profiler = cProfile.Profile() if profile else None
+    t0 = time.perf_counter()
+    if profiler is not None:
+        profiler.enable()
+    stack = train.run_stack(cfgs)
+    if profiler is not None:
+        profiler.disable()
+    stack_s = time.perf_counter() - t0
+    steps = [r.episodes[-1]["env_steps"] for r in stack]
+    updates = sum(_updates(c, n) for c, n in zip(cfgs, steps, strict=True))
+    out = {
+        "algorithm": algorithm,
+        "scale": scale,
+        "seeds": seeds,
+        "episodes_per_seed": cfgs[0].budget,
+        "env_steps": sum(steps),
+        "updates": updates,
+        "sequential_s": seq_s,
+        "stacked_s": stack_s,
+        "sequential_env_steps_per_s": sum(steps) / seq_s,
+        "stacked_env_steps_per_s": sum(steps) / stack_s,
+        "sequential_updates_per_s": updates / seq_s,
+        "stacked_updates_per_s": updates / stack_s,
+        "stacked_seeds_ratio": seq_s / stack_s,
+        "identical_rows": all(
+            _same(a.episodes, b.episodes) for a, b in zip(sequential, stack, strict=True)
+        ),
+    }
+    if profiler is not None:
+        buf = io.StringIO()
+        pstats.Stats(profiler, stream=buf).sort_stats("tottime").print_stats(25)
+        out["profile_tottime_top25"] = buf.getvalue().splitlines()
+    return out
+
+
+def stacked_markdown(runs: list[dict], info: dict) -> str:
+    lines = [
+        "## Stacked seeds vs sequential runs (benchmarks/bench_train.py --stacked)",
+        "",
+        f"Machine: {info['cpu_count']} cores, torch {info['torch']} ({info['torch_threads']} "
+        f"thread), numpy {info['numpy']}. The same configs run one after another through "
+        "`train.run` and together through one `train.run_stack`, side by side in one process; "
+        "the rows were checked identical (column `same rows`). Work = env steps and learning "
+        "updates summed over seeds. Goal (issue 9): ratio >= 5 for 10 seeds at quick sizes.",
+        "",
+        "| algorithm | seeds | episodes/seed | env steps | updates | sequential s | stacked s "
+        "| steps/s seq | steps/s stacked | updates/s seq | updates/s stacked | ratio "
+        "| same rows |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in runs:
+        lines.append(
+            f"| {r['algorithm']} | {r['seeds']} | {r['episodes_per_seed']} | {r['env_steps']} "
+            f"| {r['updates']} | {r['sequential_s']:.1f} | {r['stacked_s']:.1f} "
+            f"| {r['sequential_env_steps_per_s']:.0f} | {r['stacked_env_steps_per_s']:.0f} "
+            f"| {r['sequential_updates_per_s']:.0f} | {r['stacked_updates_per_s']:.0f} "
+            f"| **{r['stacked_seeds_ratio']:.2f}x** | {r['identical_rows']} |"
+        )
+    worst = min(r["stacked_seeds_ratio"] for r in runs)
+    verdict = "meets" if worst >= STACKED_GOAL else "MISSES"
+    lines += ["", f"Smallest ratio {worst:.2f}x: {verdict} the >= {STACKED_GOAL:.0f}x goal."]
+    return "\n".join(lines) + "\n"
+
+
+def main_stacked(args: argparse.Namespace) -> None:
+    torch.set_num_threads(1)
+    runs = []
+    for algorithm in args.algos.split(","):
+        r = measure_stacked(algorithm, args.scale, args.seeds, args.episodes, args.profile)
+        print(
+            f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
+            f"{r['stacked_s']:7.1f} s  ratio {r['stacked_seeds_ratio']:.2f}x  "
+            f"same rows {r['identical_rows']}",
+            flush=True,
+        )
+        for line in r.get("profile_tottime_top25", [])[:45]:
+            print(line)
+        runs.append(r)
+    info = machine()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "machine": info,
+        "scale": args.scale,
+        "stacked_seeds_ratio": min(r["stacked_seeds_ratio"] for r in runs),
+        "runs": runs,
+    }
+    (out / "train_stacked.json").write_text(json.dumps(payload, indent=2) + "\n")
+    (out / "train_stacked.md").write_text(stacked_markdown(runs, info))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--scale", default="quick", choices=list(train.SCALES))
@@ -125,7 +260,18 @@ def main() -> None:
         help="comma-separated; sd3/td3/ddpg run on Pendulum-v1",
     )
     parser.add_argument("--out", default=str(Path(__file__).parent / "results"))
+    parser.add_argument("--stacked", action="store_true", help="stacked vs sequential seeds")
+    parser.add_argument("--seeds", type=int, default=10, help="--stacked: seeds 0..N-1")
+    parser.add_argument(
+        "--episodes", type=int, default=120, help="--stacked: training episodes per seed"
+    )
+    parser.add_argument("--profile", action="store_true", help="--stacked: cProfile the stack")
     args = parser.parse_args()
+    if args.stacked:
+        if args.algos == parser.get_default("algos"):
+            args.algos = "ma_sd3"
+        main_stacked(args)
+        return
     torch.set_num_threads(1)
     runs = []
     for algorithm in args.algos.split(","):

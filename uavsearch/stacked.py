@@ -327,7 +327,7 @@ class _Stack:
         obs, state = env.reset(eval_seeds * len(group))
         record = [seed.train_episodes_done == seed.cfg.budget for seed in group]
         first_rows = [j * e for j in range(len(group))]
-        trajectories: list[list[dict[str, Any]]] = [
+        trajectories: list[list[list[dict[str, Any]]]] = [
             [seed._snapshot_rows(env, first_rows[j], 0, eval_seeds[0])] if record[j] else []
             for j, seed in enumerate(group)
         ]

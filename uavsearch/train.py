@@ -1,14 +1,17 @@
-"""One training run: (algorithm, scenario, seed) -> one row per episode (no Ray here).
+"""Training runs: (algorithm, scenario, seed) -> one row per episode (no Ray here).
 
 Shapes (env layer convention): B episodes in a batch, K pairs (agents), O local observation
 size, S global state size, A action size. ``obs [B,K,O]``, ``state [B,S]``, actions
-``[B,K,A]`` in [-1, 1], ``rewards [B,K]``, ``done [B]``. Training uses one B=1 env; evaluation
-runs all ``eval_episodes`` at once in one ``BatchedSearchEnv(batch_size=eval_episodes)``.
+``[B,K,A]`` in [-1, 1], ``rewards [B,K]``, ``done [B]``.
 
 The loop follows the official SD3 ``main.py`` (algorithms.md §a.6): evaluate the untrained
 policy, then per env step act (uniform during the learner's warm-up), step, store, call
 ``learner.update()`` once; evaluate every ``eval_every`` training episodes (env steps for
 Gymnasium tasks) and at the end. Baselines run the same schedule with evaluation episodes only.
+For task ``uavsearch`` every run goes through :func:`run_stack` (``uavsearch/stacked.py``): S
+seeds of one cell train as the S rows of one batched env with one stacked learner, and a seed's
+rows do not depend on the other seeds (DESIGN.md decision 9); :func:`run` is a stack of one.
+Gymnasium tasks keep their own single-seed loop (:class:`_GymLoop`).
 """
 
 from __future__ import annotations
