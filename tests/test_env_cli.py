@@ -100,3 +100,18 @@ def test_simulate_random_20_episodes_prints_a_finite_slot_duration():
     assert result.exit_code == 0, result.output
     line = next(x for x in result.output.splitlines() if x.startswith("mean slot duration"))
     assert "nan" not in line and float(line.split(":")[1]) > 0
+
+
+def test_bound_honours_the_mission_time():
+    """Issue 10 item 8: without a mean slot length the bound used N = 180 for any T."""
+    result = runner.invoke(
+        app, ["bound", "--pairs", "4", "--detection-accuracy", "0.6", "--mission-time-s", "120"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "4.0960e-02" in result.output  # 90 straight slots: (40 * 0.4^3 + 60 * 0.4^4) / 100
+
+
+def test_simulate_greedy_local():
+    result = runner.invoke(app, ["simulate", "--policy", "greedy_local", "--seed", "0"])
+    assert result.exit_code == 0, result.output
+    assert "final average uncertainty" in result.output
