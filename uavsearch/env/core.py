@@ -17,9 +17,11 @@ One step = one slot of env_model §2 / §6:
    u prod_j (1 - rho_j) and share the reduction equally; start cells are not searched (A4);
 7. reward (7) per agent: own share of the actual reduction minus lambda_1 t[n] (A20).
 
-Fading (A12): per-episode ``np.random.Generator`` seeded from the reset seed draws the whole
-episode's Exp(1) gains at reset (g^V per pair and GBS, g^J per GBS, per slot), so a batched run
-equals B separate runs. ``blind``: g^V floored at g_min, not observed; ``block_csi``: the same
+Fading (A12): each episode's Exp(1) gains (g^V per pair and GBS, g^J per GBS, per slot) are the
+stream of ``np.random.default_rng(seed)``, drawn at reset (``FadingStream`` reseeds one PCG64 in
+place, which is cheaper than building a generator), so a batched run equals B separate runs.
+Rows never interact: ``reset_rows`` restarts some rows while the others carry on, and an
+episode in any row equals, bit for bit, the same episode in a B = 1 env. ``blind``: g^V floored at g_min, not observed; ``block_csi``: the same
 draws, observed before acting; ``mean``: g = 1.
 
 Observation (env_model §6, A6) per agent: [u (N*N, row-major y then x); T_r / T; x / side,
@@ -29,6 +31,11 @@ per GBS in dB above the noise floor / 50 with ``observe_interference`` (A11), + 
 per GBS as 1 - exp(-g) in ``block_csi``). Global state: [u; T_r / T; (x, y, h) per pair;
 E / E_b per pair] (+ jammer (x, y) / side and the interference feature with
 ``observe_interference``, + every pair's observed g^V in ``block_csi``). All values in [0, 1].
+
+Options (interface, not physics): ``codec=`` picks the proxy decoding (codec.py: "landed" or
+"unbiased"); ``observation="egocentric"`` appends to each agent's observation the 5 x 5 window of
+u centred on its cell (``WINDOW_OUTSIDE`` = 0 outside the grid). ``step.info["direction"]`` is the
+compass index moved (-1: no move), ``info["truncated"]`` marks an end by the N_max cap only.
 
 ``FastSingleEnv`` (bottom of this file) is the B = 1 specialisation used by the PettingZoo env.
 """
