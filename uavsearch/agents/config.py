@@ -81,6 +81,36 @@ class LearnerConfig(BaseModel):
     )
     policy_delay: int = Field(2, ge=1, le=100, description="TD3: critic updates per actor update")
     update_every: int = Field(2, ge=1, le=10_000, description="learn on every n-th update() call")
+    # ---- learning-recipe levers (issue 8 item 3; DESIGN.md decision 8: the same for every
+    # learner). Defaults are paper-literal (off); `from_scale(..., recipe=...)` sets them.
+    actor_preact_penalty: float = Field(
+        0.0,
+        ge=0.0,
+        le=10.0,
+        description="coefficient of mean(pre-tanh actor output^2) added to every actor loss "
+        "(MADDPG's regulariser against saturated tanh); 0 = off",
+    )
+    reward_scale: float = Field(
+        1.0,
+        gt=0.0,
+        le=1e6,
+        description="rewards are multiplied by this in the critic target (Q is in scaled units)",
+    )
+    codec: Literal["landed", "unbiased"] = Field(
+        "landed",
+        description="proxy-action decoder used by the train loop / env: 'landed' (the first "
+        "one, paper-literal) or 'unbiased' (unbiased direction map)",
+    )
+    observation: Literal["paper", "egocentric"] = Field(
+        "paper",
+        description="observation encoding used by the env: the paper's 105 values, or the "
+        "same state re-centred on the pair ('egocentric')",
+    )
+    warmup: Literal["uniform", "local_offload", "heuristic"] = Field(
+        "uniform",
+        description="warm-up actions of the train loop: uniform proxies (paper-literal / SD3), "
+        "uniform with local computing, or a heuristic policy (uses domain knowledge)",
+    )
 
     @field_validator("hidden_sizes")
     @classmethod
@@ -96,10 +126,17 @@ class LearnerConfig(BaseModel):
         return self
 
     @classmethod
-    def from_scale(cls, scale: str = "quick", **overrides: Any) -> LearnerConfig:
-        """Preset for ``scale`` (smoke, quick, paper) with field ``overrides``."""
+    def from_scale(
+        cls, scale: str = "quick", recipe: str = "paper", **overrides: Any
+    ) -> LearnerConfig:
+        """Preset for ``scale`` (smoke, quick, paper) and learning ``recipe`` (RECIPES: paper,
+        v1) with field ``overrides`` (overrides win over the recipe, the recipe over the scale)."""
         if scale not in _SCALE_PRESETS:
             raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
+        if recipe not in RECIPES:
+            raise UserInputError(
+                "recipe", f"unknown recipe {recipe!r}; allowed: {', '.join(RECIPES)}"
+            )
         unknown = sorted(set(overrides) - set(cls.model_fields))
         if unknown:
             raise UserInputError(
@@ -107,7 +144,7 @@ class LearnerConfig(BaseModel):
                 f"unknown field; allowed: {', '.join(cls.model_fields)}",
             )
         try:
-            return cls(**{**_SCALE_PRESETS[scale], **overrides})
+            return cls(**{**_SCALE_PRESETS[scale], **RECIPES[recipe], **overrides})
         except ValidationError as exc:
             raise from_pydantic(exc, "learner") from None
 
@@ -147,5 +184,34 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
         warmup_steps=10_000,
         softmax_samples=50,
         update_every=1,
+    ),
+}
+
+
+# Learning recipes (issue 8 item 3): every recipe field in every preset, one table. "paper" is
+# everything literal (the field defaults); "v1" is the first recipe of
+# ../shared/reference/learning_diagnosis.md (unbiased codec, pair-centred observation, warm-up
+# with local computing, a small actor pre-activation penalty).
+RECIPE_FIELDS: tuple[str, ...] = (
+    "codec",
+    "observation",
+    "warmup",
+    "actor_preact_penalty",
+    "reward_scale",
+)
+RECIPES: dict[str, dict[str, Any]] = {
+    "paper": dict(
+        codec="landed",
+        observation="paper",
+        warmup="uniform",
+        actor_preact_penalty=0.0,
+        reward_scale=1.0,
+    ),
+    "v1": dict(
+        codec="unbiased",
+        observation="egocentric",
+        warmup="local_offload",
+        actor_preact_penalty=1e-3,
+        reward_scale=1.0,
     ),
 }

@@ -1,14 +1,23 @@
 """Stacked MLPs: M independent networks evaluated as one batched matmul per layer.
 
-Shapes: M = stacked members (agents x heads), R = rows (batch), S = samples per row,
+Shapes: M = stacked members (roles x seeds x agents), R = rows (batch), S = samples per row,
 D = input features, A = action values. Weights are [M, D_in, D_out], biases [M, 1, D_out]; a
 forward pass is one ``torch.baddbmm`` per layer instead of a Python loop over members. Member m
 of a stacked net is numerically the ``nn.Linear`` stack with ``weight = W[m].T``, ``bias = b[m, 0]``.
+
+Seed independence (DESIGN.md decision 9): on CPU, member m's result of a batched matmul does not
+depend on how many other members are in the batch, *except* that a batch of one member takes
+another MKL path (gemv-like shapes differ in the last bit). Every batched matmul here therefore
+runs with at least two members: a lone member is padded with a detached copy of itself
+(:func:`baddbmm`, :func:`bmm`). Row counts per member must not depend on the seed count either
+(gemm results do depend on the row count), hence ``members_per_seed`` in
+:func:`critic_forward_samples`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Sequence
+import copy
+from collections.abc import Sequence
 
 import torch
 from torch import nn
@@ -66,13 +75,32 @@ class StackedMLP(nn.Module):
         return mlp_forward(self.layers(), x)
 
 
+def _pad_member(t: torch.Tensor) -> torch.Tensor:
+    """[1, ...] -> [2, ...]: the member and a detached copy (no gradient flows through it)."""
+    return torch.cat((t, t.detach()))
+
+
+def baddbmm(b: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``torch.baddbmm(b, x, w)`` that never runs a batch of one member (see the module doc)."""
+    if x.shape[0] == 1:
+        return torch.baddbmm(_pad_member(b), _pad_member(x), _pad_member(w))[:1]
+    return torch.baddbmm(b, x, w)
+
+
+def bmm(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``torch.bmm(x, w)`` that never runs a batch of one member (see the module doc)."""
+    if x.shape[0] == 1:
+        return torch.bmm(_pad_member(x), _pad_member(w))[:1]
+    return torch.bmm(x, w)
+
+
 def mlp_forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
     """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
     last = len(layers) - 1
     for i, (w, b) in enumerate(layers):
-        x = torch.baddbmm(b, x, w)
+        x = baddbmm(b, x, w)
         if i < last:
-            x = torch.relu_(x)
+            x = torch.relu(x) if x.shape[0] == 1 else torch.relu_(x)
     return x
 
 
@@ -94,6 +122,7 @@ def critic_forward_samples(
     context: torch.Tensor,
     own_actions: torch.Tensor,
     own_rows: torch.Tensor,
+    members_per_seed: int | None = None,
 ) -> torch.Tensor:
     """Q on S own-action samples per row, the rest of the input shared across samples.
 
@@ -102,33 +131,29 @@ def critic_forward_samples(
     the input rows of the first layer that the own slot occupies. The first layer is split:
     context @ W1 once per row plus own @ W1[own_rows] per sample (equal to the plain forward on the
     concatenated input up to float rounding). Large S are processed in chunks of samples so the
-    hidden activations stay in cache (1.5x faster at paper sizes). Returns q [M, R, S].
+    hidden activations stay in cache (1.5x faster at paper sizes); the chunk is sized from
+    ``members_per_seed`` (default M) so that a seed's rows per matmul, and hence its bits, do not
+    depend on how many seeds are stacked. Returns q [M, R, S].
     """
     m, r, s, a = own_actions.shape
     (w1, b1), rest = layers[0], layers[1:]
-    h_context = torch.baddbmm(b1, context, w1).unsqueeze(2)  # [M, R, 1, H1]
+    h_context = baddbmm(b1, context, w1).unsqueeze(2)  # [M, R, 1, H1]
     w_own = w1[torch.arange(m, device=w1.device)[:, None], own_rows]  # [M, A, H1]
     widest = max(w.shape[-1] for w, _ in layers)
-    chunk = max(1, min(s, CHUNK_ELEMENTS // max(1, m * r * widest)))
+    per_seed = m if members_per_seed is None else members_per_seed
+    chunk = max(1, min(s, CHUNK_ELEMENTS // max(1, per_seed * r * widest)))
     q = []
     for start in range(0, s, chunk):
         own = own_actions[:, :, start : start + chunk]
         c = own.shape[2]
-        h_own = torch.bmm(own.reshape(m, r * c, a), w_own)  # [M, R*c, H1]
+        h_own = bmm(own.reshape(m, r * c, a), w_own)  # [M, R*c, H1]
         h = torch.relu(h_own.view(m, r, c, -1) + h_context).view(m, r * c, -1)
         q.append(mlp_forward(rest, h).view(m, r, c))
     return q[0] if len(q) == 1 else torch.cat(q, dim=2)
 
 
-def make_adam(params: Iterable[torch.Tensor], lr: float) -> torch.optim.Adam:
-    """Adam without weight decay (SD3/TD3 default); the fused kernel is ~3x faster on CPU."""
-    return torch.optim.Adam(params, lr=lr, fused=True)
-
-
 def copy_as_target(net: StackedMLP) -> StackedMLP:
     """A frozen deep copy (target network)."""
-    import copy
-
     target = copy.deepcopy(net)
     target.requires_grad_(False)
     return target
@@ -136,7 +161,37 @@ def copy_as_target(net: StackedMLP) -> StackedMLP:
 
 @torch.no_grad()
 def polyak_update(
-    target: Sequence[torch.Tensor], online: Sequence[torch.Tensor], tau: float
+    target: Sequence[torch.Tensor],
+    online: Sequence[torch.Tensor],
+    tau: float,
+    member_mask: torch.Tensor | None = None,
 ) -> None:
-    """target <- target + tau * (online - target), in place (SD3 a.4, TD3 b)."""
-    torch._foreach_lerp_(list(target), list(online), tau)
+    """target <- target + tau * (online - target), in place (SD3 a.4, TD3 b).
+
+    ``member_mask`` [M] bool (optional): only those members move; the others stay bit-for-bit.
+    """
+    target, online = list(target), list(online)
+    if member_mask is None:
+        torch._foreach_lerp_(target, online, tau)
+        return
+    moved = torch._foreach_lerp(target, online, tau)
+    for t, new in zip(target, moved, strict=True):
+        t.copy_(torch.where(member_mask.view(-1, *([1] * (t.dim() - 1))), new, t))
+
+
+def stack_members(nets: Sequence[StackedMLP], roles: int) -> StackedMLP:
+    """One stacked net from per-seed nets of ``roles * N`` members each (members r*N + k):
+    members of the result are ordered (role, seed, agent): r*S*N + s*N + k."""
+    first = nets[0]
+    seeds, n = len(nets), first.members // roles
+    out = copy.deepcopy(first)
+    out.members = seeds * first.members
+    with torch.no_grad():
+        for layer in range(len(first.weights)):
+            for kind in ("weights", "biases"):
+                parts = [getattr(net, kind)[layer].detach() for net in nets]
+                rest = parts[0].shape[1:]
+                stacked = torch.stack([p.view(roles, n, *rest) for p in parts], dim=1)
+                param = nn.Parameter(stacked.reshape(roles * seeds * n, *rest).clone())
+                getattr(out, kind)[layer] = param
+    return out

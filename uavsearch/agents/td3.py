@@ -1,36 +1,37 @@
 """TD3 (Fujimoto et al. 2018, ``sfujim/TD3``) and MA-TD3 (MATD3, algorithms.md b, c.3).
 
-Shapes: N = agents, Bm = minibatch per agent, A = action_dim, Ds = state_dim. One actor per
-agent (stacked [N]); the twin centralized critics of all agents are one stacked [2N] network
-(members [h * N + k]) with one Adam, as TD3's single critic module with two Q heads.
+Shapes: S = seeds, N = agents, M = S*N members, Bm = minibatch per agent, A = action_dim,
+Ds = state_dim. One actor per (seed, agent) (stacked [M]); the twin centralized critics of all
+members are one stacked [2M] network (members h*M + s*N + k) with one Adam, as TD3's single
+critic module with two Q heads. The policy delay counts critic updates per seed.
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
-from uavsearch.agents.base import Learner, Plan
+from uavsearch.agents.base import Learner, Plan, StackedLearner, Stats
 from uavsearch.agents.networks import (
-    actor_forward,
+    Layers,
     copy_as_target,
     critic_forward,
-    make_adam,
     mlp_forward,
     polyak_update,
 )
 from uavsearch.agents.replay import Minibatch
 
 
-class TD3Learner(Learner):
+class StackedTD3(StackedLearner):
     """Clipped double Q, target smoothing on the own target action, delayed policy updates."""
 
     algorithm = "ma_td3"
 
     def _build(self) -> None:
-        cfg, spec = self.config, self.spec
+        cfg, spec = self.config, self.net_spec
         n = spec.n_agents
-        self.actor = self._new_net(n, spec.obs_dim, spec.action_dim)
-        self.critic = self._new_net(2 * n, spec.state_dim + n * spec.action_dim, 1)
+        self.actor = self._new_net(1, spec.obs_dim, spec.action_dim)
+        self.critic = self._new_net(2, spec.state_dim + n * spec.action_dim, 1)
         self.actor_target = copy_as_target(self.actor)
         self.critic_target = copy_as_target(self.critic)
         self.nets.update(
@@ -39,36 +40,43 @@ class TD3Learner(Learner):
             actor_target=self.actor_target,
             critic_target=self.critic_target,
         )
-        self.optimizers["actor"] = make_adam(self.actor.parameters(), cfg.actor_lr)
-        self.optimizers["critic"] = make_adam(self.critic.parameters(), cfg.critic_lr)
-        self.critic_updates = 0
+        self.optimizers["actor"] = self._make_adam(self.actor, cfg.actor_lr)
+        self.optimizers["critic"] = self._make_adam(self.critic, cfg.critic_lr)
+        self.critic_updates = np.zeros(self.n_seeds, dtype=np.int64)
 
-    def _extra_counters(self) -> dict[str, int]:
-        return {"critic_updates": self.critic_updates}
+    def _extra_counters(self, seed: int) -> dict[str, int]:
+        return {"critic_updates": int(self.critic_updates[seed])}
 
-    def _load_extra_counters(self, counters: dict[str, int]) -> None:
-        self.critic_updates = int(counters["critic_updates"])
+    def _load_extra_counters(self, seed: int, counters: dict[str, int]) -> None:
+        self.critic_updates = self.critic_updates.copy()
+        self.critic_updates[seed] = int(counters["critic_updates"])
 
     def _select_actions(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
-        return actor_forward(self.actor, obs)
+        return torch.tanh(mlp_forward(self.actor.layers(), obs))
 
-    def draw_plan(self) -> Plan:
-        """A fresh minibatch per agent and smoothing noise [N, Bm, A] for the own target action."""
+    def _critic1_layers(self) -> Layers:
+        m = self.n_seeds * self.n_agents
+        return [(w[:m], b[:m]) for w, b in self.critic.layers(detach=True)]
+
+    def draw_plan(self, seed_mask: np.ndarray | None = None) -> Plan:
+        """Per seed: a fresh minibatch per agent [S, N, Bm] and smoothing noise [S, N, Bm, A]
+        for the own target action."""
+        mask = self.seed_mask(seed_mask)
         n, bm = self.n_agents, self.config.batch_size
         return {
-            "indices": self.replay.sample_indices((n, bm), self.generators["sample"]),
+            "indices": self._sample_indices(mask),
             "noise": self.config.target_noise
-            * self._randn((n, bm, self.action_dim), "target_noise"),
+            * self._randn(mask, (n, bm, self.action_dim), "target_noise"),
         }
 
     def target_value(self, batch: Minibatch, noise: torch.Tensor) -> torch.Tensor:
-        """y = r + gamma (1 - d) min(Q1', Q2')(x', a'), a'_k smoothed, a'_-k = pi'_-k(o'_-k): [N, Bm]."""
+        """y = r + gamma (1 - d) min(Q1', Q2')(x', a'), a'_k smoothed, a'_-k = pi'_-k(o'_-k):
+        [M, Bm]; ``noise`` [M, Bm, A] (or [S, N, Bm, A])."""
         cfg = self.config
-        n, bm = batch.rewards.shape
+        m, bm = batch.rewards.shape
+        noise = noise.reshape(m, bm, -1)
         with torch.no_grad():
-            next_joint = self._joint_target_actions(
-                self.actor_target.layers(), batch.next_obs
-            )  # [N,Bm,N,A]
+            next_joint = self._joint_target_actions(self.actor_target.layers(), batch.next_obs)
             clipped = noise.clamp(-cfg.target_noise_clip, cfg.target_noise_clip)
             own = (self._own_slot(next_joint) + clipped).clamp(-1.0, 1.0)
             next_joint = self._replace_own(next_joint, own)
@@ -76,44 +84,63 @@ class TD3Learner(Learner):
                 self.critic_target.layers(),
                 batch.next_state.repeat(2, 1, 1),
                 next_joint.flatten(2).repeat(2, 1, 1),
-            ).view(2, n, bm)
-            return batch.rewards + cfg.gamma * (1.0 - batch.done) * q_next.amin(dim=0)
+            ).view(2, m, bm)
+            return self._critic_target(batch.rewards, batch.done, q_next.amin(dim=0))
 
     def actor_loss_per_agent(self, batch: Minibatch) -> torch.Tensor:
-        """-mean Q_k^1(x, pi_k(o_k), a_-k from the buffer) per agent: [N]; critic detached."""
-        n = self.n_agents
-        own = actor_forward(self.actor, batch.own_obs)  # [N, Bm, A]
-        q1_layers = [(w[:n], b[:n]) for w, b in self.critic.layers(detach=True)]
-        return -self._q_own_action(q1_layers, batch.state_actions, own, self._own_rows).mean(dim=1)
+        """-mean Q_k^1(x, pi_k(o_k), a_-k from the buffer) (+ the pre-activation penalty) per
+        member: [M]; critic detached."""
+        own, penalty = self._actor_pass(self.actor.layers(), batch.own_obs)  # [M, Bm, A]
+        q = self._q_own_action(self._critic1_layers(), batch.state_actions, own, self._own_rows)
+        return -q.mean(dim=1) + penalty
 
-    def update_with(self, plan: Plan) -> dict[str, float]:
-        """Critic step every call; actor step and Polyak of all targets every policy_delay-th."""
+    def update_with(
+        self, plan: Plan, seed_mask: np.ndarray | None = None
+    ) -> list[dict[str, float]]:
+        """Critic step every call; actor step and Polyak of all targets every policy_delay-th
+        critic update of that seed."""
         cfg, n = self.config, self.n_agents
+        learning = self.seed_mask(seed_mask)
         batch = self.replay.gather(plan["indices"])
-        y = self.target_value(batch, plan["noise"])  # [N, Bm]
-        q = mlp_forward(self.critic.layers(), batch.state_actions.repeat(2, 1, 1)).view(2, n, -1)
-        critic_loss = (
-            ((q - y) ** 2).mean(dim=2).sum()
-        )  # MSE(Q1, y) + MSE(Q2, y), summed over agents
+        y = self.target_value(batch, plan["noise"])  # [M, Bm]
+        m = y.shape[0]
+        q = mlp_forward(self.critic.layers(), batch.state_actions.repeat(2, 1, 1)).view(2, m, -1)
+        per_head = ((q - y) ** 2).mean(dim=2)  # [2, M]
+        critic_loss = self._per_seed_sum(per_head[0] + per_head[1])  # MSE(Q1, y) + MSE(Q2, y)
         opt = self.optimizers["critic"]
-        opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        opt.step()
-        self.critic_updates += 1
-        stats = {
-            "critic_loss": critic_loss.detach() / n,
-            "q_mean": q.detach().mean(),
-            "target_mean": y.mean(),
+        opt.zero_grad()
+        critic_loss.sum().backward()
+        opt.step(self.member_mask(learning, 2))
+        self.critic_updates = self.critic_updates + learning
+        stats: Stats = {
+            "critic_loss": (critic_loss.detach() / n, learning),
+            "q_mean": (q.detach().transpose(0, 1).reshape(self.n_seeds, -1).mean(dim=1), learning),
+            "target_mean": (self._per_seed_mean(y), learning),
         }
-
-        if self.critic_updates % cfg.policy_delay == 0:
-            actor_loss = self.actor_loss_per_agent(batch).sum()
+        acting = learning & (self.critic_updates % cfg.policy_delay == 0)
+        if acting.any():
+            actor_loss = self._per_seed_sum(self.actor_loss_per_agent(batch))  # [S]
             opt = self.optimizers["actor"]
-            opt.zero_grad(set_to_none=True)
-            actor_loss.backward()
-            opt.step()
-            polyak_update(self.critic_target.tensors(), self.critic.tensors(), cfg.tau)
-            polyak_update(self.actor_target.tensors(), self.actor.tensors(), cfg.tau)
-            stats["actor_loss"] = actor_loss.detach() / n
-        self.learn_steps += 1
-        return self._check_finite(stats)
+            opt.zero_grad()
+            actor_loss.sum().backward()
+            opt.step(self.member_mask(acting, 1))
+            polyak_update(
+                self.critic_target.tensors(),
+                self.critic.tensors(),
+                cfg.tau,
+                self.member_mask_tensor(acting, 2),
+            )
+            polyak_update(
+                self.actor_target.tensors(),
+                self.actor.tensors(),
+                cfg.tau,
+                self.member_mask_tensor(acting, 1),
+            )
+            stats["actor_loss"] = (actor_loss.detach() / n, acting)
+        return self._finish(stats, learning)
+
+
+class TD3Learner(Learner):
+    """Single-seed TD3 / MA-TD3 (``make_learner``): a :class:`StackedTD3` of one seed."""
+
+    stack_class = StackedTD3
