@@ -147,8 +147,8 @@ class ReferenceMASD3(_Base):
 
     def update(self, plan: dict[str, torch.Tensor]) -> None:
         cfg = self.cfg
-        for i in (0, 1):
-            idx, noise = plan[f"indices{i}"], plan[f"noise{i}"]
+        for i in (0, 1):  # the plan of a one-seed stack: [1, N, ...]
+            idx, noise = plan[f"indices{i}"][0], plan[f"noise{i}"][0]
             batches = [self.rows(idx[k]) for k in range(self.n)]
             ys = [self.target(k, i, batches[k], noise[k]) for k in range(self.n)]
             for k in range(self.n):
@@ -216,6 +216,7 @@ class ReferenceMATD3(_Base):
     def update(self, plan: dict[str, torch.Tensor]) -> None:
         cfg = self.cfg
         self.total_it += 1
+        plan = {k: v[0] for k, v in plan.items()}  # the plan of a one-seed stack: [1, N, ...]
         batches = [self.rows(plan["indices"][k]) for k in range(self.n)]
         ys = []
         for k in range(self.n):
@@ -278,6 +279,7 @@ class ReferenceMADDPG(_Base):
 
     def update(self, plan: dict[str, torch.Tensor]) -> None:
         cfg = self.cfg
+        plan = {k: v[0] for k, v in plan.items()}  # the plan of a one-seed stack: [1, N, ...]
         batches = [self.rows(plan["indices"][k]) for k in range(self.n)]
         ys = []
         for k in range(self.n):

@@ -197,23 +197,34 @@ def test_sd3_joint_stores_state_joint_action_and_team_reward():
 
 
 def test_replay_wraps_and_samples_the_filled_part_uniformly():
-    buf = ReplayBuffer(10, 1, 1, 1, 1)
+    buf = ReplayBuffer(2, 10, 1, 1, 1, 1)  # 2 seeds, 10 rows each
     for start in (0, 6, 12):
         v = torch.arange(start, start + 6, dtype=torch.float32)
-        buf.add(
-            obs=v.view(6, 1, 1),
-            state=v.view(6, 1),
-            actions=v.view(6, 1, 1),
-            rewards=v.view(6, 1),
-            next_obs=v.view(6, 1, 1),
-            next_state=v.view(6, 1),
-            done=torch.zeros(6),
+        v = torch.stack((v, -v))  # seed 1 stores the negatives
+        fields = dict(
+            obs=v.view(2, 6, 1, 1),
+            state=v.view(2, 6, 1),
+            actions=v.view(2, 6, 1, 1),
+            rewards=v.view(2, 6, 1),
+            next_obs=v.view(2, 6, 1, 1),
+            next_state=v.view(2, 6, 1),
+            done=torch.zeros(2, 6),
         )
-    assert (buf.size, buf.pointer, buf.total_added) == (10, 8, 18)
-    assert sorted(buf.data["state"][:, 0].tolist()) == list(range(8, 18))  # newest 10 kept
-    idx = buf.sample_indices((20_000,), torch.Generator().manual_seed(0))
+        active = np.ones((2, 6), dtype=bool)
+        active[1, :3] = start != 12  # seed 1 keeps only 3 of the last 6
+        buf.add(fields, active)
+    assert list(buf.size) == [10, 10] and list(buf.pointer) == [8, 5]
+    assert list(buf.total_added) == [18, 15]
+    assert sorted(buf.data["state"][0, :, 0].tolist()) == list(range(8, 18))  # newest 10 kept
+    assert sorted(-buf.data["state"][1, :, 0]) == [5, 6, 7, 8, 9, 10, 11, 15, 16, 17]
+    idx = buf.sample_indices(0, (20_000,), torch.Generator().manual_seed(0))
     counts = torch.bincount(idx, minlength=10)
     assert idx.min() >= 0 and idx.max() <= 9 and counts.min() > 1800 and counts.max() < 2200
+    big = {k: torch.cat([v] * 3, dim=1) for k, v in fields.items()}  # 18 rows > capacity 10
+    buf.add(big)
+    assert list(buf.total_added) == [36, 33] and list(buf.pointer) == [8, 5]
+    newest = ([12.0, 13, 14, 15, 16, 17] * 3)[-10:]  # only the newest `capacity` rows survive
+    assert sorted(buf.data["state"][0, :, 0].tolist()) == sorted(newest)
 
 
 # ---------------------------------------------------------------- divergence and errors

@@ -79,11 +79,11 @@ def test_gaussian_log_density_matches_pdf_product():
 def test_plan_shapes_and_fresh_minibatch_per_half():
     learner = _filled("ma_sd3", softmax_samples=6)
     plan = learner.draw_plan()
-    assert plan["noise0"].shape == (2, 10, 6, 3)  # [N, Bm, K, A]
-    assert plan["indices0"].shape == (2, 10)
+    assert plan["noise0"].shape == (1, 2, 10, 6, 3)  # [S, N, Bm, K, A]
+    assert plan["indices0"].shape == (1, 2, 10)
     assert not torch.equal(plan["indices0"], plan["indices1"])
     assert not torch.equal(
-        plan["noise0"][:, :, 0], plan["noise0"][:, :, 1]
+        plan["noise0"][:, :, :, 0], plan["noise0"][:, :, :, 1]
     )  # independent per sample
     noise_std = torch.cat([plan["noise0"], plan["noise1"]]).std().item()
     assert noise_std == pytest.approx(learner.config.target_noise, rel=0.25)
@@ -92,7 +92,7 @@ def test_plan_shapes_and_fresh_minibatch_per_half():
 def test_target_shape_no_grad_and_done_mask():
     learner = _filled("sd3", GYM)
     plan = learner.draw_plan()
-    batch = learner.replay.gather(plan["indices0"])
+    batch = learner.stack.replay.gather(plan["indices0"])
     y = learner.target_value(0, batch, plan["noise0"])
     assert y.shape == (1, 10) and not y.requires_grad
     batch.done.fill_(1.0)  # true terminals: y = r exactly
@@ -112,9 +112,9 @@ def test_k_equals_one_gives_the_td3_target():
                 dst.copy_(src)
         td3.critic_target.load_state_dict(sd3.critic_targets.state_dict())  # same [h*N + k] layout
         plan = sd3.draw_plan()
-        batch = sd3.replay.gather(plan[f"indices{i}"])
+        batch = sd3.stack.replay.gather(plan[f"indices{i}"])
         y_sd3 = sd3.target_value(i, batch, plan[f"noise{i}"])
-        y_td3 = td3.target_value(batch, plan[f"noise{i}"][:, :, 0])
+        y_td3 = td3.target_value(batch, plan[f"noise{i}"][:, :, :, 0])
         torch.testing.assert_close(y_sd3, y_td3, atol=1e-12, rtol=0)
 
 
@@ -122,7 +122,7 @@ def test_k_equals_one_gives_the_td3_target():
 def test_critic_i_target_uses_target_actor_i_only(half):
     learner = _filled("ma_sd3")
     plan = learner.draw_plan()
-    batch = learner.replay.gather(plan["indices0"])
+    batch = learner.stack.replay.gather(plan["indices0"])
     y = learner.target_value(half, batch, plan["noise0"])
     n = learner.n_agents
     with torch.no_grad():
@@ -138,7 +138,7 @@ def test_critic_i_target_uses_target_actor_i_only(half):
 def test_target_takes_min_of_both_target_critics_per_sample():
     learner = _filled("sd3", GYM, softmax_beta=1e4)
     plan = learner.draw_plan()
-    batch = learner.replay.gather(plan["indices0"])
+    batch = learner.stack.replay.gather(plan["indices0"])
     n = learner.n_agents
     with torch.no_grad():  # Q1' = Q2' + 5 everywhere -> the min is Q2'
         learner.critic_targets.biases[-1][:n] = learner.critic_targets.biases[-1][n:] + 5.0
@@ -198,11 +198,11 @@ def test_agent_k_actor_loss_reaches_only_agent_k_actor(algorithm):
     learner = _filled(algorithm, EnvSpec(n_agents=n, obs_dim=4, state_dim=6, action_dim=2))
     plan = learner.draw_plan()
     if algorithm == "ma_sd3":  # losses [2, N]: actor member h*N + k
-        batches = [learner.replay.gather(plan[f"indices{i}"]) for i in (0, 1)]
+        batches = [learner.stack.replay.gather(plan[f"indices{i}"]) for i in (0, 1)]
         losses = lambda: learner.actor_loss_per_agent(batches).flatten()  # noqa: E731
         critics = learner.critics
     else:
-        batch = learner.replay.gather(plan["indices"])
+        batch = learner.stack.replay.gather(plan["indices"])
         losses = lambda: learner.actor_loss_per_agent(batch)  # noqa: E731
         critics = [learner.critic]
     members = learner.actor.members
