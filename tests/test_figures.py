@@ -369,7 +369,7 @@ def test_accuracy_figure_plots_the_known_means_and_intervals(tmp_path, spec_cell
 def test_bound_uses_baselines_uncertainty_lower_bound():
     from uavsearch import baselines
 
-    for pairs, rho in ((4, 0.3), (4, 0.6), (2, 0.6), (8, 0.9)):
+    for pairs, rho in ((4, 0.3), (4, 0.6), (2, 0.6), (6, 0.9)):
         assert figures._bound(pairs, rho) == pytest.approx(
             baselines.uncertainty_lower_bound(pairs, rho)
         )

@@ -29,6 +29,9 @@ from uavsearch.errors import ResultsError
 TREATMENT = "ma_sd3"
 #: baseline -> the paper's "up to" reduction by MA-SD3 over the accuracy sweep (Sec. IV, Fig. 3)
 PAPER_REDUCTIONS = {"ma_td3": 0.19, "ma_ddpg": 0.34, "sd3_joint": 0.27, "ma_sd3_tp": 0.32}
+#: non-learning baselines MA-SD3 is also compared with (no claim in the paper: context)
+CONTEXT_BASELINES = ("greedy", "greedy_local", "lawnmower")
+COMPARED = (*PAPER_REDUCTIONS, *CONTEXT_BASELINES)
 CLAIM_SWEEPS = ("accuracy", "pairs", "jammer")
 ALPHA = 0.05
 _VALUE_WORDS = {"accuracy": "accuracies", "pairs": "pair counts", "jammer": "jammer powers"}
@@ -49,6 +52,8 @@ class ComparisonRow:
     test: stats.PairedTest
     holm_p: float
     p_improvement: float
+    #: every seed of the baseline gave the same value here (deterministic: n = 1)
+    baseline_identical: bool = False
 
     @property
     def significant(self) -> bool:
@@ -96,6 +101,8 @@ class ClaimsReport:
     verdicts: list[ClaimVerdict]
     missing_cells: dict[str, int] = field(default_factory=dict)
     absent_sweeps: list[str] = field(default_factory=list)
+    #: sweep -> one entry per x: mean final U per algorithm next to both lower bounds
+    bounds: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -108,6 +115,8 @@ class ClaimsReport:
             "statistics": stats.method_description(),
             "missing_cells": self.missing_cells,
             "absent_sweeps": self.absent_sweeps,
+            "bounds": self.bounds,
+            "tight_bound_assumes": figures.TIGHT_BOUND_TEXT,
             "verdicts": [v.to_dict() for v in self.verdicts],
             "rows": [r.to_dict() for r in self.rows],
         }
@@ -120,7 +129,7 @@ def compare_sweep(
     per_seed: pd.DataFrame,
     sweep: str,
     treatment: str = TREATMENT,
-    baselines: tuple[str, ...] = tuple(PAPER_REDUCTIONS),
+    baselines: tuple[str, ...] = COMPARED,
 ) -> list[ComparisonRow]:
     """Rows for every baseline present and every x; Holm across x per baseline.
 
@@ -136,6 +145,7 @@ def compare_sweep(
         if baseline not in present:
             continue
         for c in stats.compare_along_axis(per_seed, axis, treatment, baseline):
+            at_x = per_seed[(per_seed["algorithm"] == baseline) & (per_seed[axis] == c.x)]
             rows.append(
                 ComparisonRow(
                     sweep=sweep,
@@ -149,6 +159,7 @@ def compare_sweep(
                     test=c.test,
                     holm_p=c.holm_p,
                     p_improvement=c.p_improvement,
+                    baseline_identical=stats.identical_seeds(at_x["avg_uncertainty"].to_numpy()),
                 )
             )
     return rows
@@ -194,7 +205,18 @@ def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVe
     min_seeds = min(len(r.seeds) for r in rows)
     sig_text = f"significant after Holm (paired t on log U, α={ALPHA}) at {sig_lower} of {n}"
     best_text = f"max reduction {_ci_text(best.reduction)} at {best.axis}={best.x:g}"
-    if worse:
+    if baseline in CONTEXT_BASELINES:
+        text = (
+            f"context (no claim in the paper): {label_a} is lower than {label_b} at {lower} of "
+            f"{n} {words} ({sig_lower} significantly) and higher at {worse} ({sig_worse} "
+            f"significantly); {best_text}"
+        )
+        if any(r.baseline_identical for r in rows):
+            text += (
+                f"; {label_b} is deterministic (every seed gives the same evaluation, n = 1): "
+                f"the interval reflects {label_a}'s seeds only"
+            )
+    elif worse:
         text = (
             f"not reproduced: {label_a} is worse than {label_b} at {worse} of {n} {words} "
             f"({sig_worse} significantly); lower at {lower}, {sig_text}; {best_text}"
@@ -267,6 +289,7 @@ def build_claims(
     specs: dict[str, dict[str, str]] = {}
     missing: dict[str, int] = {}
     absent: list[str] = []
+    bounds: dict[str, list[dict[str, Any]]] = {}
     for sweep in CLAIM_SWEEPS:
         spec = Path(paths[sweep])
         if sweep != "accuracy" and not spec.is_file():
@@ -285,11 +308,39 @@ def build_claims(
         per_seed = stats.seed_means(final, by=["algorithm", figures.SWEEP_AXES[sweep]])
         sweep_rows = compare_sweep(per_seed, sweep)
         rows += sweep_rows
-        for baseline in PAPER_REDUCTIONS:
+        try:
+            bounds[sweep] = bound_table(final, per_seed, sweep)
+        except ResultsError:  # the other axes are not fixed in this sweep: no single bound
+            bounds[sweep] = []
+        for baseline in COMPARED:
             mine = [r for r in sweep_rows if r.baseline == baseline]
-            if mine or sweep == "accuracy":
+            if mine or (sweep == "accuracy" and baseline in PAPER_REDUCTIONS):
                 verdicts.append(verdict_for(mine, sweep, baseline))
-    return ClaimsReport(str(results_dir), scale, specs, rows, verdicts, missing, absent)
+    return ClaimsReport(str(results_dir), scale, specs, rows, verdicts, missing, absent, bounds)
+
+
+def bound_table(final: pd.DataFrame, per_seed: pd.DataFrame, sweep: str) -> list[dict[str, Any]]:
+    """At each x: the mean over seeds of every algorithm, the zero-delay and the tight bound."""
+    axis = figures.SWEEP_AXES[sweep]
+    fixed = {c: figures._single_value(final, c, sweep) for c in figures.SCENARIO_AXES if c != axis}
+    preset = figures._preset(final)
+    means = per_seed.groupby(["algorithm", axis])["avg_uncertainty"].mean()
+    out = []
+    for x in sorted(per_seed[axis].unique()):
+        point = {**fixed, axis: x}
+        out.append(
+            {
+                "x": float(x),
+                "mean_u": {
+                    str(a): float(means[(a, x)])
+                    for a in figures._ordered(per_seed["algorithm"].unique())
+                    if (a, x) in means.index
+                },
+                "bound": figures._bound(point["pairs"], point["detection_accuracy"]),
+                "tight_bound": figures._tight_bound(point, preset),
+            }
+        )
+    return out
 
 
 # ----------------------------------------------------------------------------- output
@@ -356,6 +407,27 @@ def claims_markdown(report: ClaimsReport) -> str:
                 f"{_p(r.test.t_p_value)} | {_p(r.holm_p)} | {_p(r.test.wilcoxon_p_value)} | "
                 f"{r.p_improvement:.2f} | {r.test.effect_size_dz:.2f} |"
             )
+    for sweep, entries in report.bounds.items():
+        if not entries:
+            continue
+        algorithms = list(entries[0]["mean_u"])
+        lines += [
+            "",
+            f"## {sweep} sweep: mean final U next to the lower bounds",
+            "",
+            "Zero-delay bound: env_model §5 (one cell per pair per slot, at most 180 slots). "
+            f"Tight bound: {figures.TIGHT_BOUND_TEXT}.",
+            "",
+            f"| {figures.SWEEP_AXES[sweep]} | "
+            + " | ".join(figures.LABELS.get(a, a) for a in algorithms)
+            + " | zero-delay bound | tight bound |",
+            "|---" * (len(algorithms) + 3) + "|",
+        ]
+        for e in entries:
+            values = " | ".join(
+                f"{e['mean_u'][a]:.4g}" if a in e["mean_u"] else "–" for a in algorithms
+            )
+            lines.append(f"| {e['x']:g} | {values} | {e['bound']:.3g} | {e['tight_bound']:.3g} |")
     return "\n".join(lines) + "\n"
 
 

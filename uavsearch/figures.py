@@ -67,7 +67,7 @@ AXIS_LABELS = {
     "softmax_beta": "MA-SD3 softmax inverse temperature β",
 }
 LEARNER_ORDER = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
-BASELINE_ORDER = ("greedy", "lawnmower", "random")
+BASELINE_ORDER = ("greedy", "greedy_local", "lawnmower", "random")
 LABELS = {
     "ma_sd3": "MA-SD3",
     "ma_td3": "MA-TD3",
@@ -75,6 +75,7 @@ LABELS = {
     "sd3_joint": "SD3",
     "ma_sd3_tp": "MA-SD3-TP",
     "greedy": "greedy",
+    "greedy_local": "greedy-local",
     "lawnmower": "lawnmower",
     "random": "random",
 }
@@ -85,6 +86,7 @@ COLORS = {
     "sd3_joint": "#9467bd",
     "ma_sd3_tp": "#ff7f0e",
     "greedy": "#555555",
+    "greedy_local": "#17becf",
     "lawnmower": "#8c564b",
     "random": "#bcbd22",
 }
@@ -369,6 +371,33 @@ def _bound(pairs: int, detection_accuracy: float) -> float:
     return float(uncertainty_lower_bound(int(pairs), float(detection_accuracy)))
 
 
+TIGHT_BOUND_TEXT = (
+    "tight bound (baselines.tight_lower_bound): every slot lasts at least the shortest slot the "
+    "model allows (one straight cell move plus the least device delay, with unjammed ideal "
+    "channels and the best offloading split), so at most T / t_min slots fit in the mission; "
+    "assumes the paper's search model (A1-A5) and the preset's other parameters"
+)
+
+
+def _tight_bound(point: dict[str, Any], preset: str) -> float:
+    """``baselines.tight_lower_bound`` of the preset's scenario at one sweep point."""
+    from uavsearch.baselines import tight_lower_bound
+    from uavsearch.config import ScenarioConfig
+
+    scenario = ScenarioConfig.from_preset(
+        preset,
+        pairs=int(point["pairs"]),
+        detection_accuracy=float(point["detection_accuracy"]),
+        jammer_power_w=float(point["jammer_power_w"]),
+    )
+    return float(tight_lower_bound(scenario))
+
+
+def _preset(rows: pd.DataFrame) -> str:
+    presets = sorted(str(p) for p in rows["preset"].unique()) if "preset" in rows else []
+    return presets[0] if len(presets) == 1 else "paper"
+
+
 def _series(table: pd.DataFrame, x_column: str, algorithm: str) -> dict[str, Any]:
     part = table[table["algorithm"] == algorithm].sort_values(x_column)
     return {
@@ -397,10 +426,12 @@ def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
     table = stats.summarize(per_seed, by=["algorithm", axis])
     xs = sorted(final[axis].unique())
     fixed = {c: _single_value(final, c, figure) for c in SCENARIO_AXES if c != axis}
-    bound = []
+    bound, tight = [], []
+    preset = _preset(final)
     for x in xs:
         point = {**fixed, axis: x}
         bound.append(_bound(point["pairs"], point["detection_accuracy"]))
+        tight.append(_tight_bound(point, preset))
     algorithms = _ordered(final["algorithm"].unique())
     eval_episodes = per_seed.groupby("algorithm")["episodes"].max().to_dict()
     return {
@@ -410,6 +441,7 @@ def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
         "x": [_plain(x) for x in xs],
         "series": [_series(table, axis, a) for a in algorithms],
         "bound": {"x": [_plain(x) for x in xs], "value": bound},
+        "tight_bound": {"x": [_plain(x) for x in xs], "value": tight, "assumes": TIGHT_BOUND_TEXT},
         "train_episodes_done": sorted({int(v) for v in final["train_episodes_done"]}),
         "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
         "comparisons": comparisons(per_seed, axis, algorithms),
@@ -495,6 +527,10 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
         "series": [_series(table, "train_episodes_done", a) for a in learners],
         "baselines": baseline_refs,
         "bound": {"value": _bound(int(fixed["pairs"]), float(fixed["detection_accuracy"]))},
+        "tight_bound": {
+            "value": _tight_bound(fixed, _preset(episodes)),
+            "assumes": TIGHT_BOUND_TEXT,
+        },
         "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
     }
 
@@ -635,14 +671,16 @@ def caption_for(data: dict[str, Any]) -> str:
             f"Evaluation episodes ({eval_text} per seed at each evaluation point, deterministic "
             "policy, fixed eval seeds) against training episodes completed; training episodes "
             "(with exploration) are not plotted. Lines: learners; dashed: baselines (final "
-            "evaluation); dotted: analytic lower bound (env_model §5)"
+            "evaluation); dotted: analytic lower bound (env_model §5, zero delay: one cell per "
+            "pair per slot, at most 180 slots); dash-dot: " + TIGHT_BOUND_TEXT
         )
     else:
         done = data["train_episodes_done"]
         what = (
             f"Final evaluation ({eval_text} evaluation episodes per seed, deterministic policy, "
             f"fixed eval seeds, after {', '.join(map(str, done))} training episodes; baselines "
-            "evaluate only). Dotted: analytic lower bound (env_model §5) at each x"
+            "evaluate only). Dotted: analytic lower bound (env_model §5, zero delay: one cell "
+            "per pair per slot, at most 180 slots) at each x; dash-dot: " + TIGHT_BOUND_TEXT
         )
     if not flagged:
         flag_text = f" Every point has at least {stats.FEW_SEEDS} seeds."
@@ -764,6 +802,18 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
         label="lower bound (§5)",
         gid="bound",
     )
+    if data.get("tight_bound"):
+        ax.plot(
+            data["tight_bound"]["x"],
+            data["tight_bound"]["value"],
+            color="black",
+            linestyle="-.",
+            marker="+",
+            markersize=4,
+            linewidth=1.0,
+            label="tight bound (min slot)",
+            gid="tight_bound",
+        )
     ax.set_yscale("log")
     ax.set_xlabel(AXIS_LABELS[data["x_axis"]])
     ax.set_ylabel("final average uncertainty (eval)")
@@ -826,6 +876,15 @@ def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
         label="lower bound (§5)",
         gid="bound",
     )
+    if data.get("tight_bound"):
+        ax.axhline(
+            data["tight_bound"]["value"],
+            color="black",
+            linestyle="-.",
+            linewidth=1.0,
+            label="tight bound (min slot)",
+            gid="tight_bound",
+        )
     ax.set_yscale("log")
     ax.set_xlabel("training episodes completed")
     ax.set_ylabel("average uncertainty (eval)")
@@ -1027,6 +1086,7 @@ def build_manifest(
             "definition": "env_model §5: mean over cells of the smallest reachable uncertainty "
             "with K pairs visiting one cell per slot for at most 180 slots",
             **(data.get("bound") or {}),
+            "tight": data.get("tight_bound"),
         }
         if name != "trajectory"
         else None,

@@ -26,7 +26,7 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
-_COMMAND_MODULES = ("env_cmds", "train_cmds", "sweep_cmds", "figure_cmds")
+_COMMAND_MODULES = ("env_cmds", "train_cmds", "sweep_cmds", "figure_cmds", "research_cmds")
 
 for _name in _COMMAND_MODULES:
     try:
