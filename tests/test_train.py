@@ -206,32 +206,69 @@ def test_divergence_names_the_run_and_step(monkeypatch):
     assert step >= 9
 
 
-def test_divergence_from_update_is_reraised(monkeypatch):
-    def boom(self, plan):
-        raise DivergenceError("critic_loss is nan")
+class _Wrapped:
+    """The stack's learner with ``update`` / ``store`` replaceable by a test."""
 
-    monkeypatch.setattr(SD3Learner, "update_with", boom)
-    cfg = learning_cfg("ma_sd3")
-    with pytest.raises(DivergenceError, match=r"diverged at env step 6: critic_loss is nan"):
-        run(cfg)
+    def __init__(self, inner, update=None, store=None) -> None:
+        self.inner, self._update, self._store = inner, update, store
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
+
+    def update(self, seed_mask=None):
+        out = self.inner.update(seed_mask=seed_mask)
+        return out if self._update is None else self._update(out)
+
+    def store(self, *args):
+        if self._store is not None:
+            self._store(*args)
+        return self.inner.store(*args)
+
+
+def _wrap_learner(monkeypatch, **hooks) -> None:
+    real = stacked.make_stacked_learner
+    monkeypatch.setattr(
+        stacked, "make_stacked_learner", lambda *a, **k: _Wrapped(real(*a, **k), **hooks)
+    )
+
+
+@pytest.mark.parametrize("seed_index", [None, 1])
+def test_divergence_from_update_is_reraised(monkeypatch, seed_index):
+    def boom(stats):
+        if any(stats):  # the first learning update (env step 6 of the first seed to learn)
+            exc = DivergenceError("critic_loss is nan")
+            if seed_index is not None:
+                exc.seed_index = seed_index
+            raise exc
+        return stats
+
+    _wrap_learner(monkeypatch, update=boom)
+    if seed_index is None:
+        with pytest.raises(DivergenceError, match=r"diverged at env step 6: critic_loss is nan"):
+            run(learning_cfg("ma_sd3"))
+        return
+    cfgs = [learning_cfg("ma_sd3").model_copy(update={"seed": s}) for s in (3, 4)]
+    with pytest.raises(DivergenceError) as info:
+        train.run_stack(cfgs)
+    msg = str(info.value)
+    assert "seed 4 " in msg and cfgs[1].cell_id() in msg and cfgs[0].cell_id() not in msg
 
 
 def test_trajectory_only_learner_stores_three_values_and_env_gets_seven(monkeypatch):
     stored, executed = [], []
-    real_store, real_step = SD3Learner.store, BatchedSearchEnv.step
+    real_step = BatchedSearchEnv.step
 
-    def spy_store(self, obs, state, actions, *args, **kwargs):
+    def spy_store(obs, state, actions, *args):
         stored.append(np.asarray(actions).shape)
-        return real_store(self, obs, state, actions, *args, **kwargs)
 
     def spy_step(self, actions):
         executed.append(np.asarray(actions).shape)
         return real_step(self, actions)
 
-    monkeypatch.setattr(SD3Learner, "store", spy_store)
+    _wrap_learner(monkeypatch, store=spy_store)
     monkeypatch.setattr(BatchedSearchEnv, "step", spy_step)
     run(RunConfig.from_scale("ma_sd3_tp", "smoke", 0, budget=1))
-    assert set(stored) == {(1, 4, 3)}
+    assert set(stored) == {(1, 1, 4, 3)}  # [S, B, N, 3]
     assert {s[1:] for s in executed} == {(4, 7)}
 
 

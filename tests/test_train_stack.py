@@ -163,45 +163,58 @@ def test_mixed_duplicate_or_empty_stacks_are_refused():
     assert a.stack_key() == b.stack_key() != cfg_for("ma_sd3", 0, budget=3).stack_key()
 
 
-def test_one_act_store_update_call_per_iteration_for_the_whole_stack(monkeypatch):
-    calls = {"act": [], "store": 0, "update": []}
-    real_act, real_store = stacked.PerSeedStack.act, stacked.PerSeedStack.store
-    real_update = stacked.PerSeedStack.update
+class SpyLearner:
+    """Wraps the stack's learner and records the loop's calls."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.acts: list[tuple[int, int]] = []
+        self.stores: list[tuple[np.ndarray, np.ndarray]] = []  # (done [S], active [S])
+        self.updates: list[list[bool]] = []
+
+    def __getattr__(self, name: str):
+        return getattr(self.inner, name)
 
     def act(self, obs, state, explore, seed_mask=None):
         if explore:
-            calls["act"].append(np.asarray(obs).shape[:2])
-        return real_act(self, obs, state, explore, seed_mask)
-
-    def store(self, *args, **kwargs):
-        calls["store"] += 1
-        return real_store(self, *args, **kwargs)
-
-    def update(self, seed_mask=None):
-        calls["update"].append(np.asarray(seed_mask).tolist())
-        return real_update(self, seed_mask)
-
-    monkeypatch.setattr(stacked.PerSeedStack, "act", act)
-    monkeypatch.setattr(stacked.PerSeedStack, "store", store)
-    monkeypatch.setattr(stacked.PerSeedStack, "update", update)
-    cfgs = [cfg_for("ma_sd3", s, budget=2) for s in SEEDS]
-    results = run_stack(cfgs)
-    steps = [r.episodes[-1]["env_steps"] for r in results]
-    assert len(calls["update"]) == calls["store"] == len(calls["act"]) == max(steps)
-    assert set(calls["act"]) == {(3, 1)}  # [S, B=1] per iteration
-    # a seed leaves the mask once its budget is spent
-    per_seed = np.array(calls["update"]).sum(0)
-    assert per_seed.tolist() == steps
-
-
-def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch):
-    dones = []
-    real_store = stacked.PerSeedStack.store
+            self.acts.append(np.asarray(obs).shape[:2])
+        return self.inner.act(obs, state, explore=explore, seed_mask=seed_mask)
 
     def store(self, obs, state, actions, rewards, next_obs, next_state, done, active=None):
-        dones.append((np.asarray(done)[:, 0].copy(), np.asarray(active)[:, 0].copy()))
-        return real_store(self, obs, state, actions, rewards, next_obs, next_state, done, active)
+        self.stores.append((np.asarray(done)[:, 0].copy(), np.asarray(active)[:, 0].copy()))
+        return self.inner.store(obs, state, actions, rewards, next_obs, next_state, done, active)
 
+    def update(self, seed_mask=None):
+        self.updates.append(np.asarray(seed_mask).tolist())
+        return self.inner.update(seed_mask=seed_mask)
+
+
+@pytest.fixture
+def spy(monkeypatch) -> list[SpyLearner]:
+    made: list[SpyLearner] = []
+    real = stacked.make_stacked_learner
+
+    def make(*args, **kwargs):
+        made.append(SpyLearner(real(*args, **kwargs)))
+        return made[-1]
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", make)
+    return made
+
+
+def test_one_act_store_update_call_per_iteration_for_the_whole_stack(spy):
+    cfgs = [cfg_for("ma_sd3", s, budget=2) for s in SEEDS]
+    results = run_stack(cfgs)
+    calls = spy[0]
+    steps = [r.episodes[-1]["env_steps"] for r in results]
+    assert len(calls.updates) == len(calls.stores) == len(calls.acts) == max(steps)
+    assert set(calls.acts) == {(3, 1)}  # [S, B=1] per iteration
+    # a seed leaves the mask once its budget is spent
+    assert np.array(calls.updates).sum(0).tolist() == steps
+    assert np.array([a for _, a in calls.stores]).sum(0).tolist() == steps
+
+
+def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch, spy):
     real_step = BatchedSearchEnv.step
     truncated = []
 
@@ -210,15 +223,15 @@ def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch):
         truncated.append(np.asarray(out.info["truncated"]).copy())
         return out
 
-    monkeypatch.setattr(stacked.PerSeedStack, "store", store)
     monkeypatch.setattr(BatchedSearchEnv, "step", step)
     # a cap of 2 slots truncates the episodes that are not discarded first
     cfgs = [cfg_for("ma_td3", s, budget=3, max_slots=2) for s in SEEDS]
     run_stack(cfgs)
     train_trunc = [t for t in truncated if t.shape == (3,)]  # eval envs have 2 rows
-    assert len(train_trunc) == len(dones)
+    stores = spy[0].stores
+    assert len(train_trunc) == len(stores)
     n_truncated = 0
-    for (done, active), trunc in zip(dones, train_trunc, strict=True):
+    for (done, active), trunc in zip(stores, train_trunc, strict=True):
         n_truncated += int((trunc & active).sum())
         assert not (done & trunc).any()
     assert n_truncated > 0
@@ -294,3 +307,104 @@ def _delta(directions: list[int]) -> np.ndarray:
     from uavsearch.env import codec
 
     return codec.DIRECTIONS[np.array(directions)]
+
+
+# ----------------------------------------------------------------------------- recipe in the loop
+
+RECIPE_CASES = [
+    ("ma_td3", {"codec": "unbiased", "observation": "egocentric", "warmup": "local_offload"}),
+    ("ma_sd3", {"warmup": "heuristic"}),
+    ("ma_sd3_tp", {"warmup": "heuristic", "codec": "unbiased"}),
+]
+
+
+@pytest.mark.parametrize(("algorithm", "recipe"), RECIPE_CASES)
+def test_recipe_runs_are_seed_independent_in_a_stack(algorithm: str, recipe: dict):
+    cfgs = [cfg_for(algorithm, s, budget=3, **recipe) for s in (0, 1)]
+    together = run_stack(cfgs)
+    for cfg, res in zip(cfgs, together, strict=True):
+        assert_same_result(run(cfg), res)
+
+
+def test_envs_get_the_learners_codec_and_observation(monkeypatch):
+    made = []
+    real_init = BatchedSearchEnv.__init__
+
+    def init(self, scenario, batch_size, **kwargs):
+        made.append((batch_size, kwargs.get("codec"), kwargs.get("observation")))
+        real_init(self, scenario, batch_size, **kwargs)
+
+    monkeypatch.setattr(BatchedSearchEnv, "__init__", init)
+    run_stack([cfg_for("ma_ddpg", s, codec="unbiased", observation="egocentric") for s in (0, 1)])
+    assert {b for b, _, _ in made} >= {2, 4}  # training env (2 seeds), a 2-seed eval env
+    assert {(c, o) for _, c, o in made} == {("unbiased", "egocentric")}
+
+
+class ActionSpy(SpyLearner):
+    def __init__(self, inner) -> None:
+        super().__init__(inner)
+        self.actions: list[np.ndarray] = []
+
+    def store(self, obs, state, actions, *args):
+        self.actions.append(np.asarray(actions)[:, 0].copy())  # [S, N, A]
+        return super().store(obs, state, actions, *args)
+
+
+@pytest.fixture
+def action_spy(monkeypatch) -> list[ActionSpy]:
+    made: list[ActionSpy] = []
+    real = stacked.make_stacked_learner
+
+    def make(*args, **kwargs):
+        made.append(ActionSpy(real(*args, **kwargs)))
+        return made[-1]
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", make)
+    return made
+
+
+def test_local_offload_warmup_forces_the_offloading_proxies_to_minus_one(action_spy):
+    warmup = 60
+    run(cfg_for("ma_td3", 0, budget=30, warmup_steps=warmup, warmup="local_offload"))
+    actions = np.concatenate(action_spy[0].actions)  # [steps, N, 7] of the one seed
+    assert len(actions) > warmup + 20
+    during, after = actions[:warmup], actions[warmup:]
+    forced = during[..., 2:4] == -1.0
+    assert 0.8 < forced.mean() < 0.97  # 0.9 per (agent, dim)
+    assert not (during[..., [0, 1, 4, 5, 6]] == -1.0).any()  # uniform elsewhere
+    assert (after[..., 2:4] == -1.0).mean() < 0.5  # the learner's own actions afterwards
+
+
+def test_uniform_warmup_leaves_the_offloading_proxies_alone(action_spy):
+    run(cfg_for("ma_td3", 0, budget=10, warmup_steps=30))
+    during = np.concatenate(action_spy[0].actions)[:30]
+    assert not (during[..., 2:4] == -1.0).any()
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_sd3_tp"])
+def test_heuristic_warmup_acts_with_greedy_local_plus_noise(action_spy, algorithm: str):
+    """The first training episode replayed by hand: clip(greedy_local + N(0, 0.3)), the noise
+    from the seed's warm-up generator; ma_sd3_tp keeps the rule's (hx, hy, z)."""
+    from uavsearch.baselines import make_policy
+
+    cfg = cfg_for(algorithm, 0, budget=2, warmup_steps=500, warmup="heuristic")
+    res = run(cfg)
+    stored = np.concatenate(action_spy[0].actions)  # [steps, N, A]
+    env = BatchedSearchEnv(cfg.scenario, 1)
+    env.reset([train.train_reset_seed(0, 0)])
+    rule = make_policy("greedy_local", env, 0)
+    rng = np.random.default_rng([0, stacked._WARMUP_STREAM])
+    first_episode = res.episodes[[r["phase"] for r in res.episodes].index("train")]["env_steps"]
+    for t in range(first_episode):
+        proxies = rule.act(env)
+        if algorithm == "ma_sd3_tp":
+            proxies = proxies[..., 4:7]
+        expected = np.clip(proxies[0] + rng.normal(0.0, 0.3, proxies[0].shape), -1.0, 1.0)
+        np.testing.assert_allclose(stored[t], expected, rtol=0, atol=1e-6)  # float32 store
+        executed = expected[None]
+        if algorithm == "ma_sd3_tp":
+            executed = env.trajectory_only_actions(executed)
+        env.step(executed.astype(np.float32))
+    assert bool(env.done[0])
+    if algorithm == "ma_sd3":  # the rule's GV computes locally (proxy -1), uniform would be 0
+        assert stored[:first_episode, :, 3].mean() < -0.75
