@@ -299,3 +299,28 @@ def test_update_flushes_denormals_only_inside_and_restores_them():
     assert learner.update()
     tiny = float(np.float64(1e-310))  # a float64 subnormal
     assert tiny * 1.0 != 0.0  # would be 0 if the flush-to-zero flag leaked out of update()
+
+
+def test_recipes_set_the_levers_and_are_recorded():
+    from uavsearch.agents import RECIPE_FIELDS, RECIPES
+
+    paper = LearnerConfig.from_scale("quick")
+    assert paper == LearnerConfig.from_scale("quick", recipe="paper")
+    assert (paper.codec, paper.observation, paper.warmup) == ("landed", "paper", "uniform")
+    assert (paper.actor_preact_penalty, paper.reward_scale) == (0.0, 1.0)
+    v1 = LearnerConfig.from_scale("paper", recipe="v1")
+    assert (v1.codec, v1.observation, v1.warmup) == ("unbiased", "egocentric", "local_offload")
+    assert v1.actor_preact_penalty == 1e-3 and v1.hidden_sizes == (256, 256, 128)
+    assert LearnerConfig.from_scale("quick", recipe="v1", codec="landed").codec == "landed"
+    for name, preset in RECIPES.items():
+        assert set(RECIPE_FIELDS) <= set(preset), name
+    recorded = v1.to_dict()
+    assert {k: recorded[k] for k in RECIPE_FIELDS} == RECIPES["v1"]
+    with pytest.raises(UserInputError, match="recipe: unknown recipe 'v9'; allowed: paper, v1"):
+        LearnerConfig.from_scale("quick", recipe="v9")
+    with pytest.raises(UserInputError, match="learner:reward_scale"):
+        LearnerConfig.from_scale("quick", reward_scale=0.0)
+    with pytest.raises(UserInputError, match="learner:actor_preact_penalty"):
+        LearnerConfig.from_scale("quick", actor_preact_penalty=-1.0)
+    with pytest.raises(UserInputError, match="learner:codec"):
+        LearnerConfig.from_scale("quick", codec="fancy")

@@ -216,3 +216,66 @@ def test_agent_k_actor_loss_reaches_only_agent_k_actor(algorithm):
                 else:
                     assert torch.count_nonzero(w.grad[m]) == 0
         assert all(p.grad is None for c in critics for p in c.parameters())  # critics untouched
+
+
+# ---------------------------------------------------------------- target clamp and recipe levers
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3"])
+def test_noisy_target_action_is_clamped_to_the_action_box(algorithm):
+    """Saturated target actors (tanh = 1 exactly): with the clamp of pi'(o') + noise to [-1, 1]
+    (algorithms.md f.14) positive noise cannot move the target action, so y equals the y with
+    zero noise; without the clamp the critics would see actions up to 1 + target_noise_clip."""
+    learner = _filled(algorithm)
+    actor = learner.actor_targets if algorithm == "ma_sd3" else learner.actor_target
+    with torch.no_grad():
+        actor.biases[-1][:] = 50.0  # tanh(50) == 1.0 in float64
+        for w in actor.weights[-1:]:
+            w.zero_()
+    plan = learner.draw_plan()
+    key = "indices0" if algorithm == "ma_sd3" else "indices"
+    noise = plan["noise0"] if algorithm == "ma_sd3" else plan["noise"]
+    batch = learner.stack.replay.gather(plan[key])
+
+    def target(eps):
+        if algorithm == "ma_sd3":
+            return learner.target_value(0, batch, eps)
+        return learner.target_value(batch, eps)
+
+    positive = noise.abs() + 0.05
+    y_zero = target(torch.zeros_like(noise))
+    torch.testing.assert_close(target(positive), y_zero, atol=0, rtol=0)
+    assert not torch.allclose(target(-positive), y_zero)  # negative noise does move it
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
+def test_actor_preact_penalty_adds_coef_times_mean_square_preactivation(algorithm):
+    coef = 0.25
+    plain, penalised = _filled(algorithm), _filled(algorithm, actor_preact_penalty=coef)
+    plan = plain.draw_plan()
+    if algorithm == "ma_sd3":
+        batches = [plain.stack.replay.gather(plan[f"indices{i}"]) for i in (0, 1)]
+        diff = penalised.actor_loss_per_agent(batches) - plain.actor_loss_per_agent(batches)
+        obs = torch.cat([b.own_obs for b in batches])
+        diff = diff.flatten()
+    else:
+        batch = plain.stack.replay.gather(plan["indices"])
+        diff = penalised.actor_loss_per_agent(batch) - plain.actor_loss_per_agent(batch)
+        obs = batch.own_obs
+    pre = mlp_forward(plain.actor.layers(), obs)  # same init: same seed
+    expected = coef * (pre**2).mean(dim=(1, 2))
+    torch.testing.assert_close(diff.detach(), expected.detach(), atol=1e-12, rtol=1e-9)
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
+def test_reward_scale_multiplies_the_reward_in_the_target(algorithm):
+    learner = _filled(algorithm, reward_scale=3.0)
+    plan = learner.draw_plan()
+    key = "indices0" if algorithm == "ma_sd3" else "indices"
+    batch = learner.stack.replay.gather(plan[key])
+    batch.done.fill_(1.0)  # terminal: y = reward_scale * r
+    if algorithm == "ma_sd3":
+        y = learner.target_value(0, batch, plan["noise0"])
+    elif algorithm == "ma_td3":
+        y = learner.target_value(batch, plan["noise"])
+    else:
+        y = learner.target_value(batch)
+    torch.testing.assert_close(y, 3.0 * batch.rewards, atol=0, rtol=0)

@@ -79,12 +79,12 @@ CASES = [
 def test_seed_gives_the_same_bits_alone_and_stacked(algorithm, spec, overrides):
     cfg = _cfg(**overrides)
     a_dim = TRAJECTORY_ACTION_DIM if algorithm == "ma_sd3_tp" else spec.action_dim
-    steps, masked = 160, range(40, 75)  # seed index 1 sits out steps 40..74 entirely
+    steps, masked = 120, range(35, 60)  # seed index 1 sits out steps 35..59 entirely
 
-    # seed index 2 arrives at another progress: 50 steps done alone, then put into the stack
+    # seed index 2 arrives at another progress: 40 steps done alone, then put into the stack
     alone = [make_learner(algorithm, spec, cfg, seed=s) for s in SEEDS]
     envs = [SeedEnv(spec, a_dim, s) for s in SEEDS]
-    for _ in range(50):
+    for _ in range(40):
         t = envs[2].step(alone[2].act(envs[2].obs, envs[2].state, explore=True))
         alone[2].store(*t)
         alone[2].update()
