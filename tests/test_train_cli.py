@@ -6,6 +6,7 @@ import json
 import os
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -217,3 +218,43 @@ def test_results_bad_folder_exits_2(tmp_path: Path, setup: str, needle: str):
     res = invoke("results", str(target))
     assert res.exit_code == 2 and needle in res.output, res.output
     assert res.output.count("error:") == 1
+
+
+def test_seeds_parse_ranges_and_lists():
+    from uavsearch.cli.train_cmds import parse_seeds
+
+    assert parse_seeds("0-9") == list(range(10))
+    assert parse_seeds("0,2,5-7") == [0, 2, 5, 6, 7]
+    assert parse_seeds("3") == [3]
+
+
+@pytest.mark.parametrize(
+    ("value", "needle"),
+    [("a-b", "not a seed list"), ("-3", "not a seed list"), ("5-2", "is empty"),
+     ("0-3,2", "given twice"), ("0-5000", "at most 1000 seeds")],
+)  # fmt: skip
+def test_bad_seed_lists_exit_2(tmp_path: Path, value: str, needle: str):
+    res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seeds", value,
+                 "--results", str(tmp_path / "r"))  # fmt: skip
+    assert res.exit_code == 2 and res.output.startswith("error: --seeds: "), res.output
+    assert needle in res.output and not (tmp_path / "r").exists()
+
+
+def test_seed_and_seeds_together_are_refused(tmp_path: Path):
+    res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seed", "1", "--seeds", "0-2",
+                 "--results", str(tmp_path / "r"))  # fmt: skip
+    assert res.exit_code == 2 and "error: --seeds: give --seed N or --seeds LIST" in res.output
+
+
+def test_seeds_train_one_stack_with_the_rows_of_each_seed_alone(tmp_path: Path):
+    stack, alone = tmp_path / "stack", tmp_path / "alone"
+    common = ["--algo", "ma_td3", "--scale", "smoke", "--episodes", "3", "--quiet"]
+    res = invoke("train", *common, "--seeds", "0-1,3", "--results", str(stack))
+    assert res.exit_code == 0, res.output
+    assert all(res.output.count(f"seed {s}: cell ") == 1 for s in (0, 1, 3)), res.output
+    assert len(results.finished_cells(stack)) == 3
+    assert invoke("train", *common, "--seed", "3", "--results", str(alone)).exit_code == 0
+    a = results.load(stack)
+    a = a[a["seed"] == 3].drop(columns="wall_s").reset_index(drop=True)
+    b = results.load(alone).drop(columns="wall_s").reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b)

@@ -30,7 +30,15 @@ def train(
     ),
     task: str = typer.Option("uavsearch", "--task", help="uavsearch or gym:<Gymnasium id>."),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
-    seed: int = typer.Option(0, "--seed", help="Run seed (the replication unit), >= 0."),
+    seed: int | None = typer.Option(
+        None, "--seed", help="Run seed (the replication unit), >= 0 (default 0)."
+    ),
+    seeds: str | None = typer.Option(
+        None,
+        "--seeds",
+        help="Several seeds trained together as one stack, e.g. 0-9 or 0,2,5-7; each seed's "
+        "cell is written as soon as it finishes (same rows as training it alone).",
+    ),
     episodes: int | None = typer.Option(
         None, "--episodes", help="Training episodes (task uavsearch; default: the scale's)."
     ),
@@ -66,13 +74,19 @@ def train(
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
-    """Train (or evaluate a baseline) for one seed and write the cell to --results."""
+    """Train (or evaluate a baseline) for one seed (or a stack of --seeds); write each cell.
+
+    With --seeds and --checkpoint, seed s keeps <checkpoint>/<cell_id>/ and a rerun resumes
+    every seed; finished seeds are written at once, so an interruption loses none of them.
+    """
     with user_errors():
-        cfg = _build_config(
+        if seed is not None and seeds is not None:
+            raise UserInputError("seeds", "give --seed N or --seeds LIST, not both")
+        seed_list = parse_seeds(seeds) if seeds is not None else [0 if seed is None else seed]
+        options = dict(
             algo=algo,
             task=task,
             scale=scale,
-            seed=seed,
             episodes=episodes,
             steps=steps,
             eval_every=eval_every,
@@ -84,6 +98,8 @@ def train(
             jammer_power_w=jammer_power_w,
             beta=beta,
         )
+        cfgs = [_build_config(seed=s, **options) for s in seed_list]  # type: ignore[arg-type]
+        cfg = cfgs[0]
         if threads < 1:
             raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
         # every output location is checked before any work: a run is never lost at the end
@@ -97,6 +113,9 @@ def train(
         from uavsearch.errors import DivergenceError
 
         torch.set_num_threads(threads)
+        if seeds is not None:
+            _train_stack(cfgs, results_dir, checkpoint_dir, quiet)
+            return
         typer.echo(
             f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
             f"{cfg.budget} {'steps' if cfg.is_gym else 'episodes'}, cell {cfg.cell_id()}",
@@ -115,6 +134,69 @@ def train(
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
         part = results.write_cell(results_dir, result, {"command": "uavsearch train"})
         typer.echo(_run_summary(result, part))
+
+
+#: at most this many seeds in one ``--seeds`` list
+MAX_SEEDS = 1000
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0-9"`` or ``"0,2,5-7"`` -> sorted distinct seeds; bad text raises UserInputError."""
+    seeds: list[int] = []
+    for part in text.replace(" ", "").split(","):
+        low, dash, high = part.partition("-")
+        try:
+            first = int(low)
+            last = int(high) if dash else first
+        except ValueError:
+            raise UserInputError(
+                "seeds", f"{text!r} is not a seed list; use e.g. 0-9 or 0,2,5-7 (seeds >= 0)"
+            ) from None
+        if last < first:
+            raise UserInputError("seeds", f"range {part} is empty; write low-high, e.g. 0-9")
+        if last - first + 1 + len(seeds) > MAX_SEEDS:
+            raise UserInputError("seeds", f"at most {MAX_SEEDS} seeds in one stack")
+        seeds.extend(range(first, last + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise UserInputError("seeds", f"seed(s) {repeated} given twice in {text!r}")
+    return sorted(seeds)
+
+
+def _train_stack(cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool):
+    """Train one stack of seeds (``train.run_stack``), writing each cell as its seed finishes."""
+    from uavsearch import results, train
+    from uavsearch.errors import DivergenceError
+
+    cfg = cfgs[0]
+    typer.echo(
+        f"{cfg.algorithm} on {cfg.task}, seeds {', '.join(str(c.seed) for c in cfgs)} "
+        f"(one stack), scale {cfg.scale}: {cfg.budget} "
+        f"{'steps' if cfg.is_gym else 'episodes'} each",
+        err=True,
+    )
+    written: list[int] = []
+
+    def on_seed_done(result: Any) -> None:
+        part = results.write_cell(results_dir, result, {"command": "uavsearch train --seeds"})
+        written.append(result.config.seed)
+        typer.echo(
+            f"seed {result.config.seed}: " + _run_summary(result, part).replace("\n", "\n  ")
+        )
+
+    try:
+        with _ProgressBar(enabled=not quiet) as bar:
+            train.run_stack(
+                cfgs, checkpoint_dir=checkpoint_dir, progress=bar.update, on_seed_done=on_seed_done
+            )
+    except DivergenceError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        typer.echo(f"written: seeds {written or 'none'}; the others were not", err=True)
+        raise typer.Exit(code=EXIT_DIVERGED) from None
+    except KeyboardInterrupt:
+        hint = "rerun the same command to resume" if checkpoint_dir else "the others were not"
+        typer.echo(f"interrupted; written: seeds {written or 'none'}; {hint}", err=True)
+        raise typer.Exit(code=EXIT_INTERRUPTED) from None
 
 
 def results_cmd(
@@ -260,9 +342,9 @@ class _ProgressBar:
         self.enabled = enabled
         self._terminal = terminal
         self._progress: Any = None
-        self._task: Any = None
+        self._tasks: dict[int, Any] = {}
         self._plain = False
-        self._last_tenth = -1
+        self._last_tenth: dict[int, int] = {}
 
     def __enter__(self) -> _ProgressBar:
         if self.enabled:
@@ -306,8 +388,8 @@ class _ProgressBar:
             return
         if self._progress is None:
             return
-        if self._task is None:
-            self._task = self._progress.add_task(
+        if p.seed not in self._tasks:
+            self._tasks[p.seed] = self._progress.add_task(
                 f"{p.algorithm} seed {p.seed}", total=p.total, unit=p.unit, metrics=""
             )
         short = "u" if p.metric == "avg_uncertainty" else "return"
@@ -315,13 +397,13 @@ class _ProgressBar:
             f"train {short} {_fmt(p.last_train)}  eval {short} {_fmt(p.last_eval)}  "
             f"{p.steps_per_s:.0f} steps/s"
         )
-        self._progress.update(self._task, completed=p.done, metrics=metrics)
+        self._progress.update(self._tasks[p.seed], completed=p.done, metrics=metrics)
 
     def _plain_line(self, p: Any) -> None:
         tenth = self.PLAIN_LINES * p.done // max(p.total, 1)
-        if tenth == self._last_tenth:
+        if tenth == self._last_tenth.get(p.seed):
             return
-        self._last_tenth = tenth
+        self._last_tenth[p.seed] = tenth
         short = "u" if p.metric == "avg_uncertainty" else "return"
         typer.echo(
             f"{p.algorithm} seed {p.seed}: {p.done}/{p.total} {p.unit}, "
