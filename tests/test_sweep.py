@@ -275,7 +275,7 @@ def test_cli_serial_smoke_uses_results_scale_by_default(tmp_path, monkeypatch):
         (SMALL.format(seeds=1).replace("0.6]", "1.6]"), [], ["grid.detection_accuracy", "(0, 1)"]),
         (SMALL.format(seeds=1), ["--scale", "huge"], ["scale", "smoke"]),
         (SMALL.format(seeds=1), ["--backend", "dask"], ["backend", "ray, serial"]),
-        (SMALL.format(seeds=1), ["--max-concurrent", "0"], ["max_concurrent", ">= 1"]),
+        (SMALL.format(seeds=1), ["--max-concurrent", "0"], ["--max-concurrent", ">= 1"]),
         (SMALL.format(seeds=1), ["--cpus-per-trial", "0"], ["--cpus-per-trial"]),
         (SMALL.format(seeds=1), ["--max-failures", "-2"], ["--max-failures"]),
         (SMALL.format(seeds=1), ["--backend", "serial", "--address", "auto"], ["address"]),
@@ -355,9 +355,11 @@ def test_resume_after_sigkill_gives_exactly_the_uninterrupted_rows(tmp_path, ray
     text = """
 name = "resume"
 algorithms = ["ma_sd3"]
-seeds = 3
+seeds = 2
 [scenario]
 pairs = 2
+[grid]
+detection_accuracy = [0.3, 0.6]
 [scales.smoke]
 run.budget = 24
 run.eval_every = 12
@@ -367,8 +369,20 @@ run.checkpoint_every = 2
     spec, path = _spec(tmp_path, text, "resume.toml")
     ids = {c.cell_id() for c in spec.cells("smoke")}
     out = tmp_path / "res"
-    cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep", str(path),
-           "--scale", "smoke", "--results", str(out), "--quiet"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-c",
+        "from uavsearch.cli import main; main()",
+        "sweep",
+        str(path),
+        "--scale",
+        "smoke",
+        "--results",
+        str(out),
+        "--quiet",
+        "--max-concurrent",
+        "1",
+    ]  # fmt: skip  (one stack of 2 seeds after the other)
     log = tmp_path / "driver.log"
     with log.open("wb") as handle:  # a file, not a pipe: a full pipe would stall the driver
         driver = subprocess.Popen(

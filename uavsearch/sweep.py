@@ -19,6 +19,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import logging
+import math
 import os
 import shutil
 import socket
@@ -44,6 +45,8 @@ from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
 BACKENDS = ("ray", "serial")
+#: Where a sweep's stacks train (cuda: one GPU per trial, declared to Tune).
+SWEEP_DEVICES = ("cpu", "cuda")
 #: Seconds to wait for a TCP answer from ``--address`` before giving up with one line.
 CONNECT_TIMEOUT_S = 5.0
 #: Trials per ``Tuner.fit``: a sweep of many cells runs as several Tune experiments, so Tune's
@@ -154,10 +157,14 @@ def run_cells(
     backend: str = "ray",
     progress: bool = True,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
+    device: str = "cpu",
 ) -> SweepSummary:
     """Run the cells not yet in ``results_dir``; returns what happened.
 
-    ``backend="ray"`` runs one Tune trial per cell: on the cluster at ``address`` if given
+    Cells that differ only in their seed train together as one stack (``train.run_stack``):
+    one trial per stack, with ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU
+    declared to Tune; each seed's parts are written as it finishes. ``backend="ray"`` runs the
+    trials on the cluster at ``address`` if given
     (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
     with every core (a Ray already initialised in this process is reused and left running).
     ``backend="serial"`` runs the same cells in this process, one after another.
@@ -169,6 +176,8 @@ def run_cells(
     :class:`SweepInterrupted` (a KeyboardInterrupt) carrying the summary so far.
     """
     check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+    if device not in SWEEP_DEVICES:
+        raise UserInputError("device", f"must be one of {', '.join(SWEEP_DEVICES)}, got {device!r}")
     if connect_timeout_s <= 0:
         raise UserInputError("connect_timeout", f"must be > 0 seconds, got {connect_timeout_s}")
     t0 = time.perf_counter()
@@ -201,7 +210,9 @@ def run_cells(
                 tracker = _Progress(len(pending), enabled=progress)
                 try:
                     if backend == "serial":
-                        _run_serial(pending, root, tracker, summary, cpus_per_trial, max_failures)
+                        _run_serial(
+                            pending, root, tracker, summary, cpus_per_trial, max_failures, device
+                        )
                     else:
                         _run_ray(
                             pending,
@@ -212,6 +223,7 @@ def run_cells(
                             max_concurrent=max_concurrent,
                             cpus=cpus_per_trial,
                             max_failures=max_failures,
+                            device=device,
                         )
                 except KeyboardInterrupt:
                     summary.interrupted = True
@@ -316,7 +328,53 @@ def dry_run_text(
     return "\n".join(lines)
 
 
-# ----------------------------------------------------------------------------- one cell
+# ----------------------------------------------------------------------------- one stack
+
+
+def run_one_stack(
+    cell_jsons: Sequence[str],
+    results_dir: str,
+    cpus: int,
+    report: Callable[[dict[str, Any]], None] | None = None,
+    cell_meta: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Train and write the seeds of one stack (the body of a trial, both backends).
+
+    ``cell_jsons``: RunConfigs with one stack key. Seeds already finished in the ledger are
+    left out (a retried trial goes on with the rest), the others train together in
+    ``train.run_stack`` from their checkpoints ``<results>/_checkpoints/<cell_id>/``; each
+    seed's parts are written the moment it finishes (``on_seed_done``) and its checkpoint is
+    removed. ``results_dir`` must be absolute (a Tune trial may run elsewhere). Returns a few
+    scalars, ``cell_wall_s`` per cell written.
+    """
+    threads = _limit_torch_threads(cpus)
+    root = Path(results_dir)
+    cfgs = [RunConfig.model_validate_json(text) for text in cell_jsons]
+    done = results.scan(root, [c.cell_id() for c in cfgs]).finished
+    cfgs = [c for c in cfgs if c.cell_id() not in done]
+    t0 = time.perf_counter()
+    walls: dict[str, float] = {}
+    meta = {**(cell_meta or {}), "torch_threads": threads, "stack_seeds": [c.seed for c in cfgs]}
+
+    def write(result: train.RunResult) -> None:
+        cell_id = result.config.cell_id()
+        results.write_cell(root, result, {**meta, "resumed_from": result.resumed_from})
+        shutil.rmtree(root / "_checkpoints" / cell_id, ignore_errors=True)
+        walls[cell_id] = time.perf_counter() - t0
+        if report is not None:
+            report({"cell_done": cell_id, "cell_wall_s": walls[cell_id]})
+
+    if cfgs:
+        callback = _progress_callback(report) if report is not None else None
+        train.run_stack(
+            cfgs, checkpoint_dir=root / "_checkpoints", progress=callback, on_seed_done=write
+        )
+    return {
+        "cells": list(walls),
+        "cell_wall_s": walls,
+        "stack_wall_s": time.perf_counter() - t0,
+        "torch_threads": threads,
+    }
 
 
 def run_one_cell(
@@ -326,27 +384,10 @@ def run_one_cell(
     report: Callable[[dict[str, Any]], None] | None = None,
     cell_meta: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Run and write one cell (the body of a trial, both backends); returns a few scalars.
-
-    ``results_dir`` must be absolute (a Tune trial may run in another working directory).
-    """
-    threads = _limit_torch_threads(cpus)
-    cfg = RunConfig.model_validate_json(cell_json)
-    cell_id = cfg.cell_id()
-    root = Path(results_dir)
-    checkpoint_dir = root / "_checkpoints" / cell_id
-    t0 = time.perf_counter()
-    callback = _progress_callback(report) if report is not None else None
-    result = train.run(cfg, checkpoint_dir=checkpoint_dir, progress=callback)
-    meta = {**(cell_meta or {}), "torch_threads": threads, "resumed_from": result.resumed_from}
-    results.write_cell(root, result, meta)
-    shutil.rmtree(checkpoint_dir, ignore_errors=True)
-    return {
-        "cell_id": cell_id,
-        "rows": len(result.episodes),
-        "cell_wall_s": time.perf_counter() - t0,
-        "torch_threads": threads,
-    }
+    """One cell as a stack of one seed (see :func:`run_one_stack`)."""
+    out = run_one_stack([cell_json], results_dir, cpus, report, cell_meta)
+    cell_id = RunConfig.model_validate_json(cell_json).cell_id()
+    return {"cell_id": cell_id, "cell_wall_s": out["cell_wall_s"].get(cell_id, 0.0), **out}
 
 
 def _limit_torch_threads(cpus: int) -> int:
@@ -376,23 +417,31 @@ def _progress_callback(report: Callable[[dict[str, Any]], None]) -> Callable[[An
     return callback
 
 
-def _tune_trainable(config: dict[str, Any], jobs: dict[str, str], settings: dict[str, Any]):
-    """The Tune function trainable: one cell. The trial's config holds only the cell id (Tune
-    keeps every trial's config in its experiment state); the cell JSONs and the shared
+def _tune_trainable(config: dict[str, Any], jobs: dict[str, list[str]], settings: dict[str, Any]):
+    """The Tune function trainable: one stack. The trial's config holds only the stack's id
+    (Tune keeps every trial's config in its experiment state); the cell JSONs and the shared
     settings come once per experiment through ``tune.with_parameters``."""
+    import ray
     from ray import tune
 
-    out = run_one_cell(
-        jobs[config["cell_id"]],
+    node = ray.get_runtime_context().get_node_id()
+    out = run_one_stack(
+        jobs[config["stack"]],
         settings["results_dir"],
         int(settings["cpus"]),
         report=tune.report,
-        cell_meta={"launch": settings["launch"]},
+        cell_meta={"launch": settings["launch"], "ray_node_id": node},
     )
-    tune.report(out)
+    tune.report({"stack_wall_s": out["stack_wall_s"], "cells_written": len(out["cells"])})
 
 
 # ----------------------------------------------------------------------------- backends
+
+
+def _jobs(pending: Sequence[RunConfig], device: str) -> list[list[RunConfig]]:
+    """The stacks to train: pending cells grouped by stack key, on ``device``."""
+    cells = [c if c.device == device else c.model_copy(update={"device": device}) for c in pending]
+    return group_stacks(cells)
 
 
 def _run_serial(
@@ -402,33 +451,62 @@ def _run_serial(
     summary: SweepSummary,
     cpus: int,
     max_failures: int,
+    device: str = "cpu",
 ) -> None:
-    """The same cells in this process: retries resume from the cell's checkpoint."""
+    """The same stacks in this process: retries resume from the seeds' checkpoints; a stack
+    that still fails is split into single seeds, so one bad seed fails only its own cell."""
     saved_threads = torch.get_num_threads()
     try:
-        for cfg in pending:
-            cell_id, cell_json = cfg.cell_id(), cfg.model_dump_json()
-            tracker.started(cfg)
+        queue = [(job, True) for job in _jobs(pending, device)]
+        while queue:
+            job, may_split = queue.pop(0)
+            for cfg in job:
+                tracker.started(cfg)
+            jsons = [c.model_dump_json() for c in job]
+            error = ""
             for attempt in range(max_failures + 1):
                 try:
-                    out = run_one_cell(
-                        cell_json, str(root), cpus, cell_meta={"launch": summary.launch}
+                    out = run_one_stack(
+                        jsons, str(root), cpus, cell_meta={"launch": summary.launch}
                     )
                 except Exception:  # noqa: BLE001 - any trial error is recorded, the sweep goes on
                     error = traceback.format_exc()
                     if attempt < max_failures:
-                        tracker.retrying(cfg, error)
+                        for cfg in job:
+                            tracker.retrying(cfg, error)
                         continue
-                    results.record_failure(root, cell_id, cell_json, error)
-                    summary.failed[cell_id] = error
-                    tracker.failed(cfg, error)
                 else:
-                    summary.finished.append(cell_id)
-                    summary.cell_wall_s[cell_id] = out["cell_wall_s"]
-                    tracker.finished(cfg, out["cell_wall_s"])
+                    error = ""
+                    for cfg in job:
+                        wall = out["cell_wall_s"].get(cfg.cell_id(), 0.0)
+                        summary.finished.append(cfg.cell_id())
+                        summary.cell_wall_s[cfg.cell_id()] = wall
+                        tracker.finished(cfg, wall)
                 break
+            if not error:
+                continue
+            left = _unfinished(root, job, summary, tracker)
+            if may_split and len(left) > 1:
+                queue[:0] = [([cfg], False) for cfg in left]
+                continue
+            for cfg in left:
+                results.record_failure(root, cfg.cell_id(), cfg.model_dump_json(), error)
+                summary.failed[cfg.cell_id()] = error
+                tracker.failed(cfg, error)
     finally:
         torch.set_num_threads(saved_threads)
+
+
+def _unfinished(
+    root: Path, job: Sequence[RunConfig], summary: SweepSummary, tracker: _Progress
+) -> list[RunConfig]:
+    """The cells of a failed stack that have no part yet (the others count as finished)."""
+    done = results.scan(root, [c.cell_id() for c in job]).finished
+    for cfg in job:
+        if cfg.cell_id() in done and cfg.cell_id() not in summary.finished:
+            summary.finished.append(cfg.cell_id())
+            tracker.finished(cfg, math.nan)
+    return [cfg for cfg in job if cfg.cell_id() not in done]
 
 
 def _run_ray(
@@ -441,6 +519,7 @@ def _run_ray(
     max_concurrent: int | None,
     cpus: int,
     max_failures: int,
+    device: str = "cpu",
 ) -> None:
     for key, value in _TUNE_ENV.items():
         os.environ.setdefault(key, value)
@@ -451,44 +530,89 @@ def _run_ray(
     if started_here:
         _init_ray(ray, address)
     try:
-        cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
+        cluster = ray.cluster_resources()
+        cluster_cpus = int(cluster.get("CPU", 0))
         if cpus > cluster_cpus:
             raise UserInputError(
                 "cpus_per_trial",
                 f"must be <= the {cluster_cpus} CPUs of the Ray cluster, got {cpus}",
             )
-        by_id = {cfg.cell_id(): cfg for cfg in pending}
+        resources: dict[str, float] = {"cpu": cpus}
+        if device == "cuda":
+            if int(cluster.get("GPU", 0)) < 1:
+                raise UserInputError("device", "cuda needs a GPU in the Ray cluster; it has none")
+            resources["gpu"] = 1
         settings = {"results_dir": str(root), "cpus": cpus, "launch": summary.launch}
-        ids = list(by_id)
-        for batch, start in enumerate(range(0, len(ids), TRIALS_PER_TUNER)):
-            chunk = ids[start : start + TRIALS_PER_TUNER]
-            trainable = tune.with_parameters(
-                _tune_trainable,
-                jobs={cid: by_id[cid].model_dump_json() for cid in chunk},
-                settings=settings,
-            )
-            tuner = tune.Tuner(
-                tune.with_resources(trainable, {"cpu": cpus}),
-                param_space={"cell_id": tune.grid_search(chunk)},
-                tune_config=tune.TuneConfig(
-                    max_concurrent_trials=max_concurrent,
-                    trial_dirname_creator=_trial_dirname,
-                    reuse_actors=REUSE_ACTORS,
-                ),
-                run_config=tune.RunConfig(
-                    name=f"batch-{batch:04d}",
-                    storage_path=str(root / "_tune" / summary.launch),
-                    failure_config=tune.FailureConfig(max_failures=max_failures),
-                    verbose=0,
-                    callbacks=[_tune_callback(tune, tracker, by_id, summary)],
-                ),
-            )
-            with _quiet_loggers("ray.tune", "ray.train", "ray.air"):  # errors: progress + summary
-                tuner.fit()  # outcomes come from the callback and the Parquet ledger
+        jobs = _jobs(pending, device)
+        round_ = 0
+        while jobs:
+            failed = _tune_round(
+                tune, jobs, round_, root, tracker, summary, settings, resources,
+                max_concurrent=max_concurrent, max_failures=max_failures,
+            )  # fmt: skip
+            # a stack that failed after its retries is split into single seeds (once)
+            jobs = [[cfg] for job in failed if len(job) > 1 for cfg in job]
+            for job in failed:
+                for cfg in job if len(job) > 1 else ():
+                    summary.failed.pop(cfg.cell_id(), None)
+            round_ += 1
     finally:
         if started_here:
             ray.shutdown()
     _settle(pending, root, summary, record_failures=True)
+
+
+def _tune_round(
+    tune: Any,
+    jobs: list[list[RunConfig]],
+    round_: int,
+    root: Path,
+    tracker: _Progress,
+    summary: SweepSummary,
+    settings: dict[str, Any],
+    resources: dict[str, float],
+    *,
+    max_concurrent: int | None,
+    max_failures: int,
+) -> list[list[RunConfig]]:
+    """Run ``jobs`` (stacks) as Tune trials, at most TRIALS_PER_TUNER per Tuner; returns the
+    stacks with cells left unfinished after a trial error."""
+    by_stack = {f"r{round_}-{i}": job for i, job in enumerate(jobs)}
+    ids = list(by_stack)
+    errored: list[str] = []
+    for batch, start in enumerate(range(0, len(ids), TRIALS_PER_TUNER)):
+        chunk = ids[start : start + TRIALS_PER_TUNER]
+        trainable = tune.with_parameters(
+            _tune_trainable,
+            jobs={sid: [c.model_dump_json() for c in by_stack[sid]] for sid in chunk},
+            settings=settings,
+        )
+        tuner = tune.Tuner(
+            tune.with_resources(trainable, resources),
+            param_space={"stack": tune.grid_search(chunk)},
+            tune_config=tune.TuneConfig(
+                max_concurrent_trials=max_concurrent,
+                trial_dirname_creator=_trial_dirname,
+                reuse_actors=REUSE_ACTORS,
+            ),
+            run_config=tune.RunConfig(
+                name=f"round-{round_}-batch-{batch:04d}",
+                storage_path=str(root / "_tune" / settings["launch"]),
+                failure_config=tune.FailureConfig(max_failures=max_failures),
+                verbose=0,
+                callbacks=[_tune_callback(tune, tracker, by_stack, summary, errored)],
+            ),
+        )
+        with _quiet_loggers("ray.tune", "ray.train", "ray.air"):  # errors: progress + summary
+            tuner.fit()  # outcomes come from the callback and the Parquet ledger
+    failed = []
+    for sid in errored:
+        job = by_stack[sid]
+        done = results.scan(root, [c.cell_id() for c in job]).finished
+        left = [c for c in job if c.cell_id() not in done]
+        if left:
+            failed.append(left)
+    return failed
 
 
 def _init_ray(ray: Any, address: str | None) -> None:
@@ -519,29 +643,44 @@ def _init_ray(ray: Any, address: str | None) -> None:
 
 
 def _tune_callback(
-    tune: Any, tracker: _Progress, by_id: dict[str, RunConfig], summary: SweepSummary
+    tune: Any,
+    tracker: _Progress,
+    by_stack: dict[str, list[RunConfig]],
+    summary: SweepSummary,
+    errored: list[str],
 ) -> Any:
-    """A Tune callback: progress lines, and each trial's final error or wall time into
-    ``summary`` (built here because Ray is imported lazily)."""
+    """A Tune callback: progress lines, each seed's wall time as its part is written, and each
+    stack's final error into ``summary`` (built here because Ray is imported lazily)."""
 
     class _SweepCallback(tune.Callback):
         def on_trial_start(self, iteration, trials, trial, **info):
-            tracker.started(by_id[trial.config["cell_id"]])
+            for cfg in by_stack[trial.config["stack"]]:
+                tracker.started(cfg)
+
+        def on_trial_result(self, iteration, trials, trial, result, **info):
+            cell_id = result.get("cell_done")
+            if not cell_id:
+                return
+            for cfg in by_stack[trial.config["stack"]]:
+                if cfg.cell_id() == cell_id:
+                    wall = float(result.get("cell_wall_s", math.nan))
+                    summary.cell_wall_s[cell_id] = wall
+                    tracker.finished(cfg, wall)
 
         def on_trial_recover(self, iteration, trials, trial, **info):
-            tracker.retrying(by_id[trial.config["cell_id"]], _trial_error_text(trial))
-
-        def on_trial_complete(self, iteration, trials, trial, **info):
-            cfg = by_id[trial.config["cell_id"]]
-            wall = float((trial.last_result or {}).get("cell_wall_s", float("nan")))
-            summary.cell_wall_s[cfg.cell_id()] = wall
-            tracker.finished(cfg, wall)
+            for cfg in by_stack[trial.config["stack"]]:
+                if cfg.cell_id() not in summary.cell_wall_s:
+                    tracker.retrying(cfg, _trial_error_text(trial))
 
         def on_trial_error(self, iteration, trials, trial, **info):
-            cfg = by_id[trial.config["cell_id"]]
+            job = by_stack[trial.config["stack"]]
+            errored.append(trial.config["stack"])
             error = _trial_error_text(trial)
-            summary.failed[cfg.cell_id()] = error
-            tracker.failed(cfg, error)
+            for cfg in job:
+                if cfg.cell_id() not in summary.cell_wall_s:
+                    summary.failed[cfg.cell_id()] = error
+                    if len(job) == 1:
+                        tracker.failed(cfg, error)
 
     return _SweepCallback()
 

@@ -52,6 +52,9 @@ def sweep(
         help="Refuse a spec with more cells than this (counted before any is built).",
     ),
     backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
+    device: str = typer.Option(
+        "cpu", "--device", help="cpu or cuda (each trial, a stack of seeds, gets one GPU)."
+    ),
     dry_run: bool = typer.Option(
         False,
         "--dry-run",
@@ -98,6 +101,7 @@ def sweep(
                 backend=backend,
                 progress=not quiet,
                 connect_timeout_s=connect_timeout,
+                device=device,
             )
         except sweep_module.SweepInterrupted as stop:
             typer.echo(stop.summary.format(), err=True)

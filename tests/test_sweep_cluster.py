@@ -1,0 +1,84 @@
+"""A two-node Ray cluster on this machine: a head started by the test, a second node joined
+with ``ray start --address``; ``uavsearch sweep --address`` places stacks of seeds on both."""
+
+from __future__ import annotations
+
+import secrets
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from test_sweep import _free_port, _kill_group, _pythonpath_env, _spec, _table
+
+from uavsearch import results, sweep
+
+SPEC = """
+name = "two_nodes"
+algorithms = ["ma_sd3"]
+seeds = 2
+[scenario]
+pairs = 2
+[grid]
+detection_accuracy = [0.3, 0.6]
+[scales.smoke]
+run.budget = 12
+run.eval_every = 6
+run.eval_episodes = 1
+"""
+
+
+def _ray_node(args: list[str], env: dict[str, str], log: Path) -> subprocess.Popen:
+    ray_exe = str(Path(sys.executable).with_name("ray"))
+    with log.open("wb") as handle:
+        return subprocess.Popen(
+            [ray_exe, "start", "--node-ip-address=127.0.0.1", "--num-cpus=1",
+             f"--dashboard-agent-listen-port={_free_port()}",
+             f"--metrics-export-port={_free_port()}", "--disable-usage-stats", "--block",
+             *args],
+            env=env, start_new_session=True, stdout=handle, stderr=subprocess.STDOUT,
+        )  # fmt: skip
+
+
+def _wait_started(proc: subprocess.Popen, log: Path, deadline_s: float = 90) -> None:
+    deadline = time.monotonic() + deadline_s
+    while "Ray runtime started" not in log.read_text() and time.monotonic() < deadline:
+        assert proc.poll() is None, log.read_text()
+        time.sleep(0.2)
+    assert "Ray runtime started" in log.read_text(), log.read_text()
+
+
+@pytest.mark.ray
+def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
+    spec, path = _spec(tmp_path, SPEC, "two_nodes.toml")
+    port = _free_port()
+    env = _pythonpath_env(RAY_AUTH_MODE="token", RAY_AUTH_TOKEN=secrets.token_hex(32))
+    head_log, worker_log = tmp_path / "head.log", tmp_path / "worker.log"
+    head = _ray_node(["--head", f"--port={port}", "--include-dashboard=false"], env, head_log)
+    worker = None
+    try:
+        _wait_started(head, head_log)
+        worker = _ray_node([f"--address=127.0.0.1:{port}"], env, worker_log)
+        _wait_started(worker, worker_log)
+        out = tmp_path / "res"
+        cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep",
+               str(path), "--scale", "smoke", "--results", str(out), "--address",
+               f"127.0.0.1:{port}", "--cpus-per-trial", "1", "--quiet"]  # fmt: skip
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 0, done.stdout + done.stderr
+        assert "4 finished now" in done.stdout
+    finally:
+        for proc in (worker, head):
+            if proc is not None:
+                _kill_group(proc)
+    parts = sorted(out.glob("algorithm=*/part-*.parquet"))
+    metas = [results.read_metadata(p)["cell_meta"] for p in parts]
+    assert len(parts) == 4
+    assert len({m["ray_node_id"] for m in metas}) == 2, metas  # trials ran on both nodes
+    assert sorted(tuple(m["stack_seeds"]) for m in metas) == [(0, 1)] * 4  # 2 stacks of 2 seeds
+    reference = tmp_path / "serial"
+    summary = sweep.run_sweep(spec, "smoke", reference, backend="serial", progress=False)
+    assert summary.ok
+    pd.testing.assert_frame_equal(_table(out), _table(reference))  # a seed's rows: its seed alone
