@@ -266,3 +266,18 @@ def test_scratch_results_folders_are_ignored_by_git():
         ["git", "check-ignore", *paths], cwd=REPO, capture_output=True, text=True, check=False
     )
     assert done.stdout.split() == paths[:3]
+
+
+def test_a_failing_seed_fails_only_its_own_cell_of_the_stack(tmp_path):
+    """Seed 0's part cannot be written: its stack fails, is retried, then split into single
+    seeds, so seed 1 is finished and only seed 0 is recorded as failed."""
+    text = SMALL.format(seeds=2).replace('"ma_sd3", ', "").replace("[0.3, 0.6]", "[0.3]")
+    spec, _ = _spec(tmp_path, text)
+    bad, good = sorted(spec.cells("smoke"), key=lambda c: c.seed)
+    out = tmp_path / "res"
+    (out / f"algorithm={bad.algorithm}" / f"part-{bad.cell_id()}.parquet").mkdir(parents=True)
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", max_failures=1, progress=False)
+    assert summary.finished == [good.cell_id()]
+    assert list(summary.failed) == [bad.cell_id()]
+    assert "IsADirectoryError" in results.failed_cells(out)[bad.cell_id()]["error"]
+    assert results.finished_cells(out) == {good.cell_id()}

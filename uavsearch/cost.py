@@ -87,7 +87,8 @@ def load_measurements(
             with contextlib.suppress(KeyError, TypeError, ValueError):
                 key = (str(row["algorithm"]), str(row["scale"]), str(row.get("device", "cpu")))
                 timing = row["batched_ms"]
-                m.update_ms[key] = float(timing.get("cpu_median_ms", timing["median_ms"]))
+                ms = timing["cpu_median_ms"] if "cpu_median_ms" in timing else timing["median_ms"]
+                m.update_ms[key] = float(ms)
     if m.update_ms:
         m.sources.append(str(bench_dir / "update.json"))
     for path in sorted(bench_dir.glob("*.json")) if bench_dir.is_dir() else []:

@@ -1,0 +1,93 @@
+"""The dry run's cost model (uavsearch/cost.py): the documented formula on known numbers, and
+"unknown" (naming what is missing) where a measurement is missing."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from test_results import make_result
+
+from uavsearch import cost, results
+from uavsearch.train import RunConfig
+
+
+def _bench(tmp_path: Path, *, ratio: float | None = None, gpu: bool = False) -> cost.Measurements:
+    bench = tmp_path / "bench"
+    bench.mkdir(parents=True)
+    (bench / "reproduce.json").write_text(json.dumps({"cell_seconds_by_algorithm": [
+        {"algorithm": "ma_td3", "mean": 30.0}, {"algorithm": "greedy", "mean": 1.0}]}))  # fmt: skip
+    rows = [
+        {"algorithm": "ma_td3", "scale": "quick", "batched_ms": {"cpu_median_ms": 4.0}},
+        {"algorithm": "ma_td3", "scale": "paper", "batched_ms": {"cpu_median_ms": 20.0}},
+    ]
+    if gpu:
+        rows.append({"algorithm": "ma_td3", "scale": "paper", "device": "cuda",
+                     "batched_ms": {"median_ms": 2.0}})  # fmt: skip
+    (bench / "update.json").write_text(json.dumps({"runs": [{"threads": 1, "rows": rows}]}))
+    if ratio is not None:
+        (bench / "stack.json").write_text(json.dumps({"stacked_seeds_ratio": ratio}))
+    reference = tmp_path / "ref"
+    for algorithm in ("ma_td3", "greedy"):
+        cfg = RunConfig.from_scale(
+            algorithm, "quick", 0, budget=240, eval_every=20, eval_episodes=5
+        )
+        res = make_result(algorithm)
+        res.config = cfg  # type: ignore[assignment]
+        for row in res.episodes:
+            row["cell_id"] = cfg.cell_id()
+        res.trajectories, res.maps = [], []
+        results.write_cell(reference, res)
+    return cost.load_measurements(bench, reference)
+
+
+def test_the_formula_on_known_numbers(tmp_path):
+    m = _bench(tmp_path)
+    quick = RunConfig.from_scale("ma_td3", "quick", 0, budget=480, eval_every=20, eval_episodes=5)
+    every = quick.learner.update_every
+    t, _ = cost.cell_seconds(quick, m)
+    assert t == pytest.approx(30.0 * 480 / 240)  # same scale, same update_every: budget ratio
+    paper = RunConfig.from_scale("ma_td3", "paper", 0)
+    t, _ = cost.cell_seconds(paper, m)
+    ratio = (20.0 / paper.learner.update_every) / (4.0 / every)
+    assert t == pytest.approx(30.0 * paper.budget / 240 * ratio)
+    greedy = RunConfig.from_scale("greedy", "quick", 0, budget=240, eval_every=40, eval_episodes=10)
+    t, _ = cost.cell_seconds(greedy, m)
+    assert t == pytest.approx(1.0 * (7 * 10) / (13 * 5))  # evaluation episodes ratio
+
+
+def test_wall_time_is_the_larger_of_share_and_longest_stack(tmp_path):
+    m = _bench(tmp_path)
+    cfgs = [RunConfig.from_scale("ma_td3", "quick", s, budget=240, eval_every=20,
+                                 eval_episodes=5) for s in range(3)]  # fmt: skip
+    stacks = [[c] for c in cfgs]
+    assert cost.estimate(stacks, m, workers=2).seconds == pytest.approx(45.0)  # 90 s / 2
+    assert cost.estimate(stacks, m, workers=8).seconds == pytest.approx(30.0)  # longest
+    assert cost.estimate([cfgs], m, workers=2).seconds == pytest.approx(90.0)  # no gain known
+    m_fast = _bench(tmp_path / "fast", ratio=3.0)
+    assert cost.estimate([cfgs], m_fast, workers=2).seconds == pytest.approx(30.0)
+
+
+def test_missing_numbers_are_unknown_not_invented(tmp_path):
+    m = _bench(tmp_path)
+    paper = RunConfig.from_scale("ma_td3", "paper", 0)
+    est = cost.estimate([[paper]], m, workers=1, device="cuda")
+    assert est.seconds is None and "update cost for ma_td3 at paper on cuda" in est.why
+    assert cost.estimate([[paper]], _bench(tmp_path / "g", gpu=True), workers=1,
+                         device="cuda").seconds is not None  # fmt: skip
+    sd3 = RunConfig.from_scale("ma_sd3", "quick", 0)
+    est = cost.estimate([[sd3]], m, workers=2)
+    assert est.seconds is None and "ma_sd3" in est.why
+    lines = cost.cost_lines([[sd3]], cores=2, nodes=3, m=m)
+    assert any("3-node cluster (6 cores): unknown" in line for line in lines)
+    assert cost.format_duration(None) == "unknown" and cost.format_duration(3725) == "1h02m"
+
+
+def test_the_committed_benchmarks_give_a_quick_estimate():
+    m = cost.load_measurements()
+    if not m.cell_s:
+        pytest.skip("no benchmarks/results/reproduce.json in this checkout")
+    cfg = RunConfig.from_scale("ma_td3", "quick", 0)
+    t, why = cost.cell_seconds(cfg, m)
+    assert t is not None and t > 0, why
