@@ -126,11 +126,15 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
 
 @dataclass
 class Estimate:
-    """Estimated wall seconds (None: unknown, ``why`` says what is missing)."""
+    """Estimated wall seconds (None: unknown, ``why`` says what is missing); ``known_s`` /
+    ``known_cells``: the same estimate over the cells whose cost is known."""
 
     seconds: float | None
     why: str = ""
     parallel: int = 1
+    known_s: float = 0.0
+    known_cells: int = 0
+    cells: int = 0
 
 
 def estimate(
@@ -146,18 +150,26 @@ def estimate(
     ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
     too big to build counts them instead)."""
     ratio = m.stacked_seeds_ratio or 1.0
-    total, longest = 0.0, 0.0
+    total, longest, cells, known_cells = 0.0, 0.0, 0, 0
+    missing: list[str] = []
     for i, stack in enumerate(stacks):
-        seconds = 0.0
-        for cfg in stack:
-            t, why = cell_seconds(cfg, m, device)
-            if t is None:
-                return Estimate(None, why, workers)
-            seconds += t
-        seconds /= ratio if len(stack) > 1 else 1.0
-        total += seconds * (1 if multiplicity is None else multiplicity[i])
+        times = [cell_seconds(cfg, m, device) for cfg in stack]
+        copies = 1 if multiplicity is None else multiplicity[i]
+        cells += len(stack) * copies
+        known = [t for t, _ in times if t is not None]
+        for t, why in times:
+            if t is None and why not in missing:
+                missing.append(why)
+        if len(known) < len(stack):
+            continue
+        seconds = sum(known) / (ratio if len(stack) > 1 else 1.0)
+        known_cells += len(stack) * copies
+        total += seconds * copies
         longest = max(longest, seconds)
-    return Estimate(max(total / workers, longest), "", workers)
+    wall = max(total / workers, longest)
+    if missing:
+        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells)
+    return Estimate(wall, "", workers, wall, known_cells, cells)
 
 
 def format_duration(seconds: float | None) -> str:
@@ -200,7 +212,14 @@ def cost_lines(
         (f"{nodes}-node cluster ({cores * nodes} cores)", cluster),
     ):
         text = format_duration(est.seconds)
-        lines.append(f"  {label}: {text}" + (f" ({est.why})" if est.seconds is None else ""))
+        if est.seconds is None:
+            text += f" ({est.why})"
+            if est.known_cells:
+                text += (
+                    f"; the {est.known_cells:,} of {est.cells:,} cells with known costs: "
+                    f"{format_duration(est.known_s)}"
+                )
+        lines.append(f"  {label}: {text}")
     return lines
 
 

@@ -320,7 +320,10 @@ def dry_run_text(
     size_text = "-".join(str(n) for n in (sizes[0], sizes[-1]) if sizes) if sizes else "0"
     if len(sizes) == 1:
         size_text = str(sizes[0])
-    lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
+    if stacks:
+        lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
+    else:
+        lines.append("stacks: none to run")
     for cell_id, why in sorted(scan.damaged.items())[:5]:
         lines.append(f"  damaged {cell_id}: {_last_line(why)}")
     if stacks:
