@@ -1274,3 +1274,175 @@ def render(
     text = json.dumps(json_safe(manifest), indent=2, sort_keys=True, allow_nan=False)
     manifest_path.write_text(text + "\n")
     return RenderedFigure(name, paths["png"], paths["pdf"], manifest_path, data)
+
+
+# ----------------------------------------------------------------------------- diagnostics
+
+DIRECTIONS = ("N", "NE", "E", "SE", "S", "SW", "W", "NW")
+DIAGNOSTICS_TEXT = (
+    "Learning diagnostics at each evaluation point (deterministic policy, fixed eval seeds), "
+    "mean over the selected cells and seeds: (a) share of actor outputs saturated at +-1 per "
+    "proxy action dimension d0-d6; (b) share of moves per compass direction at the last "
+    "evaluation; (c) share of moves that reverse the previous move; (d) distinct cells visited "
+    "per pair and cells searched per slot, with the number of slots; (e) the critic's Q at "
+    "t = 0 against the Monte-Carlo return of the episode (critic units; NaN during warm-up); "
+    "(f) discarded-slot rate and mean offloading rates."
+)
+
+
+def diagnostics_data(diagnostics: pd.DataFrame) -> dict[str, Any]:
+    """Mean over cells and seeds of every diagnostic at each ``train_episodes_done``."""
+    from uavsearch.train import DIAGNOSTIC_COLUMNS
+
+    numeric = [
+        c
+        for c in DIAGNOSTIC_COLUMNS
+        if c not in ("cell_id", "algorithm", "seed", "evaluation", "train_episodes_done")
+    ]
+    table = diagnostics.groupby("train_episodes_done", sort=True)[numeric].mean()
+    counts = diagnostics.groupby("train_episodes_done", sort=True)["seed"].size()
+    return {
+        "figure": "diagnostics",
+        "x": [int(x) for x in table.index],
+        "rows_per_point": [int(n) for n in counts],
+        "columns": {c: [float(v) for v in table[c]] for c in numeric},
+        "algorithms": sorted(str(a) for a in diagnostics["algorithm"].unique()),
+        "seeds": sorted(int(v) for v in diagnostics["seed"].unique()),
+        "cells": sorted(str(c) for c in diagnostics["cell_id"].unique()),
+    }
+
+
+def draw_diagnostics(data: dict[str, Any], caption: str) -> Figure:
+    """Six panels of learning diagnostics against training episodes."""
+    fig, bottom = _new_figure(9.6, 6.0, caption)
+    x = np.asarray(data["x"], dtype=float)
+    col = {k: np.asarray(v, dtype=float) for k, v in data["columns"].items()}
+    height = (0.93 - bottom) / 2 - 0.06
+    axes = [
+        fig.add_axes((0.07 + j * 0.32, bottom + (1 - i) * (height + 0.09), 0.25, height))
+        for i in range(2)
+        for j in range(3)
+    ]
+    ax = axes[0]
+    for d in range(7):
+        ax.plot(x, col[f"saturated_share_d{d}"], marker=".", label=f"d{d}", gid=f"saturation:d{d}")
+    ax.set_title("(a) saturated share per action dim", fontsize=8)
+    ax.set_ylim(-0.02, 1.02)
+    ax.legend(fontsize=5, ncol=2)
+    ax = axes[1]
+    last = [col[f"direction_share_{d}"][-1] if len(x) else math.nan for d in DIRECTIONS]
+    ax.bar(DIRECTIONS, last, color="#1f77b4", gid="directions")
+    ax.set_title("(b) move directions, last evaluation", fontsize=8)
+    ax = axes[2]
+    ax.plot(x, col["reversal_share"], marker=".", color="#d62728", gid="reversal")
+    ax.set_title("(c) reversal share of moves", fontsize=8)
+    ax = axes[3]
+    ax.plot(x, col["cells_per_pair"], marker=".", label="cells per pair", gid="cells_per_pair")
+    ax.plot(x, col["cells_per_slot"], marker=".", label="cells per slot", gid="cells_per_slot")
+    twin = ax.twinx()
+    twin.plot(x, col["slots"], color="gray", linestyle="--", label="slots", gid="slots")
+    twin.set_ylabel("slots (dashed)", fontsize=7)
+    twin.tick_params(labelsize=6)
+    ax.set_title("(d) cells visited vs slots", fontsize=8)
+    ax.legend(fontsize=5, loc="upper left")
+    ax = axes[4]
+    ax.plot(x, col["q_t0"], marker=".", label="Q(t=0)", gid="q_t0")
+    ax.plot(x, col["mc_return_t0"], marker=".", label="MC return", gid="mc_return_t0")
+    ax.set_title("(e) Q(t=0) vs Monte-Carlo return", fontsize=8)
+    ax.legend(fontsize=5)
+    ax = axes[5]
+    ax.plot(x, col["discard_rate"], marker=".", label="discard rate", gid="discard_rate")
+    ax.plot(x, col["mean_offload_uav"], marker=".", label="offload UAV", gid="offload_uav")
+    ax.plot(x, col["mean_offload_gv"], marker=".", label="offload GV", gid="offload_gv")
+    ax.set_title("(f) discards and offloading", fontsize=8)
+    ax.legend(fontsize=5)
+    for a in axes:
+        a.tick_params(labelsize=6)
+        if a is not axes[1]:
+            a.set_xlabel("training episodes completed", fontsize=7)
+    return fig
+
+
+def render_diagnostics(
+    results_dir: str | Path,
+    out_dir: str | Path = "figures",
+    spec_path: str | Path | None = None,
+    scale: str = "quick",
+    cell_ids: Sequence[str] = (),
+    algorithm: str | None = None,
+    command: str = "",
+    *,
+    overwrite: bool = False,
+) -> RenderedFigure:
+    """``diagnostics.png/.pdf/.json``: the learning diagnostics of a spec's cells or of cells.
+
+    Selection: the cells of ``spec_path`` at ``scale`` and/or the given ``cell_ids``; then only
+    ``algorithm`` (required when the selection holds several learners). Reads the diagnostics
+    parts stored beside the rows (``results.load_diagnostics``). Nothing is written on error.
+    """
+    root = Path(results_dir)
+    results.check_writable(out_dir, "out")
+    check_overwrite(out_dir, ["diagnostics"], root, scale, overwrite)
+    if not root.is_dir():
+        raise ResultsError("results", f"{root} is not a results folder (no such directory)")
+    if spec_path is None and not cell_ids:
+        raise UserInputError("cell", "give --spec (a sweep's cells) or --cell ID (one or more)")
+    wanted: set[str] = set(cell_ids)
+    if spec_path is not None:
+        wanted |= {c.cell_id() for c in load_spec_cells(Path(spec_path), scale)}
+    diagnostics = results.load_diagnostics(root)
+    if len(diagnostics):
+        diagnostics = diagnostics[diagnostics["cell_id"].isin(wanted)]
+    if diagnostics.empty:
+        raise ResultsError(
+            "results",
+            f"{root} holds no learning diagnostics for the {len(wanted)} selected cells "
+            "(cells written before diagnostics existed have none; check the cell ids)",
+        )
+    learners = sorted(str(a) for a in diagnostics["algorithm"].unique())
+    if algorithm is not None:
+        if algorithm not in learners:
+            raise UserInputError("algorithm", f"must be one of {', '.join(learners)}")
+        diagnostics = diagnostics[diagnostics["algorithm"] == algorithm]
+    elif len(learners) > 1:
+        raise UserInputError(
+            "algorithm", f"the selection holds {', '.join(learners)}; choose one with --algo"
+        )
+    with (
+        matplotlib.rc_context(),
+        matplotlib.style.context("default"),
+        matplotlib.rc_context(cast(Any, _STYLE)),
+    ):
+        data = diagnostics_data(diagnostics)
+        caption = (
+            f"{DIAGNOSTICS_TEXT} Algorithm {', '.join(data['algorithms'])}; "
+            f"{len(data['cells'])} cells, seeds {data['seeds']}; {results_dir}, scale {scale}."
+        )
+        fig = draw_diagnostics(data, caption)
+        blobs = _to_bytes(fig)
+    out = Path(out_dir)
+    manifest = {
+        "figure": "diagnostics",
+        "files": {
+            ext: {"path": f"diagnostics.{ext}", "sha256": hashlib.sha256(b).hexdigest()}
+            for ext, b in blobs.items()
+        },
+        "command": command,
+        "code_revision": code_revision([out_dir, results_dir]),
+        "spec": None
+        if spec_path is None
+        else {"path": str(spec_path), "sha256": sha256_file(Path(spec_path))},
+        "scale": scale,
+        "results_dir": str(results_dir),
+        "package_versions": package_versions(),
+        "caption": caption,
+        "data": data,
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {ext: out / f"diagnostics.{ext}" for ext in blobs}
+    for ext, blob in blobs.items():
+        paths[ext].write_bytes(blob)
+    manifest_path = out / "diagnostics.json"
+    text = json.dumps(json_safe(manifest), indent=2, sort_keys=True, allow_nan=False)
+    manifest_path.write_text(text + "\n")
+    return RenderedFigure("diagnostics", paths["png"], paths["pdf"], manifest_path, data)

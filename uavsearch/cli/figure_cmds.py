@@ -131,6 +131,37 @@ def spec_path(name: str, sweeps_dir: Path | None) -> Path:
     return figures.default_spec_path(name)
 
 
+def diagnostics_cmd(
+    results_dir: Path = typer.Option(..., "--results", help="Results dataset folder."),
+    out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder."),
+    spec: Path | None = typer.Option(None, "--spec", help="Draw the cells of this sweep spec."),
+    scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
+    cell: list[str] = typer.Option([], "--cell", help="A cell id (repeatable)."),
+    algo: str | None = typer.Option(
+        None, "--algo", help="Only this learner (needed when the selection holds several)."
+    ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Replace diagnostics made from another folder or scale."
+    ),
+) -> None:
+    """Learning diagnostics of a sweep's (or some cells') learners over training.
+
+    Saturation per action dim, move directions and reversals, cells per pair vs slots,
+    Q(t=0) vs Monte-Carlo return, discards and offloading.
+    """
+    with user_errors():
+        from uavsearch import figures
+
+        cmd = _command(
+            "figure", "diagnostics", results=results_dir, out=out_dir, spec=spec, scale=scale
+        )
+        cmd += "".join(f" --cell {c}" for c in cell) + (f" --algo {algo}" if algo else "")
+        rendered = figures.render_diagnostics(
+            results_dir, out_dir, spec, scale, cell, algo, cmd, overwrite=overwrite
+        )
+    typer.echo(f"wrote {rendered.png}, {rendered.pdf}, {rendered.manifest}")
+
+
 def _spec_paths(sweeps_dir: Path | None) -> dict[str, Path]:
     return {name: spec_path(name, sweeps_dir) for name in ("accuracy", "pairs", "jammer")}
 
@@ -389,6 +420,7 @@ def register(app: typer.Typer) -> None:
     )
     for name in FIGURE_NAMES:
         figure_app.command(name)(_figure_command(name))
+    figure_app.command("diagnostics")(diagnostics_cmd)
     app.add_typer(figure_app, name="figure")
     app.command("claims")(claims)
     app.command("reproduce")(reproduce)
