@@ -115,6 +115,7 @@ def critic_forward(layers: Layers, state: torch.Tensor, joint_action: torch.Tens
 
 
 CHUNK_ELEMENTS = 1 << 20  # hidden activations per chunk (~4 MB float32): keeps them in cache
+GROUP_ELEMENTS = 1 << 18  # hidden activations per member group of a seed stack (~1 MB)
 
 
 def critic_forward_samples(
@@ -142,14 +143,24 @@ def critic_forward_samples(
     widest = max(w.shape[-1] for w, _ in layers)
     per_seed = m if members_per_seed is None else members_per_seed
     chunk = max(1, min(s, CHUNK_ELEMENTS // max(1, per_seed * r * widest)))
-    q = []
-    for start in range(0, s, chunk):
-        own = own_actions[:, :, start : start + chunk]
-        c = own.shape[2]
-        h_own = bmm(own.reshape(m, r * c, a), w_own)  # [M, R*c, H1]
-        h = torch.relu(h_own.view(m, r, c, -1) + h_context).view(m, r * c, -1)
-        q.append(mlp_forward(rest, h).view(m, r, c))
-    return q[0] if len(q) == 1 else torch.cat(q, dim=2)
+    # members in groups as well (a stack of many seeds): a member's bits do not depend on which
+    # other members share its matmul (>= 2 of them), only its rows per matmul must stay fixed
+    group = max(2, GROUP_ELEMENTS // max(1, r * chunk * widest))
+    if group >= m - 1:
+        group = m
+    parts = []
+    for lo in range(0, m, group):
+        hi = min(m, lo + group)
+        g_rest = [(w[lo:hi], b[lo:hi]) for w, b in rest]
+        q = []
+        for start in range(0, s, chunk):
+            own = own_actions[lo:hi, :, start : start + chunk]
+            c = own.shape[2]
+            h_own = bmm(own.reshape(hi - lo, r * c, a), w_own[lo:hi])  # [G, R*c, H1]
+            h = torch.relu(h_own.view(hi - lo, r, c, -1) + h_context[lo:hi])
+            q.append(mlp_forward(g_rest, h.view(hi - lo, r * c, -1)).view(hi - lo, r, c))
+        parts.append(q[0] if len(q) == 1 else torch.cat(q, dim=2))
+    return parts[0] if len(parts) == 1 else torch.cat(parts)
 
 
 def copy_as_target(net: StackedMLP) -> StackedMLP:
