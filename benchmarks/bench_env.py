@@ -8,8 +8,11 @@ Measured in one process, interleaved in rounds so that machine load hits every c
 - the numpy core ``BatchedSearchEnv`` at B = 1 (the reference path the fast path replaces);
 - the batched core at B = 256, env-steps/s = B * steps/s (and, separately, only the episodes
   still running).
-Resets are included in every timing. Goals (issue): parallel env >= 5x MPE env-steps/s, batched
-B = 256 >= 100x. Writes ``benchmarks/results/env.md`` and ``env.json``.
+Resets are included in every timing. Goals (issues): parallel env >= 5x MPE env-steps/s with
+greedy proxies and with uniform random proxies (whose episodes end after ~3 slots, so resets
+weigh), batched B = 256 >= 100x; a reset costs no more than about two steps (measured
+separately: microseconds per reset and per step of the PettingZoo env, the fast path and the
+batched core). Writes ``benchmarks/results/env.md`` and ``env.json``.
 
     python benchmarks/bench_env.py [--rounds 5] [--steps 1500]
 """
@@ -124,6 +127,80 @@ def step_costs(cfg: ScenarioConfig, actions: np.ndarray) -> dict[str, float]:
     return out
 
 
+def reset_step_costs(cfg: ScenarioConfig, greedy_eps, random_eps, n: int = 2000) -> dict:
+    """Microseconds per reset and per step (best of 5 batches of ``n``), same process."""
+    from uavsearch.env.core import FastSingleEnv
+
+    def best(fn) -> float:
+        return min(fn() for _ in range(5))
+
+    ours = parallel_env()
+
+    def pz_reset() -> float:
+        t0 = time.perf_counter()
+        for i in range(n):
+            ours.reset(seed=i)
+        return (time.perf_counter() - t0) / n * 1e6
+
+    def pz_step(episodes) -> float:
+        """Steps only: resets happen outside the timed region."""
+        total, made = 0.0, 0
+        while made < n:
+            for seed, actions in episodes:
+                ours.reset(seed=seed)
+                t0 = time.perf_counter()
+                for a in actions:
+                    if not ours.agents:
+                        break
+                    ours.step(a)
+                    made += 1
+                total += time.perf_counter() - t0
+                if made >= n:
+                    break
+        return total / made * 1e6
+
+    fast = FastSingleEnv(cfg)
+
+    def fast_reset() -> float:
+        t0 = time.perf_counter()
+        for i in range(n):
+            fast.reset([i])
+        return (time.perf_counter() - t0) / n * 1e6
+
+    core1 = BatchedSearchEnv(cfg, 1)
+
+    def core1_reset() -> float:
+        t0 = time.perf_counter()
+        for i in range(n // 4):
+            core1.reset([i])
+        return (time.perf_counter() - t0) / (n // 4) * 1e6
+
+    big = BatchedSearchEnv(cfg, BATCH)
+    big.reset(list(range(BATCH)))
+
+    def row_reset() -> float:
+        t0 = time.perf_counter()
+        for i in range(n // 4):
+            big.reset_rows([i % BATCH], [i])
+        return (time.perf_counter() - t0) / (n // 4) * 1e6
+
+    out = {
+        "parallel_reset_us": best(pz_reset),
+        "parallel_step_random_us": best(lambda: pz_step(random_eps)),
+        "parallel_step_greedy_us": best(lambda: pz_step(greedy_eps)),
+        "fast_single_reset_us": best(fast_reset),
+        "core_b1_reset_us": best(core1_reset),
+        f"core_b{BATCH}_reset_rows_one_row_us": best(row_reset),
+    }
+    out["parallel_reset_over_step_random"] = (
+        out["parallel_reset_us"] / out["parallel_step_random_us"]
+    )
+    out["parallel_reset_over_step_greedy"] = (
+        out["parallel_reset_us"] / out["parallel_step_greedy_us"]
+    )
+    return out
+
+
 def time_core_b1(env: BatchedSearchEnv, recorded: np.ndarray, steps: int) -> float:
     """Env-steps/s of the numpy core at B = 1 replaying the recorded greedy episodes."""
     done = 0
@@ -204,6 +281,7 @@ def main() -> None:
     profile = profile_parallel(ours, pools["greedy"])
     profile = profile.replace(str(Path(__file__).resolve().parent.parent) + "/", "")
     costs = step_costs(cfg, batched_pool["greedy"])
+    reset_costs = reset_step_costs(cfg, pools["greedy"], pools["random"])
     mean_slots = float(np.mean([len(a) for _, a in greedy_eps]))
     machine = {
         "cpu_count": os.cpu_count(),
@@ -216,6 +294,8 @@ def main() -> None:
         "loadavg_end": load_end,
     }
     ok_par = ratios["parallel_greedy"] >= GOAL_PARALLEL
+    ok_rand = ratios["parallel_random"] >= GOAL_PARALLEL
+    ok_reset = reset_costs["parallel_reset_over_step_random"] <= 2.0
     ok_bat = ratios["batched_greedy"] >= GOAL_BATCHED
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "env.json").write_text(
@@ -225,6 +305,7 @@ def main() -> None:
                 "rounds": rounds,
                 "median_steps_per_s": summary,
                 "step_cost_us": costs,
+                "reset_vs_step_us": reset_costs,
                 "median_ratio_vs_mpe": ratios,
                 "goals": {"parallel": GOAL_PARALLEL, "batched": GOAL_BATCHED},
             },
@@ -233,7 +314,8 @@ def main() -> None:
     )
     labels = {
         "mpe": "MPE simple_spread_v3 (N=4, continuous), random actions",
-        "parallel_random": "uavsearch parallel_env (K=4), uniform random proxies",
+        "parallel_random": "PettingZoo env (parallel_env, K=4), uniform random actions, resets "
+        "included",
         "parallel_greedy": "uavsearch parallel_env (K=4), replayed greedy episodes",
         "core_b1_greedy": "numpy core BatchedSearchEnv B=1 (no fast path), greedy proxies",
         "batched_random": f"batched core B={BATCH}, uniform random proxies (B x steps/s)",
@@ -265,15 +347,32 @@ def main() -> None:
         "",
         f"- Goal parallel env >= {GOAL_PARALLEL:.0f}x MPE (greedy proxies): "
         f"{'met' if ok_par else 'MISSED'} ({ratios['parallel_greedy']:.1f}x).",
+        f"- Goal PettingZoo env with uniform random actions, resets included, >= "
+        f"{GOAL_PARALLEL:.0f}x MPE simple_spread: {'met' if ok_rand else 'MISSED'} "
+        f"({ratios['parallel_random']:.1f}x).",
+        f"- Goal a reset costs <= ~2 steps: {'met' if ok_reset else 'MISSED'} (PettingZoo reset "
+        f"{reset_costs['parallel_reset_us']:.0f} us = "
+        f"{reset_costs['parallel_reset_over_step_random']:.2f} x a random-action step "
+        f"({reset_costs['parallel_step_random_us']:.0f} us), "
+        f"{reset_costs['parallel_reset_over_step_greedy']:.2f} x a greedy step "
+        f"({reset_costs['parallel_step_greedy_us']:.0f} us)).",
         f"- Goal batched B={BATCH} >= {GOAL_BATCHED:.0f}x MPE (greedy proxies): "
         f"{'met' if ok_bat else 'MISSED'} ({ratios['batched_greedy']:.1f}x).",
         "- Greedy rows replay recorded greedy-baseline episodes with their own seeds, so they "
         "reproduce those episodes exactly (realistic actions, full-length episodes of "
         f"~{mean_slots:.0f} slots). Uniform random proxies offload at random through jammed, "
-        "faded links, so their episodes end after 1-3 slots and resets dominate those rows.",
+        "faded links, so their episodes end after ~4 slots (3 completed, then a discarded one) "
+        "and a reset comes every ~4 steps; a random-action step costs more than a greedy one "
+        "because all 8 devices offload and the greedy jammer evaluates 17 x 8 rates.",
         "- The B=1 PettingZoo env runs `core.FastSingleEnv`, a scalar twin of the batched step "
         "(same formulas and order of operations, checked against the numpy core in "
         "`tests/test_env_core.py`); the numpy core at B=1 is shown for comparison.",
+        "",
+        "Reset and step cost (best of 5 batches, microseconds): "
+        + ", ".join(f"{key}: {value:,.2f}" for key, value in reset_costs.items())
+        + ". A reset draws the episode's fading stream (the same stream as "
+        "`np.random.default_rng(seed)`, from one reseeded PCG64) and copies the first "
+        "observation; the store's arrays are reused.",
         "",
         "Batched step cost (best of 5, all episodes running, microseconds): "
         + ", ".join(f"{key}: {value:,.0f}" for key, value in costs.items())
