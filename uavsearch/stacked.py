@@ -28,10 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from uavsearch import train as _train
-from uavsearch.agents import TRAJECTORY_ACTION_DIM, EnvSpec
+from uavsearch.agents import TRAJECTORY_ACTION_DIM, EnvSpec, make_stacked_learner
 from uavsearch.baselines import make_policy
 from uavsearch.env import codec
 from uavsearch.env.core import BatchedSearchEnv
@@ -586,116 +585,4 @@ def _correlation(x: np.ndarray, y: np.ndarray) -> float:
     return float(np.corrcoef(x, y)[0, 1])
 
 
-# ----------------------------------------------------------------------------- adapters
-# Until agents.make_stacked_learner lands, S single learners stand in for the stacked learner
-# (PerSeedStack follows its contract; it stays as the reference the stack tests compare with).
-
-
-def make_stacked_learner(
-    algorithm: str, spec: EnvSpec, config: Any, seeds: Sequence[int], device: str
-) -> Any:
-    from uavsearch import agents
-
-    factory = getattr(agents, "make_stacked_learner", None)
-    if factory is not None:
-        return factory(algorithm, spec, config, list(seeds), device)
-    return PerSeedStack(algorithm, spec, config, seeds, device)
-
-
-class PerSeedStack:
-    """S single learners (``make_learner``) behind the stacked-learner API (a reference)."""
-
-    def __init__(
-        self, algorithm: str, spec: EnvSpec, config: Any, seeds: Sequence[int], device: str
-    ) -> None:
-        from uavsearch.agents import make_learner
-
-        self.learners = [make_learner(algorithm, spec, config, int(s), device) for s in seeds]
-        first = self.learners[0]
-        self.n_agents = first.n_agents
-        self.action_dim = first.action_dim
-
-    @property
-    def in_warmup(self) -> np.ndarray:
-        return np.array([bool(lr.in_warmup) for lr in self.learners])
-
-    def _mask(self, seed_mask: Any) -> np.ndarray:
-        if seed_mask is None:
-            return np.ones(len(self.learners), dtype=bool)
-        return np.asarray(seed_mask, dtype=bool)
-
-    def act(self, obs, state, explore: bool, seed_mask=None) -> np.ndarray:
-        obs = np.asarray(obs)
-        s, b = obs.shape[:2]
-        out = np.zeros((s, b, self.n_agents, self.action_dim), dtype=np.float32)
-        for i in np.flatnonzero(self._mask(seed_mask)):
-            out[i] = self.learners[i].act(obs[i], np.asarray(state)[i], explore)
-        return out
-
-    def store(self, obs, state, actions, rewards, next_obs, next_state, done, active=None):
-        for i, lr in enumerate(self.learners):
-            keep = None if active is None else np.asarray(active)[i]
-            if keep is not None and not keep.any():
-                continue
-            lr.store(
-                obs[i], state[i], actions[i], rewards[i], next_obs[i], next_state[i], done[i], keep
-            )
-
-    def update(self, seed_mask=None) -> list[dict[str, float]]:
-        out: list[dict[str, float]] = []
-        for i, lr in enumerate(self.learners):
-            if not self._mask(seed_mask)[i]:
-                out.append({})
-                continue
-            try:
-                out.append(lr.update())
-            except DivergenceError as exc:
-                exc.seed_index = i  # type: ignore[attr-defined]
-                raise
-        return out
-
-    def q_values(self, obs, state, actions) -> np.ndarray:
-        obs = np.asarray(obs)
-        s, b = obs.shape[:2]
-        out = np.zeros((s, b, self.n_agents))
-        for i, lr in enumerate(self.learners):
-            out[i] = _single_q(lr, np.asarray(state)[i], np.asarray(actions)[i])
-        return out
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"seeds": [lr.state_dict() for lr in self.learners]}
-
-    def load_state_dict(self, state: dict[str, Any]) -> None:
-        for lr, d in zip(self.learners, state["seeds"], strict=True):
-            lr.load_state_dict(d)
-
-    def seed_state_dict(self, i: int) -> dict[str, Any]:
-        return self.learners[i].state_dict()
-
-    def load_seed_state_dict(self, i: int, state: dict[str, Any]) -> None:
-        self.learners[i].load_state_dict(state)
-
-
-def _single_q(learner: Any, state: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Q^1 of each agent at (state [B, Ds], joint actions [B, N, A]) -> [B, N]."""
-    from uavsearch.agents import DDPGLearner, JointSD3Learner, SD3Learner
-    from uavsearch.agents.networks import critic_forward
-
-    b, n = actions.shape[:2]
-    st = torch.as_tensor(state, dtype=torch.float32)
-    joint = torch.as_tensor(actions.reshape(b, -1), dtype=torch.float32)
-    with torch.no_grad():
-        if isinstance(learner, JointSD3Learner):
-            q = critic_forward(learner.inner.critics[0].layers(detach=True), st[None], joint[None])
-            return q[0][:, None].expand(b, n).numpy().astype(np.float64)
-        if isinstance(learner, SD3Learner):
-            layers = learner.critics[0].layers(detach=True)
-        elif isinstance(learner, DDPGLearner):
-            layers = learner.critic.layers(detach=True)
-        else:  # TD3: members [Q1 of every agent, Q2 of every agent]
-            layers = [(w[:n], bb[:n]) for w, bb in learner.critic.layers(detach=True)]
-        q = critic_forward(layers, st.expand(n, b, -1), joint.expand(n, b, -1))  # [N, B]
-    return q.T.numpy().astype(np.float64)
-
-
-__all__ = ["PerSeedStack", "run_stack"]
+__all__ = ["run_stack"]
