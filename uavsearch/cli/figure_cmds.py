@@ -242,13 +242,19 @@ def run_reproduce(
     from uavsearch.sweep import run_cells
 
     t0 = time.perf_counter()
-    summary = run_cells(
-        list(cells.values()),
-        results_dir,
-        max_concurrent=max_concurrent,
-        backend=backend,
-        progress=progress,
-    )
+    try:
+        summary = run_cells(
+            list(cells.values()),
+            results_dir,
+            max_concurrent=max_concurrent,
+            backend=backend,
+            progress=progress,
+        )
+    except KeyboardInterrupt as stop:  # sweep.SweepInterrupted carries what was finished
+        done = getattr(stop, "summary", None)
+        if done is not None:
+            typer.echo(done.format(), err=True)
+        raise
     if getattr(summary, "interrupted", False):  # Ray Tune stopped on Ctrl-C and returned
         raise KeyboardInterrupt
     record: dict[str, Any] = {
