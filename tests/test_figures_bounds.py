@@ -84,3 +84,19 @@ def test_claims_compare_with_greedy_local_greedy_and_lawnmower(tmp_path, monkeyp
     text = md.read_text()
     assert "## accuracy sweep: mean final U next to the lower bounds" in text
     assert "| greedy-local |" in text and "tight bound |" in text
+
+
+def test_trajectory_figure_adds_greedy_local_when_the_spec_has_it(tmp_path, spec_cells):  # noqa: F811
+    from test_figures import write_trajectory_parts
+
+    root = tmp_path / "results"
+    cells = [FakeCell(a, 0, FakeScenario(), "traj") for a in ("ma_sd3", "greedy", "greedy_local")]
+    for c in cells:
+        write_sweep_cell(root, c, 0.3)
+        write_trajectory_parts(root, c)
+    spec_cells["convergence"] = cells
+    fig = figures.render("trajectory", root, tmp_path / "f", _spec_file(tmp_path, "convergence"))
+    assert [p["algorithm"] for p in fig.data["panels"]] == ["ma_sd3", "greedy", "greedy_local"]
+    spec_cells["convergence"] = cells[:2]  # without greedy_local: the two panels as before
+    fig = figures.render("trajectory", root, tmp_path / "g", _spec_file(tmp_path, "convergence"))
+    assert [p["algorithm"] for p in fig.data["panels"]] == ["ma_sd3", "greedy"]

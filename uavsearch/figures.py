@@ -11,7 +11,7 @@ Figures (``FIGURES``):
 - ``accuracy`` (Fig. 3), ``pairs`` (Fig. 4), ``jammer`` (new): final evaluation avg_uncertainty
   against the sweep axis, with the baselines and the analytic lower bound.
 - ``trajectory`` (new): 3D paths of the pairs and the jammer over the final uncertainty map of
-  one evaluation episode, ``ma_sd3`` next to ``greedy``.
+  one evaluation episode, ``ma_sd3`` next to ``greedy`` (and ``greedy_local`` when the spec has it).
 
 Shapes: per-seed tables have one row per (algorithm, x, seed); a plotted series holds lists of
 length ``X`` (one entry per x value). Maps are ``[rows, cols]``; paths are ``[slots, 3]``.
@@ -1212,7 +1212,9 @@ def _data_for(
         return sweep_data(inputs.episodes, name), [c["cell_id"] for c in inputs.cells]
     trajectories = results.load_trajectories(inputs.results_dir)
     maps = results.load_maps(inputs.results_dir)
-    data = trajectory_data(trajectories, maps, inputs.cells, seed=seed)
+    present = {c["algorithm"] for c in inputs.cells}
+    algorithms = ("ma_sd3", "greedy", *(("greedy_local",) if "greedy_local" in present else ()))
+    data = trajectory_data(trajectories, maps, inputs.cells, algorithms, seed=seed)
     return data, [p["cell_id"] for p in data["panels"]]
 
 
