@@ -1,4 +1,5 @@
-"""Time of one learning update (= one env step) of ma_sd3 / ma_td3, batched vs per-agent loop.
+"""Time of one learning update (= one env step) of ma_sd3 / ma_td3, batched vs per-agent loop,
+and one seed alone (S = 1) vs S = 10 seeds stacked (``make_stacked_learner``).
 
 4 pairs (obs 105, state 117, action 7 per agent) at the ``quick`` and ``paper`` network sizes.
 The baseline is tests/reference_learners.py: one nn.Linear stack per agent and network, a
@@ -6,7 +7,11 @@ Python loop over agents, SD3's K samples in one 3-D critic pass per agent (as th
 code does). FLOPs per update are counted analytically (2 per multiply-add; backward = 2x the
 forward of a trained layer) and compared with a 2048x2048 fp32 matmul measured in the same run.
 
-Usage: python benchmarks/bench_update.py [--quick-only] [--threads 1 2]
+Stacked seeds: one update of S seeds is one forward/backward and one optimiser step for all of
+them; "per-seed cost" = stacked time / S, "stacked_seeds_ratio" = alone time / per-seed cost
+(how many times more seed-updates per second the stack does than S sequential single-seed runs).
+
+Usage: python benchmarks/bench_update.py [--quick-only] [--threads 1 2] [--stack-seeds 10]
 Writes benchmarks/results/update.md and benchmarks/results/update.json.
 """
 
@@ -30,7 +35,12 @@ sys.path.insert(0, str(ROOT / "tests"))
 
 from reference_learners import random_transitions, reference_for  # noqa: E402
 
-from uavsearch.agents import EnvSpec, LearnerConfig, make_learner  # noqa: E402
+from uavsearch.agents import (  # noqa: E402
+    EnvSpec,
+    LearnerConfig,
+    make_learner,
+    make_stacked_learner,
+)
 
 SPEC = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
 RESULTS = ROOT / "benchmarks" / "results"
@@ -150,6 +160,36 @@ def bench_one(algorithm: str, scale: str, updates: int, repeats: int) -> dict:
     }
 
 
+def bench_stacked(algorithm: str, scale: str, seeds: int, updates: int, repeats: int) -> dict:
+    """ms per update: one seed alone vs ``seeds`` seeds stacked (same sizes, same data size)."""
+    cfg = LearnerConfig.from_scale(scale, warmup_steps=0, buffer_size=4_000)
+    alone = make_learner(algorithm, SPEC, cfg, seed=0)
+    alone.store(**random_transitions(SPEC, 2_000, seed=0))
+    stack = make_stacked_learner(algorithm, SPEC, cfg, seeds=list(range(seeds)))
+    t = random_transitions(SPEC, 2_000, seed=0)
+    stack.store(**{k: np.stack([v] * seeds) for k, v in t.items()})
+    times = time_interleaved(
+        {
+            "alone": lambda: alone.update_with(alone.draw_plan()),
+            "stacked": lambda: stack.update_with(stack.draw_plan()),
+        },
+        {"alone": updates, "stacked": max(2, updates // seeds)},
+        repeats,
+    )
+    key = "cpu_median_ms" if torch.get_num_threads() == 1 else "median_ms"
+    per_seed = times["stacked"][key] / seeds
+    return {
+        "algorithm": algorithm,
+        "scale": scale,
+        "seeds": seeds,
+        "alone_ms": times["alone"],
+        "stacked_ms": times["stacked"],
+        "per_seed_ms": per_seed,
+        "stacked_seeds_ratio": times["alone"][key] / per_seed,
+        "timing_key": key,
+    }
+
+
 def machine_info() -> dict:
     return {
         "cpu_count": os.cpu_count(),
@@ -217,6 +257,30 @@ def to_markdown(results: dict) -> str:
                     f"{loop['cpu_median_ms'] / r['batched_ms']['cpu_median_ms']:.1f}x the batched "
                     "learner; the goal below is judged against the stronger one-pass baseline.",
                 ]
+    stacked = [(run["threads"], r) for run in results["runs"] for r in run.get("stacked_rows", [])]
+    if stacked:
+        lines += [
+            "",
+            "### Seeds stacked (`make_stacked_learner`) vs one seed alone",
+            "",
+            "One update of S seeds is one forward/backward and one optimiser step for all of "
+            "them (bit-for-bit the same numbers per seed as alone, tests/test_agents_stack.py). "
+            "Per-seed cost = stacked / S; ratio = alone / per-seed cost = seed-updates per second "
+            "of the stack over S sequential single-seed runs (median; CPU time with 1 thread).",
+            "",
+            "| threads | algorithm | scale | S | alone ms (min / med) | stacked ms (min / med) "
+            "| per-seed ms | stacked_seeds_ratio |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for threads, r in stacked:
+            k = "cpu_" if r["timing_key"].startswith("cpu") else ""
+            al, st = r["alone_ms"], r["stacked_ms"]
+            lines.append(
+                f"| {threads} | {r['algorithm']} | {r['scale']} | {r['seeds']} | "
+                f"{al[k + 'min_ms']:.2f} / {al[k + 'median_ms']:.2f} | "
+                f"{st[k + 'min_ms']:.2f} / {st[k + 'median_ms']:.2f} | "
+                f"{r['per_seed_ms']:.2f} | {r['stacked_seeds_ratio']:.1f}x |"
+            )
     lines += ["", "Goals (1 thread, quick sizes, CPU time):"]
     for r in quick:
         ok = "met" if r["speedup_cpu_median"] >= 3 else "MISSED"
@@ -232,6 +296,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--quick-only", action="store_true", help="skip the paper sizes")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--stack-seeds", type=int, default=10, help="S of the stacked rows")
+    parser.add_argument("--no-reference", action="store_true", help="only the stacked rows")
     args = parser.parse_args()
     results = {
         "machine": machine_info(),
@@ -242,16 +308,33 @@ def main() -> None:
     scales = [("quick", 40)] + ([] if args.quick_only else [("paper", 4)])
     for threads in args.threads:
         torch.set_num_threads(threads)
-        run = {"threads": threads, "matmul_peak_gflops": matmul_peak_gflops(), "rows": []}
+        run = {
+            "threads": threads,
+            "matmul_peak_gflops": matmul_peak_gflops(),
+            "rows": [],
+            "stacked_rows": [],
+        }
         for scale, updates in scales:
             for algorithm in ("ma_sd3", "ma_td3"):
-                row = bench_one(algorithm, scale, updates, args.repeats)
+                if not args.no_reference:
+                    row = bench_one(algorithm, scale, updates, args.repeats)
+                    print(
+                        f"threads={threads} {algorithm} {scale}: batched {row['batched_ms']}, "
+                        f"reference {row['reference_ms']}, x{row['speedup_cpu_median']:.1f} (CPU)",
+                        flush=True,
+                    )
+                    run["rows"].append(row)
+                stacked_updates = updates if scale == "quick" else 2
+                srow = bench_stacked(
+                    algorithm, scale, args.stack_seeds, stacked_updates, args.repeats
+                )
                 print(
-                    f"threads={threads} {algorithm} {scale}: batched {row['batched_ms']}, "
-                    f"reference {row['reference_ms']}, x{row['speedup_cpu_median']:.1f} (CPU)",
+                    f"threads={threads} {algorithm} {scale}: alone {srow['alone_ms']}, "
+                    f"stacked S={args.stack_seeds} {srow['stacked_ms']}, "
+                    f"ratio x{srow['stacked_seeds_ratio']:.1f}",
                     flush=True,
                 )
-                run["rows"].append(row)
+                run["stacked_rows"].append(srow)
         results["runs"].append(run)
     results["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
     RESULTS.mkdir(parents=True, exist_ok=True)
