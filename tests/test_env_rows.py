@@ -244,10 +244,12 @@ def test_fast_single_env_info_keys_match():
 def test_egocentric_window_by_hand():
     env = BatchedSearchEnv(QUIET, 1, observation="egocentric")
     plain = BatchedSearchEnv(QUIET, 1)
-    assert env.obs_dim == plain.obs_dim + 25 == 130 and env.state_dim == plain.state_dim
+    assert env.obs_dim == plain.obs_dim + 25 == 130
+    assert env.state_dim == plain.state_dim + 4 * 25  # every pair's window for the critics
     obs, state = env.reset([0])
     np.testing.assert_array_equal(obs[..., :105], plain.reset([0])[0])
-    np.testing.assert_array_equal(state, plain.observe()[1])
+    np.testing.assert_array_equal(state[:, : plain.state_dim], plain.observe()[1])
+    np.testing.assert_array_equal(state[0, plain.state_dim :], obs[0, :, 105:].reshape(-1))
     a = np.zeros((1, 4, 7))
     a[..., 0:4] = -1.0
     a[..., 4:6] = codec.encode_direction(np.array([E, W, E, W]))
@@ -269,7 +271,12 @@ def test_egocentric_window_by_hand():
     fast.reset([0])
     fast.step(a)
     fast.u[0] = env.u[0]
-    np.testing.assert_array_equal(fast._observe_fast()[0], obs)
+    fast_obs, fast_state = fast._observe_fast()
+    np.testing.assert_array_equal(fast_obs, obs)
+    state = env.observe()[1]
+    np.testing.assert_array_equal(fast_state, state)
+    # the state's windows are the observation's, pair by pair
+    np.testing.assert_array_equal(state[0, plain.state_dim :], window.reshape(-1))
 
 
 def test_egocentric_needs_a_known_name():

@@ -34,7 +34,9 @@ E / E_b per pair] (+ jammer (x, y) / side and the interference feature with
 
 Options (interface, not physics): ``codec=`` picks the proxy decoding (codec.py: "landed" or
 "unbiased"); ``observation="egocentric"`` appends to each agent's observation the 5 x 5 window of
-u centred on its cell (``WINDOW_OUTSIDE`` = 0 outside the grid). ``step.info["direction"]`` is the
+u centred on its cell (``WINDOW_OUTSIDE`` = 0 outside the grid) and appends every pair's window,
+pair by pair, to the global state (the centralised critics value a move by the cells around the
+pair). ``step.info["direction"]`` is the
 compass index moved (-1: no move), ``info["truncated"]`` marks an end by the N_max cap only.
 
 ``FastSingleEnv`` (bottom of this file) is the B = 1 specialisation used by the PettingZoo env.
@@ -194,6 +196,9 @@ class BatchedSearchEnv:
         self.state_dim = n * n + 1 + 4 * k
         self.state_dim += 2 + m if cfg.observe_interference else 0
         self.state_dim += k * m if cfg.fading == "block_csi" else 0
+        # egocentric: the centralised critics see every pair's window too (a function of u)
+        self._state_window_at = self.state_dim
+        self.state_dim += k * WINDOW * WINDOW if observation == "egocentric" else 0
         self._rows = np.arange(batch_size)
         self._rows_k = self._rows[:, None]
         self._agents = np.arange(k)
@@ -633,7 +638,9 @@ class BatchedSearchEnv:
             state[:, at + 2 : at + 2 + cfg.gbs_count] = self._interference_feature()
             at += 2 + cfg.gbs_count
         if cfg.fading == "block_csi":
-            state[:, at:] = self._fading_feature().reshape(b, -1)
+            state[:, at : self._state_window_at] = self._fading_feature().reshape(b, -1)
+        if self.observation == "egocentric":
+            state[:, self._state_window_at :] = self._window().reshape(b, -1)
         return state
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
@@ -1218,5 +1225,8 @@ class FastSingleEnv:
                 tail.extend(row)
         state = np.empty((1, self.state_dim), np.float32)
         state[0, :c] = self._u
-        state[0, c:] = tail
+        at = self._ref._state_window_at
+        state[0, c:at] = tail
+        if self.observation == "egocentric":  # every pair's window, as in the obs
+            state[0, at:] = obs[0, :, self._ref._window_at :].reshape(-1)
         return obs, state
