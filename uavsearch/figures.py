@@ -629,7 +629,7 @@ def _identical_note(series: Sequence[dict[str, Any]]) -> str:
         return ""
     return (
         f" {', '.join(names)}: every seed gives the same evaluation (a deterministic policy on "
-        "the fixed evaluation seeds), so n = 1 and no interval."
+        "the fixed evaluation seeds, or runs that all ended alike), so n = 1 and no interval."
     )
 
 
@@ -748,7 +748,8 @@ def _label(series: dict[str, Any]) -> str:
     flags = series.get("identical_seeds", [])
     flags = flags if isinstance(flags, list) else [flags]
     if flags and all(flags):
-        return f"{series['label']} (n=1: deterministic{mark})"
+        why = "deterministic" if _is_baseline(series["algorithm"]) else "identical seeds"
+        return f"{series['label']} (n=1: {why}{mark})"
     return f"{series['label']} (n={n}{mark})"
 
 
