@@ -320,6 +320,13 @@ def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
     for part in via_ray.glob("algorithm=*/part-*.parquet"):
         assert results.read_metadata(part)["cell_meta"]["torch_threads"] == 1
     assert (via_ray / "_tune" / summary.launch).is_dir()
+    # Tune's experiment state (rewritten during the run) holds stack ids, not cell configs:
+    # 91k cell JSONs made a 228 MB state file that Tune rewrote on Ctrl-C for 8 minutes. (The
+    # cells reach the trials once per batch through tune.with_parameters / tuner.pkl.)
+    state_files = list((via_ray / "_tune").rglob("experiment_state*.json"))
+    assert state_files
+    for path in state_files:
+        assert b"detection_accuracy" not in path.read_bytes(), path
     assert not (via_ray / "_checkpoints").exists()
     again = sweep.run_sweep(spec, "smoke", via_ray, progress=False)
     assert again.ok and again.skipped == 4 and again.launch == ""
