@@ -91,3 +91,28 @@ def test_the_committed_benchmarks_give_a_quick_estimate():
     cfg = RunConfig.from_scale("ma_td3", "quick", 0)
     t, why = cost.cell_seconds(cfg, m)
     assert t is not None and t > 0, why
+
+
+def test_stack_gain_from_the_stacked_update_benchmark(tmp_path):
+    m = _bench(tmp_path)
+    m.stacked[("ma_td3", "quick")] = (10, 1.9)  # as update.json stacked_rows gives it
+    cfgs = [RunConfig.from_scale("ma_td3", "quick", s, budget=240, eval_every=20,
+                                 eval_episodes=5) for s in range(12)]  # fmt: skip
+    assert cost.stack_gain(cfgs[:1], m) == 1.0
+    assert cost.stack_gain(cfgs[:4], m) == pytest.approx(1 + 0.9 * 3 / 9)
+    assert cost.stack_gain(cfgs[:10], m) == pytest.approx(1.9)
+    assert cost.stack_gain(cfgs, m) == pytest.approx(1.9)  # never extrapolated above S
+    assert cost.estimate([cfgs[:10]], m, workers=2).seconds == pytest.approx(300 / 1.9)
+    paper = [RunConfig.from_scale("ma_td3", "paper", s) for s in range(2)]
+    assert cost.stack_gain(paper, m) is None  # not measured at paper: no gain assumed
+    est = cost.estimate([paper], m, workers=1)
+    assert est.no_stack_gain == "ma_td3 at paper"
+    one = cost.cell_seconds(paper[0], m)[0]
+    assert one is not None and est.seconds == pytest.approx(2 * one)
+
+
+def test_committed_update_benchmark_has_stacked_rows():
+    m = cost.load_measurements()
+    if not m.stacked:
+        pytest.skip("no stacked_rows in benchmarks/results/update.json")
+    assert all(seeds > 1 and ratio > 0 for seeds, ratio in m.stacked.values())

@@ -9,9 +9,11 @@ estimate "unknown", naming what is missing):
   from one of that folder's parts.
 - ``update.json``: measured CPU milliseconds per learner update (1 thread, batched learner) per
   (algorithm, scale); rows with ``"device": "cuda"`` give GPU costs.
-- any ``benchmarks/results/*.json`` with a top-level ``stacked_seeds_ratio`` (issue 9's
-  stacked-vs-sequential benchmark): the speed-up of a stack of seeds; without it a stack costs
-  the sum of its seeds (no gain assumed, and the text says so).
+- ``update.json`` ``stacked_rows``: ``stacked_seeds_ratio`` r_S, the measured speed-up of S
+  seeds stacked over S seeds alone, per (algorithm, scale); a stack of n seeds gains
+  r(n) = 1 + (r_S - 1)(n - 1)/(S - 1) below S, r_S from S on (:func:`stack_gain`). Otherwise a
+  top-level ``stacked_seeds_ratio`` in any ``benchmarks/results/*.json``; without either a
+  stack costs the sum of its seeds (no gain assumed, and the text says so).
 
 Formula, for a cell of algorithm a (reference cell r of the same algorithm):
 
@@ -21,7 +23,7 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
 
 (the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters; the cost
 of a learner cell is taken to scale with its updates: a quick update costs ~10 ms against
-~0.5 ms of env step). A stack of S seeds costs ``sum(t) / stacked_seeds_ratio``. Wall time with
+~0.5 ms of env step). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
 (one CPU per trial), or N times that for an N-node cluster of such machines; one GPU runs the
 stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
@@ -54,6 +56,8 @@ class Measurements:
     reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # algorithm -> config
     update_ms: dict[tuple[str, str, str], float] = field(default_factory=dict)
     stacked_seeds_ratio: float | None = None
+    #: (algorithm, scale) -> (seeds S, measured speed-up of S stacked seeds over S alone)
+    stacked: dict[tuple[str, str], tuple[int, float]] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
 
 
@@ -89,6 +93,10 @@ def load_measurements(
                 timing = row["batched_ms"]
                 ms = timing["cpu_median_ms"] if "cpu_median_ms" in timing else timing["median_ms"]
                 m.update_ms[key] = float(ms)
+        for row in run.get("stacked_rows", []):
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                key2 = (str(row["algorithm"]), str(row["scale"]))
+                m.stacked[key2] = (int(row["seeds"]), float(row["stacked_seeds_ratio"]))
     if m.update_ms:
         m.sources.append(str(bench_dir / "update.json"))
     for path in sorted(bench_dir.glob("*.json")) if bench_dir.is_dir() else []:
@@ -99,6 +107,26 @@ def load_measurements(
             m.sources.append(str(path))
             break
     return m
+
+
+def stack_gain(stack: Sequence[RunConfig], m: Measurements) -> float | None:
+    """Speed-up of training ``stack`` together over its seeds one by one (1 for one seed or a
+    baseline); None when no stacked benchmark covers it.
+
+    From ``update.json`` ``stacked_rows`` (ratio r_S measured with S seeds, per algorithm and
+    scale): r(n) = 1 + (r_S - 1) (n - 1) / (S - 1) for n < S, r_S for n >= S (no
+    extrapolation above what was measured); else a top-level ``stacked_seeds_ratio``."""
+    n = len(stack)
+    cfg = stack[0]
+    if n == 1 or cfg.learner is None:
+        return 1.0
+    measured = m.stacked.get((cfg.algorithm, cfg.scale))
+    if measured is not None:
+        seeds, ratio = measured
+        if n >= seeds or seeds <= 1:
+            return ratio
+        return 1.0 + (ratio - 1.0) * (n - 1) / (seeds - 1)
+    return m.stacked_seeds_ratio
 
 
 def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[float | None, str]:
@@ -135,6 +163,7 @@ class Estimate:
     known_s: float = 0.0
     known_cells: int = 0
     cells: int = 0
+    no_stack_gain: str = ""  # stacks costed as the sum of their seeds (no measurement)
 
 
 def estimate(
@@ -149,8 +178,8 @@ def estimate(
 
     ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
     too big to build counts them instead)."""
-    ratio = m.stacked_seeds_ratio or 1.0
     total, longest, cells, known_cells = 0.0, 0.0, 0, 0
+    no_gain: set[tuple[str, str]] = set()
     missing: list[str] = []
     for i, stack in enumerate(stacks):
         times = [cell_seconds(cfg, m, device) for cfg in stack]
@@ -162,14 +191,19 @@ def estimate(
                 missing.append(why)
         if len(known) < len(stack):
             continue
-        seconds = sum(known) / (ratio if len(stack) > 1 else 1.0)
+        gain = stack_gain(stack, m) if device == "cpu" else None
+        if gain is None:  # no stacked measurement: the seeds' sum (no gain assumed)
+            gain = 1.0
+            no_gain.add((stack[0].algorithm, stack[0].scale))
+        seconds = sum(known) / gain
         known_cells += len(stack) * copies
         total += seconds * copies
         longest = max(longest, seconds)
     wall = max(total / workers, longest)
+    note = ", ".join(f"{a} at {sc}" for a, sc in sorted(no_gain))
     if missing:
-        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells)
-    return Estimate(wall, "", workers, wall, known_cells, cells)
+        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells, note)
+    return Estimate(wall, "", workers, wall, known_cells, cells, note)
 
 
 def format_duration(seconds: float | None) -> str:
@@ -200,12 +234,7 @@ def cost_lines(
     here = estimate(stacks, m, workers=cores, multiplicity=multiplicity)
     gpu = estimate(stacks, m, workers=1, device="cuda", multiplicity=multiplicity)
     cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity)
-    gain = (
-        f"stacks {m.stacked_seeds_ratio:g}x faster than their seeds one by one"
-        if m.stacked_seeds_ratio
-        else "no stacked-seeds benchmark: a stack costs the sum of its seeds"
-    )
-    lines = [f"estimated wall time (uavsearch/cost.py; {gain}):"]
+    lines = ["estimated wall time (uavsearch/cost.py, from benchmarks/results/):"]
     for label, est in (
         (f"this machine ({cores} cores, 1 per trial)", here),
         ("one GPU (stacks one after another)", gpu),
@@ -220,6 +249,13 @@ def cost_lines(
                     f"{format_duration(est.known_s)}"
                 )
         lines.append(f"  {label}: {text}")
+    if here.no_stack_gain:
+        lines.append(
+            f"  (no stacked-seeds measurement for {here.no_stack_gain}: those stacks are costed "
+            "as the sum of their seeds)"
+        )
+    if gpu.seconds is not None:
+        lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
     return lines
 
 
