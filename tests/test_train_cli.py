@@ -185,6 +185,21 @@ def test_results_summary_with_failures_and_missing(tmp_path: Path):
     assert as_json["groups"][0]["softmax_beta"] is None  # NaN -> null: strict JSON
 
 
+def test_results_exits_nonzero_when_parts_cannot_be_read(tmp_path: Path):
+    out = tmp_path / "res"
+    for seed in ("0", "1"):
+        assert invoke("train", "--algo", "greedy", "--scale", "smoke", "--seed", seed,
+                      "--results", str(out), "--quiet").exit_code == 0  # fmt: skip
+    assert invoke("results", "--results", str(out)).exit_code == 0
+    part = sorted((out / "algorithm=greedy").glob("part-*.parquet"))[0]
+    part.write_bytes(part.read_bytes()[:100])  # truncated
+    res = invoke("results", "--results", str(out))
+    assert res.exit_code == 1, res.output
+    assert "cannot be read" in res.output and "_damaged" in res.output
+    assert invoke("results", "--results", str(out), "--json").exit_code == 1
+    assert part.exists()  # nothing deleted by a summary
+
+
 def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):
     spec = Path(__file__).resolve().parents[1] / "sweeps" / "accuracy.toml"
     if not spec.is_file():

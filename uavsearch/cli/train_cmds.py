@@ -199,6 +199,10 @@ def _train_stack(cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
 
 
+#: Exit status of ``results`` when some parts cannot be read.
+EXIT_DAMAGED = 1
+
+
 def results_cmd(
     dataset: Path | None = typer.Argument(
         None, help="Results dataset folder (the same as --results; kept for old scripts)."
@@ -245,11 +249,18 @@ def results_cmd(
             )
         if as_json:
             typer.echo(json.dumps(_strict_json(info), indent=2, sort_keys=True, allow_nan=False))
-            return
-        from rich.console import Console
+        else:
+            from rich.console import Console
 
-        Console().print(results.summary_table(info))
-        typer.echo(results.format_summary(info, groups=False))
+            Console().print(results.summary_table(info))
+            typer.echo(results.format_summary(info, groups=False))
+    if info["bad_parts"]:  # damaged parts are not results: say so and fail
+        typer.echo(
+            f"error: {len(info['bad_parts'])} part(s) cannot be read; `uavsearch sweep` moves them "
+            "to _damaged/ and recomputes their cells",
+            err=True,
+        )
+        raise typer.Exit(code=EXIT_DAMAGED)
 
 
 def register(app: typer.Typer) -> None:
