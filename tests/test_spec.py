@@ -23,12 +23,13 @@ from uavsearch.train import SCALES, RunConfig
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 SPEC_NAMES = ("convergence", "accuracy", "pairs", "jammer", "beta")
-ALL_EIGHT = [
+ALL_ALGORITHMS = [
     "ma_sd3",
     "ma_td3",
     "ma_ddpg",
     "sd3_joint",
     "ma_sd3_tp",
+    "greedy_local",
     "greedy",
     "lawnmower",
     "random",
@@ -81,15 +82,15 @@ def test_shipped_specs_define_every_scale(name):
     [
         # algorithms x grid points x seeds, counted by hand from the files
         ("convergence", "smoke", 2 * 1 * 1),
-        ("convergence", "quick", 8 * 1 * 3),
-        ("convergence", "paper", 8 * 1 * 10),
+        ("convergence", "quick", 9 * 1 * 3),
+        ("convergence", "paper", 9 * 1 * 10),
         ("accuracy", "smoke", 2 * 2 * 1),
-        ("accuracy", "quick", 8 * 5 * 3),
-        ("accuracy", "paper", 8 * 7 * 10),
-        ("pairs", "quick", 8 * 4 * 3),
-        ("pairs", "paper", 8 * 6 * 10),
-        ("jammer", "quick", 8 * 3 * 3),
-        ("jammer", "paper", 8 * 7 * 10),
+        ("accuracy", "quick", 9 * 5 * 3),
+        ("accuracy", "paper", 9 * 7 * 10),
+        ("pairs", "quick", 9 * 4 * 3),
+        ("pairs", "paper", 9 * 6 * 10),
+        ("jammer", "quick", 9 * 3 * 3),
+        ("jammer", "paper", 9 * 7 * 10),
         ("beta", "smoke", 1 * 2 * 1),
         ("beta", "quick", 1 * 3 * 3),
         ("beta", "paper", 1 * 5 * 10),
@@ -114,7 +115,7 @@ def test_paper_grids_are_the_papers():
     assert _spec("pairs").grid_for("paper")["pairs"] == [1, 2, 3, 4, 5, 6]
     jammer = _spec("jammer").grid_for("paper")["jammer_power_w"]
     assert jammer[0] == 0.0 and jammer[-1] == 0.3
-    assert _spec("accuracy").algorithms == ALL_EIGHT
+    assert _spec("accuracy").algorithms == ALL_ALGORITHMS
     cfg = _spec("convergence").cells("paper")[0]
     assert (cfg.scenario.detection_accuracy, cfg.scenario.pairs, cfg.scenario.jammer_power_w) == (
         0.6,
@@ -144,7 +145,7 @@ def test_cells_follow_the_grid_and_the_scale_budget():
     assert {c.budget for c in cells} == {SCALES["quick"].episodes}
     assert {c.eval_every for c in cells} == {SCALES["quick"].eval_every}
     assert {c.scale for c in cells} == {"quick"}
-    assert {c.algorithm for c in cells} == set(ALL_EIGHT)
+    assert {c.algorithm for c in cells} == set(ALL_ALGORITHMS)
     # a cell equals the RunConfig built directly: one place for the defaults
     first = cells[0]
     direct = RunConfig.from_scale(
@@ -216,7 +217,7 @@ def test_run_overrides_are_run_config_fields():
 
 @settings(max_examples=25, deadline=None)
 @given(
-    algorithms=st.lists(st.sampled_from(ALL_EIGHT), min_size=1, max_size=3, unique=True),
+    algorithms=st.lists(st.sampled_from(ALL_ALGORITHMS), min_size=1, max_size=3, unique=True),
     accuracies=st.lists(
         st.sampled_from([0.2, 0.3, 0.45, 0.6, 0.75, 0.9]), min_size=1, max_size=3, unique=True
     ),
