@@ -199,7 +199,9 @@ def stacked_markdown(runs: list[dict], info: dict) -> str:
         "## Stacked seeds vs sequential runs (benchmarks/bench_train.py --stacked)",
         "",
         f"Machine: {info['cpu_count']} cores, torch {info['torch']} ({info['torch_threads']} "
-        f"thread), numpy {info['numpy']}. The same configs run one after another through "
+        f"thread), numpy {info['numpy']}, 1-min load average before/after "
+        f"{_loads(info)} (the cores are shared, so both sides are slowed by other jobs). "
+        "The same configs run one after another through "
         "`train.run` and together through one `train.run_stack`, side by side in one process; "
         "the rows were checked identical (column `same rows`). Work = env steps and learning "
         "updates summed over seeds. Goal (issue 9): ratio >= 5 for 10 seeds at quick sizes.",
@@ -223,9 +225,15 @@ def stacked_markdown(runs: list[dict], info: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _loads(info: dict) -> str:
+    loads = info.get("load_average_1m_before_after")
+    return "not recorded" if not loads else " / ".join(f"{x:.1f}" for x in loads)
+
+
 def main_stacked(args: argparse.Namespace) -> None:
     torch.set_num_threads(1)
     runs = []
+    load_before = os.getloadavg()
     for algorithm in args.algos.split(","):
         r = measure_stacked(algorithm, args.scale, args.seeds, args.episodes, args.profile)
         print(
@@ -238,6 +246,7 @@ def main_stacked(args: argparse.Namespace) -> None:
             print(line)
         runs.append(r)
     info = machine()
+    info["load_average_1m_before_after"] = [load_before[0], os.getloadavg()[0]]
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = {

@@ -123,11 +123,12 @@ class _Stack:
         self.is_baseline = cfg.is_baseline
         self.trajectory_only = cfg.algorithm == "ma_sd3_tp"
         lc = cfg.learner
-        self.codec = "landed" if lc is None else str(getattr(lc, "codec", "landed"))
-        self.observation = "paper" if lc is None else str(getattr(lc, "observation", "paper"))
-        self.warmup = "uniform" if lc is None else str(getattr(lc, "warmup", "uniform"))
+        # the learner's recipe fields; baselines run the landed codec and paper observation
+        self.codec = "landed" if lc is None else lc.codec
+        self.observation = "paper" if lc is None else lc.observation
+        self.warmup = "uniform" if lc is None else lc.warmup
         self.gamma = math.nan if lc is None else float(lc.gamma)
-        self.reward_scale = 1.0 if lc is None else float(getattr(lc, "reward_scale", 1.0))
+        self.reward_scale = 1.0 if lc is None else float(lc.reward_scale)
         self._eval_envs: dict[int, BatchedSearchEnv] = {}
         probe = self._env(1)
         self.n_agents, self.obs_dim, self.state_dim = probe.n_agents, probe.obs_dim, probe.state_dim
