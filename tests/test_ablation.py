@@ -92,3 +92,26 @@ def test_table_refuses_unfinished_variants():
     drop = by_variant["paper"][0].cell_id()
     with pytest.raises(UserInputError, match="not finished"):
         ab.ablation_table(episodes[episodes.cell_id != drop], by_variant, "ma_td3", "smoke", "v1")
+
+
+def test_ablation_command_end_to_end(tmp_path):
+    """`uavsearch ablation` runs every variant x seed (serial) and writes the table."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    out, res_dir = tmp_path / "out", tmp_path / "res"
+    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1",
+            "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet"]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    payload = json.loads((out / "ablation.json").read_text())
+    names = [r["variant"] for r in payload["rows"]]
+    assert names == [v.name for v in ab.variants("v1")]
+    assert all(r["n_seeds"] == 2 for r in payload["rows"])
+    assert len(payload["per_seed"]) == 2 * len(names)
+    assert "| recipe | 2 |" in (out / "ablation.md").read_text()
+    again = CliRunner().invoke(app, args)  # every cell is in the ledger: nothing retrains
+    assert again.exit_code == 0 and "0 finished now" in again.output

@@ -51,15 +51,15 @@ SCHEDULERS = ("asha", "fifo")
 METRIC = "eval_avg_uncertainty"
 
 
-def check_tuning_seeds(seeds: Sequence[int]) -> tuple[int, ...]:
+def check_tuning_seeds(seeds: Sequence[int], field: str = "tuning_seeds") -> tuple[int, ...]:
     """Tuning seeds must be >= :data:`REPORTING_SEED_LIMIT` (disjoint from reporting seeds)."""
     seeds = tuple(int(s) for s in seeds)
     if not seeds:
-        raise UserInputError("tuning_seeds", "needs at least one seed")
+        raise UserInputError(field, "needs at least one seed")
     low = [s for s in seeds if s < REPORTING_SEED_LIMIT]
     if low:
         raise UserInputError(
-            "tuning_seeds",
+            field,
             f"must be >= {REPORTING_SEED_LIMIT} (seeds below are reporting seeds), got {low}",
         )
     return seeds

@@ -11,36 +11,9 @@ from pathlib import Path
 import typer
 
 from uavsearch.cli._common import check_writable, user_errors
+from uavsearch.cli.train_cmds import parse_seeds
 
 EXIT_INCOMPLETE = 1
-
-
-def parse_seeds(text: str, field: str = "seeds") -> list[int]:
-    """``"0-4"``, ``"0,2,5-7"`` -> sorted unique seeds (each in 0..2**31-1)."""
-    from uavsearch.errors import UserInputError
-
-    seeds: set[int] = set()
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
-        lo, sep, hi = part.partition("-")
-        try:
-            a, b = (int(lo), int(hi)) if sep else (int(part), int(part))
-        except ValueError:
-            raise UserInputError(
-                field, f"expected seeds like 0-4 or 0,2,5-7, got {text!r}"
-            ) from None
-        if a < 0 or b < a or b > 2**31 - 1:
-            raise UserInputError(
-                field, f"ranges must be ascending within 0..2147483647, got {part!r}"
-            )
-        if b - a > 10_000:
-            raise UserInputError(field, f"at most 10001 seeds per range, got {part!r}")
-        seeds.update(range(a, b + 1))
-    if not seeds:
-        raise UserInputError(field, f"no seeds in {text!r}")
-    return sorted(seeds)
 
 
 def ablation(
@@ -146,7 +119,7 @@ def tune(
             raise UserInputError(
                 "algorithm", f"{bad or algorithms!r}: allowed {', '.join(ENV_LEARNERS)} or all"
             )
-        seed_list = tuning.check_tuning_seeds(parse_seeds(seeds))
+        seed_list = tuning.check_tuning_seeds(parse_seeds(seeds), field="seeds")
         if trials < 1 or trials > 1000:
             raise UserInputError("trials", f"must be in 1..1000, got {trials}")
         budget = SCALES[scale].episodes if budget is None else budget
