@@ -408,3 +408,35 @@ def test_heuristic_warmup_acts_with_greedy_local_plus_noise(action_spy, algorith
     assert bool(env.done[0])
     if algorithm == "ma_sd3":  # the rule's GV computes locally (proxy -1), uniform would be 0
         assert stored[:first_episode, :, 3].mean() < -0.75
+
+
+def test_recipe_fields_at_their_defaults_keep_the_stored_cell_ids():
+    """The committed quick results were written before the recipe fields existed: a config read
+    back from a part (recipe fields filled with their paper-literal defaults) has the part's id."""
+    import glob
+    import json
+
+    import pyarrow.parquet as pq
+
+    parts = sorted(
+        glob.glob(
+            str(Path(__file__).resolve().parents[1] / "results/quick/algorithm=ma_sd3/*.parquet")
+        )
+    )
+    if not parts:
+        pytest.skip("no committed results/quick")
+    meta = json.loads(pq.read_schema(parts[0]).metadata[b"uavsearch"])
+    cfg = (
+        RunConfig.model_validate_json(meta["config"])
+        if isinstance(meta["config"], str)
+        else RunConfig.model_validate(meta["config"])
+    )
+    assert cfg.learner is not None and cfg.learner.codec == "landed"
+    assert cfg.cell_id() == meta["cell_id"]
+    recipe = RunConfig.from_scale("ma_sd3", cfg.scale, seed=cfg.seed, recipe="v1", tuned=False)
+    plain = RunConfig.from_scale("ma_sd3", cfg.scale, seed=cfg.seed, recipe="paper", tuned=False)
+    assert recipe.cell_id() != plain.cell_id() and recipe.config_hash() != plain.config_hash()
+    one_field = RunConfig.from_scale(
+        "ma_sd3", cfg.scale, seed=cfg.seed, tuned=False, codec="unbiased"
+    )
+    assert one_field.cell_id() != plain.cell_id()

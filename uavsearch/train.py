@@ -39,6 +39,7 @@ from uavsearch.agents import (
     LearnerConfig,
     make_learner,
 )
+from uavsearch.agents.config import RECIPE_FIELDS
 from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
@@ -216,26 +217,32 @@ class RunConfig(BaseModel):
         return self.algorithm in BASELINES
 
     def cell_id(self) -> str:
-        """Stable 16-hex sha256 of everything that affects the rows (not device/checkpoints)."""
-        payload = self.model_dump(mode="json", exclude={"device", "checkpoint_every"})
-        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+        """Stable 16-hex sha256 of everything that affects the rows (not device/checkpoints).
+
+        Learning-recipe fields at their paper-literal default are left out (:func:`_identity`),
+        so a config that existed before the recipe fields did keeps its cell id.
+        """
+        return _hash(self._identity({"device", "checkpoint_every"}))
 
     def stack_key(self) -> str:
         """16-hex hash of everything but ``seed`` / ``device`` / ``checkpoint_every``: configs
         with one stack key can train together in :func:`run_stack`."""
-        payload = self.model_dump(mode="json", exclude={"seed", "device", "checkpoint_every"})
-        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+        return _hash(self._identity({"seed", "device", "checkpoint_every"}))
 
     def config_hash(self) -> str:
         """16-hex hash of the scenario + learner settings (the ``config_hash`` column)."""
-        payload = {
-            "scenario": None if self.scenario is None else self.scenario.to_dict(),
-            "learner": None if self.learner is None else self.learner.to_dict(),
-        }
-        canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+        return _hash(
+            {
+                "scenario": None if self.scenario is None else self.scenario.to_dict(),
+                "learner": None if self.learner is None else _learner_identity(self.learner),
+            }
+        )
+
+    def _identity(self, exclude: set[str]) -> dict[str, Any]:
+        payload = self.model_dump(mode="json", exclude=exclude)
+        if self.learner is not None:
+            payload["learner"] = _learner_identity(self.learner)
+        return payload
 
     @classmethod
     def from_scale(
@@ -328,6 +335,26 @@ class RunConfig(BaseModel):
             "device": device,
         }
         return validate_run_config(data)
+
+
+def _hash(payload: Mapping[str, Any]) -> str:
+    canonical = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()[:16]
+
+
+def _learner_identity(learner: LearnerConfig) -> dict[str, Any]:
+    """``learner.to_dict()`` without the recipe fields that hold their paper-literal default.
+
+    The recipe fields came after results were stored; at their defaults they reproduce the
+    learners those results were computed with (the code revision is in every part's metadata),
+    so leaving them out keeps those cells' identities. A recipe that sets them gets new ids.
+    """
+    data = learner.to_dict()
+    for name in RECIPE_FIELDS:
+        default = LearnerConfig.model_fields[name].default
+        if name in data and data[name] == default:
+            del data[name]
+    return data
 
 
 def validate_run_config(data: Mapping[str, Any]) -> RunConfig:
