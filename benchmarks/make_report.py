@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-ORDER = ("env", "update", "bench_train", "ray", "reproduce")
+ORDER = ("env", "update", "bench_train", "train_stacked", "ray", "reproduce")
 
 HEADER = """# Benchmarks
 
