@@ -448,3 +448,21 @@ def test_max_cells_raises_or_lowers_the_limit(tmp_path):
     with pytest.raises(UserInputError, match="max_cells"):
         big.cells("smoke")
     assert big.check_size("smoke", max_cells=None) == 128_000
+
+
+def test_a_spec_can_name_the_learning_recipe(tmp_path):
+    plain = load_spec(_write(tmp_path, TINY, "plain.toml"))
+    recipe = load_spec(_write(tmp_path, 'recipe = "v1"\n' + TINY, "recipe.toml"))
+    assert plain.recipe is None and recipe.recipe == "v1"
+    assert plain.spec_hash() != recipe.spec_hash()
+    by_algo = {
+        a: [c for c in recipe.cells("smoke") if c.algorithm == a] for a in ("ma_sd3", "greedy")
+    }
+    assert all(c.learner.codec == "unbiased" for c in by_algo["ma_sd3"])
+    assert all(c.learner is None for c in by_algo["greedy"])
+    plain_ids = {c.cell_id() for c in plain.cells("smoke")}
+    # baselines are the same cells; learners are new ones
+    assert {c.cell_id() for c in by_algo["greedy"]} <= plain_ids
+    assert not {c.cell_id() for c in by_algo["ma_sd3"]} & plain_ids
+    with pytest.raises(UserInputError, match="recipe"):
+        load_spec(_write(tmp_path, 'recipe = "v9"\n' + TINY, "bad_recipe.toml"))

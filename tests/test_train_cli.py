@@ -273,3 +273,17 @@ def test_seeds_train_one_stack_with_the_rows_of_each_seed_alone(tmp_path: Path):
     a = a[a["seed"] == 3].drop(columns="wall_s").reset_index(drop=True)
     b = results.load(alone).drop(columns="wall_s").reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_train_recipe_option(tmp_path: Path):
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--recipe", "v1",
+                 "--results", str(out), "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    cfg = results.load(out)
+    meta = results.read_metadata(sorted((out / "algorithm=ma_td3").glob("part-*.parquet"))[0])
+    assert "unbiased" in json.dumps(meta) and len(cfg) > 0
+    bad = invoke("train", "--algo", "greedy", "--recipe", "v1", "--results", str(out))
+    assert bad.exit_code == 2 and "--recipe" in bad.output
+    unknown = invoke("train", "--algo", "ma_td3", "--recipe", "zz", "--results", str(out))
+    assert unknown.exit_code == 2 and "allowed: paper, v1" in unknown.output

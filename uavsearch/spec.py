@@ -96,6 +96,9 @@ class SweepSpec(BaseModel):
     name: str = Field(description="short id, e.g. 'accuracy'")
     description: str = ""
     preset: str = Field("paper", description="ScenarioConfig preset: paper or extended")
+    recipe: str | None = Field(
+        None, description="learning recipe of the learners (agents.config.RECIPES; None: paper)"
+    )
     algorithms: list[str]
     seeds: StrictInt | list[StrictInt] | None = None
     scenario: dict[str, Any] = Field(
@@ -199,6 +202,7 @@ class SweepSpec(BaseModel):
                 scale,
                 seed,
                 preset=self.preset,
+                recipe=self.recipe,
                 budget=section.run.get("budget"),
                 eval_every=section.run.get("eval_every"),
                 eval_episodes=section.run.get("eval_episodes"),
@@ -211,7 +215,10 @@ class SweepSpec(BaseModel):
 
     def spec_hash(self) -> str:
         """Stable 16-hex sha256 of the validated content (not of the file's text)."""
-        canonical = json.dumps(self.model_dump(mode="json"), sort_keys=True, separators=(",", ":"))
+        content = self.model_dump(mode="json")
+        if content.get("recipe") is None:  # specs written before the field keep their hash
+            content.pop("recipe", None)
+        canonical = json.dumps(content, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
     def _section(self, scale: str) -> ScaleSection:
@@ -262,6 +269,10 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
 
     if spec.preset not in PRESETS:
         bad("preset", f"unknown preset {spec.preset!r}; allowed: {', '.join(PRESETS)}")
+    from uavsearch.agents.config import RECIPES
+
+    if spec.recipe is not None and spec.recipe not in RECIPES:
+        bad("recipe", f"unknown recipe {spec.recipe!r}; allowed: {', '.join(RECIPES)}")
     if not spec.scales:
         bad("scales", f"needs at least one [scales.<name>] section; allowed: {', '.join(SCALES)}")
     for axis in spec.grid:

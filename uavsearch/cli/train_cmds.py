@@ -66,6 +66,12 @@ def train(
     beta: float | None = typer.Option(
         None, "--beta", help="SD3 softmax inverse temperature (SD3 algorithms only)."
     ),
+    recipe: str | None = typer.Option(
+        None,
+        "--recipe",
+        help="Learning recipe preset: paper (literal, the default) or v1 (README: learning "
+        "recipe). Learners only.",
+    ),
     threads: int = typer.Option(1, "--threads", help="torch CPU threads (>= 1)."),
     checkpoint_dir: Path | None = typer.Option(
         None,
@@ -97,6 +103,7 @@ def train(
             detection_accuracy=detection_accuracy,
             jammer_power_w=jammer_power_w,
             beta=beta,
+            recipe=recipe,
         )
         cfgs = [_build_config(seed=s, **options) for s in seed_list]  # type: ignore[arg-type]
         cfg = cfgs[0]
@@ -288,6 +295,7 @@ def _build_config(
     detection_accuracy: float | None,
     jammer_power_w: float | None,
     beta: float | None,
+    recipe: str | None = None,
 ):
     """Validate every option and build the RunConfig (raises UserInputError, writes nothing)."""
     from uavsearch import train
@@ -325,6 +333,8 @@ def _build_config(
         overrides["softmax_beta"] = beta
     if gym and preset != "paper":
         raise UserInputError("preset", "applies to task uavsearch only")
+    if recipe is not None and algo in train.BASELINES:
+        raise UserInputError("recipe", "applies to learners only (baselines have no recipe)")
     return train.RunConfig.from_scale(
         algo,
         scale,
@@ -335,6 +345,7 @@ def _build_config(
         eval_every=eval_every,
         eval_episodes=eval_episodes,
         device=device,
+        recipe=recipe,
         **overrides,
     )
 
