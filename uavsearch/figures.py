@@ -756,7 +756,7 @@ def _label(series: dict[str, Any]) -> str:
 def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
     """Final avg_uncertainty against the sweep axis: error bars = 95 % CI over seeds."""
     fig, bottom = _new_figure(6.4, 4.4, caption)
-    ax = fig.add_axes((0.1, bottom, 0.58, 0.93 - bottom))
+    ax = fig.add_axes((0.1, bottom, 0.54, 0.93 - bottom))
     xs = np.asarray(data["x"], dtype=float)
     span = float(xs.max() - xs.min()) if xs.size > 1 else 1.0
     log_x = data["x_axis"] == "softmax_beta"  # beta spans decades
@@ -820,7 +820,7 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
     ax.set_ylabel("final average uncertainty (eval)")
     if data["x_axis"] == "pairs":
         ax.set_xticks(data["x"])
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=7)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=6.5)
     if log_x:
         ax.set_xscale("log")
         ax.set_xticks(data["x"], [f"{v:g}" for v in data["x"]])
@@ -835,7 +835,7 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
 def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
     """Eval avg_uncertainty against training episodes: band = 95 % CI over seeds."""
     fig, bottom = _new_figure(6.4, 4.4, caption)
-    ax = fig.add_axes((0.1, bottom, 0.58, 0.93 - bottom))
+    ax = fig.add_axes((0.1, bottom, 0.54, 0.93 - bottom))
     for s in data["series"]:
         color = COLORS.get(s["algorithm"], "black")
         x = np.asarray(s["x"], dtype=float)
@@ -889,7 +889,7 @@ def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
     ax.set_yscale("log")
     ax.set_xlabel("training episodes completed")
     ax.set_ylabel("average uncertainty (eval)")
-    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=7)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=6.5)
     ax.set_title("convergence: average uncertainty during training (Fig. 2)", fontsize=9)
     return fig
 
