@@ -466,3 +466,13 @@ def test_a_spec_can_name_the_learning_recipe(tmp_path):
     assert not {c.cell_id() for c in by_algo["ma_sd3"]} & plain_ids
     with pytest.raises(UserInputError, match="recipe"):
         load_spec(_write(tmp_path, 'recipe = "v9"\n' + TINY, "bad_recipe.toml"))
+
+
+def test_the_shipped_recipe_spec_runs_the_recipe_on_reporting_seeds():
+    spec = _spec("recipe_default")
+    cells = spec.cells("quick")
+    learners = [c for c in cells if c.learner is not None]
+    assert learners and all(c.learner.codec == "unbiased" for c in learners)
+    assert {c.seed for c in cells} == {0, 1, 2, 3, 4}  # reporting seeds, disjoint from tuning
+    baselines = {c.cell_id() for c in cells if c.learner is None}
+    assert baselines <= _ids(_spec("convergence").cells("quick")) | baselines
