@@ -474,5 +474,6 @@ def test_the_shipped_recipe_spec_runs_the_recipe_on_reporting_seeds():
     learners = [c for c in cells if c.learner is not None]
     assert learners and all(c.learner.codec == "unbiased" for c in learners)
     assert {c.seed for c in cells} == {0, 1, 2, 3, 4}  # reporting seeds, disjoint from tuning
-    baselines = {c.cell_id() for c in cells if c.learner is None}
-    assert baselines <= _ids(_spec("convergence").cells("quick")) | baselines
+    # its baseline cells of seeds 0-2 are the convergence figure's: computed once, shared
+    shared = {c.cell_id() for c in cells if c.learner is None and c.seed < 3}
+    assert shared and shared <= _ids(_spec("convergence").cells("quick"))
