@@ -425,11 +425,21 @@ def test_recipe_fields_at_their_defaults_keep_the_stored_cell_ids():
     )
     if not parts:
         pytest.skip("no committed results/quick")
-    meta = json.loads(pq.read_schema(parts[0]).metadata[b"uavsearch"])
+    metas = [json.loads(pq.read_schema(p).metadata[b"uavsearch"]) for p in parts]
+    old = [
+        m
+        for m in metas
+        if '"codec"'
+        not in (m["config"] if isinstance(m["config"], str) else json.dumps(m["config"]))
+    ]
+    if not old:
+        pytest.skip("no part written before the recipe fields existed")
+    meta = old[0]
+    raw = meta["config"]
     cfg = (
-        RunConfig.model_validate_json(meta["config"])
-        if isinstance(meta["config"], str)
-        else RunConfig.model_validate(meta["config"])
+        RunConfig.model_validate_json(raw)
+        if isinstance(raw, str)
+        else RunConfig.model_validate(raw)
     )
     assert cfg.learner is not None and cfg.learner.codec == "landed"
     assert cfg.cell_id() == meta["cell_id"]
