@@ -46,6 +46,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from uavsearch import provenance
+from uavsearch.atomic import atomic_file as _atomic_file
 from uavsearch.errors import ResultsError, UserInputError
 
 if TYPE_CHECKING:
@@ -684,50 +685,10 @@ def _metadata(config: RunConfig, cell_meta: Mapping[str, Any] | None) -> dict[st
     }
 
 
-@contextlib.contextmanager
-def _atomic_file(target: Path) -> Iterator[Any]:
-    """Open a ``.``-prefixed temp file next to ``target``; fsync + os.replace on success."""
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    tmp = Path(tmp_name)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            yield handle
-            handle.flush()
-            os.chmod(handle.fileno(), _file_mode())  # mkstemp's 0600 would hide it from others
-            os.fsync(handle.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
-    _fsync_dir(target.parent)
-
-
-def _file_mode() -> int:
-    """The mode ``open()`` would give a new file: 0o666 less the umask."""
-    mask = os.umask(0)
-    os.umask(mask)
-    return 0o666 & ~mask
-
-
 def _atomic_write_table(table: pa.Table, target: Path, meta: Mapping[str, Any]) -> None:
     table = table.replace_schema_metadata({METADATA_KEY: json.dumps(meta, sort_keys=True)})
     with _atomic_file(target) as handle:
         pq.write_table(table, handle, compression="zstd")
-
-
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # e.g. Windows: directories cannot be opened
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _dataset_root(path: str | os.PathLike[str]) -> Path:

@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -493,18 +492,7 @@ class _Stack:
             return
         if self.learner is not None:
             self.learner.load_seed_state_dict(seed.index, _train._decode(payload["learner"]))
-        seed.rows = list(payload["rows"])
-        seed.trajectories = list(payload["trajectories"])
-        seed.maps = list(payload["maps"])
-        seed.diagnostics = list(payload["diagnostics"])
-        counters = payload["counters"]
-        seed.train_episodes_done = int(counters["train_episodes_done"])
-        seed.env_steps = int(counters["env_steps"])
-        seed.eval_episodes_done = int(counters["eval_episodes_done"])
-        seed.evaluations_done = int(counters["evaluations_done"])
-        seed.finished = bool(counters["finished"])
-        seed.wall_offset = float(counters["wall_s"])
-        seed.t0 = time.perf_counter()
+        _train.restore_progress(seed, payload)
         loop = payload["loop"]
         seed.warmup_rng.bit_generator.state = json.loads(loop["warmup_rng"])
         seed.loss_sums = {k: float(v) for k, v in loop["loss_sums"].items()}

@@ -16,7 +16,6 @@ Gymnasium tasks keep their own single-seed loop (:class:`_GymLoop`).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
 import math
@@ -40,6 +39,7 @@ from uavsearch.agents import (
     make_learner,
 )
 from uavsearch.agents.config import RECIPE_FIELDS
+from uavsearch.atomic import atomic_file
 from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
@@ -638,17 +638,7 @@ class _Loop:
             return False
         if self.learner is not None:
             self.learner.load_state_dict(_decode(payload["learner"]))
-        self.rows = list(payload["rows"])
-        self.trajectories = list(payload["trajectories"])
-        self.maps = list(payload["maps"])
-        counters = payload["counters"]
-        self.train_episodes_done = int(counters["train_episodes_done"])
-        self.env_steps = int(counters["env_steps"])
-        self.eval_episodes_done = int(counters["eval_episodes_done"])
-        self.evaluations_done = int(counters["evaluations_done"])
-        self.finished = bool(counters["finished"])
-        self.wall_offset = float(counters["wall_s"])
-        self.t0 = time.perf_counter()
+        restore_progress(self, payload)
         rng = payload["rng"]
         torch.set_rng_state(rng["torch"])
         return True
@@ -910,17 +900,23 @@ def _decode(obj: Any) -> Any:
 
 def atomic_torch_save(payload: Mapping[str, Any], path: Path) -> None:
     """``torch.save`` to a temp name starting with ``.``, fsync, then rename over ``path``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        torch.save(dict(payload), tmp)
-        with open(tmp, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-        raise
+    with atomic_file(path) as handle:
+        torch.save(dict(payload), handle)
+
+
+def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
+    """A checkpoint's rows and loop counters onto ``target`` (a run loop or a stacked seed)."""
+    for key in ("rows", "trajectories", "maps", "diagnostics"):
+        if key in payload:
+            setattr(target, key, list(payload[key]))
+    counters = payload["counters"]
+    target.train_episodes_done = int(counters["train_episodes_done"])
+    target.env_steps = int(counters["env_steps"])
+    target.eval_episodes_done = int(counters["eval_episodes_done"])
+    target.evaluations_done = int(counters["evaluations_done"])
+    target.finished = bool(counters["finished"])
+    target.wall_offset = float(counters["wall_s"])
+    target.t0 = time.perf_counter()
 
 
 def read_checkpoint(path: Path | None, cell_id: str) -> dict[str, Any] | None:
