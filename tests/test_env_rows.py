@@ -116,6 +116,7 @@ def _assert_same_as_alone(cfg, ep, options):
         ("paper", {}, {}, 5),
         ("extended", {}, {"codec": "unbiased", "observation": "egocentric"}, 7),
         ("paper", {"pairs": 3, "jammer": "static"}, {"codec": "unbiased"}, 4),
+        ("paper", {}, {"codec": "unbiased", "observation": "sectors"}, 4),
         ("extended", {"observe_other_pairs": True, "fading": "mean"}, {}, 3),
     ],
 )
@@ -279,6 +280,44 @@ def test_egocentric_window_by_hand():
     np.testing.assert_array_equal(state[0, plain.state_dim :], window.reshape(-1))
 
 
+def test_sector_means_by_hand():
+    """``sectors``: the window, then per compass direction the 1/distance-weighted mean u of
+    the cells nearest that bearing; empty sectors (at a border) read 0."""
+    from uavsearch.env.core import sector_weights
+
+    env = BatchedSearchEnv(QUIET, 1, observation="sectors")
+    ego = BatchedSearchEnv(QUIET, 1, observation="egocentric")
+    assert env.obs_dim == ego.obs_dim + 8 and env.state_dim == ego.state_dim + 4 * 8
+    obs, state = env.reset([0])
+    np.testing.assert_array_equal(obs[..., :130], ego.reset([0])[0])
+    env.u[0] = np.arange(100).reshape(10, 10) / 100.0
+    obs, state = env.observe()
+    sectors = obs[0, :, 130:]  # [pair, 8] in N, NE, E, SE, S, SW, W, NW order
+    # pair 0 sits at (0, 0): nothing lies S, SW, W, NW, SE of it
+    assert np.all(sectors[0, [3, 4, 5, 6, 7]] == 0.0)
+    # by hand: cells (x, y) whose bearing from (0, 0) is nearest north: y > 0, x / y < tan(22.5)
+    num = den = 0.0
+    for y in range(10):
+        for x in range(10):
+            if (x, y) != (0, 0) and math.degrees(math.atan2(x, y)) < 22.5:
+                w = 1.0 / max(x, y)
+                num, den = num + w * (10 * y + x) / 100.0, den + w
+    assert sectors[0, 0] == pytest.approx(num / den, rel=1e-6)
+    w = sector_weights(10)
+    np.testing.assert_allclose(w.sum(-1)[0], [1, 1, 1, 0, 0, 0, 0, 0], rtol=1e-6)
+    assert np.all((w > 0).sum(1) <= 1)  # every cell in at most one sector of a position
+    assert np.all((w > 0).sum((1, 2)) == 99)  # ... and every other cell in one
+    extras = state[0, -4 * 33 :].reshape(4, 33)  # per pair, for the critics: window, sectors
+    np.testing.assert_array_equal(extras, obs[0, :, 105:])
+    np.testing.assert_array_equal(extras[:, 25:], sectors)
+    fast = FastSingleEnv(QUIET, observation="sectors")
+    fast.reset([0])
+    fast.u[0] = env.u[0]
+    fast_obs, fast_state = fast._observe_fast()
+    np.testing.assert_array_equal(fast_obs, obs)
+    np.testing.assert_array_equal(fast_state, state)
+
+
 def test_egocentric_needs_a_known_name():
     with pytest.raises(UserInputError, match="observation"):
         BatchedSearchEnv(PAPER, 1, observation="ego")
@@ -299,15 +338,18 @@ def test_fading_stream_is_default_rng():
         )
 
 
-@pytest.mark.parametrize("preset", ["paper", "extended"])
-def test_reused_fast_env_equals_a_fresh_one(preset):
+@pytest.mark.parametrize(
+    ("preset", "observation"),
+    [("paper", "egocentric"), ("extended", "egocentric"), ("paper", "sectors")],
+)
+def test_reused_fast_env_equals_a_fresh_one(preset, observation):
     """FastSingleEnv reuses its store and its first observation across resets."""
     cfg = ScenarioConfig.from_preset(preset)
-    reused = FastSingleEnv(cfg, observation="egocentric")
+    reused = FastSingleEnv(cfg, observation=observation)
     rng = np.random.default_rng(3)
     for seed in (5, 6, 5, 123456789):
-        fresh = FastSingleEnv(cfg, observation="egocentric")
-        ref = BatchedSearchEnv(cfg, 1, observation="egocentric")
+        fresh = FastSingleEnv(cfg, observation=observation)
+        ref = BatchedSearchEnv(cfg, 1, observation=observation)
         first = [reused.reset([seed]), fresh.reset([seed]), ref.reset([seed])]
         for other in first[1:]:
             np.testing.assert_array_equal(first[0][0], other[0])

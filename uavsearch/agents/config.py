@@ -101,10 +101,11 @@ class LearnerConfig(BaseModel):
         description="proxy-action decoder used by the train loop / env: 'landed' (the first "
         "one, paper-literal) or 'unbiased' (unbiased direction map)",
     )
-    observation: Literal["paper", "egocentric"] = Field(
+    observation: Literal["paper", "egocentric", "sectors"] = Field(
         "paper",
-        description="observation encoding used by the env: the paper's 105 values, or the "
-        "same state re-centred on the pair ('egocentric')",
+        description="observation encoding used by the env: the paper's 105 values, plus the "
+        "5x5 map window centred on the pair ('egocentric'), plus also 8 sector means of u "
+        "around the pair ('sectors')",
     )
     warmup: Literal["uniform", "local_offload", "heuristic"] = Field(
         "uniform",

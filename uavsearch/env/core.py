@@ -36,7 +36,10 @@ Options (interface, not physics): ``codec=`` picks the proxy decoding (codec.py:
 "unbiased"); ``observation="egocentric"`` appends to each agent's observation the 5 x 5 window of
 u centred on its cell (``WINDOW_OUTSIDE`` = 0 outside the grid) and appends every pair's window,
 pair by pair, to the global state (the centralised critics value a move by the cells around the
-pair). ``step.info["direction"]`` is the
+pair); ``observation="sectors"`` appends the window and 8 sector means (per compass direction,
+the 1/distance-weighted mean u of the cells in its 45-degree sector: where uncertainty is left
+beyond the window), to the observation and, per pair, to the state. Both are deterministic
+functions of the paper's state (u and the pair's cell). ``step.info["direction"]`` is the
 compass index moved (-1: no move), ``info["truncated"]`` marks an end by the N_max cap only.
 
 ``FastSingleEnv`` (bottom of this file) is the B = 1 specialisation used by the PettingZoo env.
@@ -45,6 +48,7 @@ compass index moved (-1: no move), ``info["truncated"]`` marks an end by the N_m
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -59,11 +63,45 @@ from uavsearch.errors import UserInputError
 _codec = codec  # the module, where a method's argument is called ``codec``
 
 _INTERFERENCE_RANGE_DB = 50.0  # normalisation of the observed interference-plus-noise
-OBSERVATIONS = ("paper", "egocentric")
+OBSERVATIONS = ("paper", "egocentric", "sectors")
 #: side of the egocentric window of the uncertainty map (odd; centred on the pair's cell)
 WINDOW = 5
 #: value of the window's cells that lie outside the grid: 0, "nothing left to find there"
 WINDOW_OUTSIDE = 0.0
+#: values each agent gets beyond the paper's observation, per observation encoding
+EXTRA_DIMS = {"paper": 0, "egocentric": WINDOW * WINDOW, "sectors": WINDOW * WINDOW + 8}
+
+
+@functools.lru_cache(maxsize=8)
+def sector_weights(cells_per_side: int) -> np.ndarray:
+    """[N*N, 8, N*N] float32: row p (a pair's cell, row-major y then x) gives, per compass
+    direction d (``codec.DIRECTIONS`` order N, NE, ..., NW), the weights over the map whose
+    dot product with u is the 1/distance-weighted mean uncertainty of the cells in d's 45-degree
+    sector seen from p (nearest compass bearing; integer offsets never tie). Distance is
+    Chebyshev (moves to reach the cell). A sector with no cell (the pair at a border) is all 0:
+    "nothing left to find there", as outside the window."""
+    n = cells_per_side
+    ys, xs = np.divmod(np.arange(n * n), n)
+    unit = _codec.DIRECTIONS / np.linalg.norm(_codec.DIRECTIONS, axis=1, keepdims=True)
+    out = np.zeros((n * n, 8, n * n), np.float64)
+    for p in range(n * n):
+        dx, dy = xs - xs[p], ys - ys[p]
+        other = (dx != 0) | (dy != 0)
+        offsets = np.stack([dx, dy], 1)[other].astype(np.float64)
+        sector = (offsets / np.linalg.norm(offsets, axis=1, keepdims=True) @ unit.T).argmax(1)
+        weight = 1.0 / np.maximum(np.abs(dx), np.abs(dy))[other]
+        cells = np.flatnonzero(other)
+        for d in range(8):
+            inside = sector == d
+            if inside.any():
+                out[p, d, cells[inside]] = weight[inside] / weight[inside].sum()
+    return out.astype(np.float32)
+
+
+def sector_means(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``(weights * u).sum(-1)`` in float64, cast to float32: the same numbers for one pair or a
+    batch (one row-wise sum order), so the batched core and ``FastSingleEnv`` agree bit for bit."""
+    return (weights.astype(np.float64) * np.asarray(u, np.float64)).sum(-1).astype(np.float32)
 
 
 #: PCG64's 128-bit LCG multiplier (numpy's PCG_DEFAULT_MULTIPLIER_128) and mask
@@ -192,13 +230,13 @@ class BatchedSearchEnv:
         self.obs_dim += m if cfg.observe_interference else 0
         self.obs_dim += m if cfg.fading == "block_csi" else 0
         self._window_at = self.obs_dim
-        self.obs_dim += WINDOW * WINDOW if observation == "egocentric" else 0
+        self.obs_dim += EXTRA_DIMS[observation]
         self.state_dim = n * n + 1 + 4 * k
         self.state_dim += 2 + m if cfg.observe_interference else 0
         self.state_dim += k * m if cfg.fading == "block_csi" else 0
         # egocentric: the centralised critics see every pair's window too (a function of u)
         self._state_window_at = self.state_dim
-        self.state_dim += k * WINDOW * WINDOW if observation == "egocentric" else 0
+        self.state_dim += k * EXTRA_DIMS[observation]
         self._rows = np.arange(batch_size)
         self._rows_k = self._rows[:, None]
         self._agents = np.arange(k)
@@ -605,8 +643,8 @@ class BatchedSearchEnv:
             at += cfg.gbs_count
         if cfg.fading == "block_csi":
             obs[:, :, at : at + cfg.gbs_count] = self._fading_feature()
-        if self.observation == "egocentric":
-            obs[:, :, self._window_at :] = self._window()
+        if self.observation != "paper":
+            obs[:, :, self._window_at :] = self._extras()
         return obs
 
     def _window(self) -> np.ndarray:
@@ -621,6 +659,19 @@ class BatchedSearchEnv:
         xs = self.cells[..., 0, None] + span
         window = padded[self._rows[:, None, None, None], ys[..., :, None], xs[..., None, :]]
         return window.reshape(b, self.n_agents, WINDOW * WINDOW)
+
+    def _sectors(self) -> np.ndarray:
+        """[B, K, 8] float32: per compass direction, the 1/distance-weighted mean uncertainty of
+        the cells in its 45-degree sector seen from the pair (``sector_weights``)."""
+        n = self.cfg.cells_per_side
+        weights = sector_weights(n)[self.cells[..., 1] * n + self.cells[..., 0]]  # [B, K, 8, C]
+        return sector_means(weights, self.u.reshape(self.batch_size, 1, 1, n * n))
+
+    def _extras(self) -> np.ndarray:
+        """[B, K, EXTRA_DIMS[observation]]: the window, then (``sectors``) the sector means."""
+        if self.observation == "egocentric":
+            return self._window()
+        return np.concatenate([self._window(), self._sectors()], axis=-1)
 
     def _global_state(self) -> np.ndarray:
         """[B, state_dim] float32: u, T_r/T, (x, y, h) per pair, E/E_b per pair
@@ -639,8 +690,8 @@ class BatchedSearchEnv:
             at += 2 + cfg.gbs_count
         if cfg.fading == "block_csi":
             state[:, at : self._state_window_at] = self._fading_feature().reshape(b, -1)
-        if self.observation == "egocentric":
-            state[:, self._state_window_at :] = self._window().reshape(b, -1)
+        if self.observation != "paper":
+            state[:, self._state_window_at :] = self._extras().reshape(b, -1)
         return state
 
     def observe(self) -> tuple[np.ndarray, np.ndarray]:
@@ -1204,13 +1255,19 @@ class FastSingleEnv:
         obs[0, :, :c] = self._u
         at = self._ref._window_at
         obs[0, :, c:at] = rows
-        if self.observation == "egocentric":  # BatchedSearchEnv._window
+        if self.observation != "paper":  # BatchedSearchEnv._extras
             r = WINDOW // 2
+            u_map = np.asarray(self._u, np.float32)
             padded = np.full((n + 2 * r, n + 2 * r), WINDOW_OUTSIDE, np.float32)
-            padded[r : r + n, r : r + n] = self._u.reshape(n, n)
+            padded[r : r + n, r : r + n] = u_map.reshape(n, n)
+            sectors = sector_weights(n) if self.observation == "sectors" else None
             for k in range(k_n):
                 x, y = self._cells[k]
-                obs[0, k, at:] = padded[y : y + WINDOW, x : x + WINDOW].reshape(-1)
+                obs[0, k, at : at + WINDOW * WINDOW] = padded[
+                    y : y + WINDOW, x : x + WINDOW
+                ].reshape(-1)
+                if sectors is not None:
+                    obs[0, k, at + WINDOW * WINDOW :] = sector_means(sectors[y * n + x], self._u)
         if not with_state:
             return obs, None
         tail = [t_r]
@@ -1227,6 +1284,6 @@ class FastSingleEnv:
         state[0, :c] = self._u
         at = self._ref._state_window_at
         state[0, c:at] = tail
-        if self.observation == "egocentric":  # every pair's window, as in the obs
+        if self.observation != "paper":  # every pair's extras, as in the obs
             state[0, at:] = obs[0, :, self._ref._window_at :].reshape(-1)
         return obs, state
