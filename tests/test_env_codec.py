@@ -200,6 +200,35 @@ def test_encoders_invert_the_decoder(name):
         assert c.encode_offload(np.array(0.0)) == -1.0 and c.encode_offload(np.array(1.0)) == 1.0
 
 
+# --- the "ranked" codec ---------------------------------------------------------------------
+def test_ranked_association_picks_gbss_by_distance_rank():
+    cfg = ScenarioConfig()  # GBSs at (90, 10) and (110, 190)
+    table = codec.rank_table(cfg)
+    assert table.shape == (10, 10, 2)
+    assert list(table[0, 0]) == [0, 1] and list(table[9, 9]) == [1, 0]
+    # the first bin (u < 0) is the nearest GBS from the cell moved to, the second the other
+    near = _decode([[-0.5, -0.5, 0, 0, 1.0, 0.0, 0]], [[7, 8]], [75], cfg, "ranked")  # E -> (8, 8)
+    assert (near.gbs_uav[0, 0], near.gbs_gv[0, 0]) == (1, 1)
+    far = _decode([[0.5, -0.5, 0, 0, -1.0, 0.0, 0]], [[1, 1]], [75], cfg, "ranked")  # W -> (0, 1)
+    assert (far.gbs_uav[0, 0], far.gbs_gv[0, 0]) == (1, 0)
+    # offloading and direction are the unbiased ones
+    same = _decode([[0.3, 0.3, 0.2, -0.9, 0.4, 0.7, 0.1]], [[4, 4]], [75], cfg, "unbiased")
+    ranked = _decode([[0.3, 0.3, 0.2, -0.9, 0.4, 0.7, 0.1]], [[4, 4]], [75], cfg, "ranked")
+    for field in ("offload_uav", "offload_gv", "direction", "next_cells", "next_altitude_m"):
+        np.testing.assert_array_equal(getattr(same, field), getattr(ranked, field))
+
+
+@pytest.mark.parametrize("name", codec.CODECS)
+def test_gbs_encoder_inverts_the_decoder_everywhere(name):
+    c = codec.get_codec(name)
+    cfg = ScenarioConfig(gbs_positions_m=((90.0, 10.0), (110.0, 190.0), (10.0, 100.0)))
+    n, m = cfg.cells_per_side, cfg.gbs_count
+    cells = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), -1).reshape(1, -1, 2)
+    for gbs in range(m):
+        target = np.full(cells.shape[:2], gbs)
+        assert np.all(c.gbs(c.encode_gbs(target, cells, cfg), cells, cfg) == target)
+
+
 def test_unknown_codec():
     with pytest.raises(UserInputError, match="codec"):
         codec.get_codec("biased")

@@ -399,6 +399,7 @@ def test_batched_equals_separate_episodes(seeds, preset):
             {"codec": "unbiased"},
             {"observation": "egocentric"},
             {"codec": "unbiased", "observation": "egocentric"},
+            {"codec": "ranked", "observation": "sectors"},
         ]
     ),
 )

@@ -116,7 +116,7 @@ def _assert_same_as_alone(cfg, ep, options):
         ("paper", {}, {}, 5),
         ("extended", {}, {"codec": "unbiased", "observation": "egocentric"}, 7),
         ("paper", {"pairs": 3, "jammer": "static"}, {"codec": "unbiased"}, 4),
-        ("paper", {}, {"codec": "unbiased", "observation": "sectors"}, 4),
+        ("paper", {}, {"codec": "ranked", "observation": "sectors"}, 4),
         ("extended", {"observe_other_pairs": True, "fading": "mean"}, {}, 3),
     ],
 )

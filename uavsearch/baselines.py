@@ -110,8 +110,8 @@ def communication_proxies(
         lam_v = np.zeros_like(lam_v)
     return np.stack(
         [
-            codec.encode_association(bu, m),
-            codec.encode_association(bv, m),
+            env.codec.encode_gbs(bu, next_cells, cfg),
+            env.codec.encode_gbs(bv, next_cells, cfg),
             env.codec.encode_offload(lam_u),
             env.codec.encode_offload(lam_v),
         ],

@@ -96,10 +96,11 @@ class LearnerConfig(BaseModel):
         le=1e6,
         description="rewards are multiplied by this in the critic target (Q is in scaled units)",
     )
-    codec: Literal["landed", "unbiased"] = Field(
+    codec: Literal["landed", "unbiased", "ranked"] = Field(
         "landed",
         description="proxy-action decoder used by the train loop / env: 'landed' (the first "
-        "one, paper-literal) or 'unbiased' (unbiased direction map)",
+        "one, paper-literal), 'unbiased' (unbiased direction map, dead-zone offloading) or "
+        "'ranked' (unbiased, association bins = GBSs by distance rank from the next cell)",
     )
     observation: Literal["paper", "egocentric", "sectors"] = Field(
         "paper",

@@ -26,6 +26,13 @@ Proxy layout per agent: ``[u_bU, u_bV, u_lamU, u_lamV, u_hx, u_hy, u_z]``. Two c
   Invalid moves are masked as in "landed": the valid direction whose arc centre is nearest along
   the perimeter wins, first in compass order on ties; a zero heading counts as north.
 
+``"ranked"`` (offloading and direction as "unbiased"):
+
+- association by distance rank: the M bins of u pick the 1st, 2nd, ... nearest GBS (horizontal
+  distance from the centre of the cell the pair moves to; ties by GBS index) instead of GBS
+  0, 1, ... . A state-dependent relabelling of the same M choices (every GBS stays reachable
+  from every cell), so "the nearest GBS" is one constant proxy instead of a map of the area.
+
 NaN inputs are treated as 0 and values outside [-1, 1] are clipped, so C2-C5 hold for any input.
 Ambiguity resolutions: A16 (the association of a device that does not offload has no effect;
 that is the core's job), A17 (altitude changes during the move, the link uses the new one),
@@ -44,7 +51,7 @@ from uavsearch.config import ScenarioConfig
 from uavsearch.errors import UserInputError
 
 ACTION_DIM = 7
-CODECS = ("landed", "unbiased")
+CODECS = ("landed", "unbiased", "ranked")
 #: unbiased offloading lambda = clip(_SLOPE (u + 1) - _DEAD, 0, 1)
 UNBIASED_SLOPE, UNBIASED_DEAD = 0.6, 0.1
 #: Compass moves (dx, dy) in cells; "north" is +y (env_model §1).
@@ -135,6 +142,25 @@ def decode_direction_perimeter(heading: np.ndarray, valid: np.ndarray) -> np.nda
     return np.argmin(np.where(valid, gap, np.inf), axis=-1)
 
 
+@functools.lru_cache(maxsize=16)
+def _rank_table_cached(
+    cells_per_side: int, cell_side_m: float, gbs_xy: tuple[tuple[float, float], ...]
+) -> np.ndarray:
+    xy = (np.arange(cells_per_side) + 0.5) * cell_side_m
+    gbs = np.asarray(gbs_xy, dtype=np.float64)  # [M, 2]
+    d2 = (xy[:, None, None] - gbs[:, 0]) ** 2 + (xy[None, :, None] - gbs[:, 1]) ** 2
+    table = np.argsort(d2, axis=-1, kind="stable")  # [x, y, rank] -> GBS index
+    table.setflags(write=False)
+    return table
+
+
+def rank_table(cfg: ScenarioConfig) -> np.ndarray:
+    """[N, N, M] int indexed [x, y, rank]: the GBSs ordered by horizontal distance from the
+    centre of cell (x, y), nearest first, ties by index (the "ranked" association)."""
+    gbs = tuple((float(x), float(y)) for x, y in cfg.gbs_positions_m)
+    return _rank_table_cached(cfg.cells_per_side, float(cfg.cell_side_m), gbs)
+
+
 @dataclass(frozen=True)
 class Codec:
     """One proxy <-> action map; ``get_codec(name)`` returns the shared instances."""
@@ -143,7 +169,28 @@ class Codec:
 
     @property
     def unbiased(self) -> bool:
-        return self.name == "unbiased"
+        """Dead-zone offloading and the perimeter direction map ("unbiased" and "ranked")."""
+        return self.name in ("unbiased", "ranked")
+
+    @property
+    def ranked(self) -> bool:
+        """Association bins are distance ranks from the next cell, not GBS indices."""
+        return self.name == "ranked"
+
+    def gbs(self, u: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
+        """[B, K] GBS index from an association proxy [B, K] and the cells moved to [B, K, 2]."""
+        q = association(u, cfg.gbs_count)
+        if not self.ranked:
+            return q
+        return rank_table(cfg)[next_cells[..., 0], next_cells[..., 1], q]
+
+    def encode_gbs(self, gbs: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig):
+        """A proxy that decodes to GBS index ``gbs`` from ``next_cells`` (the bin's centre)."""
+        gbs = np.asarray(gbs, dtype=np.int64)
+        if self.ranked:
+            table = rank_table(cfg)[next_cells[..., 0], next_cells[..., 1]]  # [B, K, M]
+            gbs = np.argmax(table == gbs[..., None], axis=-1)  # the rank of that GBS
+        return encode_association(gbs, cfg.gbs_count)
 
     def offload(self, u: np.ndarray) -> np.ndarray:
         """Offloading fraction in [0, 1] from a proxy in [-1, 1]."""
@@ -162,17 +209,17 @@ class Codec:
     ) -> DecodedAction:
         """Decode proxy actions ``[B, K, 7]`` at the current cells and altitudes."""
         u = sanitize(proxy)
-        m = cfg.gbs_count
         direction = self.direction(u[..., 4:6], valid_directions(cells, cfg.cells_per_side))
         move_s = _STEP_CELLS[direction] * (cfg.cell_side_m / cfg.horizontal_speed_mps)
         climb = u[..., 6] * cfg.max_vertical_speed_mps * move_s
+        next_cells = cells + DIRECTIONS[direction]
         return DecodedAction(
-            gbs_uav=association(u[..., 0], m),
-            gbs_gv=association(u[..., 1], m),
+            gbs_uav=self.gbs(u[..., 0], next_cells, cfg),
+            gbs_gv=self.gbs(u[..., 1], next_cells, cfg),
             offload_uav=self.offload(u[..., 2]),
             offload_gv=self.offload(u[..., 3]),
             direction=direction,
-            next_cells=cells + DIRECTIONS[direction],
+            next_cells=next_cells,
             move_s=move_s,
             next_altitude_m=np.minimum(
                 np.maximum(altitude_m + climb, cfg.altitude_min_m), cfg.altitude_max_m

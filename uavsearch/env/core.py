@@ -743,7 +743,8 @@ class BatchedSearchEnv:
         direction = self.codec.direction(traj[..., 0:2], valid)
         nxt = (self.cells + codec.DIRECTIONS[direction] + 0.5) * self.cfg.cell_side_m
         nearest = np.argmin(((nxt[..., None, :] - self._gbs_xy) ** 2).sum(-1), axis=-1)
-        assoc = codec.encode_association(nearest, self.cfg.gbs_count)
+        next_cells = self.cells + codec.DIRECTIONS[direction]
+        assoc = self.codec.encode_gbs(nearest, next_cells, self.cfg)
         half = np.zeros_like(assoc)  # offloading 0.5 under either codec
         return np.stack(
             [assoc, assoc, half, half, traj[..., 0], traj[..., 1], traj[..., 2]], axis=-1
@@ -782,6 +783,12 @@ class FastSingleEnv:
         self.n_agents, self.obs_dim, self.state_dim = ref.n_agents, ref.obs_dim, ref.state_dim
         self.codec, self.observation = ref.codec, ref.observation
         self._unbiased = ref.codec.unbiased
+        # "ranked" association: [x * n + y][rank] -> GBS index (codec.rank_table as lists)
+        self._ranked = (
+            _codec.rank_table(scenario).reshape(-1, scenario.gbs_count).tolist()
+            if ref.codec.ranked
+            else None
+        )
         self._gbs = [tuple(map(float, g)) for g in cfg.gbs_positions_m]
         self._dirs = [tuple(int(v) for v in d) for d in _codec.DIRECTIONS]
         self._unit = [tuple(float(v) for v in u) for u in _codec._UNIT]
@@ -987,6 +994,9 @@ class FastSingleEnv:
             qu = m - 1 if qu > m - 1 else qu
             qv = int((vb + 1.0) * 0.5 * m)
             qv = m - 1 if qv > m - 1 else qv
+            if self._ranked is not None:  # Codec.gbs: bins are distance ranks from the cell
+                ranks = self._ranked[cx * n + cy]
+                qu, qv = ranks[qu], ranks[qv]
             if unbiased:  # Codec.offload: clip(0.6 (u + 1) - 0.1, 0, 1)
                 lu = slope * (ul + 1.0) - dead
                 lu = 0.0 if lu < 0.0 else (1.0 if lu > 1.0 else lu)
