@@ -7,14 +7,15 @@ import pandas as pd
 import pytest
 
 from uavsearch import ablation as ab
-from uavsearch.agents.config import RECIPES
+from uavsearch.agents.config import RECIPES, recipe_settings
 from uavsearch.errors import UserInputError
 
 
-def test_variants_remove_one_element_each():
-    vs = {v.name: v for v in ab.variants("v1")}
+@pytest.mark.parametrize(("recipe", "scale"), [("v1", "quick"), ("v2", "quick"), ("v2", "smoke")])
+def test_variants_remove_one_element_each(recipe, scale):
+    vs = {v.name: v for v in ab.variants(recipe, scale=scale)}
     assert list(vs)[0] == ab.FULL and list(vs)[-1] == ab.PAPER
-    full, paper = RECIPES["v1"], RECIPES["paper"]
+    full, paper = recipe_settings(recipe, scale), recipe_settings("paper", scale)
     for name, v in vs.items():
         if name in (ab.FULL, ab.PAPER):
             continue
@@ -26,6 +27,9 @@ def test_variants_remove_one_element_each():
             assert value == expected, (name, key)
         assert any(full[f] != paper[f] for f in fields)
     assert vs[ab.PAPER].learner == paper
+    if recipe == "v2" and scale == "quick":  # removing the warm-up also restores its length
+        assert vs["-warmup"].learner["warmup_steps"] == 256
+        assert vs[ab.FULL].learner["warmup_steps"] == 4096
 
 
 def test_unknown_recipe_is_refused():

@@ -37,7 +37,7 @@ from uavsearch.errors import UserInputError
 RECIPE_ELEMENTS: dict[str, tuple[str, ...]] = {
     "codec": ("codec",),
     "observation": ("observation",),
-    "warmup": ("warmup",),
+    "warmup": ("warmup", "warmup_steps"),
     "actor_penalty": ("actor_preact_penalty",),
     "reward_scale": ("reward_scale",),
 }
@@ -54,20 +54,17 @@ class Variant:
     removed: tuple[str, ...] = ()
 
 
-def variants(recipe: str, paper: str = PAPER) -> list[Variant]:
+def variants(recipe: str, paper: str = PAPER, scale: str = "quick") -> list[Variant]:
     """The full recipe, the recipe without each element that differs from ``paper``, and ``paper``.
 
     Elements whose fields already equal the paper preset are skipped (removing them would run
     the full recipe again under another name).
     """
-    from uavsearch.agents.config import RECIPES
+    from uavsearch.agents.config import recipe_settings
 
-    for name in (recipe, paper):
-        if name not in RECIPES:
-            raise UserInputError(
-                "recipe", f"unknown recipe {name!r}; allowed: {', '.join(RECIPES)}"
-            )
-    full, literal = dict(RECIPES[recipe]), dict(RECIPES[paper])
+    # what each recipe fixes at this scale (recipe fields + per-scale fields such as the
+    # warm-up length); unknown names raise UserInputError("recipe", ...)
+    full, literal = recipe_settings(recipe, scale), recipe_settings(paper, scale)
     out = [Variant(FULL, full)]
     for element, fields in RECIPE_ELEMENTS.items():
         if all(full.get(f) == literal.get(f) for f in fields):
@@ -98,7 +95,7 @@ def cells(
         raise UserInputError("seeds", "needs at least one seed")
     scenario = dict(scenario or {})
     out: dict[str, list[Any]] = {}
-    for variant in variants(recipe):
+    for variant in variants(recipe, scale=scale):
         settings = {**variant.learner, **learner_overrides}
         out[variant.name] = [
             RunConfig.from_scale(algorithm, scale, seed=int(s), **scenario, **settings)

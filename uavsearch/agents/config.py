@@ -132,7 +132,8 @@ class LearnerConfig(BaseModel):
         cls, scale: str = "quick", recipe: str = "paper", **overrides: Any
     ) -> LearnerConfig:
         """Preset for ``scale`` (smoke, quick, paper) and learning ``recipe`` (RECIPES: paper,
-        v1) with field ``overrides`` (overrides win over the recipe, the recipe over the scale)."""
+        v1, v2) with field ``overrides`` (overrides win over the recipe, the recipe over the
+        scale; ``recipe_settings`` is what the recipe sets at that scale)."""
         if scale not in _SCALE_PRESETS:
             raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
         if recipe not in RECIPES:
@@ -146,7 +147,7 @@ class LearnerConfig(BaseModel):
                 f"unknown field; allowed: {', '.join(cls.model_fields)}",
             )
         try:
-            return cls(**{**_SCALE_PRESETS[scale], **RECIPES[recipe], **overrides})
+            return cls(**{**_SCALE_PRESETS[scale], **recipe_settings(recipe, scale), **overrides})
         except ValidationError as exc:
             raise from_pydantic(exc, "learner") from None
 
@@ -216,4 +217,40 @@ RECIPES: dict[str, dict[str, Any]] = {
         actor_preact_penalty=1e-3,
         reward_scale=1.0,
     ),
+    # v2 (this round, chosen on tuning seeds 100-104; README "Learning recipe"): association by
+    # distance rank, the window plus sector means, a warm-up of the heuristic greedy_local
+    # (domain knowledge) over more steps (RECIPE_SCALE_SETTINGS), the same penalty
+    "v2": dict(
+        codec="ranked",
+        observation="sectors",
+        warmup="heuristic",
+        actor_preact_penalty=1e-3,
+        reward_scale=1.0,
+    ),
 }
+
+
+#: Scale fields a recipe sets per scale (on top of RECIPES[recipe]): a heuristic warm-up is
+#: worth more steps than a uniform one (the quick preset's 256 uniform steps are ~90 episodes
+#: that end at slot 3; 4096 heuristic steps are ~35 full episodes). Removing the recipe's
+#: warm-up element (ablation) sets these back to the scale preset's values.
+RECIPE_SCALE_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
+    "v2": {"smoke": {"warmup_steps": 64}, "quick": {"warmup_steps": 4096}, "paper": {}},
+}
+#: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): preset values where a recipe is silent
+RECIPE_SCALE_FIELDS: tuple[str, ...] = ("warmup_steps",)
+
+
+def recipe_settings(recipe: str, scale: str) -> dict[str, Any]:
+    """Every LearnerConfig value that ``recipe`` fixes at ``scale``: its RECIPE_FIELDS and the
+    RECIPE_SCALE_FIELDS (the scale preset's value where the recipe sets none)."""
+    if recipe not in RECIPES:
+        raise UserInputError("recipe", f"unknown recipe {recipe!r}; allowed: {', '.join(RECIPES)}")
+    if scale not in _SCALE_PRESETS:
+        raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
+    preset = _SCALE_PRESETS[scale]
+    scaled = RECIPE_SCALE_SETTINGS.get(recipe, {}).get(scale, {})
+    return {
+        **RECIPES[recipe],
+        **{f: scaled.get(f, preset[f]) for f in RECIPE_SCALE_FIELDS},
+    }

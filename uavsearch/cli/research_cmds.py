@@ -99,7 +99,7 @@ def tune(
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
         from uavsearch import tuning
-        from uavsearch.agents.config import RECIPES
+        from uavsearch.agents.config import RECIPES, recipe_settings
         from uavsearch.errors import UserInputError
         from uavsearch.train import ENV_LEARNERS, SCALES
 
@@ -160,7 +160,7 @@ def tune(
                     "learners together (--algo all) so every learner gets the same budget",
                 )
             chosen.update(kept)
-        recipe_fields = dict(RECIPES[recipe])
+        recipe_fields = recipe_settings(recipe, scale)
         for name in names:
             typer.echo(
                 f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} seeds",
