@@ -206,12 +206,10 @@ def test_ranked_association_picks_gbss_by_distance_rank():
     table = codec.rank_table(cfg)
     assert table.shape == (10, 10, 2)
     assert list(table[0, 0]) == [0, 1] and list(table[9, 9]) == [1, 0]
-    # |u| < 1/2 is the nearest GBS from the cell moved to, |u| >= 1/2 the other
-    near = _decode([[-0.4, 0.0, 0, 0, 1.0, 0.0, 0]], [[7, 8]], [75], cfg, "ranked")  # E -> (8, 8)
+    # the first bin (u < 0) is the nearest GBS from the cell moved to, the second the other
+    near = _decode([[-0.5, -0.5, 0, 0, 1.0, 0.0, 0]], [[7, 8]], [75], cfg, "ranked")  # E -> (8, 8)
     assert (near.gbs_uav[0, 0], near.gbs_gv[0, 0]) == (1, 1)
-    far = _decode([[0.5, -0.3, 0, 0, -1.0, 0.0, 0]], [[1, 1]], [75], cfg, "ranked")  # W -> (0, 1)
-    assert (far.gbs_uav[0, 0], far.gbs_gv[0, 0]) == (1, 0)
-    far = _decode([[-1.0, 0.49, 0, 0, -1.0, 0.0, 0]], [[1, 1]], [75], cfg, "ranked")
+    far = _decode([[0.5, -0.5, 0, 0, -1.0, 0.0, 0]], [[1, 1]], [75], cfg, "ranked")  # W -> (0, 1)
     assert (far.gbs_uav[0, 0], far.gbs_gv[0, 0]) == (1, 0)
     # offloading and direction are the unbiased ones
     same = _decode([[0.3, 0.3, 0.2, -0.9, 0.4, 0.7, 0.1]], [[4, 4]], [75], cfg, "unbiased")

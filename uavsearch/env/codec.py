@@ -28,13 +28,10 @@ Proxy layout per agent: ``[u_bU, u_bV, u_lamU, u_lamV, u_hx, u_hy, u_z]``. Two c
 
 ``"ranked"`` (offloading and direction as "unbiased"):
 
-- association by distance rank: rank = min(M - 1, floor(|u| M)) picks the 1st, 2nd, ... nearest
-  GBS (horizontal distance from the centre of the cell the pair moves to; ties by GBS index)
-  instead of GBS 0, 1, ... . A state-dependent relabelling of the same M choices (every GBS
-  stays reachable from every cell), so "the nearest GBS" is one constant proxy instead of a map
-  of the area; bins by |u| put the nearest GBS around u = 0, where a deterministic actor rests
-  when the critic gives the piecewise-constant association no gradient (the pre-activation
-  penalty pulls there), instead of a bin boundary that exploration noise flips half the time.
+- association by distance rank: the M bins of u pick the 1st, 2nd, ... nearest GBS (horizontal
+  distance from the centre of the cell the pair moves to; ties by GBS index) instead of GBS
+  0, 1, ... . A state-dependent relabelling of the same M choices (every GBS stays reachable
+  from every cell), so "the nearest GBS" is one constant proxy instead of a map of the area.
 
 NaN inputs are treated as 0 and values outside [-1, 1] are clipped, so C2-C5 hold for any input.
 Ambiguity resolutions: A16 (the association of a device that does not offload has no effect;
@@ -182,19 +179,17 @@ class Codec:
 
     def gbs(self, u: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig) -> np.ndarray:
         """[B, K] GBS index from an association proxy [B, K] and the cells moved to [B, K, 2]."""
-        m = cfg.gbs_count
+        q = association(u, cfg.gbs_count)
         if not self.ranked:
-            return association(u, m)
-        rank = np.minimum(m - 1, np.floor(np.abs(u) * m)).astype(np.int64)
-        return rank_table(cfg)[next_cells[..., 0], next_cells[..., 1], rank]
+            return q
+        return rank_table(cfg)[next_cells[..., 0], next_cells[..., 1], q]
 
     def encode_gbs(self, gbs: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig):
         """A proxy that decodes to GBS index ``gbs`` from ``next_cells`` (the bin's centre)."""
         gbs = np.asarray(gbs, dtype=np.int64)
         if self.ranked:
             table = rank_table(cfg)[next_cells[..., 0], next_cells[..., 1]]  # [B, K, M]
-            rank = np.argmax(table == gbs[..., None], axis=-1)  # the rank of that GBS
-            return (rank + 0.5) / cfg.gbs_count  # the centre of its |u| bin, u >= 0
+            gbs = np.argmax(table == gbs[..., None], axis=-1)  # the rank of that GBS
         return encode_association(gbs, cfg.gbs_count)
 
     def offload(self, u: np.ndarray) -> np.ndarray:

@@ -994,10 +994,9 @@ class FastSingleEnv:
             qu = m - 1 if qu > m - 1 else qu
             qv = int((vb + 1.0) * 0.5 * m)
             qv = m - 1 if qv > m - 1 else qv
-            if self._ranked is not None:  # Codec.gbs: |u| bins are distance ranks
+            if self._ranked is not None:  # Codec.gbs: bins are distance ranks from the cell
                 ranks = self._ranked[cx * n + cy]
-                ru, rv = int(abs(ub) * m), int(abs(vb) * m)
-                qu, qv = ranks[m - 1 if ru > m - 1 else ru], ranks[m - 1 if rv > m - 1 else rv]
+                qu, qv = ranks[qu], ranks[qv]
             if unbiased:  # Codec.offload: clip(0.6 (u + 1) - 0.1, 0, 1)
                 lu = slope * (ul + 1.0) - dead
                 lu = 0.0 if lu < 0.0 else (1.0 if lu > 1.0 else lu)
