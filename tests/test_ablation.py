@@ -29,7 +29,7 @@ def test_variants_remove_one_element_each(recipe, scale):
     assert vs[ab.PAPER].learner == paper
     if recipe == "v2" and scale == "quick":  # removing the warm-up also restores its length
         assert vs["-warmup"].learner["warmup_steps"] == 256
-        assert vs[ab.FULL].learner["warmup_steps"] == 4096
+        assert vs[ab.FULL].learner["warmup_steps"] == 4000
 
 
 def test_unknown_recipe_is_refused():

@@ -232,10 +232,10 @@ RECIPES: dict[str, dict[str, Any]] = {
 
 #: Scale fields a recipe sets per scale (on top of RECIPES[recipe]): a heuristic warm-up is
 #: worth more steps than a uniform one (the quick preset's 256 uniform steps are ~90 episodes
-#: that end at slot 3; 4096 heuristic steps are ~35 full episodes). Removing the recipe's
+#: that end at slot 3; 4000 heuristic steps are ~35 full episodes). Removing the recipe's
 #: warm-up element (ablation) sets these back to the scale preset's values.
 RECIPE_SCALE_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
-    "v2": {"smoke": {"warmup_steps": 64}, "quick": {"warmup_steps": 4096}, "paper": {}},
+    "v2": {"smoke": {"warmup_steps": 64}, "quick": {"warmup_steps": 4000}, "paper": {}},
 }
 #: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): preset values where a recipe is silent
 RECIPE_SCALE_FIELDS: tuple[str, ...] = ("warmup_steps",)
