@@ -286,4 +286,37 @@ def test_train_recipe_option(tmp_path: Path):
     bad = invoke("train", "--algo", "greedy", "--recipe", "v1", "--results", str(out))
     assert bad.exit_code == 2 and "--recipe" in bad.output
     unknown = invoke("train", "--algo", "ma_td3", "--recipe", "zz", "--results", str(out))
-    assert unknown.exit_code == 2 and "allowed: paper, v1" in unknown.output
+    assert unknown.exit_code == 2 and "allowed: paper, v1, v2" in unknown.output
+
+
+def test_train_set_option(tmp_path: Path):
+    from uavsearch.cli.train_cmds import parse_learner_settings
+
+    assert parse_learner_settings(["codec=ranked", "warmup-steps=4000", "actor_lr=3e-4",
+                                   "hidden_sizes=32,32", "importance_sampling=false"]) == {
+        "codec": "ranked", "warmup_steps": 4000, "actor_lr": 3e-4, "hidden_sizes": (32, 32),
+        "importance_sampling": False}  # fmt: skip
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--recipe", "v1",
+                 "--set", "codec=ranked", "--set", "observation=sectors",
+                 "--results", str(out), "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    part = sorted((out / "algorithm=ma_td3").glob("part-*.parquet"))[0]
+    learner = results.read_metadata(part)["config"]["learner"]
+    assert (learner["codec"], learner["observation"], learner["warmup"]) == (
+        "ranked",
+        "sectors",
+        "local_offload",
+    )
+    for args, words in (
+        (["--set", "codec"], "expected FIELD=VALUE"),
+        (["--set", "colour=red"], "unknown learner field 'colour'"),
+        (["--set", "codec=fancy"], "--set: codec='fancy'"),
+        (["--set", "gamma=0.9", "--set", "gamma=0.8"], "gamma is given twice"),
+    ):
+        bad = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--results",
+                     str(tmp_path / "bad"), *args)  # fmt: skip
+        assert bad.exit_code == 2 and words in bad.output, (args, bad.output)
+    assert not (tmp_path / "bad").exists()
+    base = invoke("train", "--algo", "greedy", "--set", "gamma=0.9", "--results", str(out))
+    assert base.exit_code == 2 and "--set" in base.output

@@ -69,8 +69,14 @@ def train(
     recipe: str | None = typer.Option(
         None,
         "--recipe",
-        help="Learning recipe preset: paper (literal, the default) or v1 (README: learning "
+        help="Learning recipe preset: paper (literal, the default), v1 or v2 (README: learning "
         "recipe). Learners only.",
+    ),
+    learner_set: list[str] | None = typer.Option(
+        None,
+        "--set",
+        help="A learner setting FIELD=VALUE on top of the recipe (repeatable), e.g. --set "
+        "codec=ranked --set warmup_steps=4000; FIELD is a LearnerConfig field. Learners only.",
     ),
     threads: int = typer.Option(1, "--threads", help="torch CPU threads (>= 1)."),
     checkpoint_dir: Path | None = typer.Option(
@@ -104,6 +110,7 @@ def train(
             jammer_power_w=jammer_power_w,
             beta=beta,
             recipe=recipe,
+            learner_set=learner_set,
         )
         cfgs = [_build_config(seed=s, **options) for s in seed_list]  # type: ignore[arg-type]
         cfg = cfgs[0]
@@ -296,6 +303,7 @@ def _build_config(
     jammer_power_w: float | None,
     beta: float | None,
     recipe: str | None = None,
+    learner_set: list[str] | None = None,
 ):
     """Validate every option and build the RunConfig (raises UserInputError, writes nothing)."""
     from uavsearch import train
@@ -335,19 +343,73 @@ def _build_config(
         raise UserInputError("preset", "applies to task uavsearch only")
     if recipe is not None and algo in train.BASELINES:
         raise UserInputError("recipe", "applies to learners only (baselines have no recipe)")
-    return train.RunConfig.from_scale(
-        algo,
-        scale,
-        seed,
-        task,
-        preset=preset,
-        budget=budget,
-        eval_every=eval_every,
-        eval_episodes=eval_episodes,
-        device=device,
-        recipe=recipe,
-        **overrides,
-    )
+    settings: dict[str, Any] = {}
+    if learner_set:
+        if algo in train.BASELINES:
+            raise UserInputError("set", "applies to learners only (baselines have no learner)")
+        settings = parse_learner_settings(learner_set)
+        if "softmax_beta" in settings and beta is not None:
+            raise UserInputError("set", "softmax_beta is given twice (--beta and --set)")
+    try:
+        return train.RunConfig.from_scale(
+            algo,
+            scale,
+            seed,
+            task,
+            preset=preset,
+            budget=budget,
+            eval_every=eval_every,
+            eval_episodes=eval_episodes,
+            device=device,
+            recipe=recipe,
+            **overrides,
+            **settings,
+        )
+    except UserInputError as exc:
+        name = exc.field.removeprefix("learner:")
+        if name in settings:  # name the --set item the value came from
+            raise UserInputError("set", f"{name}={settings[name]!r}: {exc.message}") from None
+        raise
+
+
+def parse_learner_settings(items: list[str]) -> dict[str, Any]:
+    """``["codec=ranked", "warmup_steps=4000", "hidden_sizes=128,128"]`` -> field values:
+    integers, floats, true/false and comma lists of numbers are converted, anything else stays
+    a string; LearnerConfig validates the values (UserInputError "learner:<field>")."""
+    from uavsearch.agents.config import LearnerConfig
+
+    out: dict[str, Any] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or not name or not text.strip():
+            raise UserInputError("set", f"expected FIELD=VALUE, got {item!r}")
+        if name not in LearnerConfig.model_fields:
+            allowed = ", ".join(LearnerConfig.model_fields)
+            raise UserInputError("set", f"unknown learner field {name!r}; allowed: {allowed}")
+        if name in out:
+            raise UserInputError("set", f"{name} is given twice")
+        out[name] = _setting_value(text.strip())
+    return out
+
+
+def _setting_value(text: str) -> Any:
+    if text.lower() in ("true", "false"):
+        return text.lower() == "true"
+    parts = [p.strip() for p in text.split(",")]
+    values: list[Any] = []
+    for part in parts:
+        for kind in (int, float):
+            try:
+                values.append(kind(part))
+                break
+            except ValueError:
+                continue
+        else:
+            if len(parts) > 1:
+                return text  # not a list of numbers: let LearnerConfig judge the string
+            values.append(part)
+    return tuple(values) if len(parts) > 1 else values[0]
 
 
 class _ProgressBar:
