@@ -134,12 +134,7 @@ class LearnerConfig(BaseModel):
         """Preset for ``scale`` (smoke, quick, paper) and learning ``recipe`` (RECIPES: paper,
         v1, v2) with field ``overrides`` (overrides win over the recipe, the recipe over the
         scale; ``recipe_settings`` is what the recipe sets at that scale)."""
-        if scale not in _SCALE_PRESETS:
-            raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
-        if recipe not in RECIPES:
-            raise UserInputError(
-                "recipe", f"unknown recipe {recipe!r}; allowed: {', '.join(RECIPES)}"
-            )
+        fixed = recipe_settings(recipe, scale)  # validates scale and recipe
         unknown = sorted(set(overrides) - set(cls.model_fields))
         if unknown:
             raise UserInputError(
@@ -147,7 +142,7 @@ class LearnerConfig(BaseModel):
                 f"unknown field; allowed: {', '.join(cls.model_fields)}",
             )
         try:
-            return cls(**{**_SCALE_PRESETS[scale], **recipe_settings(recipe, scale), **overrides})
+            return cls(**{**_SCALE_PRESETS[scale], **fixed, **overrides})
         except ValidationError as exc:
             raise from_pydantic(exc, "learner") from None
 
@@ -238,7 +233,9 @@ RECIPE_SCALE_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "v2": {"smoke": {"warmup_steps": 64}, "quick": {"warmup_steps": 4000}, "paper": {}},
 }
 #: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): preset values where a recipe is silent
-RECIPE_SCALE_FIELDS: tuple[str, ...] = ("warmup_steps",)
+RECIPE_SCALE_FIELDS: tuple[str, ...] = tuple(
+    sorted({f for by_scale in RECIPE_SCALE_SETTINGS.values() for s in by_scale.values() for f in s})
+)
 
 
 def recipe_settings(recipe: str, scale: str) -> dict[str, Any]:

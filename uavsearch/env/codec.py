@@ -184,7 +184,9 @@ class Codec:
             return q
         return rank_table(cfg)[next_cells[..., 0], next_cells[..., 1], q]
 
-    def encode_gbs(self, gbs: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig):
+    def encode_gbs(
+        self, gbs: np.ndarray, next_cells: np.ndarray, cfg: ScenarioConfig
+    ) -> np.ndarray:
         """A proxy that decodes to GBS index ``gbs`` from ``next_cells`` (the bin's centre)."""
         gbs = np.asarray(gbs, dtype=np.int64)
         if self.ranked:

@@ -741,9 +741,9 @@ class BatchedSearchEnv:
         traj = codec.sanitize(traj)
         valid = codec.valid_directions(self.cells, self.cfg.cells_per_side)
         direction = self.codec.direction(traj[..., 0:2], valid)
-        nxt = (self.cells + codec.DIRECTIONS[direction] + 0.5) * self.cfg.cell_side_m
-        nearest = np.argmin(((nxt[..., None, :] - self._gbs_xy) ** 2).sum(-1), axis=-1)
         next_cells = self.cells + codec.DIRECTIONS[direction]
+        nxt = (next_cells + 0.5) * self.cfg.cell_side_m
+        nearest = np.argmin(((nxt[..., None, :] - self._gbs_xy) ** 2).sum(-1), axis=-1)
         assoc = self.codec.encode_gbs(nearest, next_cells, self.cfg)
         half = np.zeros_like(assoc)  # offloading 0.5 under either codec
         return np.stack(
@@ -1267,9 +1267,8 @@ class FastSingleEnv:
         obs[0, :, c:at] = rows
         if self.observation != "paper":  # BatchedSearchEnv._extras
             r = WINDOW // 2
-            u_map = np.asarray(self._u, np.float32)
             padded = np.full((n + 2 * r, n + 2 * r), WINDOW_OUTSIDE, np.float32)
-            padded[r : r + n, r : r + n] = u_map.reshape(n, n)
+            padded[r : r + n, r : r + n] = self._u.reshape(n, n)
             sectors = sector_weights(n) if self.observation == "sectors" else None
             for k in range(k_n):
                 x, y = self._cells[k]
