@@ -265,6 +265,65 @@ def test_actor_preact_penalty_adds_coef_times_mean_square_preactivation(algorith
     torch.testing.assert_close(diff.detach(), expected.detach(), atol=1e-12, rtol=1e-9)
 
 
+def _actor_losses(learner, algorithm: str, plan) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(actor loss per member, actions pi(o), buffered own actions) on the plan's minibatches."""
+    if algorithm == "ma_sd3":
+        batches = [learner.stack.replay.gather(plan[f"indices{i}"]) for i in (0, 1)]
+        loss = learner.actor_loss_per_agent(batches).flatten()
+        obs = torch.cat([b.own_obs for b in batches])
+        sa = torch.cat([b.state_actions for b in batches])
+        rows = learner._own_rows_twice
+    else:
+        batch = learner.stack.replay.gather(plan["indices"])
+        loss = learner.actor_loss_per_agent(batch)
+        obs, sa, rows = batch.own_obs, batch.state_actions, learner._own_rows
+    own = torch.tanh(mlp_forward(learner.actor.layers(), obs))
+    buffered = torch.stack([sa[m][:, rows[m]] for m in range(sa.shape[0])])
+    return loss, own, buffered
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
+def test_actor_pretrain_clones_the_buffered_own_action_then_follows_q(algorithm):
+    """For the first ``actor_pretrain_steps`` learning updates the actor loss is the MSE of
+    pi(o_k) to agent k's own buffered action (not another agent's); after them it is -Q again,
+    the same loss as with pretraining off."""
+    plain = _filled(algorithm)
+    cloning = _filled(algorithm, actor_pretrain_steps=2)
+    plan = plain.draw_plan()
+    loss, own, buffered = _actor_losses(cloning, algorithm, plan)
+    expected = ((own - buffered) ** 2).mean(dim=(1, 2))
+    torch.testing.assert_close(loss.detach(), expected.detach(), atol=1e-12, rtol=1e-9)
+    other = ((own - buffered.roll(1, dims=0)) ** 2).mean(dim=(1, 2))  # a neighbour's actions
+    assert not torch.allclose(loss.detach(), other.detach())
+    cloning.stack.learn_steps[:] = 2  # the pretraining updates are done
+    torch.testing.assert_close(
+        _actor_losses(cloning, algorithm, plan)[0], _actor_losses(plain, algorithm, plan)[0]
+    )
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
+def test_actor_pretrain_moves_the_actor_to_the_buffered_actions(algorithm):
+    """Cloning a buffer whose own actions are one constant vector: the actor's output on the
+    buffer's observations ends near that vector (an end-to-end check of the update path)."""
+    cfg = LearnerConfig.from_scale(
+        "smoke", warmup_steps=0, batch_size=16, actor_pretrain_steps=300, actor_lr=3e-3
+    )
+    learner = make_learner(algorithm, SPEC, cfg, seed=0, dtype=torch.float64)
+    target = np.array([0.5, -0.5, 0.8])[: SPEC.action_dim]
+    data = random_transitions(SPEC, 64, seed=6)
+    data["actions"] = np.broadcast_to(target, data["actions"].shape).astype(np.float32)
+    learner.store(**data)
+
+    def error() -> float:
+        out = learner.act(data["obs"], data["state"], explore=False)
+        return float(np.abs(out - target).max())
+
+    before = error()
+    for _ in range(300):
+        learner.update()
+    assert error() < 0.1 < before
+
+
 @pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
 def test_reward_scale_multiplies_the_reward_in_the_target(algorithm):
     learner = _filled(algorithm, reward_scale=3.0)

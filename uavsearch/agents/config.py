@@ -90,6 +90,14 @@ class LearnerConfig(BaseModel):
         description="coefficient of mean(pre-tanh actor output^2) added to every actor loss "
         "(MADDPG's regulariser against saturated tanh); 0 = off",
     )
+    actor_pretrain_steps: int = Field(
+        0,
+        ge=0,
+        le=10_000_000,
+        description="behaviour cloning: for this many learning updates after warm-up the actor "
+        "loss is the MSE to the buffer's own actions (with warmup='heuristic': imitation of the "
+        "heuristic, domain knowledge) instead of -Q; the critics learn as usual; 0 = off",
+    )
     reward_scale: float = Field(
         1.0,
         gt=0.0,

@@ -68,7 +68,7 @@ class StackedDDPG(StackedLearner):
         q = self._q_own_action(
             self.critic.layers(detach=True), batch.state_actions, own, self._own_rows
         )
-        return -q.mean(dim=1) + penalty
+        return self._actor_objective(q, own, batch.state_actions, self._own_rows) + penalty
 
     def update_with(
         self, plan: Plan, seed_mask: np.ndarray | None = None

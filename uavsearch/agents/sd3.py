@@ -195,7 +195,8 @@ class StackedSD3(StackedLearner):
         state_actions = torch.cat([b.state_actions for b in batches])  # [2M, Bm, D]
         critics = self._both_critics(detach=True)
         q = self._q_own_action(critics, state_actions, own, self._own_rows_twice)  # [2M, Bm]
-        return (-q.mean(dim=1) + penalty).view(2, m)
+        loss = self._actor_objective(q, own, state_actions, self._own_rows_twice)
+        return (loss + penalty).view(2, m)
 
     def update_with(
         self, plan: Plan, seed_mask: np.ndarray | None = None

@@ -92,7 +92,7 @@ class StackedTD3(StackedLearner):
         member: [M]; critic detached."""
         own, penalty = self._actor_pass(self.actor.layers(), batch.own_obs)  # [M, Bm, A]
         q = self._q_own_action(self._critic1_layers(), batch.state_actions, own, self._own_rows)
-        return -q.mean(dim=1) + penalty
+        return self._actor_objective(q, own, batch.state_actions, self._own_rows) + penalty
 
     def update_with(
         self, plan: Plan, seed_mask: np.ndarray | None = None
