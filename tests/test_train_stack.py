@@ -450,3 +450,30 @@ def test_recipe_fields_at_their_defaults_keep_the_stored_cell_ids():
         "ma_sd3", cfg.scale, seed=cfg.seed, tuned=False, codec="unbiased"
     )
     assert one_field.cell_id() != plain.cell_id()
+
+
+def test_every_committed_part_keeps_its_cell_id():
+    """A learner field added later must not move committed cells: the config stored in every
+    committed quick part (recipe v2 ones included) validates back to the part's own cell id,
+    so `uavsearch sweep` finds them finished instead of training them again."""
+    import glob
+    import json
+
+    import pyarrow.parquet as pq
+
+    root = Path(__file__).resolve().parents[1] / "results/quick"
+    parts = sorted(glob.glob(str(root / "algorithm=*/*.parquet")))
+    if not parts:
+        pytest.skip("no committed results/quick")
+    checked = 0
+    for path in parts:
+        meta = json.loads(pq.read_schema(path).metadata[b"uavsearch"])
+        raw = meta["config"]
+        cfg = (
+            RunConfig.model_validate_json(raw)
+            if isinstance(raw, str)
+            else RunConfig.model_validate(raw)
+        )
+        assert cfg.cell_id() == meta["cell_id"], path
+        checked += cfg.learner is not None
+    assert checked > 0

@@ -204,6 +204,7 @@ RECIPE_FIELDS: tuple[str, ...] = (
     "warmup",
     "actor_preact_penalty",
     "reward_scale",
+    "actor_pretrain_steps",
 )
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(
@@ -212,6 +213,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         warmup="uniform",
         actor_preact_penalty=0.0,
         reward_scale=1.0,
+        actor_pretrain_steps=0,
     ),
     "v1": dict(
         codec="unbiased",
@@ -219,6 +221,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         warmup="local_offload",
         actor_preact_penalty=1e-3,
         reward_scale=1.0,
+        actor_pretrain_steps=0,
     ),
     # v2 (this round, chosen on tuning seeds 100-104; README "Learning recipe"): association by
     # distance rank, the window plus sector means, a warm-up of the heuristic greedy_local
@@ -229,6 +232,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         warmup="heuristic",
         actor_preact_penalty=1e-3,
         reward_scale=1.0,
+        actor_pretrain_steps=0,
     ),
 }
 
@@ -257,5 +261,5 @@ def recipe_settings(recipe: str, scale: str) -> dict[str, Any]:
     scaled = RECIPE_SCALE_SETTINGS.get(recipe, {}).get(scale, {})
     return {
         **RECIPES[recipe],
-        **{f: scaled.get(f, preset[f]) for f in RECIPE_SCALE_FIELDS},
+        **{f: scaled.get(f, preset.get(f, RECIPES[recipe].get(f))) for f in RECIPE_SCALE_FIELDS},
     }
