@@ -302,6 +302,17 @@ def test_actor_pretrain_clones_the_buffered_own_action_then_follows_q(algorithm)
 
 
 @pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
+def test_actor_bc_weight_adds_weight_times_the_cloning_error_to_the_q_loss(algorithm):
+    plain, regularised = _filled(algorithm), _filled(algorithm, actor_bc_weight=2.5)
+    plan = plain.draw_plan()
+    loss, own, buffered = _actor_losses(regularised, algorithm, plan)
+    expected = _actor_losses(plain, algorithm, plan)[0] + 2.5 * ((own - buffered) ** 2).mean(
+        dim=(1, 2)
+    )
+    torch.testing.assert_close(loss.detach(), expected.detach(), atol=1e-12, rtol=1e-9)
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3", "ma_ddpg"])
 def test_actor_pretrain_moves_the_actor_to_the_buffered_actions(algorithm):
     """Cloning a buffer whose own actions are one constant vector: the actor's output on the
     buffer's observations ends near that vector (an end-to-end check of the update path)."""

@@ -74,7 +74,7 @@ CASES = [
     ("ma_td3", MA_SPEC, {"actor_preact_penalty": 0.01, "reward_scale": 0.5}),
     # behaviour cloning counts each seed's own learning updates (seed 2 starts 40 steps ahead)
     ("ma_sd3", MA_SPEC, {"actor_pretrain_steps": 45}),
-    ("ma_ddpg", MA_SPEC, {"actor_pretrain_steps": 45}),
+    ("ma_ddpg", MA_SPEC, {"actor_pretrain_steps": 45, "actor_bc_weight": 0.5}),
 ]
 
 

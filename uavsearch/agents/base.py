@@ -426,21 +426,28 @@ class StackedLearner:
         state_actions: torch.Tensor,
         own_rows: torch.Tensor,
     ) -> torch.Tensor:
-        """Actor loss per member [R*S*N] without the penalty: -mean_b Q (the policy gradient),
-        or, during the first ``actor_pretrain_steps`` learning updates of the member's seed,
-        behaviour cloning of the buffer: mean((pi(o) - a_buffer)^2) over the member's own
-        buffered action (``own_rows`` [R*S*N, A] are its columns of ``state_actions``).
+        """Actor loss per member [R*S*N] without the penalty. With c = mean((pi(o) - a)^2), the
+        behaviour-cloning error against the member's own buffered action a (``own_rows``
+        [R*S*N, A] are its columns of ``state_actions``):
+
+        - during the first ``actor_pretrain_steps`` learning updates of the member's seed: c;
+        - after them: -mean_b Q + ``actor_bc_weight`` * c (TD3+BC-style; -mean_b Q when 0).
+
         q [R*S*N, Bm], own [R*S*N, Bm, A]; members are ordered (role, seed, agent)."""
+        cfg = self.config
         loss = -q.mean(dim=1)
-        steps = self.config.actor_pretrain_steps
-        cloning = self.learn_steps < steps  # [S]
-        if steps == 0 or not cloning.any():
+        cloning = self.learn_steps < cfg.actor_pretrain_steps  # [S]
+        if cfg.actor_bc_weight == 0 and not cloning.any():
             return loss
-        roles = own.shape[0] // (self.n_seeds * self.n_agents)
-        members = np.tile(np.repeat(cloning, self.n_agents), roles)
         columns = own_rows.to(self.device).unsqueeze(1).expand(-1, own.shape[1], -1)
         target = state_actions.gather(2, columns)  # [R*S*N, Bm, A]
         cloned = ((own - target) ** 2).mean(dim=(1, 2))
+        if cfg.actor_bc_weight > 0:
+            loss = loss + cfg.actor_bc_weight * cloned
+        if not cloning.any():
+            return loss
+        roles = own.shape[0] // (self.n_seeds * self.n_agents)
+        members = np.tile(np.repeat(cloning, self.n_agents), roles)
         return torch.where(torch.as_tensor(members, device=self.device), cloned, loss)
 
     def _critic_target(

@@ -98,6 +98,13 @@ class LearnerConfig(BaseModel):
         "loss is the MSE to the buffer's own actions (with warmup='heuristic': imitation of the "
         "heuristic, domain knowledge) instead of -Q; the critics learn as usual; 0 = off",
     )
+    actor_bc_weight: float = Field(
+        0.0,
+        ge=0.0,
+        le=1e6,
+        description="after the pretraining steps, this times the MSE to the buffer's own actions "
+        "is added to the actor loss (TD3+BC-style regularisation toward the replay data); 0 = off",
+    )
     reward_scale: float = Field(
         1.0,
         gt=0.0,
@@ -205,6 +212,7 @@ RECIPE_FIELDS: tuple[str, ...] = (
     "actor_preact_penalty",
     "reward_scale",
     "actor_pretrain_steps",
+    "actor_bc_weight",
 )
 RECIPES: dict[str, dict[str, Any]] = {
     "paper": dict(
@@ -214,6 +222,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         actor_preact_penalty=0.0,
         reward_scale=1.0,
         actor_pretrain_steps=0,
+        actor_bc_weight=0.0,
     ),
     "v1": dict(
         codec="unbiased",
@@ -222,6 +231,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         actor_preact_penalty=1e-3,
         reward_scale=1.0,
         actor_pretrain_steps=0,
+        actor_bc_weight=0.0,
     ),
     # v2 (this round, chosen on tuning seeds 100-104; README "Learning recipe"): association by
     # distance rank, the window plus sector means, a warm-up of the heuristic greedy_local
@@ -233,6 +243,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         actor_preact_penalty=1e-3,
         reward_scale=1.0,
         actor_pretrain_steps=0,
+        actor_bc_weight=0.0,
     ),
 }
 
