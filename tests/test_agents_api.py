@@ -316,7 +316,9 @@ def test_recipes_set_the_levers_and_are_recorded():
         assert set(RECIPE_FIELDS) <= set(preset), name
     recorded = v1.to_dict()
     assert {k: recorded[k] for k in RECIPE_FIELDS} == RECIPES["v1"]
-    with pytest.raises(UserInputError, match="recipe: unknown recipe 'v9'; allowed: paper, v1, v2"):
+    with pytest.raises(
+        UserInputError, match="recipe: unknown recipe 'v9'; allowed: paper, v1, v2, v3"
+    ):
         LearnerConfig.from_scale("quick", recipe="v9")
     with pytest.raises(UserInputError, match="learner:reward_scale"):
         LearnerConfig.from_scale("quick", reward_scale=0.0)

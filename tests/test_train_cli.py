@@ -286,7 +286,7 @@ def test_train_recipe_option(tmp_path: Path):
     bad = invoke("train", "--algo", "greedy", "--recipe", "v1", "--results", str(out))
     assert bad.exit_code == 2 and "--recipe" in bad.output
     unknown = invoke("train", "--algo", "ma_td3", "--recipe", "zz", "--results", str(out))
-    assert unknown.exit_code == 2 and "allowed: paper, v1, v2" in unknown.output
+    assert unknown.exit_code == 2 and "allowed: paper, v1, v2, v3" in unknown.output
 
 
 def test_train_set_option(tmp_path: Path):

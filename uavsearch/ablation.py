@@ -40,6 +40,7 @@ RECIPE_ELEMENTS: dict[str, tuple[str, ...]] = {
     "warmup": ("warmup", "warmup_steps"),
     "actor_penalty": ("actor_preact_penalty",),
     "reward_scale": ("reward_scale",),
+    "cloning": ("actor_pretrain_steps", "actor_bc_weight"),
 }
 FULL = "recipe"
 PAPER = "paper"

@@ -245,6 +245,18 @@ RECIPES: dict[str, dict[str, Any]] = {
         actor_pretrain_steps=0,
         actor_bc_weight=0.0,
     ),
+    # v3 (this round, tuning seeds 100-104; README "Learning recipe"): v2 plus imitation of the
+    # heuristic warm-up (actor_pretrain_steps per scale: behaviour cloning of the warm-up data,
+    # domain knowledge) and a TD3+BC-style cloning term toward the replay data afterwards
+    "v3": dict(
+        codec="ranked",
+        observation="sectors",
+        warmup="heuristic",
+        actor_preact_penalty=1e-3,
+        reward_scale=1.0,
+        actor_pretrain_steps=0,
+        actor_bc_weight=10.0,
+    ),
 }
 
 
@@ -254,8 +266,15 @@ RECIPES: dict[str, dict[str, Any]] = {
 #: warm-up element (ablation) sets these back to the scale preset's values.
 RECIPE_SCALE_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     "v2": {"smoke": {"warmup_steps": 64}, "quick": {"warmup_steps": 4000}, "paper": {}},
+    # cloning for ~2000 env steps after the warm-up at quick and paper (update_every 2 and 1)
+    "v3": {
+        "smoke": {"warmup_steps": 64, "actor_pretrain_steps": 20},
+        "quick": {"warmup_steps": 4000, "actor_pretrain_steps": 1000},
+        "paper": {"actor_pretrain_steps": 2000},
+    },
 }
-#: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): preset values where a recipe is silent
+#: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): where a recipe's scale entry is
+#: silent, the scale preset's value, else the recipe's own (RECIPES) value
 RECIPE_SCALE_FIELDS: tuple[str, ...] = tuple(
     sorted({f for by_scale in RECIPE_SCALE_SETTINGS.values() for s in by_scale.values() for f in s})
 )

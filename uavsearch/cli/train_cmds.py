@@ -69,8 +69,8 @@ def train(
     recipe: str | None = typer.Option(
         None,
         "--recipe",
-        help="Learning recipe preset: paper (literal, the default), v1 or v2 (README: learning "
-        "recipe). Learners only.",
+        help="Learning recipe preset: paper (literal, the default), v1, v2 or v3 (README: "
+        "learning recipe). Learners only.",
     ),
     learner_set: list[str] | None = typer.Option(
         None,
