@@ -11,7 +11,9 @@ from uavsearch.agents.config import RECIPES, recipe_settings
 from uavsearch.errors import UserInputError
 
 
-@pytest.mark.parametrize(("recipe", "scale"), [("v1", "quick"), ("v2", "quick"), ("v2", "smoke")])
+@pytest.mark.parametrize(
+    ("recipe", "scale"), [("v1", "quick"), ("v2", "quick"), ("v2", "smoke"), ("v3", "quick")]
+)
 def test_variants_remove_one_element_each(recipe, scale):
     vs = {v.name: v for v in ab.variants(recipe, scale=scale)}
     assert list(vs)[0] == ab.FULL and list(vs)[-1] == ab.PAPER
@@ -30,6 +32,17 @@ def test_variants_remove_one_element_each(recipe, scale):
     if recipe == "v2" and scale == "quick":  # removing the warm-up also restores its length
         assert vs["-warmup"].learner["warmup_steps"] == 256
         assert vs[ab.FULL].learner["warmup_steps"] == 4000
+
+
+def test_v3_without_cloning_is_v2_cell_for_cell():
+    """v3 = v2 + the cloning element, so its '-cloning' variant runs exactly the v2 cells (the
+    committed recipe_v2 results serve both tables)."""
+    v3 = ab.cells("ma_sd3", "quick", [0, 1], "v3")
+    v2 = ab.cells("ma_sd3", "quick", [0, 1], "v2")
+    assert [c.cell_id() for c in v3["-cloning"]] == [c.cell_id() for c in v2[ab.FULL]]
+    full = v3[ab.FULL][0].learner
+    assert full is not None
+    assert (full.actor_pretrain_steps, full.actor_bc_weight, full.warmup) == (1000, 10.0, "heuristic")
 
 
 def test_unknown_recipe_is_refused():
