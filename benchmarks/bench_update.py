@@ -257,7 +257,7 @@ def to_markdown(results: dict) -> str:
                     f"{loop['cpu_median_ms'] / r['batched_ms']['cpu_median_ms']:.1f}x the batched "
                     "learner; the goal below is judged against the stronger one-pass baseline.",
                 ]
-    stacked = [(run["threads"], r) for run in results["runs"] for r in run.get("stacked_rows", [])]
+    stacked = [(run, r) for run in results["runs"] for r in run.get("stacked_rows", [])]
     if stacked:
         lines += [
             "",
@@ -269,18 +269,48 @@ def to_markdown(results: dict) -> str:
             "of the stack over S sequential single-seed runs (median; CPU time with 1 thread).",
             "",
             "| threads | algorithm | scale | S | alone ms (min / med) | stacked ms (min / med) "
-            "| per-seed ms | stacked_seeds_ratio |",
-            "|---|---|---|---|---|---|---|---|",
+            "| per-seed ms | stacked_seeds_ratio | GFLOP/s alone / stacked | ceiling |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for threads, r in stacked:
+        ceilings = []
+        for run, r in stacked:
             k = "cpu_" if r["timing_key"].startswith("cpu") else ""
             al, st = r["alone_ms"], r["stacked_ms"]
+            same = [
+                x
+                for x in run.get("rows", [])
+                if (x["algorithm"], x["scale"]) == (r["algorithm"], r["scale"])
+            ]
+            rates = "-"
+            ceiling = "-"
+            peak = run.get("matmul_peak_gflops")
+            if same and peak:
+                gflop = same[0]["batched_gflop"]
+                alone = gflop / (al[k + "min_ms"] / 1e3)
+                together = r["seeds"] * gflop / (st[k + "min_ms"] / 1e3)
+                rates = f"{alone:.1f} / {together:.1f}"
+                ceiling = f"{peak / alone:.1f}x"
+                ceilings.append((r, peak / alone))
             lines.append(
-                f"| {threads} | {r['algorithm']} | {r['scale']} | {r['seeds']} | "
+                f"| {run['threads']} | {r['algorithm']} | {r['scale']} | {r['seeds']} | "
                 f"{al[k + 'min_ms']:.2f} / {al[k + 'median_ms']:.2f} | "
                 f"{st[k + 'min_ms']:.2f} / {st[k + 'median_ms']:.2f} | "
-                f"{r['per_seed_ms']:.2f} | {r['stacked_seeds_ratio']:.1f}x |"
+                f"{r['per_seed_ms']:.2f} | {r['stacked_seeds_ratio']:.1f}x | {rates} | {ceiling} |"
             )
+        quick_ceilings = [(r, c) for r, c in ceilings if r["scale"] == "quick"]
+        if quick_ceilings:
+            best = max(c for _, c in quick_ceilings)
+            lines += [
+                "",
+                "GFLOP/s = analytic FLOPs of one update (`update_flops`) x seeds / min CPU time. "
+                "ceiling = matmul peak GFLOP/s of this CPU / GFLOP/s of one seed alone: the "
+                "largest speed-up any stacking of the same FLOPs can give here, even at peak "
+                "efficiency ("
+                + "; ".join(f"{r['algorithm']} quick: {c:.1f}x" for r, c in quick_ceilings)
+                + f"). One quick seed's update already runs at 1/{best:.1f} of peak or better, "
+                f"so on this CPU stacked seeds cannot speed the updates up by more than "
+                f"{best:.1f}x: the issue's 5x goal needs fewer FLOPs per update or a GPU.",
+            ]
     lines += ["", "Goals (1 thread, quick sizes, CPU time):"]
     for r in quick:
         ok = "met" if r["speedup_cpu_median"] >= 3 else "MISSED"
