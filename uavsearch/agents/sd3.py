@@ -188,7 +188,8 @@ class StackedSD3(StackedLearner):
 
     def actor_loss_per_agent(self, batches: list[Minibatch]) -> torch.Tensor:
         """-mean Q_k^i(x, pi_k^i(o_k), a_-k from the buffer) (+ the pre-activation penalty):
-        [2, M] (half i on batches[i]); critics detached."""
+        [2, M] (half i on batches[i]), or its cloning form (``_actor_objective``); critics
+        detached."""
         m = self._m
         obs = torch.cat([b.own_obs for b in batches])  # [2M, Bm, O]
         own, penalty = self._actor_pass(self.actor.layers(), obs)  # [2M, Bm, A], [2M]

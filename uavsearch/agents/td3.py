@@ -89,7 +89,7 @@ class StackedTD3(StackedLearner):
 
     def actor_loss_per_agent(self, batch: Minibatch) -> torch.Tensor:
         """-mean Q_k^1(x, pi_k(o_k), a_-k from the buffer) (+ the pre-activation penalty) per
-        member: [M]; critic detached."""
+        member: [M], or its cloning form (``_actor_objective``); critic detached."""
         own, penalty = self._actor_pass(self.actor.layers(), batch.own_obs)  # [M, Bm, A]
         q = self._q_own_action(self._critic1_layers(), batch.state_actions, own, self._own_rows)
         return self._actor_objective(q, own, batch.state_actions, self._own_rows) + penalty
