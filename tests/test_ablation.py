@@ -42,7 +42,11 @@ def test_v3_without_cloning_is_v2_cell_for_cell():
     assert [c.cell_id() for c in v3["-cloning"]] == [c.cell_id() for c in v2[ab.FULL]]
     full = v3[ab.FULL][0].learner
     assert full is not None
-    assert (full.actor_pretrain_steps, full.actor_bc_weight, full.warmup) == (1000, 10.0, "heuristic")
+    assert (full.actor_pretrain_steps, full.actor_bc_weight, full.warmup) == (
+        1000,
+        10.0,
+        "heuristic",
+    )
 
 
 def test_unknown_recipe_is_refused():

@@ -9,15 +9,54 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import tempfile
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 
 @contextlib.contextmanager
+def deferred_sigint() -> Iterator[None]:
+    """Hold a Ctrl-C (SIGINT) that arrives inside the block and deliver it after the block.
+
+    C++ writers such as ``torch.save`` turn an exception raised in their Python write callback
+    into a ``RuntimeError``, so a Ctrl-C landing in a checkpoint write used to look like a failed
+    cell (retried, and the sweep did not stop). Writes are short, so the signal waits at most
+    one write. Outside the main thread, or when SIGINT is ignored or left to the OS, a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.getsignal(signal.SIGINT)
+    if not callable(previous):  # SIG_IGN / SIG_DFL / None: nothing of Python's to defer
+        yield
+        return
+    received: list[Any] = []
+    signal.signal(signal.SIGINT, lambda signum, frame: received.append(frame))
+    try:
+        yield
+    except BaseException as exc:
+        signal.signal(signal.SIGINT, previous)
+        if received:
+            raise KeyboardInterrupt from exc
+        raise
+    signal.signal(signal.SIGINT, previous)
+    if received:
+        previous(signal.SIGINT, received[0])  # the default handler raises KeyboardInterrupt
+
+
+@contextlib.contextmanager
 def atomic_file(target: Path) -> Iterator[Any]:
-    """Open a ``.``-prefixed temp file next to ``target``; fsync + os.replace on success."""
+    """Open a ``.``-prefixed temp file next to ``target``; fsync + os.replace on success.
+    A Ctrl-C during the write is delivered once the file is in place (``deferred_sigint``)."""
+    with deferred_sigint(), _atomic_file(target) as handle:
+        yield handle
+
+
+@contextlib.contextmanager
+def _atomic_file(target: Path) -> Iterator[Any]:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     tmp = Path(tmp_name)
