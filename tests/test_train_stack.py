@@ -413,34 +413,18 @@ def test_heuristic_warmup_acts_with_greedy_local_plus_noise(action_spy, algorith
 def test_recipe_fields_at_their_defaults_keep_the_stored_cell_ids():
     """The committed quick results were written before the recipe fields existed: a config read
     back from a part (recipe fields filled with their paper-literal defaults) has the part's id."""
-    import glob
     import json
 
-    import pyarrow.parquet as pq
-
-    parts = sorted(
-        glob.glob(
-            str(Path(__file__).resolve().parents[1] / "results/quick/algorithm=ma_sd3/*.parquet")
-        )
-    )
-    if not parts:
-        pytest.skip("no committed results/quick")
-    metas = [json.loads(pq.read_schema(p).metadata[b"uavsearch"]) for p in parts]
+    committed = _committed_parts("ma_sd3")
     old = [
-        m
-        for m in metas
+        (meta, cfg)
+        for _, meta, cfg in committed
         if '"codec"'
-        not in (m["config"] if isinstance(m["config"], str) else json.dumps(m["config"]))
+        not in (meta["config"] if isinstance(meta["config"], str) else json.dumps(meta["config"]))
     ]
     if not old:
         pytest.skip("no part written before the recipe fields existed")
-    meta = old[0]
-    raw = meta["config"]
-    cfg = (
-        RunConfig.model_validate_json(raw)
-        if isinstance(raw, str)
-        else RunConfig.model_validate(raw)
-    )
+    meta, cfg = old[0]
     assert cfg.learner is not None and cfg.learner.codec == "landed"
     assert cfg.cell_id() == meta["cell_id"]
     recipe = RunConfig.from_scale("ma_sd3", cfg.scale, seed=cfg.seed, recipe="v1", tuned=False)
@@ -456,17 +440,23 @@ def test_every_committed_part_keeps_its_cell_id():
     """A learner field added later must not move committed cells: the config stored in every
     committed quick part (recipe v2 ones included) validates back to the part's own cell id,
     so `uavsearch sweep` finds them finished instead of training them again."""
+    committed = _committed_parts("*")
+    for path, meta, cfg in committed:
+        assert cfg.cell_id() == meta["cell_id"], path
+    assert any(cfg.learner is not None for _, _, cfg in committed)
+
+
+def _committed_parts(algorithm: str) -> list[tuple[str, dict, RunConfig]]:
+    """(path, metadata, validated config) of every committed results/quick part of
+    ``algorithm`` (a glob); skips the test when none is committed."""
     import glob
     import json
 
     import pyarrow.parquet as pq
 
     root = Path(__file__).resolve().parents[1] / "results/quick"
-    parts = sorted(glob.glob(str(root / "algorithm=*/*.parquet")))
-    if not parts:
-        pytest.skip("no committed results/quick")
-    checked = 0
-    for path in parts:
+    out = []
+    for path in sorted(glob.glob(str(root / f"algorithm={algorithm}/*.parquet"))):
         meta = json.loads(pq.read_schema(path).metadata[b"uavsearch"])
         raw = meta["config"]
         cfg = (
@@ -474,6 +464,7 @@ def test_every_committed_part_keeps_its_cell_id():
             if isinstance(raw, str)
             else RunConfig.model_validate(raw)
         )
-        assert cfg.cell_id() == meta["cell_id"], path
-        checked += cfg.learner is not None
-    assert checked > 0
+        out.append((path, meta, cfg))
+    if not out:
+        pytest.skip("no committed results/quick")
+    return out

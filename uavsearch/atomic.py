@@ -21,28 +21,26 @@ from typing import Any
 def deferred_sigint() -> Iterator[None]:
     """Hold a Ctrl-C (SIGINT) that arrives inside the block and deliver it after the block.
 
-    C++ writers such as ``torch.save`` turn an exception raised in their Python write callback
-    into a ``RuntimeError``, so a Ctrl-C landing in a checkpoint write used to look like a failed
-    cell (retried, and the sweep did not stop). Writes are short, so the signal waits at most
-    one write. Outside the main thread, or when SIGINT is ignored or left to the OS, a no-op.
+    Raised inside ``torch.save``'s Python write callback, a KeyboardInterrupt is replaced by the
+    zip writer's cleanup error (``RuntimeError: ... unexpected pos``), so a Ctrl-C landing in a
+    checkpoint write used to look like a failed cell (retried, and the sweep did not stop).
+    Writes are short, so the signal waits at most one write. Outside the main thread, or when
+    SIGINT is ignored or left to the OS, a no-op.
     """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
     previous = signal.getsignal(signal.SIGINT)
-    if not callable(previous):  # SIG_IGN / SIG_DFL / None: nothing of Python's to defer
-        yield
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield  # signal handlers belong to the main thread; SIG_IGN / SIG_DFL: nothing to defer
         return
     received: list[Any] = []
     signal.signal(signal.SIGINT, lambda signum, frame: received.append(frame))
     try:
         yield
     except BaseException as exc:
-        signal.signal(signal.SIGINT, previous)
         if received:
             raise KeyboardInterrupt from exc
         raise
-    signal.signal(signal.SIGINT, previous)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     if received:
         previous(signal.SIGINT, received[0])  # the default handler raises KeyboardInterrupt
 

@@ -446,8 +446,9 @@ class StackedLearner:
             loss = loss + cfg.actor_bc_weight * cloned
         if not cloning.any():
             return loss
-        roles = own.shape[0] // (self.n_seeds * self.n_agents)
-        members = np.tile(np.repeat(cloning, self.n_agents), roles)
+        if cloning.all():
+            return cloned
+        members = self.member_mask(cloning, self._roles(own.shape[0]))
         return torch.where(torch.as_tensor(members, device=self.device), cloned, loss)
 
     def _critic_target(

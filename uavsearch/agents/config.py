@@ -201,8 +201,8 @@ _SCALE_PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-# Learning recipes (issue 8 item 3): every recipe field in every preset, one table. "paper" is
-# everything literal (the field defaults); "v1" is the first recipe of
+# Learning recipes (issue 8 item 3): every recipe sets every recipe field, written as the
+# paper-literal values (the field defaults, recipe "paper") plus its changes; "v1" is the first recipe of
 # ../shared/reference/learning_diagnosis.md (unbiased codec, pair-centred observation, warm-up
 # with local computing, a small actor pre-activation penalty).
 RECIPE_FIELDS: tuple[str, ...] = (
@@ -214,50 +214,29 @@ RECIPE_FIELDS: tuple[str, ...] = (
     "actor_pretrain_steps",
     "actor_bc_weight",
 )
-RECIPES: dict[str, dict[str, Any]] = {
-    "paper": dict(
-        codec="landed",
-        observation="paper",
-        warmup="uniform",
-        actor_preact_penalty=0.0,
-        reward_scale=1.0,
-        actor_pretrain_steps=0,
-        actor_bc_weight=0.0,
-    ),
-    "v1": dict(
-        codec="unbiased",
-        observation="egocentric",
-        warmup="local_offload",
-        actor_preact_penalty=1e-3,
-        reward_scale=1.0,
-        actor_pretrain_steps=0,
-        actor_bc_weight=0.0,
-    ),
-    # v2 (this round, chosen on tuning seeds 100-104; README "Learning recipe"): association by
-    # distance rank, the window plus sector means, a warm-up of the heuristic greedy_local
-    # (domain knowledge) over more steps (RECIPE_SCALE_SETTINGS), the same penalty
-    "v2": dict(
-        codec="ranked",
-        observation="sectors",
-        warmup="heuristic",
-        actor_preact_penalty=1e-3,
-        reward_scale=1.0,
-        actor_pretrain_steps=0,
-        actor_bc_weight=0.0,
-    ),
-    # v3 (this round, tuning seeds 100-104; README "Learning recipe"): v2 plus imitation of the
-    # heuristic warm-up (actor_pretrain_steps per scale: behaviour cloning of the warm-up data,
-    # domain knowledge) and a TD3+BC-style cloning term toward the replay data afterwards
-    "v3": dict(
-        codec="ranked",
-        observation="sectors",
-        warmup="heuristic",
-        actor_preact_penalty=1e-3,
-        reward_scale=1.0,
-        actor_pretrain_steps=0,
-        actor_bc_weight=10.0,
-    ),
+#: the paper-literal value of every recipe field (the LearnerConfig defaults)
+_LITERAL: dict[str, Any] = {f: LearnerConfig.model_fields[f].default for f in RECIPE_FIELDS}
+RECIPES: dict[str, dict[str, Any]] = {"paper": dict(_LITERAL)}
+RECIPES["v1"] = {
+    **_LITERAL,
+    "codec": "unbiased",
+    "observation": "egocentric",
+    "warmup": "local_offload",
+    "actor_preact_penalty": 1e-3,
 }
+# v2 (chosen on tuning seeds 100-104; README "Learning recipe"): association by distance rank,
+# the window plus sector means, a warm-up of the heuristic greedy_local (domain knowledge) over
+# more steps (RECIPE_SCALE_SETTINGS), the same penalty
+RECIPES["v2"] = {
+    **RECIPES["v1"],
+    "codec": "ranked",
+    "observation": "sectors",
+    "warmup": "heuristic",
+}
+# v3 (tuning seeds 100-104; README "Learning recipe"): v2 plus imitation of the heuristic warm-up
+# (actor_pretrain_steps per scale: behaviour cloning of the warm-up data, domain knowledge) and
+# a TD3+BC-style cloning term toward the replay data afterwards
+RECIPES["v3"] = {**RECIPES["v2"], "actor_bc_weight": 10.0}
 
 
 #: Scale fields a recipe sets per scale (on top of RECIPES[recipe]): a heuristic warm-up is
@@ -274,7 +253,7 @@ RECIPE_SCALE_SETTINGS: dict[str, dict[str, dict[str, Any]]] = {
     },
 }
 #: fields of RECIPE_SCALE_SETTINGS (any recipe, any scale): where a recipe's scale entry is
-#: silent, the scale preset's value, else the recipe's own (RECIPES) value
+#: silent, the scale preset's value if the preset has the field, else the recipe's own value
 RECIPE_SCALE_FIELDS: tuple[str, ...] = tuple(
     sorted({f for by_scale in RECIPE_SCALE_SETTINGS.values() for s in by_scale.values() for f in s})
 )
@@ -289,7 +268,5 @@ def recipe_settings(recipe: str, scale: str) -> dict[str, Any]:
         raise UserInputError("scale", f"unknown scale {scale!r}; allowed: {', '.join(SCALES)}")
     preset = _SCALE_PRESETS[scale]
     scaled = RECIPE_SCALE_SETTINGS.get(recipe, {}).get(scale, {})
-    return {
-        **RECIPES[recipe],
-        **{f: scaled.get(f, preset.get(f, RECIPES[recipe].get(f))) for f in RECIPE_SCALE_FIELDS},
-    }
+    from_preset = {f: preset[f] for f in RECIPE_SCALE_FIELDS if f in preset}
+    return {**RECIPES[recipe], **from_preset, **scaled}
