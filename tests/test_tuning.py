@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from uavsearch import tuning
+from uavsearch.agents.config import LearnerConfig, recipe_settings
 from uavsearch.errors import UserInputError
 from uavsearch.train import RunConfig
 
@@ -17,30 +18,38 @@ def test_tuning_seeds_must_not_be_reporting_seeds():
         tuning.check_tuning_seeds([])
 
 
-def test_tuned_file_round_trip_and_train_reads_it(tmp_path, monkeypatch):
-    meta = {"scale": "smoke", "trials": 2, "space": {"gamma": ["choice", "(0.9, 0.99)"]}}
+def test_tuned_file_round_trip_and_train_reads_it_when_asked(tmp_path, monkeypatch):
+    meta = {"scale": "smoke", "recipe": "v1", "trials": 2, "space": {"gamma": ["choice", "x"]}}
     chosen = {
         "ma_td3": {"gamma": 0.9, "update_every": 2, "codec": "unbiased", "result": {"best": 0.5}},
         "ma_sd3": {"actor_lr": 3e-4, "hidden_sizes": [32, 32]},
     }
     tuning.write_tuned(tmp_path / "smoke.toml", meta, chosen)
     monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tmp_path))
-    assert tuning.tuned_settings("smoke", "ma_td3") == {
+    assert tuning.tuned_settings("smoke", "ma_td3", "v1") == {
         "gamma": 0.9,
         "update_every": 2,
         "codec": "unbiased",
     }
-    assert tuning.tuned_settings("smoke", "ma_sd3")["hidden_sizes"] == (32, 32)
-    assert tuning.tuned_settings("quick", "ma_td3") == {}  # no file for that scale
-    cfg = RunConfig.from_scale("ma_td3", "smoke", seed=0)
+    assert tuning.tuned_settings("smoke", "ma_sd3", "v1")["hidden_sizes"] == (32, 32)
+    cfg = RunConfig.from_scale("ma_td3", "smoke", seed=0, recipe="v1", tuned=True)
     assert cfg.learner is not None and cfg.learner.gamma == 0.9 and cfg.learner.codec == "unbiased"
-    explicit = RunConfig.from_scale("ma_td3", "smoke", seed=0, gamma=0.97)
+    explicit = RunConfig.from_scale("ma_td3", "smoke", seed=0, recipe="v1", tuned=True, gamma=0.97)
     assert explicit.learner is not None and explicit.learner.gamma == 0.97  # overrides win
-    untuned = RunConfig.from_scale("ma_td3", "smoke", seed=0, tuned=False)
+    # opt-in: a committed file changes nothing that does not ask for it (cell ids stay)
+    untuned = RunConfig.from_scale("ma_td3", "smoke", seed=0, recipe="v1")
     assert untuned.learner is not None and untuned.learner.gamma == 0.99
-    assert RunConfig.from_scale("greedy", "smoke").learner is None  # baselines: no learner
+    assert untuned.cell_id() != cfg.cell_id()
+    assert RunConfig.from_scale("greedy", "smoke", tuned=True).learner is None  # no learner
+    with pytest.raises(UserInputError, match="tuned on recipe 'v1', this run uses recipe 'v3'"):
+        RunConfig.from_scale("ma_td3", "smoke", seed=0, recipe="v3", tuned=True)
+    with pytest.raises(UserInputError, match="no settings for 'ma_ddpg'; it holds ma_sd3, ma_td3"):
+        RunConfig.from_scale("ma_ddpg", "smoke", seed=0, recipe="v1", tuned=True)
+    with pytest.raises(UserInputError, match="no tuned settings for scale 'quick'"):
+        tuning.tuned_settings("quick", "ma_td3", "v1")  # no file for that scale
     monkeypatch.setenv(tuning.TUNED_DIR_ENV, "off")
-    assert tuning.tuned_settings("smoke", "ma_td3") == {}
+    with pytest.raises(UserInputError, match="=off"):
+        tuning.tuned_settings("smoke", "ma_td3", "v1")
 
 
 def test_a_bad_tuned_file_is_one_clear_error(tmp_path, monkeypatch):
@@ -58,12 +67,18 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
         trials=2,
         budget=2,
         eval_every=1,
-        recipe_fields={},
+        # v1 sets actor_preact_penalty, which the search also samples: the sample wins
+        recipe_fields=recipe_settings("v1", "smoke"),
         seeds=(100, 101),
         scheduler="fifo",
         storage=tmp_path / "tune",
     )
     assert outcome.trials == 2
+    # the first trial is the recipe's own point (the same start for every learner)
+    recipe = LearnerConfig.from_scale("smoke", **recipe_settings("v1", "smoke"))
+    start = {name: getattr(recipe, name) for name in tuning.SEARCH_SPACE}
+    assert start["actor_preact_penalty"] == 1e-3
+    assert start in [{k: row[k] for k in tuning.SEARCH_SPACE} for row in outcome.table]
     assert set(outcome.best) == set(tuning.SEARCH_SPACE)
     assert 0.0 < outcome.best_metric <= 1.0
     assert outcome.table[0][tuning.METRIC] == outcome.best_metric
@@ -71,3 +86,27 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
         tuning.tune_learner(
             "ma_td3", "smoke", trials=1, budget=1, eval_every=1, recipe_fields={}, searcher="x"
         )
+
+
+def test_a_spec_asks_for_tuned_settings_and_untuned_specs_keep_their_hash(tmp_path, monkeypatch):
+    from uavsearch.spec import spec_from_dict
+
+    raw = {
+        "name": "t",
+        "recipe": "v1",
+        "algorithms": ["ma_td3", "greedy"],
+        "scenario": {"pairs": 2},
+        "scales": {"smoke": {"seeds": 1}},
+    }
+    plain = spec_from_dict(dict(raw))
+    assert spec_from_dict({**raw, "tuned": False}).spec_hash() == plain.spec_hash()
+    tuned = spec_from_dict({**raw, "tuned": True})
+    assert tuned.spec_hash() != plain.spec_hash()
+    meta = {"scale": "smoke", "recipe": "v1"}
+    tuning.write_tuned(tmp_path / "smoke.toml", meta, {"ma_td3": {"gamma": 0.9}})
+    monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tmp_path))
+    by_algo = {c.algorithm: c for c in tuned.cells("smoke")}
+    assert by_algo["ma_td3"].learner is not None and by_algo["ma_td3"].learner.gamma == 0.9
+    assert by_algo["greedy"].learner is None
+    untuned = {c.algorithm: c for c in plain.cells("smoke")}["ma_td3"]
+    assert untuned.learner is not None and untuned.learner.gamma == 0.99

@@ -99,6 +99,10 @@ class SweepSpec(BaseModel):
     recipe: str | None = Field(
         None, description="learning recipe of the learners (agents.config.RECIPES; None: paper)"
     )
+    tuned: bool = Field(
+        False,
+        description="apply the committed `uavsearch tune` settings of the recipe (learners only)",
+    )
     algorithms: list[str]
     seeds: StrictInt | list[StrictInt] | None = None
     scenario: dict[str, Any] = Field(
@@ -203,6 +207,7 @@ class SweepSpec(BaseModel):
                 seed,
                 preset=self.preset,
                 recipe=self.recipe,
+                tuned=self.tuned,
                 budget=section.run.get("budget"),
                 eval_every=section.run.get("eval_every"),
                 eval_episodes=section.run.get("eval_episodes"),
@@ -218,6 +223,8 @@ class SweepSpec(BaseModel):
         content = self.model_dump(mode="json")
         if content.get("recipe") is None:  # specs written before the field keep their hash
             content.pop("recipe", None)
+        if not content.get("tuned"):  # likewise for untuned specs
+            content.pop("tuned", None)
         canonical = json.dumps(content, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 

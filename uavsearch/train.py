@@ -259,7 +259,7 @@ class RunConfig(BaseModel):
         checkpoint_every: int | None = None,
         device: str = "cpu",
         recipe: str | None = None,
-        tuned: bool = True,
+        tuned: bool = False,
         **overrides: Any,
     ) -> RunConfig:
         """A run with the per-scale defaults; bad input raises :class:`UserInputError`.
@@ -269,9 +269,10 @@ class RunConfig(BaseModel):
         LearnerConfig fields (``softmax_beta``, ``batch_size``, ...) to the learner preset of
         ``scale``. The learner is ``{**LearnerConfig.from_scale(scale, recipe), **tuned
         settings, **learner overrides}``: ``recipe`` (None = the learner preset's default) names
-        the learning recipe, ``tuned`` applies ``uavsearch.tuning.tuned_settings(scale,
-        algorithm)`` (the committed ``uavsearch tune`` choices; {} while none exist). Learner
-        overrides, recipe and tuned settings are ignored for baselines (they have no learner).
+        the learning recipe, ``tuned`` (opt-in) applies ``uavsearch.tuning.tuned_settings(scale,
+        algorithm, recipe)`` (the committed ``uavsearch tune`` choices for that recipe; an error
+        if there are none). Learner overrides, recipe and tuned settings are ignored for
+        baselines (they have no learner).
         """
         if scale not in SCALES:
             raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
@@ -307,7 +308,7 @@ class RunConfig(BaseModel):
         if algorithm not in BASELINES:
             from uavsearch.tuning import tuned_settings
 
-            chosen = tuned_settings(scale, algorithm) if tuned else {}
+            chosen = tuned_settings(scale, algorithm, recipe or "paper") if tuned else {}
             recipe_kw = {} if recipe is None else {"recipe": recipe}
             learner = LearnerConfig.from_scale(scale, **recipe_kw, **{**chosen, **learner_kw})
         gym_default = (

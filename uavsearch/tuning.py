@@ -10,8 +10,11 @@ Fairness rules (DESIGN.md decision 8), enforced here rather than by convention:
   (lower is better), reported to Tune after every evaluation so ASHA can stop weak trials early.
 
 The chosen settings are written to ``sweeps/tuned/<scale>.toml`` (one table per learner plus a
-``[meta]`` table that records the budget); :func:`tuned_settings` reads them, and
-``RunConfig.from_scale`` applies them (explicit overrides win). Ray is imported only inside
+``[meta]`` table that records the budget and the recipe the search started from);
+:func:`tuned_settings` reads them, and ``RunConfig.from_scale(..., tuned=True)`` applies them
+(explicit overrides win). Tuned settings are opt-in (``train --tuned``, a spec's
+``tuned = true``): committing a tuned file never changes what an existing spec or command runs,
+and a run asks for them only with the recipe they were tuned on. Ray is imported only inside
 :func:`tune_learner`, like :mod:`uavsearch.sweep`.
 """
 
@@ -45,6 +48,7 @@ SEARCH_SPACE: dict[str, tuple[Any, ...]] = {
     "exploration_noise": ("uniform", 0.05, 0.3),
     "gamma": ("choice", (0.9, 0.95, 0.99)),
     "update_every": ("choice", (1, 2)),
+    "actor_bc_weight": ("loguniform", 3.0, 100.0),
 }
 SEARCHERS = ("random", "optuna")
 SCHEDULERS = ("asha", "fifo")
@@ -85,17 +89,36 @@ def _read(path: Path, mtime_ns: int) -> dict[str, Any]:
         raise UserInputError("tuned", f"{path} is not valid TOML ({exc})") from None
 
 
-def tuned_settings(scale: str, algorithm: str) -> dict[str, Any]:
-    """LearnerConfig overrides chosen by ``uavsearch tune`` for ``algorithm`` at ``scale`` ({} if none)."""
+def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[str, Any]:
+    """LearnerConfig values ``uavsearch tune`` chose for ``algorithm`` at ``scale``.
+
+    The file must exist, hold ``algorithm`` and have been tuned from ``recipe`` (its
+    ``[meta] recipe``); otherwise one clear :class:`UserInputError` (field ``tuned``) says which.
+    """
     folder = tuned_dir()
     if folder is None:
-        return {}
+        raise UserInputError("tuned", f"{TUNED_DIR_ENV}=off: no tuned settings in use")
     path = folder / f"{scale}.toml"
     if not path.is_file():
-        return {}
+        raise UserInputError(
+            "tuned",
+            f"no tuned settings for scale {scale!r} ({path} does not exist); run "
+            f"`uavsearch tune --algo all --scale {scale} --recipe {recipe}` first",
+        )
     data = _read(path, path.stat().st_mtime_ns)
-    table = data.get(algorithm, {})
-    settings = {k: v for k, v in table.items() if not isinstance(v, dict)}
+    tuned_on = data.get("meta", {}).get("recipe", "paper")
+    if tuned_on != recipe:
+        raise UserInputError(
+            "tuned",
+            f"{path} was tuned on recipe {tuned_on!r}, this run uses recipe {recipe!r}; "
+            f"use --recipe {tuned_on} or tune recipe {recipe}",
+        )
+    if algorithm not in data:
+        held = sorted(k for k in data if k != "meta")
+        raise UserInputError(
+            "tuned", f"{path} has no settings for {algorithm!r}; it holds {', '.join(held)}"
+        )
+    settings = {k: v for k, v in data[algorithm].items() if not isinstance(v, dict)}
     if "hidden_sizes" in settings:
         settings["hidden_sizes"] = tuple(settings["hidden_sizes"])
     return settings
@@ -119,7 +142,10 @@ def write_tuned(
     path: Path, meta: Mapping[str, Any], chosen: Mapping[str, Mapping[str, Any]]
 ) -> None:
     """Write (atomically) ``[meta]`` and one table per learner; nested dicts become subtables."""
-    lines = ["# Written by `uavsearch tune`; read by train and sweep (uavsearch.tuning).", ""]
+    lines = [
+        "# Written by `uavsearch tune`; read by `train --tuned` and specs with `tuned = true`.",
+        "",
+    ]
 
     def table(name: str, values: Mapping[str, Any]) -> None:
         lines.append(f"[{name}]")
@@ -184,10 +210,8 @@ def _trial(config: dict[str, Any]) -> None:
             seed=int(s),
             budget=int(config["budget"]),
             eval_every=int(config["eval_every"]),
-            tuned=False,
             **config["scenario"],
-            **config["recipe_fields"],
-            **learner,
+            **{**config["recipe_fields"], **learner},  # the sampled values win over the recipe's
         )
         for s in config["seeds"]
     ]
@@ -231,10 +255,17 @@ def tune_learner(
     searcher: str = "random",
     scheduler: str = "asha",
     search_seed: int = 0,
+    grace_period: int | None = None,
     cpus_per_trial: int = 1,
     storage: Path | None = None,
 ) -> TuneOutcome:
-    """Search :data:`SEARCH_SPACE` for ``algorithm`` with Ray Tune; return the best trial."""
+    """Search :data:`SEARCH_SPACE` for ``algorithm`` with Ray Tune; return the best trial.
+
+    ``recipe_fields`` are the recipe's values (the sampled ones win; the first trial evaluates
+    the recipe's own values of the searched fields); ``grace_period`` is ASHA's
+    first rung in episodes (default a quarter of the budget; a recipe that imitates a heuristic
+    early should not be judged before the imitation ends).
+    """
     seeds = check_tuning_seeds(seeds)
     if searcher not in SEARCHERS:
         raise UserInputError("search", f"must be one of {', '.join(SEARCHERS)}, got {searcher!r}")
@@ -244,8 +275,15 @@ def tune_learner(
         )
     if trials < 1:
         raise UserInputError("trials", f"must be >= 1, got {trials}")
+    if grace_period is not None and not 1 <= grace_period <= budget:
+        raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
     from uavsearch import sweep
+    from uavsearch.agents.config import LearnerConfig
 
+    # the first trial is the recipe itself (the same start point for every learner), so the
+    # search never reports a choice worse than the untuned recipe on its own seeds
+    at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
+    start = {name: getattr(at_recipe, name) for name in SEARCH_SPACE}
     for key, value in sweep._TUNE_ENV.items():
         os.environ.setdefault(key, value)
     import ray
@@ -262,11 +300,13 @@ def tune_learner(
                 raise UserInputError(
                     "search", f"optuna is not installed ({exc}); pip install optuna"
                 ) from None
-            search_alg: Any = OptunaSearch(metric=METRIC, mode="min", seed=search_seed)
+            search_alg: Any = OptunaSearch(
+                metric=METRIC, mode="min", seed=search_seed, points_to_evaluate=[start]
+            )
         else:
             from ray.tune.search.basic_variant import BasicVariantGenerator
 
-            search_alg = BasicVariantGenerator(random_state=search_seed)
+            search_alg = BasicVariantGenerator(random_state=search_seed, points_to_evaluate=[start])
         sched: Any = None
         if scheduler == "asha":
             from ray.tune.schedulers import ASHAScheduler
@@ -274,7 +314,7 @@ def tune_learner(
             sched = ASHAScheduler(
                 time_attr="train_episodes",
                 max_t=budget,
-                grace_period=max(eval_every, budget // 4),
+                grace_period=max(eval_every, budget // 4 if grace_period is None else grace_period),
                 reduction_factor=3,
             )
         space = {
@@ -301,7 +341,8 @@ def tune_learner(
             ),
             run_config=tune.RunConfig(
                 name=name,
-                storage_path=str(storage or Path("results") / "_tune-search"),
+                # Tune wants an absolute path or URI (a relative one fails in pyarrow)
+                storage_path=str((storage or Path("results") / "_tune-search").resolve()),
                 verbose=0,
             ),
         )

@@ -73,7 +73,7 @@ def tune(
         "all", "--algo", help="Learners to tune, comma-separated, or 'all' (every env learner)."
     ),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
-    recipe: str = typer.Option("v1", "--recipe", help="Recipe preset the search starts from."),
+    recipe: str = typer.Option("v3", "--recipe", help="Recipe preset the search starts from."),
     trials: int = typer.Option(8, "--trials", help="Trials per learner (the same for all)."),
     budget: int | None = typer.Option(
         None, "--budget", help="Training episodes per trial (default: the scale's budget)."
@@ -87,14 +87,19 @@ def tune(
     search: str = typer.Option("random", "--search", help="random or optuna (Ray Tune search)."),
     scheduler: str = typer.Option("asha", "--scheduler", help="asha or fifo."),
     search_seed: int = typer.Option(0, "--search-seed", help="Seed of the search algorithm."),
+    grace: int | None = typer.Option(
+        None,
+        "--grace",
+        help="ASHA's first rung in episodes (default a quarter of the budget).",
+    ),
     out: Path | None = typer.Option(
         None, "--out", help="Tuned settings file (default sweeps/tuned/<scale>.toml)."
     ),
 ) -> None:
     """Tune every learner with the same Ray Tune search, trials and budget; write the choices.
 
-    The file is read by train and sweep: a learner's defaults at that scale become the chosen
-    settings. Learners not tuned in this call keep their entry from an earlier file only if that
+    The file is read by `train --tuned` and specs with `tuned = true` that use the same recipe:
+    the learner's settings at that scale become the chosen ones. Learners not tuned in this call keep their entry from an earlier file only if that
     entry was made with the same trials and budget (else the call is refused: budgets must match).
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
@@ -140,6 +145,7 @@ def tune(
             "search": search,
             "scheduler": scheduler,
             "search_seed": search_seed,
+            "grace_episodes": grace if grace is not None else max(eval_every, budget // 4),
             "metric": "final avg uncertainty, mean over tuning seeds (lower is better)",
             "space": {k: [str(x) for x in v] for k, v in tuning.SEARCH_SPACE.items()},
         }
@@ -150,7 +156,15 @@ def tune(
             old = tomllib.loads(target.read_text())
             same = all(
                 old.get("meta", {}).get(k) == meta[k]
-                for k in ("trials", "budget_episodes", "recipe", "search", "scheduler")
+                for k in (
+                    "trials",
+                    "budget_episodes",
+                    "recipe",
+                    "search",
+                    "scheduler",
+                    "grace_episodes",
+                    "tuning_seeds",
+                )
             )
             kept = {a: v for a, v in old.items() if a in ENV_LEARNERS and a not in names}
             if kept and not same:
@@ -177,6 +191,7 @@ def tune(
                 searcher=search,
                 scheduler=scheduler,
                 search_seed=search_seed,
+                grace_period=grace,
             )
             chosen[name] = {
                 **recipe_fields,

@@ -72,6 +72,12 @@ def train(
         help="Learning recipe preset: paper (literal, the default), v1, v2 or v3 (README: "
         "learning recipe). Learners only.",
     ),
+    tuned: bool = typer.Option(
+        False,
+        "--tuned",
+        help="Apply the committed `uavsearch tune` choices (sweeps/tuned/<scale>.toml) made for "
+        "this recipe. Learners only.",
+    ),
     learner_set: list[str] | None = typer.Option(
         None,
         "--set",
@@ -110,6 +116,7 @@ def train(
             jammer_power_w=jammer_power_w,
             beta=beta,
             recipe=recipe,
+            tuned=tuned,
             learner_set=learner_set,
         )
         cfgs = [_build_config(seed=s, **options) for s in seed_list]  # type: ignore[arg-type]
@@ -304,6 +311,7 @@ def _build_config(
     beta: float | None,
     recipe: str | None = None,
     learner_set: list[str] | None = None,
+    tuned: bool = False,
 ):
     """Validate every option and build the RunConfig (raises UserInputError, writes nothing)."""
     from uavsearch import train
@@ -343,6 +351,8 @@ def _build_config(
         raise UserInputError("preset", "applies to task uavsearch only")
     if recipe is not None and algo in train.BASELINES:
         raise UserInputError("recipe", "applies to learners only (baselines have no recipe)")
+    if tuned and (algo in train.BASELINES or gym):
+        raise UserInputError("tuned", "applies to uavsearch learners only")
     settings: dict[str, Any] = {}
     if learner_set:
         if algo in train.BASELINES:
@@ -362,6 +372,7 @@ def _build_config(
             eval_episodes=eval_episodes,
             device=device,
             recipe=recipe,
+            tuned=tuned,
             **overrides,
             **settings,
         )
