@@ -116,3 +116,47 @@ def test_committed_update_benchmark_has_stacked_rows():
     if not m.stacked:
         pytest.skip("no stacked_rows in benchmarks/results/update.json")
     assert all(seeds > 1 and ratio > 0 for seeds, ratio in m.stacked.values())
+
+
+def _write_part(reference: Path, cfg: RunConfig, wall_s: float, train: int, **cell_meta) -> None:
+    res = make_result(cfg.algorithm, train=train, evals=2)
+    res.config = cfg  # type: ignore[assignment]
+    for row in res.episodes:
+        row["cell_id"], row["wall_s"] = cfg.cell_id(), wall_s
+    res.trajectories, res.maps = [], []
+    results.write_cell(reference, res, cell_meta=cell_meta or None)
+
+
+def test_a_recipe_cell_is_costed_from_parts_of_its_own_recipe(tmp_path):
+    """Recipe runs fly far longer episodes than the reference cells: the reference formula
+    would underestimate them (recipe_v2: 4m49s estimated, 16.5 min measured)."""
+    _bench(tmp_path, ratio=3.0)
+    v3 = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=240, eval_every=20)
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    t, _ = cost.cell_seconds(v3, m)
+    assert t == pytest.approx(30.0)  # no part of recipe v3 yet: the reference formula...
+    assert not cost.recipe_measured(v3, m)
+    lines = cost.cost_lines([[v3]], cores=2, nodes=1, m=m)
+    assert any("recipe of ma_td3" in line and "underestimate" in line for line in lines)
+    # ...until a part of that recipe is committed: 90 s of a 2-seed stack (gain 3) over 3
+    # training episodes = 45 s per episode alone
+    _write_part(tmp_path / "ref", v3, wall_s=90.0, train=3, stack_seeds=[0, 1])
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    assert cost.recipe_measured(v3, m)
+    t, _ = cost.cell_seconds(v3, m)
+    assert t == pytest.approx(45.0 * 240)
+    slower = v3.model_copy(update={"learner": v3.learner.model_copy(update={"update_every": 1})})
+    assert cost.cell_seconds(slower, m)[0] == pytest.approx(45.0 * 240 * v3.learner.update_every)
+    plain = RunConfig.from_scale("ma_td3", "quick", 0, budget=240, eval_every=20)
+    assert cost.cell_seconds(plain, m)[0] == pytest.approx(30.0)  # paper recipe: reference
+
+
+def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):
+    _bench(tmp_path)
+    gl = RunConfig.from_scale("greedy_local", "quick", 0, budget=240, eval_every=40)
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    assert cost.cell_seconds(gl, m)[0] is None  # not in reproduce.json, no part
+    _write_part(tmp_path / "ref", gl, wall_s=8.0, train=0)  # 2 evaluation episodes
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    t, _ = cost.cell_seconds(gl, m)
+    assert t == pytest.approx(4.0 * cost._eval_episodes(gl.model_dump()))

@@ -23,7 +23,16 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
 
 (the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters; the cost
 of a learner cell is taken to scale with its updates: a quick update costs ~10 ms against
-~0.5 ms of env step). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
+~0.5 ms of env step).
+
+A learning recipe changes the cost per episode (recipe v3's episodes run ~60-90 slots against
+the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
+RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
+``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
+seconds per training episode (a stacked part's wall time is its stack's, so it is multiplied by
+r(n) / n), median over parts, times ``budget`` and the ``update_every`` ratio. Without such
+parts the reference formula is used and the estimate names the recipe as unmeasured (likely an
+underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
 (one CPU per trial), or N times that for an N-node cluster of such machines; one GPU runs the
 stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
@@ -58,6 +67,10 @@ class Measurements:
     stacked_seeds_ratio: float | None = None
     #: (algorithm, scale) -> (seeds S, measured speed-up of S stacked seeds over S alone)
     stacked: dict[tuple[str, str], tuple[int, float]] = field(default_factory=dict)
+    #: (algorithm, scale, recipe signature) -> [(alone-equivalent s per training episode,
+    #: update_every)] of the committed parts with that recipe; baselines (signature ""):
+    #: [(s per evaluation episode, 1)]
+    recipe_cells: dict[tuple[str, str, str], list[tuple[float, int]]] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
 
 
@@ -76,13 +89,14 @@ def load_measurements(
         m.sources.append(str(bench_dir / "reproduce.json"))
         for algorithm in m.cell_s:
             folder = reference_results / f"algorithm={algorithm}"
-            part = (
-                next(iter(sorted(folder.glob("part-*.parquet"))), None) if folder.is_dir() else None
-            )
-            if part is None:
-                continue
-            with contextlib.suppress(KeyError, TypeError, ValueError):
-                m.reference[algorithm] = results.read_metadata(part)["config"]
+            # the reference cell is one the reproduction timed: a paper-recipe cell (a folder
+            # may also hold recipe runs, costed from their own parts below)
+            for part in sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []:
+                with contextlib.suppress(KeyError, TypeError, ValueError):
+                    config = results.read_metadata(part)["config"]
+                    if _paper_recipe(config.get("learner")):
+                        m.reference[algorithm] = config
+                        break
     update = _read_json(bench_dir / "update.json")
     for run in (update or {}).get("runs", []):
         if int(run.get("threads", 1)) != 1:
@@ -106,7 +120,55 @@ def load_measurements(
             m.stacked_seeds_ratio = float(ratio)
             m.sources.append(str(path))
             break
+    _load_recipe_cells(m, reference_results)
     return m
+
+
+def _paper_recipe(learner: dict[str, Any] | None) -> bool:
+    from uavsearch.agents.config import RECIPES
+
+    # a field missing from an older part is at its default (as for the cell id)
+    return not learner or all(learner.get(f, v) == v for f, v in RECIPES["paper"].items())
+
+
+def recipe_signature(learner: dict[str, Any] | None) -> str:
+    """The recipe a learner config runs (its recipe and recipe-scale fields), as a stable key."""
+    from uavsearch.agents.config import RECIPE_FIELDS, RECIPE_SCALE_FIELDS, LearnerConfig
+
+    if not learner:
+        return ""
+    fields = sorted(set(RECIPE_FIELDS) | set(RECIPE_SCALE_FIELDS))
+    default = {f: LearnerConfig.model_fields[f].default for f in fields}
+    return json.dumps({f: learner.get(f, default[f]) for f in fields}, sort_keys=True)
+
+
+def _load_recipe_cells(m: Measurements, reference_results: Path) -> None:
+    """Per-episode measured costs of the committed learner parts, by recipe (module docstring)."""
+    import pyarrow.parquet as pq
+
+    from uavsearch import results
+
+    parts = sorted(reference_results.glob("algorithm=*/part-*.parquet"))
+    for part in parts:
+        with contextlib.suppress(KeyError, TypeError, ValueError, AttributeError, OSError):
+            meta = results.read_metadata(part)
+            config = meta["config"]
+            learner = config.get("learner")
+            table = pq.read_table(part, columns=["phase", "wall_s"])
+            wall = max(v for v in table.column("wall_s").to_pylist() if v is not None)
+            phase = "train" if learner else "eval"  # a baseline: seconds per eval episode
+            episodes = sum(1 for v in table.column("phase").to_pylist() if v == phase)
+            if wall <= 0 or episodes < 1 or config.get("task", "uavsearch") != "uavsearch":
+                continue
+            algorithm, scale = str(config["algorithm"]), str(config["scale"])
+            n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0]) if learner else 1
+            gain = _gain(algorithm, scale, n, m) or 1.0
+            key = (algorithm, scale, recipe_signature(learner))
+            m.recipe_cells.setdefault(key, []).append(
+                (wall * gain / n / episodes, int((learner or {}).get("update_every", 1)))
+            )
+    if m.recipe_cells:
+        m.sources.append(str(reference_results))
 
 
 def stack_gain(stack: Sequence[RunConfig], m: Measurements) -> float | None:
@@ -116,11 +178,16 @@ def stack_gain(stack: Sequence[RunConfig], m: Measurements) -> float | None:
     From ``update.json`` ``stacked_rows`` (ratio r_S measured with S seeds, per algorithm and
     scale): r(n) = 1 + (r_S - 1) (n - 1) / (S - 1) for n < S, r_S for n >= S (no
     extrapolation above what was measured); else a top-level ``stacked_seeds_ratio``."""
-    n = len(stack)
     cfg = stack[0]
-    if n == 1 or cfg.learner is None:
+    if cfg.learner is None:
         return 1.0
-    measured = m.stacked.get((cfg.algorithm, cfg.scale))
+    return _gain(cfg.algorithm, cfg.scale, len(stack), m)
+
+
+def _gain(algorithm: str, scale: str, n: int, m: Measurements) -> float | None:
+    if n == 1:
+        return 1.0
+    measured = m.stacked.get((algorithm, scale))
     if measured is not None:
         seeds, ratio = measured
         if n >= seeds or seeds <= 1:
@@ -135,10 +202,22 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     if cfg.is_gym:
         return None, f"no measured cost for gym tasks ({cfg.task})"
     base, ref = m.cell_s.get(a), m.reference.get(a)
+    if cfg.learner is None:  # evaluation episodes only, on the CPU whatever the device
+        if base is not None and ref is not None:
+            return base * _eval_episodes(cfg.model_dump()) / _eval_episodes(ref), ""
+        per_eval = m.recipe_cells.get((a, cfg.scale, ""))
+        if per_eval:  # a baseline the reproduction did not time: its committed parts
+            return _median([t for t, _ in per_eval]) * _eval_episodes(cfg.model_dump()), ""
+        return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
+    mine = recipe_signature(cfg.learner.model_dump(mode="json"))
+    if ref is None or mine != recipe_signature(ref.get("learner")):
+        measured = m.recipe_cells.get((a, cfg.scale, mine))
+        if measured and device == "cpu":
+            return _median([t * every / cfg.learner.update_every for t, every in measured]) * (
+                cfg.budget
+            ), ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
-    if cfg.learner is None:  # evaluation episodes only, on the CPU whatever the device
-        return base * _eval_episodes(cfg.model_dump()) / _eval_episodes(ref), ""
     ref_scale = str(ref.get("scale", "quick"))
     ref_every = int((ref.get("learner") or {}).get("update_every", 1))
     ratio = ref_every / cfg.learner.update_every
@@ -164,6 +243,7 @@ class Estimate:
     known_cells: int = 0
     cells: int = 0
     no_stack_gain: str = ""  # stacks costed as the sum of their seeds (no measurement)
+    unmeasured_recipes: str = ""  # learners whose recipe has no committed cell (see module doc)
 
 
 def estimate(
@@ -180,8 +260,11 @@ def estimate(
     too big to build counts them instead)."""
     total, longest, cells, known_cells = 0.0, 0.0, 0, 0
     no_gain: set[tuple[str, str]] = set()
+    unmeasured: set[str] = set()
     missing: list[str] = []
     for i, stack in enumerate(stacks):
+        if not recipe_measured(stack[0], m, device):
+            unmeasured.add(stack[0].algorithm)
         times = [cell_seconds(cfg, m, device) for cfg in stack]
         copies = 1 if multiplicity is None else multiplicity[i]
         cells += len(stack) * copies
@@ -201,9 +284,22 @@ def estimate(
         longest = max(longest, seconds)
     wall = max(total / workers, longest)
     note = ", ".join(f"{a} at {sc}" for a, sc in sorted(no_gain))
+    recipes = ", ".join(sorted(unmeasured))
     if missing:
-        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells, note)
-    return Estimate(wall, "", workers, wall, known_cells, cells, note)
+        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells, note, recipes)
+    return Estimate(wall, "", workers, wall, known_cells, cells, note, recipes)
+
+
+def recipe_measured(cfg: RunConfig, m: Measurements, device: str = "cpu") -> bool:
+    """False when a learner runs a recipe other than its reference cell's and no committed part
+    measured that recipe (its estimate then comes from the reference cells' short episodes)."""
+    ref = m.reference.get(cfg.algorithm)
+    if cfg.learner is None or ref is None:
+        return True
+    mine = recipe_signature(cfg.learner.model_dump(mode="json"))
+    if mine == recipe_signature(ref.get("learner")):
+        return True
+    return device == "cpu" and bool(m.recipe_cells.get((cfg.algorithm, cfg.scale, mine)))
 
 
 def format_duration(seconds: float | None) -> str:
@@ -254,9 +350,19 @@ def cost_lines(
             f"  (no stacked-seeds measurement for {here.no_stack_gain}: those stacks are costed "
             "as the sum of their seeds)"
         )
+    if here.unmeasured_recipes:
+        lines.append(
+            f"  (no committed cell measures the recipe of {here.unmeasured_recipes}: costed from "
+            "the reference cells, whose episodes may be much shorter; likely an underestimate)"
+        )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
     return lines
+
+
+def _median(values: Sequence[float]) -> float:
+    ordered = sorted(values)
+    return ordered[len(ordered) // 2]
 
 
 def _eval_episodes(config: dict[str, Any]) -> int:
