@@ -209,9 +209,9 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         if per_eval:  # a baseline the reproduction did not time: its committed parts
             return _median([t for t, _ in per_eval]) * _eval_episodes(cfg.model_dump()), ""
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
-    mine = recipe_signature(cfg.learner.model_dump(mode="json"))
-    if ref is None or mine != recipe_signature(ref.get("learner")):
-        measured = m.recipe_cells.get((a, cfg.scale, mine))
+    recipe = recipe_signature(cfg.learner.model_dump(mode="json"))
+    if ref is None or recipe != recipe_signature(ref.get("learner")):
+        measured = m.recipe_cells.get((a, cfg.scale, recipe))
         if measured and device == "cpu":
             return _median([t * every / cfg.learner.update_every for t, every in measured]) * (
                 cfg.budget
