@@ -103,7 +103,7 @@ def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[st
         raise UserInputError(
             "tuned",
             f"no tuned settings for scale {scale!r} ({path} does not exist); run "
-            f"`uavsearch tune --algo all --scale {scale} --recipe {recipe}` first",
+            f"'uavsearch tune --algo all --scale {scale} --recipe {recipe}' first",
         )
     data = _read(path, path.stat().st_mtime_ns)
     tuned_on = data.get("meta", {}).get("recipe", "paper")

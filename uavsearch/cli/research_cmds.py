@@ -133,6 +133,8 @@ def tune(
             raise UserInputError(
                 "budget", f"need 1 <= eval_every <= budget, got {eval_every}, {budget}"
             )
+        if grace is not None and not 1 <= grace <= budget:
+            raise UserInputError("grace", f"must be in 1..{budget} (the budget), got {grace}")
         target = out if out is not None else tuning.TUNED_DIR / f"{scale}.toml"
         check_writable(target.parent, "out")
         meta = {
