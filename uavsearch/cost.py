@@ -209,13 +209,10 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         if per_eval:  # a baseline the reproduction did not time: its committed parts
             return _median([t for t, _ in per_eval]) * _eval_episodes(cfg.model_dump()), ""
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
-    recipe = recipe_signature(cfg.learner.model_dump(mode="json"))
-    if ref is None or recipe != recipe_signature(ref.get("learner")):
-        measured = m.recipe_cells.get((a, cfg.scale, recipe))
-        if measured and device == "cpu":
-            return _median([t * every / cfg.learner.update_every for t, every in measured]) * (
-                cfg.budget
-            ), ""
+    own = _own_recipe_cells(cfg, m)
+    if own and device == "cpu":
+        every = cfg.learner.update_every
+        return _median([t * e / every for t, e in own]) * cfg.budget, ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     ref_scale = str(ref.get("scale", "quick"))
@@ -290,16 +287,25 @@ def estimate(
     return Estimate(wall, "", workers, wall, known_cells, cells, note, recipes)
 
 
+def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]] | None:
+    """The measured parts of ``cfg``'s recipe when it is not its reference cell's recipe ([] if
+    none is committed); None when the reference formula applies (same recipe, or a baseline)."""
+    ref = m.reference.get(cfg.algorithm)
+    if cfg.learner is None:
+        return None
+    recipe = recipe_signature(cfg.learner.model_dump(mode="json"))
+    if ref is not None and recipe == recipe_signature(ref.get("learner")):
+        return None
+    return m.recipe_cells.get((cfg.algorithm, cfg.scale, recipe), [])
+
+
 def recipe_measured(cfg: RunConfig, m: Measurements, device: str = "cpu") -> bool:
     """False when a learner runs a recipe other than its reference cell's and no committed part
     measured that recipe (its estimate then comes from the reference cells' short episodes)."""
-    ref = m.reference.get(cfg.algorithm)
-    if cfg.learner is None or ref is None:
-        return True
-    mine = recipe_signature(cfg.learner.model_dump(mode="json"))
-    if mine == recipe_signature(ref.get("learner")):
-        return True
-    return device == "cpu" and bool(m.recipe_cells.get((cfg.algorithm, cfg.scale, mine)))
+    if cfg.algorithm not in m.reference:
+        return True  # no reference: cell_seconds says what is missing
+    own = _own_recipe_cells(cfg, m)
+    return own is None or (device == "cpu" and bool(own))
 
 
 def format_duration(seconds: float | None) -> str:
