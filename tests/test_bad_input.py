@@ -49,6 +49,7 @@ CASES = [
     ("no tuned settings at that scale", "train --algo ma_td3 --scale smoke --recipe v3 --tuned"),
     ("ASHA grace above the budget", "tune --algo ma_td3 --scale smoke --budget 4 --grace 9"),
     ("tuning on reporting seeds", "tune --algo ma_td3 --scale smoke --seeds 0-2"),
+    ("ASHA grace without ASHA", "tune --algo ma_td3 --scale smoke --scheduler fifo --grace 1"),
     ("NaN jammer power", "train --algo ma_sd3 --jammer-power-w nan"),
     ("episodes for a gym task", "train --algo sd3 --task gym:Pendulum-v1 --episodes 3"),
     ("env learner on a gym task", "train --algo ma_sd3 --task gym:Pendulum-v1"),

@@ -149,6 +149,8 @@ def test_a_recipe_cell_is_costed_from_parts_of_its_own_recipe(tmp_path):
     assert cost.cell_seconds(slower, m)[0] == pytest.approx(45.0 * 240 * v3.learner.update_every)
     plain = RunConfig.from_scale("ma_td3", "quick", 0, budget=240, eval_every=20)
     assert cost.cell_seconds(plain, m)[0] == pytest.approx(30.0)  # paper recipe: reference
+    # the paper recipe at another scale (its own warm-up steps) is the reference's recipe too
+    assert cost.recipe_measured(RunConfig.from_scale("ma_td3", "paper", 0), m)
 
 
 def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):
@@ -156,7 +158,8 @@ def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):
     gl = RunConfig.from_scale("greedy_local", "quick", 0, budget=240, eval_every=40)
     m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
     assert cost.cell_seconds(gl, m)[0] is None  # not in reproduce.json, no part
-    _write_part(tmp_path / "ref", gl, wall_s=8.0, train=0)  # 2 evaluation episodes
+    # 2 evaluation episodes; a stack of 2 seeds records the stack's 8 s in each seed's part
+    _write_part(tmp_path / "ref", gl, wall_s=8.0, train=0, stack_seeds=[0, 1])
     m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
     t, _ = cost.cell_seconds(gl, m)
-    assert t == pytest.approx(4.0 * cost._eval_episodes(gl.model_dump()))
+    assert t == pytest.approx(2.0 * cost._eval_episodes(gl.model_dump()))

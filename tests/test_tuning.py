@@ -50,6 +50,13 @@ def test_tuned_file_round_trip_and_train_reads_it_when_asked(tmp_path, monkeypat
     monkeypatch.setenv(tuning.TUNED_DIR_ENV, "off")
     with pytest.raises(UserInputError, match="=off"):
         tuning.tuned_settings("smoke", "ma_td3", "v1")
+    monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tmp_path))
+    (tmp_path / "smoke.toml").write_text("[ma_td3]\ngamma = 0.9\n")  # no [meta]
+    with pytest.raises(UserInputError, match=r"no \[meta\] recipe"):
+        tuning.tuned_settings("smoke", "ma_td3", "paper")
+    (tmp_path / "smoke.toml").write_text('ma_td3 = 1\n[meta]\nrecipe = "paper"\n')
+    with pytest.raises(UserInputError, match="it holds none"):
+        tuning.tuned_settings("smoke", "ma_td3", "paper")
 
 
 def test_a_bad_tuned_file_is_one_clear_error(tmp_path, monkeypatch):
@@ -76,10 +83,16 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
     assert outcome.trials == 2
     # the first trial is the recipe's own point (the same start for every learner)
     recipe = LearnerConfig.from_scale("smoke", **recipe_settings("v1", "smoke"))
-    start = {name: getattr(recipe, name) for name in tuning.SEARCH_SPACE}
+    searched = tuning.search_space(recipe_settings("v1", "smoke"), "smoke")
+    # v1 has no cloning: its weight 0 lies outside the searched range and stays off
+    assert set(searched) == set(tuning.SEARCH_SPACE) - {"actor_bc_weight"}
+    start = {name: getattr(recipe, name) for name in searched}
     assert start["actor_preact_penalty"] == 1e-3
-    assert start in [{k: row[k] for k in tuning.SEARCH_SPACE} for row in outcome.table]
-    assert set(outcome.best) == set(tuning.SEARCH_SPACE)
+    assert start in [{k: row[k] for k in searched} for row in outcome.table]
+    assert set(outcome.best) == set(searched)
+    assert set(tuning.search_space(recipe_settings("v3", "quick"), "quick")) == set(
+        tuning.SEARCH_SPACE
+    )
     assert 0.0 < outcome.best_metric <= 1.0
     assert outcome.table[0][tuning.METRIC] == outcome.best_metric
     with pytest.raises(UserInputError, match="search"):

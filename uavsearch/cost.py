@@ -161,8 +161,9 @@ def _load_recipe_cells(m: Measurements, reference_results: Path) -> None:
             if wall <= 0 or episodes < 1 or config.get("task", "uavsearch") != "uavsearch":
                 continue
             algorithm, scale = str(config["algorithm"]), str(config["scale"])
-            n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0]) if learner else 1
-            gain = _gain(algorithm, scale, n, m) or 1.0
+            # every seed of a stack records the stack's elapsed time; baselines gain nothing
+            n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
+            gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
             key = (algorithm, scale, recipe_signature(learner))
             m.recipe_cells.setdefault(key, []).append(
                 (wall * gain / n / episodes, int((learner or {}).get("update_every", 1)))
@@ -290,11 +291,15 @@ def estimate(
 def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]] | None:
     """The measured parts of ``cfg``'s recipe when it is not its reference cell's recipe ([] if
     none is committed); None when the reference formula applies (same recipe, or a baseline)."""
-    ref = m.reference.get(cfg.algorithm)
+    from uavsearch.agents.config import LearnerConfig
+
     if cfg.learner is None:
         return None
     recipe = recipe_signature(cfg.learner.model_dump(mode="json"))
-    if ref is not None and recipe == recipe_signature(ref.get("learner")):
+    # the reference cells run the paper recipe; at another scale its scale fields (warm-up
+    # steps) are that scale's preset values, which the update-cost ratio already covers
+    paper_here = recipe_signature(LearnerConfig.from_scale(cfg.scale).model_dump(mode="json"))
+    if cfg.algorithm in m.reference and recipe == paper_here:
         return None
     return m.recipe_cells.get((cfg.algorithm, cfg.scale, recipe), [])
 
@@ -356,10 +361,12 @@ def cost_lines(
             f"  (no stacked-seeds measurement for {here.no_stack_gain}: those stacks are costed "
             "as the sum of their seeds)"
         )
-    if here.unmeasured_recipes:
+    unmeasured = here.unmeasured_recipes or gpu.unmeasured_recipes
+    if unmeasured:
+        where = "" if here.unmeasured_recipes else " on the GPU"
         lines.append(
-            f"  (no committed cell measures the recipe of {here.unmeasured_recipes}: costed from "
-            "the reference cells, whose episodes may be much shorter; likely an underestimate)"
+            f"  (no committed cell measures the recipe of {unmeasured}{where}: costed from the "
+            "reference cells, whose episodes may be much shorter; likely an underestimate)"
         )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")

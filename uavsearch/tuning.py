@@ -51,6 +51,25 @@ SEARCH_SPACE: dict[str, tuple[Any, ...]] = {
     "actor_bc_weight": ("loguniform", 3.0, 100.0),
 }
 SEARCHERS = ("random", "optuna")
+
+
+def search_space(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, tuple[Any, ...]]:
+    """The part of :data:`SEARCH_SPACE` searched from a recipe: a field whose recipe value lies
+    outside its range stays at that value (the paper recipe's penalty 0, the cloning weight 0
+    of recipes without cloning), so a search never switches a recipe element on, and the
+    recipe's own point (the first trial) is always inside the space."""
+    from uavsearch.agents.config import LearnerConfig
+
+    at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
+    space = {}
+    for name, spec in SEARCH_SPACE.items():
+        value = getattr(at_recipe, name)
+        inside = value in spec[1] if spec[0] == "choice" else spec[1] <= value <= spec[2]
+        if inside:
+            space[name] = spec
+    return space
+
+
 SCHEDULERS = ("asha", "fifo")
 METRIC = "eval_avg_uncertainty"
 
@@ -106,17 +125,23 @@ def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[st
             f"'uavsearch tune --algo all --scale {scale} --recipe {recipe}' first",
         )
     data = _read(path, path.stat().st_mtime_ns)
-    tuned_on = data.get("meta", {}).get("recipe", "paper")
+    meta = data.get("meta")
+    tuned_on = meta.get("recipe") if isinstance(meta, dict) else None
+    if tuned_on is None:
+        raise UserInputError(
+            "tuned", f"{path} has no [meta] recipe: not a file written by 'uavsearch tune'"
+        )
     if tuned_on != recipe:
         raise UserInputError(
             "tuned",
             f"{path} was tuned on recipe {tuned_on!r}, this run uses recipe {recipe!r}; "
             f"use --recipe {tuned_on} or tune recipe {recipe}",
         )
-    if algorithm not in data:
-        held = sorted(k for k in data if k != "meta")
+    if not isinstance(data.get(algorithm), dict):
+        held = sorted(k for k, v in data.items() if k != "meta" and isinstance(v, dict))
         raise UserInputError(
-            "tuned", f"{path} has no settings for {algorithm!r}; it holds {', '.join(held)}"
+            "tuned",
+            f"{path} has no settings for {algorithm!r}; it holds {', '.join(held) or 'none'}",
         )
     settings = {k: v for k, v in data[algorithm].items() if not isinstance(v, dict)}
     if "hidden_sizes" in settings:
@@ -181,9 +206,9 @@ class TuneOutcome:
     table: list[dict[str, Any]] = field(default_factory=list)
 
 
-def _param_space(tune: Any) -> dict[str, Any]:
+def _param_space(tune: Any, searched: Mapping[str, tuple[Any, ...]]) -> dict[str, Any]:
     space: dict[str, Any] = {}
-    for name, spec in SEARCH_SPACE.items():
+    for name, spec in searched.items():
         kind = spec[0]
         if kind == "loguniform":
             space[name] = tune.loguniform(spec[1], spec[2])
@@ -202,7 +227,7 @@ def _trial(config: dict[str, Any]) -> None:
     from uavsearch.sweep import _limit_torch_threads
 
     _limit_torch_threads(int(config["cpus"]))
-    learner = {k: config[k] for k in SEARCH_SPACE}
+    learner = {k: config[k] for k in config["searched"]}
     cfgs = [
         train.RunConfig.from_scale(
             config["algorithm"],
@@ -259,7 +284,7 @@ def tune_learner(
     cpus_per_trial: int = 1,
     storage: Path | None = None,
 ) -> TuneOutcome:
-    """Search :data:`SEARCH_SPACE` for ``algorithm`` with Ray Tune; return the best trial.
+    """Search :func:`search_space` for ``algorithm`` with Ray Tune; return the best trial.
 
     ``recipe_fields`` are the recipe's values (the sampled ones win; the first trial evaluates
     the recipe's own values of the searched fields); ``grace_period`` is ASHA's
@@ -280,10 +305,11 @@ def tune_learner(
     from uavsearch import sweep
     from uavsearch.agents.config import LearnerConfig
 
+    searched = search_space(recipe_fields, scale)
     # the first trial is the recipe itself (the same start point for every learner), so the
     # search never reports a choice worse than the untuned recipe on its own seeds
     at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
-    start = {name: getattr(at_recipe, name) for name in SEARCH_SPACE}
+    start = {name: getattr(at_recipe, name) for name in searched}
     for key, value in sweep._TUNE_ENV.items():
         os.environ.setdefault(key, value)
     import ray
@@ -318,7 +344,8 @@ def tune_learner(
                 reduction_factor=3,
             )
         space = {
-            **_param_space(tune),
+            **_param_space(tune, searched),
+            "searched": list(searched),
             "algorithm": algorithm,
             "scale": scale,
             "budget": budget,
@@ -360,7 +387,7 @@ def tune_learner(
         stopped += episodes < budget
         table.append(
             {
-                **{k: (res.config or {})[k] for k in SEARCH_SPACE},
+                **{k: (res.config or {})[k] for k in searched},
                 METRIC: float(res.metrics[METRIC]),
                 "train_episodes": episodes,
             }
@@ -371,7 +398,7 @@ def tune_learner(
     best = min(complete, key=lambda r: r[METRIC])
     return TuneOutcome(
         algorithm=algorithm,
-        best={k: best[k] for k in SEARCH_SPACE},
+        best={k: best[k] for k in searched},
         best_metric=best[METRIC],
         trials=len(table),
         trials_stopped_early=stopped,

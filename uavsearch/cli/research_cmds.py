@@ -99,8 +99,10 @@ def tune(
     """Tune every learner with the same Ray Tune search, trials and budget; write the choices.
 
     The file is read by `train --tuned` and specs with `tuned = true` that use the same recipe:
-    the learner's settings at that scale become the chosen ones. Learners not tuned in this call keep their entry from an earlier file only if that
-    entry was made with the same trials and budget (else the call is refused: budgets must match).
+    the learner's settings at that scale become the chosen ones. Learners not tuned in this
+    call keep their entry from an earlier file only if it was made with the same search (scale,
+    recipe, trials, budget, seeds, searcher, scheduler, search seed, space); else the call is
+    refused: every learner must get the same search.
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
         from uavsearch import tuning
@@ -135,7 +137,12 @@ def tune(
             )
         if grace is not None and not 1 <= grace <= budget:
             raise UserInputError("grace", f"must be in 1..{budget} (the budget), got {grace}")
-        target = out if out is not None else tuning.TUNED_DIR / f"{scale}.toml"
+        if grace is not None and scheduler != "asha":
+            raise UserInputError("grace", "applies to --scheduler asha only")
+        # where train --tuned reads ($UAVSEARCH_TUNED_DIR or sweeps/tuned)
+        target = (
+            out if out is not None else (tuning.tuned_dir() or tuning.TUNED_DIR) / (f"{scale}.toml")
+        )
         check_writable(target.parent, "out")
         meta = {
             "scale": scale,
@@ -147,32 +154,40 @@ def tune(
             "search": search,
             "scheduler": scheduler,
             "search_seed": search_seed,
-            "grace_episodes": grace if grace is not None else max(eval_every, budget // 4),
             "metric": "final avg uncertainty, mean over tuning seeds (lower is better)",
-            "space": {k: [str(x) for x in v] for k, v in tuning.SEARCH_SPACE.items()},
+            "space": {
+                k: [str(x) for x in v]
+                for k, v in tuning.search_space(recipe_settings(recipe, scale), scale).items()
+            },
         }
+        if scheduler == "asha":  # the first rung ASHA uses
+            meta["grace_episodes"] = max(eval_every, budget // 4 if grace is None else grace)
         chosen: dict[str, dict] = {}
         if target.is_file():
             import tomllib
 
             old = tomllib.loads(target.read_text())
             same = all(
-                old.get("meta", {}).get(k) == meta[k]
+                old.get("meta", {}).get(k) == meta.get(k)
                 for k in (
+                    "scale",
+                    "recipe",
                     "trials",
                     "budget_episodes",
-                    "recipe",
+                    "eval_every",
+                    "tuning_seeds",
                     "search",
                     "scheduler",
+                    "search_seed",
                     "grace_episodes",
-                    "tuning_seeds",
+                    "space",
                 )
             )
             kept = {a: v for a, v in old.items() if a in ENV_LEARNERS and a not in names}
             if kept and not same:
                 raise UserInputError(
                     "algo",
-                    f"{target} holds {', '.join(kept)} tuned with another budget/search; tune all "
+                    f"{target} holds {', '.join(kept)} tuned with another search or budget; tune all "
                     "learners together (--algo all) so every learner gets the same budget",
                 )
             chosen.update(kept)
