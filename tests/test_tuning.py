@@ -123,3 +123,31 @@ def test_a_spec_asks_for_tuned_settings_and_untuned_specs_keep_their_hash(tmp_pa
     assert by_algo["greedy"].learner is None
     untuned = {c.algorithm: c for c in plain.cells("smoke")}["ma_td3"]
     assert untuned.learner is not None and untuned.learner.gamma == 0.99
+
+
+def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monkeypatch):
+    """An interrupted `tune --algo all` keeps the learners it finished: the same command again
+    tunes only the rest (each learner's search is the same, so nothing changes for them)."""
+    import tomllib
+
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tmp_path / "tuned"))
+    monkeypatch.chdir(tmp_path)
+    args = ["tune", "--scale", "smoke", "--recipe", "v1", "--trials", "1", "--budget", "2",
+            "--eval-every", "1", "--scheduler", "fifo"]  # fmt: skip
+    runner = CliRunner()
+    first = runner.invoke(app, [*args, "--algo", "ma_td3"])
+    assert first.exit_code == 0, first.output
+    target = tmp_path / "tuned" / "smoke.toml"  # where train --tuned reads
+    written = tomllib.loads(target.read_text())
+    assert set(written) == {"meta", "ma_td3"} and written["meta"]["recipe"] == "v1"
+    second = runner.invoke(app, [*args, "--algo", "ma_td3,ma_ddpg"])
+    assert second.exit_code == 0, second.output
+    assert "ma_td3: kept from" in second.output and "tuning ma_td3" not in second.output
+    both = tomllib.loads(target.read_text())
+    assert both["ma_td3"] == written["ma_td3"] and "ma_ddpg" in both
+    other = runner.invoke(app, [*args, "--algo", "ma_sd3", "--trials", "2"])
+    assert other.exit_code == 2 and "another search" in other.output  # budgets must match

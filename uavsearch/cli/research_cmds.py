@@ -102,7 +102,9 @@ def tune(
     the learner's settings at that scale become the chosen ones. Learners not tuned in this
     call keep their entry from an earlier file only if it was made with the same search (scale,
     recipe, trials, budget, seeds, searcher, scheduler, search seed, space); else the call is
-    refused: every learner must get the same search.
+    refused: every learner must get the same search. The file is written after every learner,
+    and a rerun of the same search keeps the learners already in it (an interrupted search
+    resumes); a new search needs another --out or the old file removed.
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
         from uavsearch import tuning
@@ -187,9 +189,15 @@ def tune(
             if kept and not same:
                 raise UserInputError(
                     "algo",
-                    f"{target} holds {', '.join(kept)} tuned with another search or budget; tune all "
-                    "learners together (--algo all) so every learner gets the same budget",
+                    f"{target} holds {', '.join(kept)} tuned with another search or budget; tune "
+                    "all learners together (--algo all) so every learner gets the same budget",
                 )
+            if same:  # an interrupted search resumes: learners already done are kept
+                done = [a for a in names if a in old and isinstance(old[a], dict)]
+                kept.update({a: old[a] for a in done})
+                names = [a for a in names if a not in done]
+                for a in done:
+                    typer.echo(f"{a}: kept from {target} (same search)", err=True)
             chosen.update(kept)
         recipe_fields = recipe_settings(recipe, scale)
         for name in names:
@@ -220,7 +228,9 @@ def tune(
                 },
             }
             typer.echo(f"  best {outcome.best_metric:.4f}: {outcome.best}", err=True)
-        tuning.write_tuned(target, meta, chosen)
+            tuning.write_tuned(target, meta, chosen)  # after every learner: nothing is lost
+        if not names:
+            tuning.write_tuned(target, meta, chosen)
         typer.echo(str(target))
 
 
