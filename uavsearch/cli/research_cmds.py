@@ -146,6 +146,7 @@ def tune(
             out if out is not None else (tuning.tuned_dir() or tuning.TUNED_DIR) / (f"{scale}.toml")
         )
         check_writable(target.parent, "out")
+        recipe_fields = recipe_settings(recipe, scale)
         meta = {
             "scale": scale,
             "recipe": recipe,
@@ -158,8 +159,7 @@ def tune(
             "search_seed": search_seed,
             "metric": "final avg uncertainty, mean over tuning seeds (lower is better)",
             "space": {
-                k: [str(x) for x in v]
-                for k, v in tuning.search_space(recipe_settings(recipe, scale), scale).items()
+                k: [str(x) for x in v] for k, v in tuning.search_space(recipe_fields, scale).items()
             },
         }
         if scheduler == "asha":  # the first rung ASHA uses
@@ -199,7 +199,6 @@ def tune(
                 for a in done:
                     typer.echo(f"{a}: kept from {target} (same search)", err=True)
             chosen.update(kept)
-        recipe_fields = recipe_settings(recipe, scale)
         for name in names:
             typer.echo(
                 f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} seeds",
