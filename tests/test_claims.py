@@ -61,7 +61,9 @@ def _report(dataset) -> claims.ClaimsReport:
     root, spec = dataset
     missing = Path(spec.parent / "absent.toml")
     return claims.build_claims(
-        root, "quick", {"accuracy": spec, "pairs": missing, "jammer": missing}
+        root,
+        "quick",
+        {"accuracy": spec, "convergence": missing, "pairs": missing, "jammer": missing},
     )
 
 
@@ -104,7 +106,7 @@ def test_verdicts_state_agreement_and_disagreement(dataset):
     assert joint.best_reduction.low > 0.27
     tp = verdicts["ma_sd3_tp"]  # no cells at all
     assert tp.n_values == 0 and tp.verdict.startswith("cannot compare")
-    assert report.absent_sweeps == ["pairs", "jammer"]
+    assert report.absent_sweeps == ["convergence", "pairs", "jammer"]
 
 
 def test_claims_files(dataset, tmp_path):
@@ -129,11 +131,47 @@ def test_few_seeds_mentions_the_wilcoxon_floor(tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "load_spec_cells", lambda path, scale: cells)
     spec = tmp_path / "accuracy.toml"
     spec.write_text("")
+    no = tmp_path / "no"
     report = claims.build_claims(
-        root, "quick", {"accuracy": spec, "pairs": tmp_path / "no", "jammer": tmp_path / "no"}
+        root, "quick", {"accuracy": spec, "convergence": no, "pairs": no, "jammer": no}
     )
     td3 = next(v for v in report.verdicts if v.baseline == "ma_td3")
     assert td3.min_seeds == 3 and "with 3 seeds Wilcoxon cannot reach p<0.05" in td3.verdict
+
+
+def test_the_default_cell_compares_learners_the_accuracy_grid_lacks(tmp_path, monkeypatch):
+    """A recipe folder trains only MA-SD3 on the grid: the learners are compared at the default
+    cell (the convergence spec), the grid says "cannot compare" for them."""
+    root = tmp_path / "results"
+    grid = [FakeCell("ma_sd3", s, FakeScenario(x), "t") for x in ACCURACIES for s in SEEDS]
+    default = [FakeCell(a, s, FakeScenario(0.6), "t") for a in VALUES for s in SEEDS]
+    for c in {c.cell_id(): c for c in grid + default}.values():
+        write_sweep_cell(root, c, VALUES[c.algorithm](c.scenario.detection_accuracy, c.seed))
+    by_spec = {"accuracy.toml": grid, "convergence.toml": default}
+    monkeypatch.setattr(figures, "load_spec_cells", lambda path, scale: by_spec[Path(path).name])
+    for name in by_spec:
+        (tmp_path / name).write_text("")
+    no = tmp_path / "no"
+    report = claims.build_claims(
+        root,
+        "quick",
+        {"accuracy": tmp_path / "accuracy.toml", "convergence": tmp_path / "convergence.toml",
+         "pairs": no, "jammer": no},
+    )  # fmt: skip
+    verdicts = {(v.sweep, v.baseline): v for v in report.verdicts}
+    assert verdicts[("accuracy", "ma_td3")].verdict.startswith("cannot compare")
+    at_default = verdicts[("convergence", "ma_td3")]
+    assert at_default.n_values == 1 and at_default.best_x == 0.6
+    assert at_default.paper_reduction is None  # the paper's "up to" is over the accuracy sweep
+    assert at_default.verdict.startswith("direction reproduced: MA-SD3 lower at all 1 cell,")
+    row = next(r for r in report.rows if r.sweep == "convergence" and r.baseline == "ma_td3")
+    a = np.array([u_sd3(0.6, s) for s in SEEDS])
+    b = np.array([u_td3(0.6, s) for s in SEEDS])
+    assert row.reduction.estimate == pytest.approx(1 - a.sum() / b.sum(), rel=1e-9)
+    assert row.holm_p == pytest.approx(row.test.t_p_value)  # one value: Holm changes nothing
+    text = claims.claims_markdown(report)
+    assert "## default cell (convergence spec)" in text
+    assert "| convergence | MA-TD3 | – |" in text
 
 
 def test_claims_need_the_accuracy_sweep(tmp_path, monkeypatch):

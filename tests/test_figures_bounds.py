@@ -65,8 +65,8 @@ def test_claims_compare_with_greedy_local_greedy_and_lawnmower(tmp_path, monkeyp
     spec = tmp_path / "accuracy.toml"
     spec.write_text("")
     absent = tmp_path / "absent.toml"
-    report = claims.build_claims(root, "quick", {"accuracy": spec, "pairs": absent,
-                                                 "jammer": absent})  # fmt: skip
+    report = claims.build_claims(root, "quick", {"accuracy": spec, "convergence": absent,
+                                                 "pairs": absent, "jammer": absent})  # fmt: skip
     verdicts = {v.baseline: v for v in report.verdicts}
     for name in ("greedy", "greedy_local", "lawnmower"):
         v = verdicts[name]

@@ -2,8 +2,8 @@
 
 Paper Sec. IV (Fig. 3): MA-SD3 "consistently shows lower average uncertainty compared to
 MA-TD3, MA-DDPG, SD3 and MA-SD3-TP, with reductions of up to 19 %, 34 %, 27 % and 32 %". For
-every baseline and every value of each sweep present in the results (accuracy; pairs and jammer
-when their cells exist) this module computes, over seeds matched between MA-SD3 and the
+every baseline and every value of each sweep present in the results (accuracy; the default cell
+of the convergence spec, pairs and jammer when their cells exist) this module computes, over seeds matched between MA-SD3 and the
 baseline: the reduction ``1 - mean(U_ma_sd3) / mean(U_baseline)`` of the final evaluation
 avg_uncertainty with a paired-bootstrap CI, the paired t-test on log uncertainty and the exact
 Wilcoxon test, Holm-corrected across the sweep's values, and a one-line verdict that states
@@ -32,9 +32,22 @@ PAPER_REDUCTIONS = {"ma_td3": 0.19, "ma_ddpg": 0.34, "sd3_joint": 0.27, "ma_sd3_
 #: non-learning baselines MA-SD3 is also compared with (no claim in the paper: context)
 CONTEXT_BASELINES = ("greedy", "greedy_local", "lawnmower")
 COMPARED = (*PAPER_REDUCTIONS, *CONTEXT_BASELINES)
-CLAIM_SWEEPS = ("accuracy", "pairs", "jammer")
+#: the sweeps compared, in report order; "convergence" is the default cell (every learner there)
+CLAIM_SWEEPS = ("convergence", "accuracy", "pairs", "jammer")
+#: sweep -> the scenario axis its rows are keyed by (the convergence spec holds one cell)
+CLAIM_AXES = {**figures.SWEEP_AXES, "convergence": "detection_accuracy"}
 ALPHA = 0.05
-_VALUE_WORDS = {"accuracy": "accuracies", "pairs": "pair counts", "jammer": "jammer powers"}
+_VALUE_WORDS = {
+    "convergence": ("cell", "cells"),
+    "accuracy": ("accuracy", "accuracies"),
+    "pairs": ("pair count", "pair counts"),
+    "jammer": ("jammer power", "jammer powers"),
+}
+
+
+def _words(sweep: str, n: int) -> str:
+    singular, plural = _VALUE_WORDS[sweep]
+    return singular if n == 1 else plural
 
 
 @dataclass(frozen=True)
@@ -136,7 +149,7 @@ def compare_sweep(
     ``per_seed``: one row per (algorithm, axis value, seed) with ``avg_uncertainty`` (the
     per-seed mean of the final evaluation episodes, :func:`stats.seed_means`).
     """
-    axis = figures.SWEEP_AXES[sweep]
+    axis = CLAIM_AXES[sweep]
     present = set(per_seed["algorithm"])
     if treatment not in present:
         raise ResultsError("results", f"the {sweep} sweep has no {treatment} cells to compare")
@@ -180,8 +193,8 @@ def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVe
     paper = PAPER_REDUCTIONS.get(baseline) if sweep == "accuracy" else None
     label_a = figures.LABELS[TREATMENT]
     label_b = figures.LABELS.get(baseline, baseline)
-    words = _VALUE_WORDS[sweep]
     n = len(rows)
+    words = _words(sweep, n)
     if n == 0:
         return ClaimVerdict(
             sweep,
@@ -278,8 +291,10 @@ def build_claims(
     """Compare MA-SD3 with each baseline over every sweep present in ``results_dir``.
 
     ``spec_paths``: sweep -> spec file (default ``sweeps/<sweep>.toml``). The accuracy sweep is
-    required; pairs and jammer are used when their spec file exists and any of their cells are
-    in the folder. Missing cells are counted in the report, not fatal.
+    required; convergence (the default cell), pairs and jammer are used when their spec file
+    exists and any of their cells are in the folder. Missing cells are counted in the report,
+    not fatal. A spec that trains only MA-SD3 off the default cell (``sweeps/recipe_v3_tuned/``)
+    gives "cannot compare" for the learners on its grid and their comparison at the default cell.
     """
     paths = dict(spec_paths or {})
     for sweep in CLAIM_SWEEPS:
@@ -305,7 +320,7 @@ def build_claims(
         specs[sweep] = {"path": str(spec), "sha256": figures.sha256_file(spec)}
         missing[sweep] = len(inputs.missing)
         final = figures.final_eval_rows(inputs.episodes)
-        per_seed = stats.seed_means(final, by=["algorithm", figures.SWEEP_AXES[sweep]])
+        per_seed = stats.seed_means(final, by=["algorithm", CLAIM_AXES[sweep]])
         sweep_rows = compare_sweep(per_seed, sweep)
         rows += sweep_rows
         try:
@@ -321,7 +336,7 @@ def build_claims(
 
 def bound_table(final: pd.DataFrame, per_seed: pd.DataFrame, sweep: str) -> list[dict[str, Any]]:
     """At each x: the mean over seeds of every algorithm, the zero-delay and the tight bound."""
-    axis = figures.SWEEP_AXES[sweep]
+    axis = CLAIM_AXES[sweep]
     fixed = {c: figures._single_value(final, c, sweep) for c in figures.SCENARIO_AXES if c != axis}
     preset = figures._preset(final)
     means = per_seed.groupby(["algorithm", axis])["avg_uncertainty"].mean()
@@ -392,9 +407,10 @@ def claims_markdown(report: ClaimsReport) -> str:
         if not sweep_rows:
             continue
         axis = sweep_rows[0].axis
+        title = "default cell (convergence spec)" if sweep == "convergence" else None
         lines += [
             "",
-            f"## {sweep} sweep ({axis})",
+            f"## {title or f'{sweep} sweep ({axis})'}",
             "",
             f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | "
             "Holm p | Wilcoxon p | P(MA-SD3 < baseline) | d_z (log U) |",
@@ -413,12 +429,13 @@ def claims_markdown(report: ClaimsReport) -> str:
         algorithms = list(entries[0]["mean_u"])
         lines += [
             "",
-            f"## {sweep} sweep: mean final U next to the lower bounds",
+            f"## {'default cell' if sweep == 'convergence' else sweep + ' sweep'}: mean final U "
+            "next to the lower bounds",
             "",
             "Zero-delay bound: env_model §5 (one cell per pair per slot, at most 180 slots). "
             f"Tight bound: {figures.TIGHT_BOUND_TEXT}.",
             "",
-            f"| {figures.SWEEP_AXES[sweep]} | "
+            f"| {CLAIM_AXES[sweep]} | "
             + " | ".join(figures.LABELS.get(a, a) for a in algorithms)
             + " | zero-delay bound | tight bound |",
             "|---" * (len(algorithms) + 3) + "|",

@@ -163,7 +163,9 @@ def diagnostics_cmd(
 
 
 def _spec_paths(sweeps_dir: Path | None) -> dict[str, Path]:
-    return {name: spec_path(name, sweeps_dir) for name in ("accuracy", "pairs", "jammer")}
+    from uavsearch.claims import CLAIM_SWEEPS
+
+    return {name: spec_path(name, sweeps_dir) for name in CLAIM_SWEEPS}
 
 
 def claims(
