@@ -151,6 +151,19 @@ def test_a_recipe_cell_is_costed_from_parts_of_its_own_recipe(tmp_path):
     assert cost.cell_seconds(plain, m)[0] == pytest.approx(30.0)  # paper recipe: reference
     # the paper recipe at another scale (its own warm-up steps) is the reference's recipe too
     assert cost.recipe_measured(RunConfig.from_scale("ma_td3", "paper", 0), m)
+    # tuned values of the penalty and the cloning weight cost what their recipe costs...
+    tuned = v3.model_copy(
+        update={
+            "learner": v3.learner.model_copy(
+                update={"actor_preact_penalty": 1.3e-4, "actor_bc_weight": 74.0, "gamma": 0.9}
+            )
+        }
+    )
+    assert cost.recipe_measured(tuned, m)
+    assert cost.cell_seconds(tuned, m)[0] == pytest.approx(45.0 * 240)
+    # ...switching cloning off is another recipe
+    no_bc = v3.model_copy(update={"learner": v3.learner.model_copy(update={"actor_bc_weight": 0})})
+    assert not cost.recipe_measured(no_bc, m)
 
 
 def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):

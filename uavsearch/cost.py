@@ -78,7 +78,6 @@ def load_measurements(
     bench_dir: Path = BENCH_DIR, reference_results: Path = REFERENCE_RESULTS
 ) -> Measurements:
     """Read every measured number the model uses; missing files leave gaps (never raise)."""
-    from uavsearch import results
 
     m = Measurements()
     reproduce = _read_json(bench_dir / "reproduce.json")
@@ -87,16 +86,6 @@ def load_measurements(
             m.cell_s[str(row["algorithm"])] = float(row["mean"])
     if m.cell_s:
         m.sources.append(str(bench_dir / "reproduce.json"))
-        for algorithm in m.cell_s:
-            folder = reference_results / f"algorithm={algorithm}"
-            # the reference cell is one the reproduction timed: a paper-recipe cell (a folder
-            # may also hold recipe runs, costed from their own parts below)
-            for part in sorted(folder.glob("part-*.parquet")) if folder.is_dir() else []:
-                with contextlib.suppress(KeyError, TypeError, ValueError):
-                    config = results.read_metadata(part)["config"]
-                    if _paper_recipe(config.get("learner")):
-                        m.reference[algorithm] = config
-                        break
     update = _read_json(bench_dir / "update.json")
     for run in (update or {}).get("runs", []):
         if int(run.get("threads", 1)) != 1:
@@ -120,30 +109,50 @@ def load_measurements(
             m.stacked_seeds_ratio = float(ratio)
             m.sources.append(str(path))
             break
-    _load_recipe_cells(m, reference_results)
+    _scan_parts(m, reference_results)
     return m
 
 
 def _paper_recipe(learner: dict[str, Any] | None) -> bool:
+    """Whether a learner config (a part's, or a cell's dump) runs the paper-literal recipe.
+
+    Only the recipe fields count: the recipe-scale fields (warm-up steps) of the paper recipe
+    are the scale preset's, which the update-cost ratio already covers."""
     from uavsearch.agents.config import RECIPES
 
     # a field missing from an older part is at its default (as for the cell id)
     return not learner or all(learner.get(f, v) == v for f, v in RECIPES["paper"].items())
 
 
+#: recipe fields that change what a learner learns but not what an episode costs: in the
+#: recipe signature only whether they are on counts (a tuned penalty or cloning weight is
+#: costed from the parts of its recipe)
+_COST_NEUTRAL_FIELDS = ("actor_preact_penalty", "actor_bc_weight", "reward_scale")
+
+
 def recipe_signature(learner: dict[str, Any] | None) -> str:
-    """The recipe a learner config runs (its recipe and recipe-scale fields), as a stable key."""
+    """The recipe a learner config runs (its recipe and recipe-scale fields), as a stable key.
+
+    The fields of :data:`_COST_NEUTRAL_FIELDS` enter as on/off (``reward_scale`` not at all),
+    so the key groups the parts whose episodes cost the same."""
     from uavsearch.agents.config import RECIPE_FIELDS, RECIPE_SCALE_FIELDS, LearnerConfig
 
     if not learner:
         return ""
     fields = sorted(set(RECIPE_FIELDS) | set(RECIPE_SCALE_FIELDS))
-    default = {f: LearnerConfig.model_fields[f].default for f in fields}
-    return json.dumps({f: learner.get(f, default[f]) for f in fields}, sort_keys=True)
+    key = {}
+    for f in fields:
+        value = learner.get(f, LearnerConfig.model_fields[f].default)
+        if f == "reward_scale":
+            continue
+        key[f] = bool(value) if f in _COST_NEUTRAL_FIELDS else value
+    return json.dumps(key, sort_keys=True)
 
 
-def _load_recipe_cells(m: Measurements, reference_results: Path) -> None:
-    """Per-episode measured costs of the committed learner parts, by recipe (module docstring)."""
+def _scan_parts(m: Measurements, reference_results: Path) -> None:
+    """One pass over the committed parts: each timed algorithm's reference cell (the first
+    paper-recipe part: the cell the reproduction timed, a folder may also hold recipe runs) and
+    the per-episode measured costs by recipe (module docstring)."""
     import pyarrow.parquet as pq
 
     from uavsearch import results
@@ -154,13 +163,16 @@ def _load_recipe_cells(m: Measurements, reference_results: Path) -> None:
             meta = results.read_metadata(part)
             config = meta["config"]
             learner = config.get("learner")
+            algorithm = str(config["algorithm"])
+            if algorithm in m.cell_s and algorithm not in m.reference and _paper_recipe(learner):
+                m.reference[algorithm] = config
             table = pq.read_table(part, columns=["phase", "wall_s"])
             wall = max(v for v in table.column("wall_s").to_pylist() if v is not None)
             phase = "train" if learner else "eval"  # a baseline: seconds per eval episode
             episodes = sum(1 for v in table.column("phase").to_pylist() if v == phase)
             if wall <= 0 or episodes < 1 or config.get("task", "uavsearch") != "uavsearch":
                 continue
-            algorithm, scale = str(config["algorithm"]), str(config["scale"])
+            scale = str(config["scale"])
             # every seed of a stack records the stack's elapsed time; baselines gain nothing
             n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
             gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
@@ -291,17 +303,12 @@ def estimate(
 def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]] | None:
     """The measured parts of ``cfg``'s recipe when it is not its reference cell's recipe ([] if
     none is committed); None when the reference formula applies (same recipe, or a baseline)."""
-    from uavsearch.agents.config import LearnerConfig
-
     if cfg.learner is None:
         return None
-    recipe = recipe_signature(cfg.learner.model_dump(mode="json"))
-    # the reference cells run the paper recipe; at another scale its scale fields (warm-up
-    # steps) are that scale's preset values, which the update-cost ratio already covers
-    paper_here = recipe_signature(LearnerConfig.from_scale(cfg.scale).model_dump(mode="json"))
-    if cfg.algorithm in m.reference and recipe == paper_here:
+    learner = cfg.learner.model_dump(mode="json")
+    if cfg.algorithm in m.reference and _paper_recipe(learner):  # the reference cells' recipe
         return None
-    return m.recipe_cells.get((cfg.algorithm, cfg.scale, recipe), [])
+    return m.recipe_cells.get((cfg.algorithm, cfg.scale, recipe_signature(learner)), [])
 
 
 def recipe_measured(cfg: RunConfig, m: Measurements, device: str = "cpu") -> bool:

@@ -53,21 +53,26 @@ SEARCH_SPACE: dict[str, tuple[Any, ...]] = {
 SEARCHERS = ("random", "optuna")
 
 
-def search_space(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, tuple[Any, ...]]:
-    """The part of :data:`SEARCH_SPACE` searched from a recipe: a field whose recipe value lies
-    outside its range stays at that value (the paper recipe's penalty 0, the cloning weight 0
-    of recipes without cloning), so a search never switches a recipe element on, and the
-    recipe's own point (the first trial) is always inside the space."""
+def recipe_point(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, Any]:
+    """The recipe's own values of the fields it is searched over: the first trial of every
+    search. A :data:`SEARCH_SPACE` field whose recipe value lies outside its range (the paper
+    recipe's penalty 0, the cloning weight 0 of recipes without cloning) is not searched, so a
+    search never switches a recipe element on."""
     from uavsearch.agents.config import LearnerConfig
 
     at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
-    space = {}
+    point = {}
     for name, spec in SEARCH_SPACE.items():
         value = getattr(at_recipe, name)
-        inside = value in spec[1] if spec[0] == "choice" else spec[1] <= value <= spec[2]
-        if inside:
-            space[name] = spec
-    return space
+        if value in spec[1] if spec[0] == "choice" else spec[1] <= value <= spec[2]:
+            point[name] = value
+    return point
+
+
+def search_space(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, tuple[Any, ...]]:
+    """The part of :data:`SEARCH_SPACE` searched from a recipe (the fields of
+    :func:`recipe_point`), so the recipe's own point is always inside the space."""
+    return {name: SEARCH_SPACE[name] for name in recipe_point(recipe_fields, scale)}
 
 
 SCHEDULERS = ("asha", "fifo")
@@ -303,13 +308,11 @@ def tune_learner(
     if grace_period is not None and not 1 <= grace_period <= budget:
         raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
     from uavsearch import sweep
-    from uavsearch.agents.config import LearnerConfig
 
-    searched = search_space(recipe_fields, scale)
     # the first trial is the recipe itself (the same start point for every learner), so the
     # search never reports a choice worse than the untuned recipe on its own seeds
-    at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
-    start = {name: getattr(at_recipe, name) for name in searched}
+    start = recipe_point(recipe_fields, scale)
+    searched = {name: SEARCH_SPACE[name] for name in start}
     for key, value in sweep._TUNE_ENV.items():
         os.environ.setdefault(key, value)
     import ray
