@@ -20,6 +20,7 @@ from uavsearch.spec import (
     spec_from_dict,
 )
 from uavsearch.train import SCALES, RunConfig
+from uavsearch.tuning import tuned_settings
 
 SWEEPS = Path(__file__).resolve().parent.parent / "sweeps"
 SPEC_NAMES = ("convergence", "accuracy", "pairs", "jammer", "beta")
@@ -477,3 +478,36 @@ def test_the_shipped_recipe_spec_runs_the_recipe_on_reporting_seeds():
     # its baseline cells of seeds 0-2 are the convergence figure's: computed once, shared
     shared = {c.cell_id() for c in cells if c.learner is None and c.seed < 3}
     assert shared and shared <= _ids(_spec("convergence").cells("quick"))
+
+
+# ----------------------------------------------------------------------------- recipe folder
+
+RECIPE_FOLDER = SWEEPS / "recipe_v3_tuned"
+
+
+@pytest.mark.parametrize("name", SPEC_NAMES)
+def test_the_recipe_folder_holds_every_figure_spec_with_the_tuned_recipe(name):
+    """`reproduce all --sweeps sweeps/recipe_v3_tuned` needs every spec of the figures, each
+    with recipe v3 + the tuned settings and 5 quick seeds; its grids are the paper specs'."""
+    spec = load_spec(RECIPE_FOLDER / f"{name}.toml")
+    paper = _spec(name)
+    assert spec.name == name and spec.recipe == "v3" and spec.tuned
+    assert len(spec.seeds_for("quick")) == 5
+    assert spec.grid_for("quick") == paper.grid_for("quick")
+    cells = spec.cells("quick")
+    for c in cells:
+        if c.learner is not None:
+            for field, value in tuned_settings("quick", c.algorithm, "v3").items():
+                assert getattr(c.learner, field) == value, (c.algorithm, field)
+    # the baselines' cells are the paper specs' (a baseline has no recipe): computed once
+    baselines = {c.cell_id() for c in cells if c.learner is None and c.seed < 3}
+    assert baselines <= _ids(paper.cells("quick"))
+    with pytest.raises(UserInputError, match="no tuned settings for scale 'paper'"):
+        spec.cells("paper")  # until `uavsearch tune --scale paper` has run
+
+
+def test_the_recipe_folder_convergence_cells_are_the_tuned_comparison():
+    folder = load_spec(RECIPE_FOLDER / "convergence.toml").cells("quick")
+    comparison = load_spec(SWEEPS / "recipe_v3_tuned.toml").cells("quick")
+    assert _ids(comparison) <= _ids(folder)
+    assert {c.algorithm for c in folder if c.cell_id() not in _ids(comparison)} == {"random"}
