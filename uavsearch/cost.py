@@ -78,7 +78,6 @@ def load_measurements(
     bench_dir: Path = BENCH_DIR, reference_results: Path = REFERENCE_RESULTS
 ) -> Measurements:
     """Read every measured number the model uses; missing files leave gaps (never raise)."""
-
     m = Measurements()
     reproduce = _read_json(bench_dir / "reproduce.json")
     for row in (reproduce or {}).get("cell_seconds_by_algorithm", []):
@@ -142,9 +141,9 @@ def recipe_signature(learner: dict[str, Any] | None) -> str:
     fields = sorted(set(RECIPE_FIELDS) | set(RECIPE_SCALE_FIELDS))
     key = {}
     for f in fields:
-        value = learner.get(f, LearnerConfig.model_fields[f].default)
         if f == "reward_scale":
             continue
+        value = learner.get(f, LearnerConfig.model_fields[f].default)
         key[f] = bool(value) if f in _COST_NEUTRAL_FIELDS else value
     return json.dumps(key, sort_keys=True)
 
