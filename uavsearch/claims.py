@@ -6,8 +6,9 @@ every baseline and every value of each sweep present in the results (accuracy; t
 of the convergence spec, pairs and jammer when their cells exist) this module computes, over
 seeds matched between MA-SD3 and the baseline: the reduction
 ``1 - mean(U_ma_sd3) / mean(U_baseline)`` of the final evaluation avg_uncertainty with a
-paired-bootstrap CI, the paired t-test on log uncertainty and the exact Wilcoxon test, Holm-corrected across the sweep's values, and a one-line verdict that states
-disagreement as plainly as agreement.
+paired-bootstrap CI, the paired t-test on log uncertainty and the exact Wilcoxon test,
+Holm-corrected across the sweep's values, and a one-line verdict that states disagreement as
+plainly as agreement.
 
 Shapes: one :class:`ComparisonRow` per (sweep, baseline, x); per-seed arrays are ``[S]``.
 """
