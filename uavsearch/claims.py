@@ -46,6 +46,11 @@ _VALUE_WORDS = {
 }
 
 
+def _heading(sweep: str) -> str:
+    """How claims.md names a sweep ("convergence" is the default cell)."""
+    return "default cell" if sweep == "convergence" else f"{sweep} sweep"
+
+
 def _words(sweep: str, n: int) -> str:
     singular, plural = _VALUE_WORDS[sweep]
     return singular if n == 1 else plural
@@ -408,10 +413,9 @@ def claims_markdown(report: ClaimsReport) -> str:
         if not sweep_rows:
             continue
         axis = sweep_rows[0].axis
-        title = "default cell (convergence spec)" if sweep == "convergence" else None
         lines += [
             "",
-            f"## {title or f'{sweep} sweep ({axis})'}",
+            f"## {_heading(sweep)} ({'convergence spec' if sweep == 'convergence' else axis})",
             "",
             f"| baseline | {axis} | seeds | U MA-SD3 | U baseline | reduction [95% CI] | t p | "
             "Holm p | Wilcoxon p | P(MA-SD3 < baseline) | d_z (log U) |",
@@ -430,8 +434,7 @@ def claims_markdown(report: ClaimsReport) -> str:
         algorithms = list(entries[0]["mean_u"])
         lines += [
             "",
-            f"## {'default cell' if sweep == 'convergence' else sweep + ' sweep'}: mean final U "
-            "next to the lower bounds",
+            f"## {_heading(sweep)}: mean final U next to the lower bounds",
             "",
             "Zero-delay bound: env_model §5 (one cell per pair per slot, at most 180 slots). "
             f"Tight bound: {figures.TIGHT_BOUND_TEXT}.",

@@ -125,26 +125,25 @@ def _paper_recipe(learner: dict[str, Any] | None) -> bool:
 
 #: recipe fields that change what a learner learns but not what an episode costs: in the
 #: recipe signature only whether they are on counts (a tuned penalty or cloning weight is
-#: costed from the parts of its recipe)
-_COST_NEUTRAL_FIELDS = ("actor_preact_penalty", "actor_bc_weight", "reward_scale")
+#: costed from the parts of its recipe); reward_scale does not count at all
+_ON_OFF_FIELDS = ("actor_preact_penalty", "actor_bc_weight")
+_COSTLESS_FIELDS = ("reward_scale",)
 
 
 def recipe_signature(learner: dict[str, Any] | None) -> str:
     """The recipe a learner config runs (its recipe and recipe-scale fields), as a stable key.
 
-    The fields of :data:`_COST_NEUTRAL_FIELDS` enter as on/off (``reward_scale`` not at all),
-    so the key groups the parts whose episodes cost the same."""
+    :data:`_ON_OFF_FIELDS` enter as on/off and :data:`_COSTLESS_FIELDS` not at all, so the key
+    groups the parts whose episodes cost the same."""
     from uavsearch.agents.config import RECIPE_FIELDS, RECIPE_SCALE_FIELDS, LearnerConfig
 
     if not learner:
         return ""
-    fields = sorted(set(RECIPE_FIELDS) | set(RECIPE_SCALE_FIELDS))
+    fields = (set(RECIPE_FIELDS) | set(RECIPE_SCALE_FIELDS)) - set(_COSTLESS_FIELDS)
     key = {}
     for f in fields:
-        if f == "reward_scale":
-            continue
         value = learner.get(f, LearnerConfig.model_fields[f].default)
-        key[f] = bool(value) if f in _COST_NEUTRAL_FIELDS else value
+        key[f] = bool(value) if f in _ON_OFF_FIELDS else value
     return json.dumps(key, sort_keys=True)
 
 

@@ -64,7 +64,8 @@ def recipe_point(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, Any]
     point = {}
     for name, spec in SEARCH_SPACE.items():
         value = getattr(at_recipe, name)
-        if value in spec[1] if spec[0] == "choice" else spec[1] <= value <= spec[2]:
+        inside = value in spec[1] if spec[0] == "choice" else spec[1] <= value <= spec[2]
+        if inside:
             point[name] = value
     return point
 
