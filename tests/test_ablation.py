@@ -136,3 +136,35 @@ def test_ablation_command_end_to_end(tmp_path):
     assert "| recipe | 2 |" in (out / "ablation.md").read_text()
     again = CliRunner().invoke(app, args)  # every cell is in the ledger: nothing retrains
     assert again.exit_code == 0 and "0 finished now" in again.output
+
+
+def test_ablation_refuses_to_replace_another_table_before_running(tmp_path):
+    """A table in --out made for another learner, recipe or seeds is kept: the command exits 2
+    before any cell runs (the results folder is not even created); --overwrite goes ahead."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    out, res_dir = tmp_path / "out", tmp_path / "res"
+    out.mkdir()
+    committed = {"algorithm": "ma_sd3", "scale": "quick", "recipe": "v3",
+                 "per_seed": [{"variant": "recipe", "seed": s} for s in range(5)]}  # fmt: skip
+    (out / "ablation.json").write_text(json.dumps(committed))
+    (out / "ablation.md").write_text("# the committed table\n")
+    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1",
+            "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet"]  # fmt: skip
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, result.output
+    for text in ("algorithm 'ma_sd3'", "scale 'quick'", "recipe 'v3'", "seeds [0, 1, 2, 3, 4]",
+                 "--overwrite"):  # fmt: skip
+        assert text in result.output
+    assert not res_dir.exists()
+    assert (out / "ablation.md").read_text() == "# the committed table\n"
+    # the same learner, scale, recipe and seeds is the same table: re-rendering it is allowed
+    ab.check_overwrite(out, "ma_sd3", "quick", "v3", [4, 3, 2, 1, 0])
+    (out / "ablation.json").unlink()
+    with pytest.raises(UserInputError, match="without a readable ablation.json"):
+        ab.check_overwrite(out, "ma_sd3", "quick", "v3", range(5))
+    ab.check_overwrite(out, "ma_td3", "smoke", "v1", [0, 1], overwrite=True)

@@ -123,6 +123,34 @@ def test_render_refuses_a_figure_without_its_manifest(tmp_path, spec_cells):  # 
     assert (out / "accuracy.png").read_bytes() == b"someone else's figure"
 
 
+def test_render_refuses_a_figure_of_another_spec_on_the_same_data(tmp_path, spec_cells):  # noqa: F811
+    """The recipe folder's accuracy spec must not silently replace the paper-literal figure
+    (same results folder and scale); the same spec from another checkout is the same spec."""
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    spec = _spec_file(tmp_path, "accuracy")  # .../sweeps/accuracy.toml
+    out = tmp_path / "figs"
+    figures.render("accuracy", root, out, spec, "quick")
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    other = tmp_path / "sweeps" / "recipe_v3_tuned" / "accuracy.toml"
+    other.parent.mkdir()
+    shutil.copy(spec, other)
+    with pytest.raises(UserInputError) as info:
+        figures.render("accuracy", root, out, other, "quick")
+    assert info.value.field == "out"
+    assert "made from the spec sweeps/accuracy.toml, not recipe_v3_tuned/accuracy.toml" in (
+        info.value.message
+    )
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    elsewhere = tmp_path / "worktree" / "sweeps" / "accuracy.toml"
+    elsewhere.parent.mkdir(parents=True)
+    shutil.copy(spec, elsewhere)
+    figures.render("accuracy", root, out, elsewhere, "quick")
+    figures.render("accuracy", root, out, other, "quick", overwrite=True)
+    recorded = json.loads((out / "accuracy.json").read_text())["spec"]["path"]
+    assert recorded == str(other)
+
+
 def test_cli_figure_and_claims_refuse_with_one_line(tmp_path):
     spec = _real_spec(tmp_path / "sweeps")
     first, second = tmp_path / "first", tmp_path / "second"
@@ -294,6 +322,23 @@ def test_reproduce_from_another_dataset_is_refused_before_any_work(tmp_path, mon
             "accuracy", "quick", tmp_path / "other", out, None, "serial", sweeps_dir, False
         )
     assert info.value.field == "out" and calls == [8]  # the sweep never started
+
+
+def test_reproduce_with_another_spec_folder_is_refused_before_any_work(tmp_path, monkeypatch):
+    """`reproduce --sweeps <recipe folder>` without `--out` would replace the paper-literal
+    figures and claims made from the same results folder: refused before the sweep starts."""
+    from uavsearch.cli import figure_cmds
+
+    sweeps_dir, calls = _reproduce_setup(tmp_path, monkeypatch)
+    out = tmp_path / "figs"
+    figure_cmds.run_reproduce("accuracy", "quick", tmp_path / "res", out, None, "serial",
+                              sweeps_dir, False)  # fmt: skip
+    recipe_dir = tmp_path / "recipe_folder"
+    shutil.copytree(sweeps_dir, recipe_dir)
+    with pytest.raises(UserInputError, match="spec sweeps/accuracy.toml, not recipe_folder/"):
+        figure_cmds.run_reproduce("accuracy", "quick", tmp_path / "res", out, None, "serial",
+                                  recipe_dir, False)  # fmt: skip
+    assert calls == [8]  # the sweep never started again
 
 
 def test_merge_timing_keeps_earlier_computing_runs():

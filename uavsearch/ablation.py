@@ -227,7 +227,58 @@ def table_markdown(table: AblationTable, scenario_text: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(table: AblationTable, out_dir: str | Path, scenario_text: str) -> list[Path]:
+def _recorded_seeds(record: Mapping[str, Any]) -> list[int] | None:
+    """The seeds an ablation.json was made with (older files only list them per row)."""
+    if "seeds" in record:
+        return sorted(int(s) for s in record["seeds"])
+    per_seed = record.get("per_seed")
+    if isinstance(per_seed, list) and per_seed:
+        return sorted({int(r["seed"]) for r in per_seed if "seed" in r})
+    return None
+
+
+def check_overwrite(
+    out_dir: str | Path,
+    algorithm: str,
+    scale: str,
+    recipe: str,
+    seeds: Sequence[int],
+    overwrite: bool = False,
+) -> None:
+    """Refuse to replace an ablation table of another learner, scale, recipe or seed set.
+
+    Called before any cell runs, so a refused command costs nothing. ``ablation.md`` without
+    its ``ablation.json`` is refused too (where it came from is unknown). Raises
+    :class:`UserInputError` ("out") naming what differs and that ``--overwrite`` forces it.
+    """
+    out = Path(out_dir)
+    md, js = out / "ablation.md", out / "ablation.json"
+    if overwrite or not (md.exists() or js.exists()):
+        return
+    hint = "pass --overwrite to replace it, or choose another --out"
+    try:
+        record = json.loads(js.read_text())
+    except (OSError, ValueError):
+        raise UserInputError("out", f"{md} exists without a readable {js.name}; {hint}") from None
+    wanted = {"algorithm": algorithm, "scale": scale, "recipe": recipe}
+    differs = [
+        f"{key} {record.get(key)!r} (not {value!r})"
+        for key, value in wanted.items()
+        if record.get(key) != value
+    ]
+    recorded = _recorded_seeds(record)
+    if recorded is not None and recorded != sorted(int(s) for s in seeds):
+        differs.append(f"seeds {recorded} (not {sorted(int(s) for s in seeds)})")
+    if differs:
+        raise UserInputError("out", f"{js} holds the ablation of {', '.join(differs)}; {hint}")
+
+
+def write_table(
+    table: AblationTable,
+    out_dir: str | Path,
+    scenario_text: str,
+    results_dir: str | Path | None = None,
+) -> list[Path]:
     """``ablation.md`` and ``ablation.json`` (with provenance) in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -236,6 +287,8 @@ def write_table(table: AblationTable, out_dir: str | Path, scenario_text: str) -
     md.write_text(table_markdown(table, scenario_text))
     payload = {
         **table.to_json(),
+        "seeds": sorted(int(s) for s in table.per_seed["seed"].unique()),
+        "results_dir": None if results_dir is None else str(results_dir),
         "scenario": scenario_text,
         "git_revision": rev,
         "git_dirty": dirty,

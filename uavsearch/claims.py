@@ -466,7 +466,10 @@ def write_claims(
     (default: now, ignoring changes inside ``out_dir`` and the results folder).
     """
     results.check_writable(out_dir, "out")
-    figures.check_overwrite(out_dir, ["claims"], report.results_dir, report.scale, overwrite)
+    specs = {"claims": {sweep: entry["path"] for sweep, entry in report.specs.items()}}
+    figures.check_overwrite(
+        out_dir, ["claims"], report.results_dir, report.scale, overwrite, specs=specs
+    )
     if revision is None:
         revision = figures.code_revision([out_dir, report.results_dir])
     out = Path(out_dir)

@@ -24,7 +24,7 @@ import io
 import json
 import math
 import textwrap
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, cast
@@ -1123,20 +1123,44 @@ def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
     return True
 
 
+def _spec_key(path: str | Path) -> str:
+    """A spec's identity across checkouts: its folder's name and its file name
+    (``sweeps/accuracy.toml`` and ``sweeps/recipe_v3_tuned/accuracy.toml`` differ; the same
+    spec rendered from a worktree elsewhere does not)."""
+    p = Path(path)
+    return f"{p.parent.name}/{p.name}"
+
+
+def _recorded_specs(record: Mapping[str, Any]) -> dict[str, str]:
+    """{output or sweep name: spec key} recorded by a figure (``spec``) or claims (``specs``)."""
+    out = {}
+    if isinstance(record.get("spec"), Mapping) and record["spec"].get("path"):
+        out[""] = _spec_key(record["spec"]["path"])
+    for sweep, entry in (record.get("specs") or {}).items():
+        if isinstance(entry, Mapping) and entry.get("path"):
+            out[sweep] = _spec_key(entry["path"])
+    return out
+
+
 def check_overwrite(
     out_dir: str | Path,
     names: Sequence[str],
     results_dir: str | Path,
     scale: str,
     overwrite: bool = False,
+    specs: Mapping[str, Mapping[str, str | Path]] | None = None,
 ) -> None:
-    """Refuse to replace outputs made from another dataset or scale (unless ``overwrite``).
+    """Refuse to replace outputs made from another dataset, scale or spec (unless ``overwrite``).
 
     For each output ``name`` (a figure; ``claims``; ``reproduce_timing``) already in
     ``out_dir``, its JSON record says which results folder and scale it was made from. It is
     the same dataset when the scale matches and the folder is the same (same path, or every
     Parquet part the old figure read is there unchanged). PNG/PDF without a record are
-    refused too: where they came from is unknown. Raises :class:`UserInputError` ("out").
+    refused too: where they came from is unknown. ``specs`` maps an output name to the spec
+    files it is about to be made from ({"": path} for a figure, {sweep: path} for the claims):
+    an output recorded from another spec (by folder and file name, so the paper-literal
+    ``sweeps/accuracy.toml`` and ``sweeps/recipe_v3_tuned/accuracy.toml`` differ) is refused
+    as well. Raises :class:`UserInputError` ("out").
     """
     if overwrite:
         return
@@ -1172,6 +1196,14 @@ def check_overwrite(
                 f"{recorded_scale or '?'}, not {results_dir} at scale {scale}; pass --overwrite "
                 "to replace it, or choose another --out",
             )
+        recorded_specs = _recorded_specs(record)
+        for key, path in (specs or {}).get(name, {}).items():
+            if key in recorded_specs and recorded_specs[key] != _spec_key(path):
+                raise UserInputError(
+                    "out",
+                    f"{record_path} was made from the spec {recorded_specs[key]}, not "
+                    f"{_spec_key(path)}; pass --overwrite to replace it, or choose another --out",
+                )
 
 
 # ----------------------------------------------------------------------------- rendering
@@ -1253,7 +1285,7 @@ def render(
     check_figure(name)
     spec = Path(spec_path) if spec_path is not None else default_spec_path(name)
     results.check_writable(out_dir, "out")
-    check_overwrite(out_dir, [name], results_dir, scale, overwrite)
+    check_overwrite(out_dir, [name], results_dir, scale, overwrite, specs={name: {"": spec}})
     inputs = load_inputs(results_dir, spec, scale, allow_missing)
     with (
         matplotlib.rc_context(),

@@ -187,8 +187,11 @@ def claims(
         from uavsearch import figures, results
 
         results.check_writable(out_dir, "out")
-        figures.check_overwrite(out_dir, ["claims"], results_dir, scale, overwrite)
-        report = claims_module.build_claims(results_dir, scale, _spec_paths(sweeps_dir))
+        spec_files = _spec_paths(sweeps_dir)
+        figures.check_overwrite(
+            out_dir, ["claims"], results_dir, scale, overwrite, specs={"claims": spec_files}
+        )
+        report = claims_module.build_claims(results_dir, scale, spec_files)
         md, _ = claims_module.write_claims(report, out_dir, overwrite=overwrite)
     Console().print(claims_module.rich_table(report))
     typer.echo(f"wrote {md}")
@@ -239,7 +242,13 @@ def run_reproduce(
     results.check_writable(results_dir, "results")
     results.check_writable(out_dir, "out")
     outputs = [*figure_names, *(["claims"] if with_claims else []), "reproduce_timing"]
-    figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite)
+    planned: dict[str, dict[str, str | Path]] = {
+        name: {"": spec_files["convergence" if name == "trajectory" else name]}
+        for name in figure_names
+    }
+    if with_claims:
+        planned["claims"] = {s: spec_files[s] for s in spec_files}
+    figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite, specs=planned)
     revision = figures.code_revision([out_dir, results_dir])  # before this call writes anything
     from uavsearch.sweep import run_cells
 

@@ -28,10 +28,17 @@ def ablation(
     backend: str = typer.Option("ray", "--backend", help="ray or serial."),
     cpus_per_trial: int = typer.Option(1, "--cpus-per-trial", help="CPUs per trial."),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace an ablation table in --out of another learner, scale, recipe or seeds.",
+    ),
 ) -> None:
     """The recipe with each element removed in turn, on the default scenario, with CIs and tests.
 
     Runs (or resumes) every variant x seed cell, then writes OUT/ablation.md and ablation.json.
+    A table already in OUT made for another learner, scale, recipe or seed set is refused
+    before anything runs (--overwrite replaces it).
     """
     with user_errors(interrupt_hint="re-run the same command to resume"):
         from uavsearch import ablation as ab
@@ -42,6 +49,7 @@ def ablation(
         seed_list = parse_seeds(seeds)
         variant_cells = ab.cells(algorithm, scale, seed_list, recipe)
         target = results_dir if results_dir is not None else Path("results") / f"ablation-{scale}"
+        ab.check_overwrite(out_dir, algorithm, scale, recipe, seed_list, overwrite)
         check_writable(target, "results")
         check_writable(out_dir, "out")
         flat = [c for cfgs in variant_cells.values() for c in cfgs]
@@ -64,7 +72,7 @@ def ablation(
             f"K = {sc.pairs}, rho = {sc.detection_accuracy}, P_J = {sc.jammer_power_w} W, "
             f"preset paper; {len(seed_list)} seeds ({seeds})"
         )
-        for path in ab.write_table(table, out_dir, scenario_text):
+        for path in ab.write_table(table, out_dir, scenario_text, results_dir=target):
             typer.echo(str(path))
 
 
