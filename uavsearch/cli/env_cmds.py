@@ -12,7 +12,9 @@ from uavsearch.errors import UserInputError
 
 
 def simulate_cmd(
-    policy: str = typer.Option("greedy", help="Baseline policy: random, lawnmower or greedy."),
+    policy: str = typer.Option(
+        "greedy", help="Baseline policy: random, lawnmower, greedy or greedy_local."
+    ),
     seed: int = typer.Option(0, help="Episode seed (episode i uses seed + i)."),
     episodes: int = typer.Option(1, help="Number of episodes to average."),
     preset: str = typer.Option("paper", help="Scenario preset: paper or extended."),

@@ -25,8 +25,8 @@ def train(
     algo: str = typer.Option(
         ...,
         "--algo",
-        help="ma_sd3, ma_td3, ma_ddpg, sd3_joint, ma_sd3_tp, greedy, lawnmower, "
-        "random; sd3, td3, ddpg for --task gym:<id>.",
+        help="ma_sd3, ma_td3, ma_ddpg, sd3_joint, ma_sd3_tp, greedy, greedy_local, "
+        "lawnmower, random; sd3, td3, ddpg for --task gym:<id>.",
     ),
     task: str = typer.Option("uavsearch", "--task", help="uavsearch or gym:<Gymnasium id>."),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
