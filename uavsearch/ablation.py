@@ -228,9 +228,7 @@ def table_markdown(table: AblationTable, scenario_text: str) -> str:
 
 
 def _recorded_seeds(record: Mapping[str, Any]) -> list[int] | None:
-    """The seeds an ablation.json was made with (older files only list them per row)."""
-    if "seeds" in record:
-        return sorted(int(s) for s in record["seeds"])
+    """The seeds an ablation.json was made with (from its per-seed rows)."""
     per_seed = record.get("per_seed")
     if isinstance(per_seed, list) and per_seed:
         return sorted({int(r["seed"]) for r in per_seed if "seed" in r})
@@ -255,7 +253,8 @@ def check_overwrite(
     md, js = out / "ablation.md", out / "ablation.json"
     if overwrite or not (md.exists() or js.exists()):
         return
-    hint = "pass --overwrite to replace it, or choose another --out"
+    from uavsearch.figures import OVERWRITE_HINT as hint
+
     try:
         record = json.loads(js.read_text())
     except (OSError, ValueError):
@@ -266,9 +265,9 @@ def check_overwrite(
         for key, value in wanted.items()
         if record.get(key) != value
     ]
-    recorded = _recorded_seeds(record)
-    if recorded is not None and recorded != sorted(int(s) for s in seeds):
-        differs.append(f"seeds {recorded} (not {sorted(int(s) for s in seeds)})")
+    recorded, asked = _recorded_seeds(record), sorted(int(s) for s in seeds)
+    if recorded is not None and recorded != asked:
+        differs.append(f"seeds {recorded} (not {asked})")
     if differs:
         raise UserInputError("out", f"{js} holds the ablation of {', '.join(differs)}; {hint}")
 
@@ -287,7 +286,6 @@ def write_table(
     md.write_text(table_markdown(table, scenario_text))
     payload = {
         **table.to_json(),
-        "seeds": sorted(int(s) for s in table.per_seed["seed"].unique()),
         "results_dir": None if results_dir is None else str(results_dir),
         "scenario": scenario_text,
         "git_revision": rev,

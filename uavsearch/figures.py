@@ -1123,6 +1123,10 @@ def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
     return True
 
 
+#: how every refusal to replace an output ends (figures, claims, reproduce, ablation)
+OVERWRITE_HINT = "pass --overwrite to replace it, or choose another --out"
+
+
 def _spec_key(path: str | Path) -> str:
     """A spec's identity across checkouts: its folder's name and its file name
     (``sweeps/accuracy.toml`` and ``sweeps/recipe_v3_tuned/accuracy.toml`` differ; the same
@@ -1177,7 +1181,7 @@ def check_overwrite(
                 raise UserInputError(
                     "out",
                     f"{drawn[0]} exists without its record {record_path.name}, so it may come "
-                    "from another dataset; pass --overwrite to replace it, or choose another --out",
+                    f"from another dataset; {OVERWRITE_HINT}",
                 )
             continue
         try:
@@ -1193,8 +1197,7 @@ def check_overwrite(
             raise UserInputError(
                 "out",
                 f"{record_path} was made from {recorded_dir or 'an unknown dataset'} at scale "
-                f"{recorded_scale or '?'}, not {results_dir} at scale {scale}; pass --overwrite "
-                "to replace it, or choose another --out",
+                f"{recorded_scale or '?'}, not {results_dir} at scale {scale}; {OVERWRITE_HINT}",
             )
         recorded_specs = _recorded_specs(record)
         for key, path in (specs or {}).get(name, {}).items():
@@ -1202,7 +1205,7 @@ def check_overwrite(
                 raise UserInputError(
                     "out",
                     f"{record_path} was made from the spec {recorded_specs[key]}, not "
-                    f"{_spec_key(path)}; pass --overwrite to replace it, or choose another --out",
+                    f"{_spec_key(path)}; {OVERWRITE_HINT}",
                 )
 
 

@@ -247,7 +247,7 @@ def run_reproduce(
         for name in figure_names
     }
     if with_claims:
-        planned["claims"] = {s: spec_files[s] for s in spec_files}
+        planned["claims"] = dict(spec_files)
     figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite, specs=planned)
     revision = figures.code_revision([out_dir, results_dir])  # before this call writes anything
     from uavsearch.sweep import run_cells
