@@ -13,6 +13,11 @@ must be identical (checked). Writes ``train_stacked.json`` (key ``stacked_seeds_
 
     python benchmarks/bench_train.py [--scale quick] [--algos ma_sd3,greedy,...] [--seed 0]
     python benchmarks/bench_train.py --stacked [--algos ma_sd3] [--seeds 10] [--episodes 120]
+        [--threads 1] [--seq-threads 1] [--recipe v3 [--tuned]]
+
+``--threads``/``--seq-threads`` set the torch threads of the stack and of the sequential runs;
+``--recipe``/``--tuned`` measure a learning recipe's workload (long episodes). Runs other than
+the default write ``train_stacked_<threads>_<recipe>.{json,md}`` beside the default's files.
 """
 
 from __future__ import annotations
@@ -153,12 +158,26 @@ def _same(a: list[dict], b: list[dict]) -> bool:
 
 
 def measure_stacked(
-    algorithm: str, scale: str, seeds: int, episodes: int | None, profile: bool
+    algorithm: str,
+    scale: str,
+    seeds: int,
+    episodes: int | None,
+    profile: bool,
+    *,
+    threads: int = 1,
+    seq_threads: int = 1,
+    recipe: str | None = None,
+    tuned: bool = False,
 ) -> dict:
-    cfgs = [train.RunConfig.from_scale(algorithm, scale, s, budget=episodes) for s in range(seeds)]
+    cfgs = [
+        train.RunConfig.from_scale(algorithm, scale, s, budget=episodes, recipe=recipe, tuned=tuned)
+        for s in range(seeds)
+    ]
+    torch.set_num_threads(seq_threads)
     t0 = time.perf_counter()
     sequential = [train.run(c) for c in cfgs]
     seq_s = time.perf_counter() - t0
+    torch.set_num_threads(threads)
     profiler = cProfile.Profile() if profile else None
     t0 = time.perf_counter()
     if profiler is not None:
@@ -174,6 +193,10 @@ def measure_stacked(
         "scale": scale,
         "seeds": seeds,
         "episodes_per_seed": cfgs[0].budget,
+        "recipe": recipe or "default",
+        "tuned": tuned,
+        "threads_stacked": threads,
+        "threads_sequential": seq_threads,
         "env_steps": sum(steps),
         "updates": updates,
         "sequential_s": seq_s,
@@ -194,26 +217,35 @@ def measure_stacked(
     return out
 
 
-def stacked_markdown(runs: list[dict], info: dict) -> str:
+def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -> str:
+    flags = tag.removeprefix("train_stacked").replace("_", " ").strip()
     lines = [
-        "## Stacked seeds vs sequential runs (benchmarks/bench_train.py --stacked)",
+        "## Stacked seeds vs sequential runs (benchmarks/bench_train.py --stacked"
+        + (f"; {flags}" if flags else "")
+        + ")",
         "",
-        f"Machine: {info['cpu_count']} cores, torch {info['torch']} ({info['torch_threads']} "
-        f"thread), numpy {info['numpy']}, 1-min load average before/after "
+        f"Machine: {info['cpu_count']} cores, torch {info['torch']}, numpy {info['numpy']}, "
+        "1-min load average before/after "
         f"{_loads(info)} (the cores are shared, so both sides are slowed by other jobs). "
         "The same configs run one after another through "
         "`train.run` and together through one `train.run_stack`, side by side in one process; "
         "the rows were checked identical (column `same rows`). Work = env steps and learning "
-        "updates summed over seeds. Goal (issue 9): ratio >= 5 for 10 seeds at quick sizes.",
+        "updates summed over seeds. Goal (issue 9): ratio >= 5 for 10 seeds at quick sizes. "
+        "threads seq / stacked: torch threads of the sequential runs and of the stack (with "
+        "more than one thread the stack's reductions may run in another order, so its rows may "
+        "differ in the last bits from the single-thread runs: column `same rows`).",
         "",
-        "| algorithm | seeds | episodes/seed | env steps | updates | sequential s | stacked s "
-        "| steps/s seq | steps/s stacked | updates/s seq | updates/s stacked | ratio "
-        "| same rows |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| algorithm | recipe | threads seq / stacked | seeds | episodes/seed | env steps "
+        "| updates | sequential s | stacked s | steps/s seq | steps/s stacked | updates/s seq "
+        "| updates/s stacked | ratio | same rows |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in runs:
+        recipe = r.get("recipe", "default") + (" (tuned)" if r.get("tuned") else "")
+        threads = f"{r.get('threads_sequential', 1)} / {r.get('threads_stacked', 1)}"
         lines.append(
-            f"| {r['algorithm']} | {r['seeds']} | {r['episodes_per_seed']} | {r['env_steps']} "
+            f"| {r['algorithm']} | {recipe} | {threads} | {r['seeds']} "
+            f"| {r['episodes_per_seed']} | {r['env_steps']} "
             f"| {r['updates']} | {r['sequential_s']:.1f} | {r['stacked_s']:.1f} "
             f"| {r['sequential_env_steps_per_s']:.0f} | {r['stacked_env_steps_per_s']:.0f} "
             f"| {r['sequential_updates_per_s']:.0f} | {r['stacked_updates_per_s']:.0f} "
@@ -230,12 +262,33 @@ def _loads(info: dict) -> str:
     return "not recorded" if not loads else " / ".join(f"{x:.1f}" for x in loads)
 
 
+def stacked_tag(args: argparse.Namespace) -> str:
+    """Result file stem: ``train_stacked`` for the default measurement (1 thread, the learner
+    preset's recipe), else with the threads and recipe that differ, so that runs sit side by
+    side in ``benchmarks/results``."""
+    parts = ["train_stacked"]
+    if (args.threads, args.seq_threads) != (1, 1):
+        parts.append(f"threads{args.seq_threads}-{args.threads}")
+    if args.recipe:
+        parts.append(args.recipe + ("_tuned" if args.tuned else ""))
+    return "_".join(parts)
+
+
 def main_stacked(args: argparse.Namespace) -> None:
-    torch.set_num_threads(1)
     runs = []
     load_before = os.getloadavg()
     for algorithm in args.algos.split(","):
-        r = measure_stacked(algorithm, args.scale, args.seeds, args.episodes, args.profile)
+        r = measure_stacked(
+            algorithm,
+            args.scale,
+            args.seeds,
+            args.episodes,
+            args.profile,
+            threads=args.threads,
+            seq_threads=args.seq_threads,
+            recipe=args.recipe,
+            tuned=args.tuned,
+        )
         print(
             f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
             f"{r['stacked_s']:7.1f} s  ratio {r['stacked_seeds_ratio']:.2f}x  "
@@ -255,8 +308,9 @@ def main_stacked(args: argparse.Namespace) -> None:
         "stacked_seeds_ratio": min(r["stacked_seeds_ratio"] for r in runs),
         "runs": runs,
     }
-    (out / "train_stacked.json").write_text(json.dumps(payload, indent=2) + "\n")
-    (out / "train_stacked.md").write_text(stacked_markdown(runs, info))
+    tag = stacked_tag(args)
+    (out / f"{tag}.json").write_text(json.dumps(payload, indent=2) + "\n")
+    (out / f"{tag}.md").write_text(stacked_markdown(runs, info, tag))
 
 
 def main() -> None:
@@ -275,6 +329,16 @@ def main() -> None:
         "--episodes", type=int, default=120, help="--stacked: training episodes per seed"
     )
     parser.add_argument("--profile", action="store_true", help="--stacked: cProfile the stack")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="--stacked: torch threads of the stack"
+    )
+    parser.add_argument(
+        "--seq-threads", type=int, default=1, help="--stacked: torch threads of the sequential runs"
+    )
+    parser.add_argument("--recipe", default=None, help="--stacked: learning recipe (e.g. v3)")
+    parser.add_argument(
+        "--tuned", action="store_true", help="--stacked: with the committed tuned settings"
+    )
     args = parser.parse_args()
     if args.stacked:
         if args.algos == parser.get_default("algos"):

@@ -16,10 +16,16 @@ Goals come from the project issues; where a goal is missed the section says so.
 """
 
 
+def _rank(stem: str) -> int:
+    """Position in ORDER; a variant such as ``train_stacked_threads1-2_v3`` sits right after its
+    family's section; anything else goes last."""
+    matches = [i for i, name in enumerate(ORDER) if stem == name or stem.startswith(name + "_")]
+    return max(matches, default=len(ORDER))
+
+
 def main() -> None:
     sections = sorted((ROOT / "benchmarks" / "results").glob("*.md"))
-    rank = {name: i for i, name in enumerate(ORDER)}
-    sections.sort(key=lambda p: (rank.get(p.stem, len(ORDER)), p.stem))
+    sections.sort(key=lambda p: (_rank(p.stem), p.stem))
     parts = [HEADER] + [p.read_text().strip() + "\n" for p in sections]
     (ROOT / "BENCHMARKS.md").write_text("\n".join(parts))
     print(f"wrote BENCHMARKS.md from {len(sections)} sections")
