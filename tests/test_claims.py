@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_figures import FakeCell, FakeScenario, write_sweep_cell
+from test_figures import FakeCell, FakeScenario, _write, write_sweep_cell
 
-from uavsearch import claims, figures, stats
+from uavsearch import claims, figures, results, stats
 from uavsearch.errors import ResultsError
 
 ACCURACIES = [0.4, 0.6, 0.8]
@@ -216,3 +216,51 @@ def test_claims_cli(dataset, tmp_path):
     )
     assert result.exit_code == 2 and "error: --results:" in result.output
     assert not (tmp_path / "x").exists()
+
+
+def _diagnostic_row(cell, evaluation: int, cells_per_slot: float) -> dict:
+    row = {f.name: math.nan for f in results.DIAGNOSTIC_SCHEMA if f.type == "double"}
+    row.update(
+        cell_id=cell.cell_id(),
+        algorithm=cell.algorithm,
+        seed=cell.seed,
+        evaluation=evaluation,
+        train_episodes_done=10 * evaluation,
+        env_steps=100 * evaluation,
+        cells_per_slot=cells_per_slot,
+    )
+    return row
+
+
+def test_search_section_reads_the_last_evaluation_of_each_seed(dataset, monkeypatch):
+    """Every learner searches? cells_per_slot of each seed's *last* evaluation against 0.6; an
+    algorithm without diagnostics is absent, not counted as failing."""
+    root, _spec = dataset
+    share = {"ma_sd3": 0.7, "ma_td3": 0.5}  # MA-DDPG and SD3 (joint): no diagnostics stored
+    for cell in figures.load_spec_cells(None, "quick"):
+        if cell.algorithm not in share:
+            continue
+        value = share[cell.algorithm] + (0.15 if cell.seed == 0 else 0.0)  # seed 0 passes both
+        rows = [_diagnostic_row(cell, 0, 0.1), _diagnostic_row(cell, 1, value)]
+        table_path = root / "_diagnostics" / f"part-{cell.cell_id()}.parquet"
+        _write(table_path, rows, results.DIAGNOSTIC_SCHEMA, "diagnostics", cell)
+    report = _report(dataset)
+    entries = report.search["accuracy"]
+    assert {e["algorithm"] for e in entries} == {"ma_sd3", "ma_td3"}
+    assert len(entries) == 2 * len(ACCURACIES)
+    for e in entries:
+        assert e["seeds"] == len(SEEDS)
+        assert e["min"] == pytest.approx(share[e["algorithm"]])  # the early 0.1 is ignored
+        assert e["max"] == pytest.approx(share[e["algorithm"]] + 0.15)
+        assert e["seeds_met"] == (len(SEEDS) if e["algorithm"] == "ma_sd3" else 1)
+    text = claims.claims_markdown(report)
+    assert "Every seed at every value: MA-SD3." in text
+    assert "| MA-SD3 | **0.70-0.85 (6/6)** |" in text
+    assert "| MA-TD3 | 0.50-0.65 (1/6) |" in text
+    assert json.loads(json.dumps(report.to_dict()))["search"]["accuracy"] == entries
+
+
+def test_no_diagnostics_no_search_section(dataset):
+    report = _report(dataset)
+    assert report.search == {"accuracy": []}
+    assert "Every learner searches?" not in claims.claims_markdown(report)

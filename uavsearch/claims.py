@@ -10,6 +10,10 @@ paired-bootstrap CI, the paired t-test on log uncertainty and the exact Wilcoxon
 Holm-corrected across the sweep's values, and a one-line verdict that states disagreement as
 plainly as agreement.
 
+Beside the comparisons, the report checks issue 8's "every learner searches" from the stored
+learning diagnostics: distinct cells per pair over slots at each seed's last evaluation, at
+least :data:`SEARCH_SHARE` (:func:`search_table`).
+
 Shapes: one :class:`ComparisonRow` per (sweep, baseline, x); per-seed arrays are ``[S]``.
 """
 
@@ -38,6 +42,9 @@ CLAIM_SWEEPS = ("convergence", "accuracy", "pairs", "jammer")
 #: sweep -> the scenario axis its rows are keyed by (the convergence spec holds one cell)
 CLAIM_AXES = {**figures.SWEEP_AXES, "convergence": "detection_accuracy"}
 ALPHA = 0.05
+#: issue 8, "every learner searches": distinct cells per pair >= this share of its slots at the
+#: end of training (diagnostics column ``cells_per_slot`` of the last evaluation)
+SEARCH_SHARE = 0.6
 _VALUE_WORDS = {
     "convergence": ("cell", "cells"),
     "accuracy": ("accuracy", "accuracies"),
@@ -122,6 +129,8 @@ class ClaimsReport:
     absent_sweeps: list[str] = field(default_factory=list)
     #: sweep -> one entry per x: mean final U per algorithm next to both lower bounds
     bounds: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    #: sweep -> one entry per (algorithm, x): cells per slot at the last evaluation over seeds
+    search: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -136,6 +145,8 @@ class ClaimsReport:
             "absent_sweeps": self.absent_sweeps,
             "bounds": self.bounds,
             "tight_bound_assumes": figures.TIGHT_BOUND_TEXT,
+            "search_share": SEARCH_SHARE,
+            "search": self.search,
             "verdicts": [v.to_dict() for v in self.verdicts],
             "rows": [r.to_dict() for r in self.rows],
         }
@@ -311,6 +322,8 @@ def build_claims(
     missing: dict[str, int] = {}
     absent: list[str] = []
     bounds: dict[str, list[dict[str, Any]]] = {}
+    search: dict[str, list[dict[str, Any]]] = {}
+    diagnostics = results.load_diagnostics(results_dir, strict=False)
     for sweep in CLAIM_SWEEPS:
         spec = Path(paths[sweep])
         if sweep != "accuracy" and not spec.is_file():
@@ -333,11 +346,46 @@ def build_claims(
             bounds[sweep] = bound_table(final, per_seed, sweep)
         except ResultsError:  # the other axes are not fixed in this sweep: no single bound
             bounds[sweep] = []
+        search[sweep] = search_table(final, diagnostics, CLAIM_AXES[sweep])
         for baseline in COMPARED:
             mine = [r for r in sweep_rows if r.baseline == baseline]
             if mine or (sweep == "accuracy" and baseline in PAPER_REDUCTIONS):
                 verdicts.append(verdict_for(mine, sweep, baseline))
-    return ClaimsReport(str(results_dir), scale, specs, rows, verdicts, missing, absent, bounds)
+    return ClaimsReport(
+        str(results_dir), scale, specs, rows, verdicts, missing, absent, bounds, search
+    )
+
+
+def search_table(final: pd.DataFrame, diagnostics: pd.DataFrame, axis: str) -> list[dict[str, Any]]:
+    """Per (algorithm, x): ``cells_per_slot`` (distinct cells per pair / slots) at each seed's
+    last evaluation, its range and mean over seeds, and how many seeds reach SEARCH_SHARE.
+
+    ``final``: the sweep's final-evaluation rows (their cells and axis values); cells without
+    stored diagnostics (parts written before diagnostics existed) are left out, so an entry's
+    ``seeds`` can be fewer than the sweep's, and a sweep with none gives ``[]``."""
+    cells = final[["cell_id", "algorithm", "seed", axis]].drop_duplicates("cell_id")
+    diag = diagnostics[diagnostics["cell_id"].isin(cells["cell_id"])]
+    if diag.empty:
+        return []
+    last = diag[diag.groupby("cell_id")["evaluation"].transform("max") == diag["evaluation"]]
+    last = last[["cell_id", "cells_per_slot"]].merge(cells, on="cell_id").dropna()
+    order = {a: i for i, a in enumerate(figures._ordered(last["algorithm"].unique()))}
+    out: list[dict[str, Any]] = []
+    for (algorithm, x), group in last.groupby(["algorithm", axis]):
+        share = group.sort_values("seed")["cells_per_slot"].to_numpy(dtype=float)
+        out.append(
+            {
+                "algorithm": str(algorithm),
+                "x": float(x),
+                "seeds": int(share.size),
+                "min": float(share.min()),
+                "mean": float(share.mean()),
+                "max": float(share.max()),
+                "seeds_met": int((share >= SEARCH_SHARE).sum()),
+            }
+        )
+    out.sort(key=lambda e: (order[e["algorithm"]], e["x"]))
+    return out
 
 
 def bound_table(final: pd.DataFrame, per_seed: pd.DataFrame, sweep: str) -> list[dict[str, Any]]:
@@ -449,7 +497,56 @@ def claims_markdown(report: ClaimsReport) -> str:
                 f"{e['mean_u'][a]:.4g}" if a in e["mean_u"] else "–" for a in algorithms
             )
             lines.append(f"| {e['x']:g} | {values} | {e['bound']:.3g} | {e['tight_bound']:.3g} |")
+    lines += _search_markdown(report)
     return "\n".join(lines) + "\n"
+
+
+def _search_markdown(report: ClaimsReport) -> list[str]:
+    """The "every learner searches" section: a table per sweep, algorithms x values."""
+    if not any(report.search.values()):
+        return []
+    lines = [
+        "",
+        "## Every learner searches? Cells per pair over slots at the end of training",
+        "",
+        f"Target (issue 8): distinct cells per pair >= {SEARCH_SHARE:g} x its slots, at each "
+        "seed's last evaluation (diagnostics column `cells_per_slot`, "
+        "`results.load_diagnostics`). Entries: min-max over seeds (seeds at or above the "
+        "target / seeds); bold where every seed reaches it. The start cell counts, so episodes of "
+        "a few slots can exceed 1; on the 100-cell map the share falls with the episode's "
+        "length (a pair that flies more slots than there are cells left must revisit), so it "
+        "compares runs of similar length only.",
+    ]
+    for sweep, entries in report.search.items():
+        if not entries:
+            continue
+        xs = sorted({e["x"] for e in entries})
+        by = {(e["algorithm"], e["x"]): e for e in entries}
+        algorithms = list(dict.fromkeys(e["algorithm"] for e in entries))
+        met = [a for a in algorithms if all(by[(a, x)]["seeds_met"] == by[(a, x)]["seeds"]
+                                            for x in xs if (a, x) in by)]  # fmt: skip
+        lines += [
+            "",
+            f"### {_heading(sweep)} ({CLAIM_AXES[sweep]})",
+            "",
+            "Every seed at every value: "
+            + (", ".join(figures.LABELS.get(a, a) for a in met) if met else "none")
+            + ".",
+            "",
+            "| algorithm | " + " | ".join(f"{x:g}" for x in xs) + " |",
+            "|---" * (len(xs) + 1) + "|",
+        ]
+        for a in algorithms:
+            cells = []
+            for x in xs:
+                e = by.get((a, x))
+                if e is None:
+                    cells.append("–")
+                    continue
+                text = f"{e['min']:.2f}-{e['max']:.2f} ({e['seeds_met']}/{e['seeds']})"
+                cells.append(f"**{text}**" if e["seeds_met"] == e["seeds"] else text)
+            lines.append(f"| {figures.LABELS.get(a, a)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def write_claims(
