@@ -13,9 +13,10 @@ must be identical (checked). Writes ``train_stacked.json`` (key ``stacked_seeds_
 
     python benchmarks/bench_train.py [--scale quick] [--algos ma_sd3,greedy,...] [--seed 0]
     python benchmarks/bench_train.py --stacked [--algos ma_sd3] [--seeds 10] [--episodes 120]
-        [--threads 1] [--seq-threads 1] [--recipe v3 [--tuned]]
+        [--threads 1[,2]] [--seq-threads 1] [--recipe v3 [--tuned]]
 
-``--threads``/``--seq-threads`` set the torch threads of the stack and of the sequential runs;
+``--threads`` (a stack per entry) / ``--seq-threads`` set the torch threads of the stack and of
+the sequential runs;
 ``--recipe``/``--tuned`` measure a learning recipe's workload (long episodes). Runs other than
 the default write ``train_stacked_<threads>_<recipe>.{json,md}`` beside the default's files.
 """
@@ -164,11 +165,13 @@ def measure_stacked(
     episodes: int | None,
     profile: bool,
     *,
-    threads: int = 1,
+    threads: tuple[int, ...] = (1,),
     seq_threads: int = 1,
     recipe: str | None = None,
     tuned: bool = False,
-) -> dict:
+) -> list[dict]:
+    """Sequential runs once (``seq_threads`` torch threads), then the stack once per entry of
+    ``threads``: one result per stacked thread count, all against the same sequential time."""
     cfgs = [
         train.RunConfig.from_scale(algorithm, scale, s, budget=episodes, recipe=recipe, tuned=tuned)
         for s in range(seeds)
@@ -177,43 +180,46 @@ def measure_stacked(
     t0 = time.perf_counter()
     sequential = [train.run(c) for c in cfgs]
     seq_s = time.perf_counter() - t0
-    torch.set_num_threads(threads)
-    profiler = cProfile.Profile() if profile else None
-    t0 = time.perf_counter()
-    if profiler is not None:
-        profiler.enable()
-    stack = train.run_stack(cfgs)
-    if profiler is not None:
-        profiler.disable()
-    stack_s = time.perf_counter() - t0
-    steps = [r.episodes[-1]["env_steps"] for r in stack]
-    updates = sum(_updates(c, n) for c, n in zip(cfgs, steps, strict=True))
-    out = {
-        "algorithm": algorithm,
-        "scale": scale,
-        "seeds": seeds,
-        "episodes_per_seed": cfgs[0].budget,
-        "recipe": recipe or "default",
-        "tuned": tuned,
-        "threads_stacked": threads,
-        "threads_sequential": seq_threads,
-        "env_steps": sum(steps),
-        "updates": updates,
-        "sequential_s": seq_s,
-        "stacked_s": stack_s,
-        "sequential_env_steps_per_s": sum(steps) / seq_s,
-        "stacked_env_steps_per_s": sum(steps) / stack_s,
-        "sequential_updates_per_s": updates / seq_s,
-        "stacked_updates_per_s": updates / stack_s,
-        "stacked_seeds_ratio": seq_s / stack_s,
-        "identical_rows": all(
-            _same(a.episodes, b.episodes) for a, b in zip(sequential, stack, strict=True)
-        ),
-    }
-    if profiler is not None:
-        buf = io.StringIO()
-        pstats.Stats(profiler, stream=buf).sort_stats("tottime").print_stats(25)
-        out["profile_tottime_top25"] = buf.getvalue().splitlines()
+    out = []
+    for n_threads in threads:
+        torch.set_num_threads(n_threads)
+        profiler = cProfile.Profile() if profile else None
+        t0 = time.perf_counter()
+        if profiler is not None:
+            profiler.enable()
+        stack = train.run_stack(cfgs)
+        if profiler is not None:
+            profiler.disable()
+        stack_s = time.perf_counter() - t0
+        steps = [r.episodes[-1]["env_steps"] for r in stack]
+        updates = sum(_updates(c, n) for c, n in zip(cfgs, steps, strict=True))
+        run = {
+            "algorithm": algorithm,
+            "scale": scale,
+            "seeds": seeds,
+            "episodes_per_seed": cfgs[0].budget,
+            "recipe": recipe or "default",
+            "tuned": tuned,
+            "threads_stacked": n_threads,
+            "threads_sequential": seq_threads,
+            "env_steps": sum(steps),
+            "updates": updates,
+            "sequential_s": seq_s,
+            "stacked_s": stack_s,
+            "sequential_env_steps_per_s": sum(steps) / seq_s,
+            "stacked_env_steps_per_s": sum(steps) / stack_s,
+            "sequential_updates_per_s": updates / seq_s,
+            "stacked_updates_per_s": updates / stack_s,
+            "stacked_seeds_ratio": seq_s / stack_s,
+            "identical_rows": all(
+                _same(a.episodes, b.episodes) for a, b in zip(sequential, stack, strict=True)
+            ),
+        }
+        if profiler is not None:
+            buf = io.StringIO()
+            pstats.Stats(profiler, stream=buf).sort_stats("tottime").print_stats(25)
+            run["profile_tottime_top25"] = buf.getvalue().splitlines()
+        out.append(run)
     return out
 
 
@@ -253,7 +259,13 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
         )
     worst = min(r["stacked_seeds_ratio"] for r in runs)
     verdict = "meets" if worst >= STACKED_GOAL else "MISSES"
+    best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
     lines += ["", f"Smallest ratio {worst:.2f}x: {verdict} the >= {STACKED_GOAL:.0f}x goal."]
+    if len(runs) > 1:
+        lines[-1] += (
+            f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, "
+            f"{best.get('threads_stacked', 1)} threads in the stack)."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -267,8 +279,8 @@ def stacked_tag(args: argparse.Namespace) -> str:
     preset's recipe), else with the threads and recipe that differ, so that runs sit side by
     side in ``benchmarks/results``."""
     parts = ["train_stacked"]
-    if (args.threads, args.seq_threads) != (1, 1):
-        parts.append(f"threads{args.seq_threads}-{args.threads}")
+    if (args.threads, args.seq_threads) != ((1,), 1):
+        parts.append(f"threads{args.seq_threads}-" + "+".join(map(str, args.threads)))
     if args.recipe:
         parts.append(args.recipe + ("_tuned" if args.tuned else ""))
     return "_".join(parts)
@@ -278,7 +290,7 @@ def main_stacked(args: argparse.Namespace) -> None:
     runs = []
     load_before = os.getloadavg()
     for algorithm in args.algos.split(","):
-        r = measure_stacked(
+        measured = measure_stacked(
             algorithm,
             args.scale,
             args.seeds,
@@ -289,15 +301,16 @@ def main_stacked(args: argparse.Namespace) -> None:
             recipe=args.recipe,
             tuned=args.tuned,
         )
-        print(
-            f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
-            f"{r['stacked_s']:7.1f} s  ratio {r['stacked_seeds_ratio']:.2f}x  "
-            f"same rows {r['identical_rows']}",
-            flush=True,
-        )
-        for line in r.get("profile_tottime_top25", [])[:45]:
-            print(line)
-        runs.append(r)
+        for r in measured:
+            print(
+                f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
+                f"({r['threads_stacked']} threads) {r['stacked_s']:7.1f} s  ratio "
+                f"{r['stacked_seeds_ratio']:.2f}x  same rows {r['identical_rows']}",
+                flush=True,
+            )
+            for line in r.get("profile_tottime_top25", [])[:45]:
+                print(line)
+        runs += measured
     info = machine()
     info["load_average_1m_before_after"] = [load_before[0], os.getloadavg()[0]]
     out = Path(args.out)
@@ -330,7 +343,10 @@ def main() -> None:
     )
     parser.add_argument("--profile", action="store_true", help="--stacked: cProfile the stack")
     parser.add_argument(
-        "--threads", type=int, default=1, help="--stacked: torch threads of the stack"
+        "--threads",
+        type=lambda text: tuple(int(t) for t in text.split(",")),
+        default=(1,),
+        help="--stacked: torch threads of the stack, comma-separated (one stack each)",
     )
     parser.add_argument(
         "--seq-threads", type=int, default=1, help="--stacked: torch threads of the sequential runs"
