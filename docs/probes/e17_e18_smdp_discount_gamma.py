@@ -5,11 +5,12 @@ mode=smdp: the stored 'done' becomes 1 - (1-d) gamma^(slot_s/tau_ref - 1), so th
   tau_ref = ref seconds (default 240/116, greedy_local's mean slot at the default cell).
 mode=gamma: gamma overridden (value=...), nothing else changed.
 """
-import json, sys, time, collections
+import sys, time
 import numpy as np
 import torch
 torch.set_num_threads(1)
 from uavsearch import stacked, train as T
+from _summary import summary  # docs/probes/_summary.py (run from this folder or with it on sys.path)
 
 V = dict(a.split("=", 1) for a in sys.argv[1:])
 mode = V.pop("mode", "smdp")
@@ -49,22 +50,4 @@ for s in seeds:
 print("gamma", cfgs[0].learner.gamma, "mode", mode, flush=True)
 t0 = time.time()
 res = T.run_stack(cfgs)
-finals, diag = [], []
-for r in res:
-    ev = [e for e in r.episodes if e["phase"] == "eval"]
-    end = max(e["train_episodes_done"] for e in ev)
-    f = [e for e in ev if e["train_episodes_done"] == end]
-    finals.append(sum(e["avg_uncertainty"] for e in f) / len(f))
-    d = r.diagnostics[-1]
-    dg = sum(d.get(f"direction_share_{x}", 0.0) for x in ("NE", "SE", "SW", "NW"))
-    diag.append({"slots": round(d["slots"], 1), "diagonal": round(dg, 3),
-                 "reversal": round(d["reversal_share"], 3), "cells_per_slot": round(d["cells_per_slot"], 3),
-                 "lam_u": round(d["mean_offload_uav"], 3), "lam_v": round(d["mean_offload_gv"], 3)})
-curve = collections.defaultdict(list)
-for r in res:
-    for e in r.episodes:
-        if e["phase"] == "eval":
-            curve[e["train_episodes_done"]].append(e["avg_uncertainty"])
-print(json.dumps({"mode": mode, "value": value, "ref": tau_ref, "seeds": seeds, "wall": round(time.time() - t0),
-                  "finals": [round(x, 4) for x in finals], "mean": round(float(np.mean(finals)), 4),
-                  "curve": {k: round(float(np.mean(v)), 3) for k, v in sorted(curve.items())}, "diag": diag}))
+print(summary(res, mode=mode, value=value, ref=tau_ref, seeds=seeds, wall=round(time.time() - t0)))
