@@ -310,8 +310,8 @@ def build_claims(
     ``spec_paths``: sweep -> spec file (default ``sweeps/<sweep>.toml``). The accuracy sweep is
     required; convergence (the default cell), pairs and jammer are used when their spec file
     exists and any of their cells are in the folder. Missing cells are counted in the report,
-    not fatal. A spec that trains only MA-SD3 off the default cell (``sweeps/recipe_v3_tuned/``)
-    gives "cannot compare" for the learners on its grid and their comparison at the default cell.
+    not fatal. A spec that trains only MA-SD3 off the default cell gives "cannot compare" for
+    the learners on its grid and their comparison at the default cell.
     """
     paths = dict(spec_paths or {})
     for sweep in CLAIM_SWEEPS:
