@@ -322,8 +322,7 @@ def build_claims(
     missing: dict[str, int] = {}
     absent: list[str] = []
     bounds: dict[str, list[dict[str, Any]]] = {}
-    search: dict[str, list[dict[str, Any]]] = {}
-    diagnostics = results.load_diagnostics(results_dir, strict=False)
+    finals: dict[str, pd.DataFrame] = {}
     for sweep in CLAIM_SWEEPS:
         spec = Path(paths[sweep])
         if sweep != "accuracy" and not spec.is_file():
@@ -346,11 +345,14 @@ def build_claims(
             bounds[sweep] = bound_table(final, per_seed, sweep)
         except ResultsError:  # the other axes are not fixed in this sweep: no single bound
             bounds[sweep] = []
-        search[sweep] = search_table(final, diagnostics, CLAIM_AXES[sweep])
+        finals[sweep] = final
         for baseline in COMPARED:
             mine = [r for r in sweep_rows if r.baseline == baseline]
             if mine or (sweep == "accuracy" and baseline in PAPER_REDUCTIONS):
                 verdicts.append(verdict_for(mine, sweep, baseline))
+    # read once the folder is known to hold the sweeps (its errors come from load_inputs)
+    diagnostics = results.load_diagnostics(results_dir, strict=False)
+    search = {sweep: search_table(f, diagnostics, CLAIM_AXES[sweep]) for sweep, f in finals.items()}
     return ClaimsReport(
         str(results_dir), scale, specs, rows, verdicts, missing, absent, bounds, search
     )
