@@ -259,9 +259,9 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
         )
     worst = min(r["stacked_seeds_ratio"] for r in runs)
     verdict = "meets" if worst >= STACKED_GOAL else "MISSES"
-    best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
     lines += ["", f"Smallest ratio {worst:.2f}x: {verdict} the >= {STACKED_GOAL:.0f}x goal."]
     if len(runs) > 1:
+        best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
         lines[-1] += (
             f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, "
             f"{best.get('threads_stacked', 1)} threads in the stack)."

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from test_figures import FakeCell, FakeScenario, _write, write_sweep_cell
+from test_results_damaged import _diagnostic_row
 
 from uavsearch import claims, figures, results, stats
 from uavsearch.errors import ResultsError
@@ -218,21 +219,7 @@ def test_claims_cli(dataset, tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def _diagnostic_row(cell, evaluation: int, cells_per_slot: float) -> dict:
-    row = {f.name: math.nan for f in results.DIAGNOSTIC_SCHEMA if f.type == "double"}
-    row.update(
-        cell_id=cell.cell_id(),
-        algorithm=cell.algorithm,
-        seed=cell.seed,
-        evaluation=evaluation,
-        train_episodes_done=10 * evaluation,
-        env_steps=100 * evaluation,
-        cells_per_slot=cells_per_slot,
-    )
-    return row
-
-
-def test_search_section_reads_the_last_evaluation_of_each_seed(dataset, monkeypatch):
+def test_search_section_reads_the_last_evaluation_of_each_seed(dataset):
     """Every learner searches? cells_per_slot of each seed's *last* evaluation against 0.6; an
     algorithm without diagnostics is absent, not counted as failing."""
     root, _spec = dataset
@@ -241,7 +228,10 @@ def test_search_section_reads_the_last_evaluation_of_each_seed(dataset, monkeypa
         if cell.algorithm not in share:
             continue
         value = share[cell.algorithm] + (0.15 if cell.seed == 0 else 0.0)  # seed 0 passes both
-        rows = [_diagnostic_row(cell, 0, 0.1), _diagnostic_row(cell, 1, value)]
+        rows = [
+            {**_diagnostic_row(cell, 0), "cells_per_slot": 0.1},
+            {**_diagnostic_row(cell, 1), "cells_per_slot": value},
+        ]
         table_path = root / "_diagnostics" / f"part-{cell.cell_id()}.parquet"
         _write(table_path, rows, results.DIAGNOSTIC_SCHEMA, "diagnostics", cell)
     report = _report(dataset)

@@ -30,7 +30,7 @@ import numpy as np
 import pandas as pd
 
 from uavsearch import provenance, stats
-from uavsearch.errors import UserInputError
+from uavsearch.errors import OVERWRITE_HINT, UserInputError
 
 #: Recipe elements -> the LearnerConfig fields that make them up. Removing an element sets its
 #: fields to the values of the paper-literal preset.
@@ -253,12 +253,12 @@ def check_overwrite(
     md, js = out / "ablation.md", out / "ablation.json"
     if overwrite or not (md.exists() or js.exists()):
         return
-    from uavsearch.figures import OVERWRITE_HINT as hint
-
     try:
         record = json.loads(js.read_text())
     except (OSError, ValueError):
-        raise UserInputError("out", f"{md} exists without a readable {js.name}; {hint}") from None
+        raise UserInputError(
+            "out", f"{md} exists without a readable {js.name}; {OVERWRITE_HINT}"
+        ) from None
     wanted = {"algorithm": algorithm, "scale": scale, "recipe": recipe}
     differs = [
         f"{key} {record.get(key)!r} (not {value!r})"
@@ -269,7 +269,9 @@ def check_overwrite(
     if recorded is not None and recorded != asked:
         differs.append(f"seeds {recorded} (not {asked})")
     if differs:
-        raise UserInputError("out", f"{js} holds the ablation of {', '.join(differs)}; {hint}")
+        raise UserInputError(
+            "out", f"{js} holds the ablation of {', '.join(differs)}; {OVERWRITE_HINT}"
+        )
 
 
 def write_table(

@@ -6,6 +6,9 @@ Every layer raises :class:`UserInputError` (or a subclass) for bad input; the CL
 
 from __future__ import annotations
 
+#: how every refusal to replace an output ends (figures, claims, reproduce, ablation)
+OVERWRITE_HINT = "pass --overwrite to replace it, or choose another --out"
+
 
 class UserInputError(ValueError):
     """Bad user input: a config value out of range, an unknown name, a malformed file."""

@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 from uavsearch import provenance, results, stats
-from uavsearch.errors import ResultsError, UserInputError
+from uavsearch.errors import OVERWRITE_HINT, ResultsError, UserInputError
 
 FIGURES = ("convergence", "accuracy", "pairs", "jammer", "beta", "trajectory")
 SWEEP_FIGURES = ("accuracy", "pairs", "jammer", "beta")
@@ -1121,10 +1121,6 @@ def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
         if not path.is_file() or sha256_file(path) != part["sha256"]:
             return False
     return True
-
-
-#: how every refusal to replace an output ends (figures, claims, reproduce, ablation)
-OVERWRITE_HINT = "pass --overwrite to replace it, or choose another --out"
 
 
 def _spec_key(path: str | Path) -> str:
