@@ -205,13 +205,29 @@ def spy(monkeypatch) -> list[SpyLearner]:
 def test_one_act_store_update_call_per_iteration_for_the_whole_stack(spy):
     cfgs = [cfg_for("ma_sd3", s, budget=2) for s in SEEDS]
     results = run_stack(cfgs)
-    calls = spy[0]
     steps = [r.episodes[-1]["env_steps"] for r in results]
-    assert len(calls.updates) == len(calls.stores) == len(calls.acts) == max(steps)
-    assert set(calls.acts) == {(3, 1)}  # [S, B=1] per iteration
-    # a seed leaves the mask once its budget is spent
-    assert np.array(calls.updates).sum(0).tolist() == steps
-    assert np.array([a for _, a in calls.stores]).sum(0).tolist() == steps
+    assert sorted(steps) == sorted(set(steps))  # the seeds finish one after another
+    # a finished seed leaves the learner: the stack is rebuilt from the others' states
+    assert [c.inner.seeds for c in spy] == [SEEDS, *_shrinking(SEEDS, steps)]
+    iterations = 0
+    trained = dict.fromkeys(SEEDS, 0)  # iterations in which a seed acted, stored and updated
+    for calls in spy:
+        assert len(calls.updates) == len(calls.stores) == len(calls.acts)
+        assert set(calls.acts) == {(len(calls.inner.seeds), 1)}  # [S_live, B=1] per iteration
+        iterations += len(calls.updates)
+        masks = np.array(calls.updates).sum(0).tolist()
+        active = np.array([a for _, a in calls.stores]).sum(0).tolist()
+        assert masks == active
+        for seed, n in zip(calls.inner.seeds, masks, strict=True):
+            trained[seed] += n
+    assert iterations == max(steps)
+    assert [trained[s] for s in SEEDS] == steps
+
+
+def _shrinking(seeds: tuple[int, ...], steps: list[int]) -> list[tuple[int, ...]]:
+    """The learners' seeds after each finish (the last seed's finish ends the run)."""
+    order = sorted(range(len(seeds)), key=lambda i: steps[i])
+    return [tuple(seeds[i] for i in sorted(order[k:])) for k in range(1, len(seeds))]
 
 
 def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch, spy):
@@ -228,12 +244,17 @@ def test_max_slots_truncation_is_not_stored_as_terminal(monkeypatch, spy):
     cfgs = [cfg_for("ma_td3", s, budget=3, max_slots=2) for s in SEEDS]
     run_stack(cfgs)
     train_trunc = [t for t in truncated if t.shape == (3,)]  # eval envs have 2 rows
-    stores = spy[0].stores
+    # the training env keeps its 3 rows; each learner stores the rows of its seeds
+    stores = [
+        (done, active, [SEEDS.index(seed) for seed in calls.inner.seeds])
+        for calls in spy
+        for done, active in calls.stores
+    ]
     assert len(train_trunc) == len(stores)
     n_truncated = 0
-    for (done, active), trunc in zip(stores, train_trunc, strict=True):
-        n_truncated += int((trunc & active).sum())
-        assert not (done & trunc).any()
+    for (done, active, rows), trunc in zip(stores, train_trunc, strict=True):
+        n_truncated += int((trunc[rows] & active).sum())
+        assert not (done & trunc[rows]).any()
     assert n_truncated > 0
 
 

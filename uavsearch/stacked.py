@@ -4,7 +4,10 @@ S runs that differ only in their seed train together: seed s's training episodes
 one ``BatchedSearchEnv(B=S)`` and one stacked learner holds every seed's networks, optimisers,
 replay buffer and generators. Per iteration: one ``act`` for the seeds still training, one env
 step, one ``store``, one ``update``. A seed whose episode ended resets its own row (reset seed
-``train_reset_seed(seed, episode)``); a seed whose budget is spent leaves the seed mask.
+``train_reset_seed(seed, episode)``); a seed whose budget is spent leaves the learner: the
+stack is rebuilt from the per-seed states of the seeds still training (``_compact``), so the
+updates of a partly finished stack cost what its training seeds cost (its env row runs a
+placeholder episode that nothing reads).
 
 Each seed keeps the single-run schedule of ``train`` (evaluate before training, every
 ``eval_every`` of *its* training episodes and at its end, checkpoint every ``checkpoint_every``
@@ -133,19 +136,49 @@ class _Stack:
         self.n_agents, self.obs_dim, self.state_dim = probe.n_agents, probe.obs_dim, probe.state_dim
         self.action_dim = TRAJECTORY_ACTION_DIM if self.trajectory_only else probe.action_dim
         self.learner: Any = None
+        self.live = list(range(s))  # seed indices in the learner, in its slot order
+        self.slot = {i: i for i in self.live}  # seed index -> learner slot
+        self.compactions = 0
+        self._spec = None
         if self.is_baseline:
             for seed in self.seeds:
                 seed.policy = make_policy(cfg.algorithm, self._eval_env(1), seed.cfg.seed)
         else:
             assert lc is not None
-            spec = EnvSpec(self.n_agents, self.obs_dim, self.state_dim, probe.action_dim)
-            self.learner = make_stacked_learner(
-                cfg.algorithm, spec, lc, [c.seed for c in self.cfgs], cfg.device
-            )
+            self._spec = EnvSpec(self.n_agents, self.obs_dim, self.state_dim, probe.action_dim)
+            self.learner = self._make_learner(self.live)
         self.train_env = None if self.is_baseline else self._env(s)
         self.heuristic = None
         if self.warmup == "heuristic" and self.train_env is not None:
             self.heuristic = make_policy(HEURISTIC_POLICY, self.train_env, 0)
+
+    # ------------------------------------------------------------------ the learner
+    def _make_learner(self, indices: list[int]) -> Any:
+        cfg = self.cfg
+        assert cfg.learner is not None and self._spec is not None
+        seeds = [self.cfgs[i].seed for i in indices]
+        return make_stacked_learner(cfg.algorithm, self._spec, cfg.learner, seeds, cfg.device)
+
+    def _compact(self) -> None:
+        """Drop the seeds that no longer train from the learner (DESIGN.md decision 9).
+
+        The new stack holds the training seeds' per-seed states (``seed_state_dict``, the
+        checkpoint's exact state), so each seed continues bit for bit: a seed's numbers do not
+        depend on which other seeds share the stack.
+        """
+        keep = [i for i in self.live if self.seeds[i].training]
+        if not keep or len(keep) == len(self.live):
+            return
+        old, new = self.learner, self._make_learner(keep)
+        for j, i in enumerate(keep):
+            new.load_seed_state_dict(j, old.seed_state_dict(self.slot[i]))
+        self.learner, self.live = new, keep
+        self.slot = {i: j for j, i in enumerate(keep)}
+        self.compactions += 1
+
+    def _live_mask(self, mask: np.ndarray) -> np.ndarray:
+        """[S] bool over seeds -> [S_live] over the learner's slots."""
+        return np.asarray(mask, dtype=bool)[self.live]
 
     # ------------------------------------------------------------------ envs
     def _env(self, batch: int) -> BatchedSearchEnv:
@@ -188,42 +221,46 @@ class _Stack:
             self._episodes_ended(ended, progress, on_seed_done)
 
     def _run_learner(self, progress, on_seed_done) -> None:
-        env, learner = self.train_env, self.learner
+        env = self.train_env
         assert env is not None
         training = np.array([seed.training for seed in self.seeds])
         rows = np.flatnonzero(training)
         if rows.size == 0:
             return
-        # rows of seeds that do not train (finished in their checkpoint) run a placeholder
-        # episode that nothing reads (masked out of act / store / update)
+        self._compact()  # seeds finished in their checkpoints
+        # rows of seeds that do not train (finished) run a placeholder episode that nothing
+        # reads (not in the learner, or masked out of act / store / update)
         obs, state = env.reset(
             [self._reset_seed(seed) if seed.training else 0 for seed in self.seeds]
         )
         while training.any():
-            warm = np.asarray(learner.in_warmup, dtype=bool) & training
+            learner, live = self.learner, self.live
+            warm = np.zeros(self.n_seeds, dtype=bool)
+            warm[live] = np.asarray(learner.in_warmup, dtype=bool)
+            warm &= training
             stored = self._act_train(obs, state, training, warm)
             executed = env.trajectory_only_actions(stored) if self.trajectory_only else stored
             step = env.step(executed)
             terminal = step.done & ~np.asarray(step.info["truncated"], dtype=bool)
             learner.store(
-                obs[:, None],
-                state[:, None],
-                stored[:, None],
-                step.rewards[:, None],
-                step.obs[:, None],
-                step.state[:, None],
-                terminal[:, None],
-                training[:, None],
+                obs[live, None],
+                state[live, None],
+                stored[live, None],
+                step.rewards[live, None],
+                step.obs[live, None],
+                step.state[live, None],
+                terminal[live, None],
+                training[live, None],
             )
             for i in rows:
                 self.seeds[i].env_steps += 1
             try:
-                stats = learner.update(seed_mask=training)
+                stats = learner.update(seed_mask=self._live_mask(training))
             except DivergenceError as exc:
                 raise self._divergence(exc, training) from exc
-            for i in rows:
-                if stats[i]:
-                    self.seeds[i].add_losses(stats[i])
+            for j, index in enumerate(live):
+                if stats[j]:
+                    self.seeds[index].add_losses(stats[j])
             obs, state = step.obs, step.state
             ended_rows = np.flatnonzero(step.done & training)
             if ended_rows.size == 0:
@@ -243,6 +280,8 @@ class _Stack:
             if again.size:
                 obs, state = env.reset_rows(again, [self._reset_seed(self.seeds[i]) for i in again])
             rows = np.flatnonzero(training)
+            if rows.size:
+                self._compact()
 
     def _episodes_ended(self, ended: list[_Seed], progress, on_seed_done) -> None:
         """Schedule after a training episode of each seed in ``ended``: eval, checkpoint, report."""
@@ -275,8 +314,11 @@ class _Stack:
         mask = training & ~heuristic
         actions = np.zeros((s, n, a), dtype=np.float32)
         if mask.any():
-            out = self.learner.act(obs[:, None], state[:, None], explore=True, seed_mask=mask)
-            actions = np.asarray(out, dtype=np.float32)[:, 0].copy()
+            live = self.live
+            out = self.learner.act(
+                obs[live, None], state[live, None], explore=True, seed_mask=mask[live]
+            )
+            actions[live] = np.asarray(out, dtype=np.float32)[:, 0]
         if self.warmup == "local_offload" and not self.trajectory_only:
             for i in np.flatnonzero(warm):
                 force = self.seeds[i].warmup_rng.random((n, len(_OFFLOAD_DIMS)))
@@ -295,8 +337,8 @@ class _Stack:
         return actions
 
     def _divergence(self, exc: DivergenceError, training: np.ndarray) -> DivergenceError:
-        index = getattr(exc, "seed_index", None)
-        named = [self.seeds[int(index)]] if index is not None else None
+        index = getattr(exc, "seed_index", None)  # a learner slot
+        named = [self.seeds[self.live[int(index)]]] if index is not None else None
         if named is None:
             named = [s for s, t in zip(self.seeds, training, strict=True) if t]
         cfg = named[0].cfg
@@ -335,9 +377,10 @@ class _Stack:
         policy = group[0].policy
         if policy is not None:
             policy.reset(eval_seeds)
-        seed_mask = np.zeros(self.n_seeds, dtype=bool)
-        for seed in group:
-            seed_mask[seed.index] = True
+        seed_mask = np.zeros(len(self.live), dtype=bool)  # over the learner's slots
+        if policy is None:
+            for seed in group:
+                seed_mask[self.slot[seed.index]] = True
         t = 0
         while not bool(np.all(env.done)):
             running = ~env.done
@@ -377,16 +420,17 @@ class _Stack:
                 seed.maps = seed._map_rows(env, first_rows[j], eval_seeds[0])
 
     def _full(self, x: np.ndarray, group: list[_Seed]) -> np.ndarray:
-        """Eval-env rows [G*E, ...] -> the learner's layout [S, E, ...] (zeros for other seeds)."""
+        """Eval-env rows [G*E, ...] -> the learner's layout [S_live, E, ...] (zeros for other
+        seeds)."""
         e = self.cfg.eval_episodes
-        out = np.zeros((self.n_seeds, e, *x.shape[1:]), dtype=x.dtype)
+        out = np.zeros((len(self.live), e, *x.shape[1:]), dtype=x.dtype)
         for j, seed in enumerate(group):
-            out[seed.index] = x[j * e : (j + 1) * e]
+            out[self.slot[seed.index]] = x[j * e : (j + 1) * e]
         return out
 
     def _rows_of(self, x: np.ndarray, group: list[_Seed]) -> np.ndarray:
-        """The learner's [S, E, ...] -> eval-env rows [G*E, ...]."""
-        return np.concatenate([x[seed.index] for seed in group])
+        """The learner's [S_live, E, ...] -> eval-env rows [G*E, ...]."""
+        return np.concatenate([x[self.slot[seed.index]] for seed in group])
 
     def _act_eval(
         self, obs: np.ndarray, state: np.ndarray, group: list[_Seed], seed_mask: np.ndarray
@@ -459,7 +503,7 @@ class _Stack:
             return
         learner = None
         if self.learner is not None:
-            learner = _train._encode(self.learner.seed_state_dict(seed.index))
+            learner = _train._encode(self.learner.seed_state_dict(self.slot[seed.index]))
         payload = {
             "format": _train._CHECKPOINT_FORMAT,
             "cell_id": seed.cell_id,
@@ -491,7 +535,9 @@ class _Stack:
         if payload is None:
             return
         if self.learner is not None:
-            self.learner.load_seed_state_dict(seed.index, _train._decode(payload["learner"]))
+            self.learner.load_seed_state_dict(
+                self.slot[seed.index], _train._decode(payload["learner"])
+            )
         _train.restore_progress(seed, payload)
         loop = payload["loop"]
         seed.warmup_rng.bit_generator.state = json.loads(loop["warmup_rng"])

@@ -28,6 +28,7 @@ import torch
 
 from uavsearch.agents.config import EnvSpec, LearnerConfig
 from uavsearch.agents.networks import (
+    Joined,
     Layers,
     StackedMLP,
     critic_forward_samples,
@@ -488,7 +489,11 @@ class StackedLearner:
         return joint * (1.0 - own_mask) + own.unsqueeze(2) * own_mask
 
     def _q_own_action(
-        self, layers: Layers, state_actions: torch.Tensor, own: torch.Tensor, own_rows: torch.Tensor
+        self,
+        layers: Layers | Joined,
+        state_actions: torch.Tensor,
+        own: torch.Tensor,
+        own_rows: torch.Tensor,
     ) -> torch.Tensor:
         """Q_k(x, a_-k from the buffer, own_k): state_actions [M, Bm, D], own [M, Bm, A] -> [M, Bm].
 

@@ -25,6 +25,21 @@ from torch import nn
 Layers = list[tuple[torch.Tensor, torch.Tensor]]
 
 
+class Joined:
+    """Several stacked nets used as one stack of all their members, in order, without copying
+    their weights: a pass splits its input by member counts and concatenates the outputs. Each
+    member's bits are those of one stack (a member's result does not depend on the other members
+    of its matmul, module doc); e.g. both critics of SD3 scored in one call."""
+
+    def __init__(self, *parts: Layers) -> None:
+        self.parts = parts
+        self.sizes = [int(p[0][0].shape[0]) for p in parts]
+
+    def split(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """[sum(sizes), ...] -> one view per part."""
+        return torch.split(x, self.sizes)
+
+
 class StackedMLP(nn.Module):
     """``members`` MLPs in -> hidden... -> out with ReLU hidden layers, stored stacked.
 
@@ -94,8 +109,12 @@ def bmm(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.bmm(x, w)
 
 
-def mlp_forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
+def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
     """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
+    if isinstance(layers, Joined):
+        return torch.cat(
+            [mlp_forward(p, xi) for p, xi in zip(layers.parts, layers.split(x), strict=True)]
+        )
     last = len(layers) - 1
     for i, (w, b) in enumerate(layers):
         x = baddbmm(b, x, w)
@@ -109,7 +128,9 @@ def actor_forward(actor: StackedMLP, obs: torch.Tensor) -> torch.Tensor:
     return torch.tanh(actor(obs))
 
 
-def critic_forward(layers: Layers, state: torch.Tensor, joint_action: torch.Tensor) -> torch.Tensor:
+def critic_forward(
+    layers: Layers | Joined, state: torch.Tensor, joint_action: torch.Tensor
+) -> torch.Tensor:
     """Q(x, a_1..a_N): state [M, R, Ds], joint_action [M, R, N*A] -> q [M, R]."""
     return mlp_forward(layers, torch.cat((state, joint_action), dim=-1)).squeeze(-1)
 
@@ -119,7 +140,7 @@ GROUP_ELEMENTS = 1 << 18  # hidden activations per member group of a seed stack 
 
 
 def critic_forward_samples(
-    layers: Layers,
+    layers: Layers | Joined,
     context: torch.Tensor,
     own_actions: torch.Tensor,
     own_rows: torch.Tensor,
@@ -137,6 +158,16 @@ def critic_forward_samples(
     depend on how many seeds are stacked. Returns q [M, R, S].
     """
     m, r, s, a = own_actions.shape
+    if isinstance(layers, Joined):  # same chunks as one stack of all members
+        per_seed = m if members_per_seed is None else members_per_seed
+        split = zip(
+            layers.parts,
+            layers.split(context),
+            layers.split(own_actions),
+            layers.split(own_rows),
+            strict=True,
+        )
+        return torch.cat([critic_forward_samples(p, c, o, w, per_seed) for p, c, o, w in split])
     (w1, b1), rest = layers[0], layers[1:]
     h_context = baddbmm(b1, context, w1).unsqueeze(2)  # [M, R, 1, H1]
     w_own = w1[torch.arange(m, device=w1.device)[:, None], own_rows]  # [M, A, H1]
@@ -157,7 +188,11 @@ def critic_forward_samples(
             own = own_actions[lo:hi, :, start : start + chunk]
             c = own.shape[2]
             h_own = bmm(own.reshape(hi - lo, r * c, a), w_own[lo:hi])  # [G, R*c, H1]
-            h = torch.relu(h_own.view(hi - lo, r, c, -1) + h_context[lo:hi])
+            h = h_own.view(hi - lo, r, c, -1)
+            if hi - lo > 1:  # in place on the fresh matmul output (same ops, no copies)
+                h = torch.relu_(h.add_(h_context[lo:hi]))
+            else:
+                h = torch.relu(h + h_context[lo:hi])
             q.append(mlp_forward(g_rest, h.view(hi - lo, r * c, -1)).view(hi - lo, r, c))
         parts.append(q[0] if len(q) == 1 else torch.cat(q, dim=2))
     return parts[0] if len(parts) == 1 else torch.cat(parts)

@@ -20,6 +20,7 @@ from torch import nn
 from uavsearch.agents.base import Learner, Plan, StackedLearner, Stats
 from uavsearch.agents.config import EnvSpec, LearnerConfig
 from uavsearch.agents.networks import (
+    Joined,
     Layers,
     StackedMLP,
     actor_forward,
@@ -100,10 +101,9 @@ class StackedSD3(StackedLearner):
         m = self._m
         return [(w[i * m : (i + 1) * m], b[i * m : (i + 1) * m]) for w, b in net.layers()]
 
-    def _both_critics(self, detach: bool) -> Layers:
-        """Q^1 and Q^2 of all members as one [2M] stack (a copy of the weights)."""
-        layers = zip(self.critics[0].layers(detach), self.critics[1].layers(detach), strict=True)
-        return [(torch.cat((w1, w2)), torch.cat((b1, b2))) for (w1, b1), (w2, b2) in layers]
+    def _both_critics(self, detach: bool) -> Joined:
+        """Q^1 and Q^2 of all members as one [2M] stack (no copy of the weights)."""
+        return Joined(self.critics[0].layers(detach), self.critics[1].layers(detach))
 
     def _critic1_layers(self) -> Layers:
         return self.critics[0].layers(detach=True)
@@ -172,12 +172,17 @@ class StackedSD3(StackedLearner):
             context = torch.cat(
                 (batch.next_state, (next_joint * self._others_mask).flatten(2)), dim=-1
             )
-            q = critic_forward_samples(
-                self.critic_targets.layers(),
-                context.repeat(2, 1, 1),
-                own_samples.repeat(2, 1, 1, 1),
-                self._own_rows_twice,
-                2 * self.n_agents,
+            q = torch.cat(  # Q1' then Q2' on the same inputs; chunks as one [2M] stack
+                [
+                    critic_forward_samples(
+                        self.half_layers(self.critic_targets, h),
+                        context,
+                        own_samples,
+                        self._own_rows,
+                        2 * self.n_agents,
+                    )
+                    for h in HALVES
+                ]
             )  # [2M, Bm, K]
             q = q.view(2, m, bm, -1).amin(dim=0)  # min over both target critics per sample
             log_density = (
