@@ -273,6 +273,8 @@ def to_markdown(results: dict) -> str:
             "|---|---|---|---|---|---|---|---|---|---|",
         ]
         ceilings = []
+        stacked_rates: list[float] = []
+        peak_quick = 0.0
         for run, r in stacked:
             k = "cpu_" if r["timing_key"].startswith("cpu") else ""
             al, st = r["alone_ms"], r["stacked_ms"]
@@ -291,6 +293,9 @@ def to_markdown(results: dict) -> str:
                 rates = f"{alone:.1f} / {together:.1f}"
                 ceiling = f"{peak / alone:.1f}x"
                 ceilings.append((r, peak / alone))
+                if r["scale"] == "quick":
+                    stacked_rates.append(together)
+                    peak_quick = peak
             lines.append(
                 f"| {run['threads']} | {r['algorithm']} | {r['scale']} | {r['seeds']} | "
                 f"{al[k + 'min_ms']:.2f} / {al[k + 'median_ms']:.2f} | "
@@ -300,6 +305,7 @@ def to_markdown(results: dict) -> str:
         quick_ceilings = [(r, c) for r, c in ceilings if r["scale"] == "quick"]
         if quick_ceilings:
             best = max(c for _, c in quick_ceilings)
+            stacked_best = max(stacked_rates)
             lines += [
                 "",
                 "GFLOP/s = analytic FLOPs of one update (`update_flops`) x seeds / min CPU time. "
@@ -307,9 +313,15 @@ def to_markdown(results: dict) -> str:
                 "largest speed-up any stacking of the same FLOPs can give here, even at peak "
                 "efficiency ("
                 + "; ".join(f"{r['algorithm']} quick: {c:.1f}x" for r, c in quick_ceilings)
-                + f"). One quick seed's update already runs at 1/{best:.1f} of peak or better, "
-                f"so on this CPU stacked seeds cannot speed the updates up by more than "
-                f"{best:.1f}x: the issue's 5x goal needs fewer FLOPs per update or a GPU.",
+                + f"). One quick seed's update runs at 1/{best:.1f} of peak or better, so on "
+                f"this CPU stacked seeds cannot speed the updates up by more than {best:.1f}x"
+                + (
+                    ": the issue's 5x goal needs fewer FLOPs per update or a GPU."
+                    if best < 5
+                    else f". The stack reaches {stacked_best:.1f} GFLOP/s, "
+                    f"{100 * stacked_best / peak_quick:.0f} % of the peak: its small batched "
+                    "matmuls (64-wide layers) and elementwise ops run below the large-matmul peak."
+                ),
             ]
     lines += ["", "Goals (1 thread, quick sizes, CPU time):"]
     for r in quick:

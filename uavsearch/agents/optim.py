@@ -14,8 +14,8 @@ A seed's bits must not depend on the other seeds in the stack, so every element'
 not depend on its position in the tensor. Two kernels are used, each on the parameters where
 that holds:
 
-- torch's fused Adam (``torch._fused_adam_``, one pass over p, g, m, v: ~3x faster than the
-  elementwise ops below at quick sizes) on the parameters whose per-member size is a multiple of
+- torch's fused Adam (``torch._fused_adam_``, one pass over p, g, m, v: 3 ms against 11-22 ms
+  for the elementwise ops below on a 10-seed quick critic stack of 1M values) on the parameters whose per-member size is a multiple of
   ``FUSED_ALIGN`` elements. Its CPU kernel computes a vector body and a scalar tail that round
   differently, so an element's bits depend on whether it falls in the tail; with member
   segments a multiple of the vector width, a member's elements land on the same lanes whatever
