@@ -76,3 +76,24 @@ def test_detached_layers_give_no_parameter_gradient():
     x = torch.randn(3, 4, 9, dtype=torch.float64, requires_grad=True)
     mlp_forward(net.layers(detach=True), x).sum().backward()
     assert x.grad is not None and all(p.grad is None for p in net.parameters())
+
+
+def test_joined_nets_give_the_bits_of_one_stack_of_their_members():
+    """networks.Joined (e.g. SD3's two critics) == the concatenated weights as one stack, bit for
+    bit in float32, for the plain forward and the split first layer, without a weight copy."""
+    g = torch.Generator().manual_seed(3)
+    a, b = (StackedMLP(4, 9, (16, 16), 1, generator=g) for _ in range(2))
+    one = [
+        (torch.cat((wa, wb)), torch.cat((ba, bb)))
+        for (wa, ba), (wb, bb) in zip(a.layers(), b.layers(), strict=True)
+    ]
+    joined = networks.Joined(a.layers(), b.layers())
+    assert joined.sizes == [4, 4]
+    x = torch.randn(8, 5, 9, generator=g)
+    assert torch.equal(mlp_forward(joined, x), mlp_forward(one, x))
+    context, own = torch.randn(8, 5, 9, generator=g), torch.rand(8, 5, 3, 2, generator=g)
+    rows = torch.tensor([[6, 7], [7, 8]] * 4)
+    assert torch.equal(
+        critic_forward_samples(joined, context, own, rows, 4),
+        critic_forward_samples(one, context, own, rows, 4),
+    )

@@ -138,7 +138,6 @@ class _Stack:
         self.learner: Any = None
         self.live = list(range(s))  # seed indices in the learner, in its slot order
         self.slot = {i: i for i in self.live}  # seed index -> learner slot
-        self.compactions = 0
         self._spec = None
         if self.is_baseline:
             for seed in self.seeds:
@@ -174,7 +173,6 @@ class _Stack:
             new.load_seed_state_dict(j, old.seed_state_dict(self.slot[i]))
         self.learner, self.live = new, keep
         self.slot = {i: j for j, i in enumerate(keep)}
-        self.compactions += 1
 
     def _live_mask(self, mask: np.ndarray) -> np.ndarray:
         """[S] bool over seeds -> [S_live] over the learner's slots."""
