@@ -78,21 +78,24 @@ def test_detached_layers_give_no_parameter_gradient():
     assert x.grad is not None and all(p.grad is None for p in net.parameters())
 
 
-def test_joined_nets_give_the_bits_of_one_stack_of_their_members():
+@pytest.mark.parametrize("members", [1, 4])
+def test_joined_nets_give_the_bits_of_one_stack_of_their_members(members: int):
     """networks.Joined (e.g. SD3's two critics) == the concatenated weights as one stack, bit for
-    bit in float32, for the plain forward and the split first layer, without a weight copy."""
+    bit in float32, for the plain forward and the split first layer (parts of one member take
+    the concatenated weights: a lone member would be padded)."""
     g = torch.Generator().manual_seed(3)
-    a, b = (StackedMLP(4, 9, (16, 16), 1, generator=g) for _ in range(2))
+    a, b = (StackedMLP(members, 9, (16, 16), 1, generator=g) for _ in range(2))
     one = [
         (torch.cat((wa, wb)), torch.cat((ba, bb)))
         for (wa, ba), (wb, bb) in zip(a.layers(), b.layers(), strict=True)
     ]
     joined = networks.Joined(a.layers(), b.layers())
-    assert joined.sizes == [4, 4]
-    x = torch.randn(8, 5, 9, generator=g)
+    assert joined.sizes == [members, members] and joined.split_pays() == (members > 1)
+    x = torch.randn(2 * members, 5, 9, generator=g)
     assert torch.equal(mlp_forward(joined, x), mlp_forward(one, x))
-    context, own = torch.randn(8, 5, 9, generator=g), torch.rand(8, 5, 3, 2, generator=g)
-    rows = torch.tensor([[6, 7], [7, 8]] * 4)
+    context = torch.randn(2 * members, 5, 9, generator=g)
+    own = torch.rand(2 * members, 5, 3, 2, generator=g)
+    rows = torch.tensor([[6, 7], [7, 8]] * members)
     assert torch.equal(
         critic_forward_samples(joined, context, own, rows, 4),
         critic_forward_samples(one, context, own, rows, 4),

@@ -29,15 +29,28 @@ class Joined:
     """Several stacked nets used as one stack of all their members, in order, without copying
     their weights: a pass splits its input by member counts and concatenates the outputs. Each
     member's bits are those of one stack (a member's result does not depend on the other members
-    of its matmul, module doc); e.g. both critics of SD3 scored in one call."""
+    of its matmul, module doc); e.g. both critics of SD3 scored in one call. A part of one member
+    would be padded to two (twice its compute), so then the weights are concatenated instead
+    (:meth:`split_pays`)."""
 
     def __init__(self, *parts: Layers) -> None:
         self.parts = parts
         self.sizes = [int(p[0][0].shape[0]) for p in parts]
 
+    def split_pays(self) -> bool:
+        """Whether every part has >= 2 members (no padding on the split path)."""
+        return min(self.sizes) > 1
+
     def split(self, x: torch.Tensor) -> tuple[torch.Tensor, ...]:
         """[sum(sizes), ...] -> one view per part."""
         return torch.split(x, self.sizes)
+
+    def concatenated(self) -> Layers:
+        """The parts' weights as one stack (a copy)."""
+        layers = zip(*self.parts, strict=True)
+        return [
+            (torch.cat([w for w, _ in layer]), torch.cat([b for _, b in layer])) for layer in layers
+        ]
 
 
 class StackedMLP(nn.Module):
@@ -112,6 +125,8 @@ def bmm(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
     """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
     if isinstance(layers, Joined):
+        if not layers.split_pays():
+            return mlp_forward(layers.concatenated(), x)
         return torch.cat(
             [mlp_forward(p, xi) for p, xi in zip(layers.parts, layers.split(x), strict=True)]
         )
@@ -158,6 +173,8 @@ def critic_forward_samples(
     depend on how many seeds are stacked. Returns q [M, R, S].
     """
     m, r, s, a = own_actions.shape
+    if isinstance(layers, Joined) and not layers.split_pays():
+        layers = layers.concatenated()
     if isinstance(layers, Joined):  # same chunks as one stack of all members
         per_seed = m if members_per_seed is None else members_per_seed
         split = zip(

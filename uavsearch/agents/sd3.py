@@ -172,18 +172,27 @@ class StackedSD3(StackedLearner):
             context = torch.cat(
                 (batch.next_state, (next_joint * self._others_mask).flatten(2)), dim=-1
             )
-            q = torch.cat(  # Q1' then Q2' on the same inputs; chunks as one [2M] stack
-                [
-                    critic_forward_samples(
-                        self.half_layers(self.critic_targets, h),
-                        context,
-                        own_samples,
-                        self._own_rows,
-                        2 * self.n_agents,
-                    )
-                    for h in HALVES
-                ]
-            )  # [2M, Bm, K]
+            if m > 1:  # Q1' then Q2' on the same inputs; chunks as one [2M] stack
+                q = torch.cat(
+                    [
+                        critic_forward_samples(
+                            self.half_layers(self.critic_targets, h),
+                            context,
+                            own_samples,
+                            self._own_rows,
+                            2 * self.n_agents,
+                        )
+                        for h in HALVES
+                    ]
+                )  # [2M, Bm, K]
+            else:  # one member per half: one [2] pass (a lone member would be padded)
+                q = critic_forward_samples(
+                    self.critic_targets.layers(),
+                    context.repeat(2, 1, 1),
+                    own_samples.repeat(2, 1, 1, 1),
+                    self._own_rows_twice,
+                    2 * self.n_agents,
+                )
             q = q.view(2, m, bm, -1).amin(dim=0)  # min over both target critics per sample
             log_density = (
                 gaussian_log_density(noise, cfg.target_noise) if cfg.importance_sampling else None
