@@ -50,6 +50,25 @@ def _wait_started(proc: subprocess.Popen, log: Path, deadline_s: float = 90) -> 
     assert "Ray runtime started" in log.read_text(), log.read_text()
 
 
+def _wait_cpus(port: int, env: dict[str, str], cpus: int, deadline_s: float = 90) -> None:
+    """Until the cluster at ``port`` reports ``cpus`` CPUs: a node that printed "Ray runtime
+    started" may not be registered yet, and a sweep started then puts every stack on the head."""
+    probe = (
+        f"import ray; ray.init(address='127.0.0.1:{port}', logging_level='ERROR'); "
+        "print(int(ray.cluster_resources().get('CPU', 0)))"
+    )
+    deadline, seen = time.monotonic() + deadline_s, ""
+    while time.monotonic() < deadline:
+        done = subprocess.run(
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=60
+        )
+        seen = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else done.stderr
+        if seen == str(cpus):
+            return
+        time.sleep(1.0)
+    raise AssertionError(f"the cluster never reported {cpus} CPUs (last: {seen!r})")
+
+
 @pytest.mark.ray
 def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
     spec, path = _spec(tmp_path, SPEC, "two_nodes.toml")
@@ -62,6 +81,7 @@ def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
         _wait_started(head, head_log)
         worker = _ray_node([f"--address=127.0.0.1:{port}"], env, worker_log)
         _wait_started(worker, worker_log)
+        _wait_cpus(port, env, 2)  # the second node's CPU is schedulable before the sweep starts
         out = tmp_path / "res"
         cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep",
                str(path), "--scale", "smoke", "--results", str(out), "--address",
