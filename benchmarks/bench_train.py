@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from uavsearch import train
+from uavsearch.runtime import keep_freed_memory
 
 GOAL_S = (15.0, 30.0)
 HOUR_BUDGET_S = 3600.0 * 2 / 200  # 200 runs per hour on 2 cores -> 36 s per run on average
@@ -89,6 +90,7 @@ def machine() -> dict:
         "python": platform.python_version(),
         "torch": torch.__version__,
         "numpy": np.__version__,
+        "keep_freed_memory": keep_freed_memory(),
     }
 
 
@@ -356,6 +358,7 @@ def main() -> None:
         "--tuned", action="store_true", help="--stacked: with the committed tuned settings"
     )
     args = parser.parse_args()
+    keep_freed_memory()  # as every training entry point does (uavsearch/runtime.py)
     if args.stacked:
         if args.algos == parser.get_default("algos"):
             args.algos = "ma_sd3"

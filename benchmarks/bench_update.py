@@ -41,6 +41,7 @@ from uavsearch.agents import (  # noqa: E402
     make_learner,
     make_stacked_learner,
 )
+from uavsearch.runtime import keep_freed_memory  # noqa: E402
 
 SPEC = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
 RESULTS = ROOT / "benchmarks" / "results"
@@ -198,6 +199,7 @@ def machine_info() -> dict:
         "torch": torch.__version__,
         "numpy": np.__version__,
         "load_average_1min_at_start": os.getloadavg()[0],
+        "keep_freed_memory": keep_freed_memory(),
     }
 
 
@@ -341,6 +343,7 @@ def main() -> None:
     parser.add_argument("--stack-seeds", type=int, default=10, help="S of the stacked rows")
     parser.add_argument("--no-reference", action="store_true", help="only the stacked rows")
     args = parser.parse_args()
+    keep_freed_memory()  # as every training entry point does (uavsearch/runtime.py)
     results = {
         "machine": machine_info(),
         "repeats": args.repeats,

@@ -41,6 +41,7 @@ try:
 except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
 from uavsearch.errors import UserInputError
+from uavsearch.runtime import keep_freed_memory
 from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
@@ -394,7 +395,9 @@ def run_one_cell(
 
 
 def _limit_torch_threads(cpus: int) -> int:
-    """torch intra-op threads = the trial's CPUs, inter-op 1 (framework_anchors §b pitfall 4)."""
+    """torch intra-op threads = the trial's CPUs, inter-op 1 (framework_anchors §b pitfall 4);
+    freed tensor memory stays in the process (``runtime.keep_freed_memory``)."""
+    keep_freed_memory()
     torch.set_num_threads(cpus)
     with contextlib.suppress(RuntimeError):  # only settable before the first parallel op
         torch.set_num_interop_threads(1)

@@ -132,7 +132,9 @@ def train(
 
         from uavsearch import results, train
         from uavsearch.errors import DivergenceError
+        from uavsearch.runtime import keep_freed_memory
 
+        keep_freed_memory()
         torch.set_num_threads(threads)
         if seeds is not None:
             _train_stack(cfgs, results_dir, checkpoint_dir, quiet)

@@ -1,0 +1,73 @@
+"""uavsearch.runtime: freed tensor memory stays in the process instead of being faulted in again
+on every update (the effect and its timing: BENCHMARKS.md, benchmarks/bench_update.py)."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from uavsearch import runtime
+
+TESTS = Path(__file__).resolve().parent
+
+CHILD = """
+import resource, sys
+import numpy as np, torch
+from uavsearch.runtime import keep_freed_memory
+applied = keep_freed_memory()
+torch.set_num_threads(1)
+from reference_learners import random_transitions
+from uavsearch.agents import EnvSpec, LearnerConfig, make_stacked_learner
+spec = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
+cfg = LearnerConfig.from_scale("quick", warmup_steps=0, buffer_size=4000)
+stack = make_stacked_learner("ma_sd3", spec, cfg, seeds=list(range(10)))
+t = random_transitions(spec, 2000, seed=0)
+stack.store(**{k: np.stack([v] * 10) for k, v in t.items()})
+for _ in range(3):
+    stack.update_with(stack.draw_plan())
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(8):
+    stack.update_with(stack.draw_plan())
+print(applied, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 8)
+"""
+
+glibc = pytest.mark.skipif(
+    platform.system() != "Linux" or platform.libc_ver()[0] != "glibc", reason="glibc mallopt"
+)
+
+
+def _faults_per_update(setting: str) -> tuple[bool, float]:
+    env = {
+        **os.environ,
+        "UAVSEARCH_KEEP_FREED_MEMORY": setting,
+        "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
+    }
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, check=True
+    ).stdout.split()
+    return out[0] == "True", float(out[1])
+
+
+@glibc
+def test_stacked_updates_stop_faulting_memory_in():
+    """10 MA-SD3 seeds stacked, quick sizes: measured ~4 800 minor page faults per update with
+    glibc's defaults (the freed temporaries are unmapped or trimmed, then faulted in again by
+    the next update), 45-140 with the memory kept."""
+    applied, kept = _faults_per_update("1")
+    default_applied, default = _faults_per_update("0")
+    assert applied and not default_applied
+    assert kept * 10 < default, (kept, default)
+
+
+def test_opt_out_leaves_the_allocator_alone(monkeypatch):
+    monkeypatch.setenv("UAVSEARCH_KEEP_FREED_MEMORY", "0")
+    runtime.keep_freed_memory.cache_clear()
+    try:
+        assert runtime.keep_freed_memory() is False
+    finally:
+        runtime.keep_freed_memory.cache_clear()

@@ -1,0 +1,43 @@
+"""Process settings for training: keep freed heap memory instead of returning it to the OS.
+
+A learner update allocates and frees many tensors of a few hundred kB to a few MB. glibc serves
+such blocks with ``mmap`` (its threshold adapts upward only to the largest block freed so far)
+and trims the top of the heap when more than 128 kB is free, so the same memory is handed back
+to the kernel and faulted in again on every update: about 5 000 minor page faults per stacked
+update of 10 MA-SD3 seeds at quick sizes, 15-30 % of its time (BENCHMARKS.md). Raising the mmap
+threshold to its maximum (32 MiB) and the trim threshold to 1 GiB keeps those blocks in the heap
+for reuse. Arithmetic is unaffected (torch aligns every CPU tensor to 64 bytes either way), so
+rows are bit-identical; the cost is that a process keeps its peak heap until it exits.
+
+Set ``UAVSEARCH_KEEP_FREED_MEMORY=0`` to leave the allocator's defaults alone. Non-glibc
+platforms (no ``mallopt``) are left alone too.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import functools
+import os
+
+_M_TRIM_THRESHOLD = -1  # glibc malloc.h
+_M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 32 * 1024 * 1024  # glibc's largest allowed value on 64-bit
+TRIM_THRESHOLD_BYTES = 1024 * 1024 * 1024
+
+
+@functools.cache
+def keep_freed_memory() -> bool:
+    """Apply the allocator settings above once per process; True if they were applied."""
+    if os.environ.get("UAVSEARCH_KEEP_FREED_MEMORY", "1").strip().lower() in ("0", "false", "no"):
+        return False
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        mallopt = ctypes.CDLL(name).mallopt
+    except (OSError, AttributeError):  # not glibc
+        return False
+    mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
+    ok = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
+    return mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1 and ok
