@@ -122,6 +122,25 @@ def bmm(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.bmm(x, w)
 
 
+NARROW = 16  # output widths below this avoid MKL's batched gemm (3x slower for 7 columns)
+
+
+def linear(b: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """b + x @ w per member: x [M, R, D_in], w [M, D_in, D_out], b [M, 1, D_out].
+
+    Narrow outputs (critic: 1 column, actor: the action's 7) run far below peak as a batched
+    gemm; one column is a multiply-and-sum instead (3x faster forward, 1.6x with backward), a
+    few columns a gemm on weights padded with zero columns to ``NARROW`` (2-3x). Both keep
+    member independence: elementwise ops and a per-row reduction, or a fixed gemm shape."""
+    d_out = w.shape[-1]
+    if d_out == 1:
+        return (x * w.transpose(1, 2)).sum(-1, keepdim=True).add_(b)
+    if d_out < NARROW:
+        pad = (0, NARROW - d_out)
+        return baddbmm(nn.functional.pad(b, pad), x, nn.functional.pad(w, pad))[..., :d_out]
+    return baddbmm(b, x, w)
+
+
 def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
     """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
     if isinstance(layers, Joined):
@@ -132,7 +151,7 @@ def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
         )
     last = len(layers) - 1
     for i, (w, b) in enumerate(layers):
-        x = baddbmm(b, x, w)
+        x = linear(b, x, w)
         if i < last:
             x = torch.relu(x) if x.shape[0] == 1 else torch.relu_(x)
     return x
