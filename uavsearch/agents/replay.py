@@ -63,7 +63,10 @@ class ReplayBuffer:
         # state and actions are adjacent, so the critic input is a view
         widths = {k: math.prod(s) for k, s in shapes.items()}
         self.width = sum(widths.values())
-        self.flat = torch.zeros((n_seeds, capacity, self.width), dtype=dtype, device=device)
+        # uninitialised: only rows below a seed's size are ever read, and untouched pages cost
+        # nothing (zeroing 10 seeds x 20 000 rows took ~0.4 s per stack built, twice per seed
+        # with compaction)
+        self.flat = torch.empty((n_seeds, capacity, self.width), dtype=dtype, device=device)
         self.columns: dict[str, slice] = {}
         start = 0
         for k, w in widths.items():
@@ -165,7 +168,6 @@ class ReplayBuffer:
                 raise ValueError(
                     f"replay field {k!r}: saved shape {tuple(saved.shape)} does not fit"
                 )
-        self.flat[seed].zero_()
         for k, v in self.data.items():
             v[seed, :size] = state["data"][k].to(device=v.device, dtype=v.dtype)
         self.pointer[seed] = int(state["pointer"])
