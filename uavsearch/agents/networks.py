@@ -2,8 +2,9 @@
 
 Shapes: M = stacked members (roles x seeds x agents), R = rows (batch), S = samples per row,
 D = input features, A = action values. Weights are [M, D_in, D_out], biases [M, 1, D_out]; a
-forward pass is one ``torch.baddbmm`` per layer instead of a Python loop over members. Member m
-of a stacked net is numerically the ``nn.Linear`` stack with ``weight = W[m].T``, ``bias = b[m, 0]``.
+forward pass is one ``torch.baddbmm`` per layer (narrow output layers: :func:`linear`) instead of
+a Python loop over members. Member m of a stacked net is numerically the ``nn.Linear`` stack with
+``weight = W[m].T``, ``bias = b[m, 0]`` (up to float rounding).
 
 Seed independence (DESIGN.md decision 9): on CPU, member m's result of a batched matmul does not
 depend on how many other members are in the batch, *except* that a batch of one member takes
@@ -130,12 +131,14 @@ def linear(b: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
     Narrow outputs (critic: 1 column, actor: the action's 7) run far below peak as a batched
     gemm; one column is a multiply-and-sum instead (3x faster forward, 1.6x with backward), a
-    few columns a gemm on weights padded with zero columns to ``NARROW`` (2-3x). Both keep
-    member independence: elementwise ops and a per-row reduction, or a fixed gemm shape."""
+    few columns a gemm on weights padded with zero columns to ``NARROW`` (2-3x; not for fewer
+    than ``NARROW`` rows, e.g. acting on one env row, where copying the padded weights costs
+    more). Both keep member independence: elementwise ops and a per-row reduction, or a gemm
+    shape fixed by the rows per member, which never depend on the seed count."""
     d_out = w.shape[-1]
     if d_out == 1:
         return (x * w.transpose(1, 2)).sum(-1, keepdim=True).add_(b)
-    if d_out < NARROW:
+    if d_out < NARROW <= x.shape[1]:
         pad = (0, NARROW - d_out)
         return baddbmm(nn.functional.pad(b, pad), x, nn.functional.pad(w, pad))[..., :d_out]
     return baddbmm(b, x, w)
