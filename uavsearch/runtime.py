@@ -4,10 +4,11 @@ A learner update allocates and frees many tensors of a few hundred kB to a few M
 such blocks with ``mmap`` (its threshold adapts upward only to the largest block freed so far)
 and trims the top of the heap when more than 128 kB is free, so the same memory is handed back
 to the kernel and faulted in again on every update: about 5 000 minor page faults per stacked
-update of 10 MA-SD3 seeds at quick sizes, 15-30 % of its time (BENCHMARKS.md). Raising the mmap
-threshold to its maximum (32 MiB) and the trim threshold to 1 GiB keeps those blocks in the heap
-for reuse. Arithmetic is unaffected (torch aligns every CPU tensor to 64 bytes either way), so
-rows are bit-identical; the cost is that a process keeps its peak heap until it exits.
+update of 10 MA-SD3 seeds at quick sizes. Raising the mmap threshold to its maximum (32 MiB) and
+the trim threshold to 1 GiB keeps those blocks in the heap for reuse: 45-140 faults, and about
+17 % less CPU time per such update (three A/B pairs). Arithmetic is unaffected (torch aligns
+every CPU tensor to 64 bytes either way), so rows are bit-identical; the cost is that a process
+keeps its peak heap until it exits.
 
 Set ``UAVSEARCH_KEEP_FREED_MEMORY=0`` to leave the allocator's defaults alone. Non-glibc
 platforms (no ``mallopt``) are left alone too.
