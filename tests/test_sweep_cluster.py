@@ -15,6 +15,8 @@ from test_sweep import _free_port, _kill_group, _pythonpath_env, _spec, _table
 
 from uavsearch import results, sweep
 
+# 24 episodes: a stack runs ~15 s, longer than a trial actor takes to start on the second node
+# under load (with 12, ~4 s, Tune sometimes ran the second stack on the head's reused actor)
 SPEC = """
 name = "two_nodes"
 algorithms = ["ma_sd3"]
@@ -24,7 +26,7 @@ pairs = 2
 [grid]
 detection_accuracy = [0.3, 0.6]
 [scales.smoke]
-run.budget = 12
+run.budget = 24
 run.eval_every = 6
 run.eval_episodes = 1
 """
@@ -50,23 +52,28 @@ def _wait_started(proc: subprocess.Popen, log: Path, deadline_s: float = 90) -> 
     assert "Ray runtime started" in log.read_text(), log.read_text()
 
 
-def _wait_cpus(port: int, env: dict[str, str], cpus: int, deadline_s: float = 90) -> None:
-    """Until the cluster at ``port`` reports ``cpus`` CPUs: a node that printed "Ray runtime
-    started" may not be registered yet, and a sweep started then puts every stack on the head."""
+def _wait_both_nodes_schedulable(port: int, env: dict[str, str], deadline_s: float = 120) -> None:
+    """Until two 1-CPU tasks submitted together run on two different nodes: a node that printed
+    "Ray runtime started", or even one whose CPU the cluster already reports, may not accept
+    work yet, and a sweep started then runs every stack on the head (seen twice under load)."""
     probe = (
-        f"import ray; ray.init(address='127.0.0.1:{port}', logging_level='ERROR'); "
-        "print(int(ray.cluster_resources().get('CPU', 0)))"
+        f"import time, ray; ray.init(address='127.0.0.1:{port}', logging_level='ERROR')\n"
+        "@ray.remote(num_cpus=1)\n"
+        "def node():\n"
+        "    time.sleep(3.0)\n"
+        "    return ray.get_runtime_context().get_node_id()\n"
+        "print(len(set(ray.get([node.remote(), node.remote()]))))"
     )
     deadline, seen = time.monotonic() + deadline_s, ""
     while time.monotonic() < deadline:
         done = subprocess.run(
-            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=60
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, timeout=90
         )
         seen = done.stdout.strip().splitlines()[-1] if done.stdout.strip() else done.stderr
-        if seen == str(cpus):
+        if seen == "2":
             return
         time.sleep(1.0)
-    raise AssertionError(f"the cluster never reported {cpus} CPUs (last: {seen!r})")
+    raise AssertionError(f"two tasks never ran on two nodes at once (last: {seen!r})")
 
 
 @pytest.mark.ray
@@ -81,7 +88,7 @@ def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
         _wait_started(head, head_log)
         worker = _ray_node([f"--address=127.0.0.1:{port}"], env, worker_log)
         _wait_started(worker, worker_log)
-        _wait_cpus(port, env, 2)  # the second node's CPU is schedulable before the sweep starts
+        _wait_both_nodes_schedulable(port, env)  # before the sweep starts
         out = tmp_path / "res"
         cmd = [sys.executable, "-c", "from uavsearch.cli import main; main()", "sweep",
                str(path), "--scale", "smoke", "--results", str(out), "--address",
