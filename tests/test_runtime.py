@@ -16,7 +16,7 @@ from uavsearch import runtime
 TESTS = Path(__file__).resolve().parent
 
 CHILD = """
-import resource, sys
+import resource, statistics, sys
 import numpy as np, torch
 from uavsearch.runtime import keep_freed_memory
 applied = keep_freed_memory()
@@ -30,10 +30,12 @@ t = random_transitions(spec, 2000, seed=0)
 stack.store(**{k: np.stack([v] * 10) for k, v in t.items()})
 for _ in range(3):
     stack.update_with(stack.draw_plan())
-before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(8):
+faults = []
+for _ in range(9):
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
     stack.update_with(stack.draw_plan())
-print(applied, (resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before) / 8)
+    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+print(applied, statistics.median(faults))
 """
 
 glibc = pytest.mark.skipif(
@@ -55,9 +57,11 @@ def _faults_per_update(setting: str) -> tuple[bool, float]:
 
 @glibc
 def test_stacked_updates_stop_faulting_memory_in():
-    """10 MA-SD3 seeds stacked, quick sizes: measured ~4 800 minor page faults per update with
-    glibc's defaults (the freed temporaries are unmapped or trimmed, then faulted in again by
-    the next update), 45-140 with the memory kept."""
+    """10 MA-SD3 seeds stacked, quick sizes, median minor page faults over 9 updates: measured
+    ~6 000 with glibc's defaults (the freed temporaries are unmapped or trimmed, then faulted in
+    again by the next update), 0-1 with the memory kept. The median, not the mean: with the
+    memory kept an occasional update still grows the heap (bursts of 300-2 000 faults, more often
+    under load; a CI run's mean was 454 against 2 975)."""
     applied, kept = _faults_per_update("1")
     default_applied, default = _faults_per_update("0")
     assert applied and not default_applied
