@@ -63,6 +63,21 @@ def test_split_first_layer_equals_full_forward(monkeypatch, chunk_elements):
         )
 
 
+@pytest.mark.parametrize("members", [5, 6])
+def test_member_groups_give_the_bits_of_one_pass(monkeypatch, members: int):
+    """A large stack runs in groups of members (cache-sized activations): float32 bits equal to
+    one pass over all members, also when the last group is a lone (padded) member."""
+    g = torch.Generator().manual_seed(4)
+    net = StackedMLP(members, 9, (32, 32), 7, generator=g)
+    x = torch.randn(members, 40, 9, generator=g)
+    whole = mlp_forward(net.layers(), x)
+    assert networks.member_group(members, 40 * 32) == members  # default: one pass
+    monkeypatch.setattr(networks, "GROUP_ELEMENTS", 2 * 40 * 32)
+    monkeypatch.setattr(networks, "MIN_GROUP", 2)
+    assert networks.member_group(members, 40 * 32) == 2
+    assert torch.equal(mlp_forward(net.layers(), x), whole)
+
+
 def test_polyak_update_is_the_lerp_formula():
     target = [torch.tensor([0.0, 10.0]), torch.tensor([4.0])]
     online = [torch.tensor([1.0, 0.0]), torch.tensor([0.0])]

@@ -22,6 +22,7 @@ from uavsearch.agents import (
     LearnerConfig,
     make_learner,
     make_stacked_learner,
+    networks,
 )
 from uavsearch.errors import DivergenceError, UserInputError
 
@@ -142,6 +143,17 @@ def test_seed_gives_the_same_bits_alone_and_stacked(algorithm, spec, overrides):
     for i in range(3):
         assert_states_equal(stack.seed_state_dict(i), alone[i].state_dict())
         assert stack.learn_steps[i] == alone[i].learn_steps
+
+
+@pytest.mark.parametrize(("algorithm", "spec", "overrides"), [CASES[0], CASES[2], CASES[6]])
+def test_member_groups_keep_a_seeds_bits(monkeypatch, algorithm, spec, overrides):
+    """With a tiny GROUP_ELEMENTS every pass runs in groups of 2 members (networks.member_group):
+    the stack's groups mix members of two seeds, an odd stack ends in a lone member, and the
+    seeds alone are grouped otherwise; each seed's bits must still match."""
+    monkeypatch.setattr(networks, "GROUP_ELEMENTS", 1)
+    monkeypatch.setattr(networks, "MIN_GROUP", 0)
+    assert networks.member_group(9, 100) == 2
+    test_seed_gives_the_same_bits_alone_and_stacked(algorithm, spec, overrides)
 
 
 def test_masked_seed_is_untouched_by_act_store_and_update():

@@ -123,6 +123,24 @@ def bmm(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     return torch.bmm(x, w)
 
 
+CHUNK_ELEMENTS = 1 << 20  # hidden activations per chunk (~4 MB float32): keeps them in cache
+GROUP_ELEMENTS = 1 << 18  # hidden activations per member group of a seed stack (~1 MB)
+
+
+MIN_GROUP = 8  # fewer members per group: each member's matrices are large enough alone
+
+
+def member_group(members: int, elements_per_member: int) -> int:
+    """Members per group so that a group's widest activations hold ~``GROUP_ELEMENTS`` floats,
+    or ``members`` (no split) unless that makes at least two groups of >= ``MIN_GROUP`` members.
+    Measured (1 thread): the target actors of 10 stacked quick MA-SD3 seeds 2x faster, the whole
+    update ~5 %; at paper sizes groups of 2 made an MA-TD3 update 18 % slower, hence
+    ``MIN_GROUP`` (and groups of 10 in a pass with autograd slower too: :func:`mlp_forward`). Depends on the rows and widths per member only, never on the seed count, so a
+    member's bits do not either."""
+    group = max(2, GROUP_ELEMENTS // max(1, elements_per_member))
+    return members if group < MIN_GROUP or 2 * group > members else group
+
+
 NARROW = 16  # output widths below this avoid MKL's batched gemm (3x slower for 7 columns)
 
 
@@ -145,13 +163,33 @@ def linear(b: torch.Tensor, x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
 
 
 def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
-    """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last."""
+    """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last.
+
+    A large stack without autograd runs in groups of members whose hidden activations fit in
+    cache (:func:`member_group`; e.g. the target actors of 10 stacked MA-SD3 seeds, 2x faster); a
+    member's bits do not depend on the other members of its matmul (module doc)."""
     if isinstance(layers, Joined):
         if not layers.split_pays():
             return mlp_forward(layers.concatenated(), x)
         return torch.cat(
             [mlp_forward(p, xi) for p, xi in zip(layers.parts, layers.split(x), strict=True)]
         )
+    m = x.shape[0]
+    group = member_group(m, x.shape[1] * max(w.shape[-1] for w, _ in layers))
+    if group < m and not torch.is_grad_enabled():  # with autograd: slower (paper MA-TD3 +18 %)
+        return torch.cat(
+            [
+                _mlp_forward(
+                    [(w[lo : lo + group], b[lo : lo + group]) for w, b in layers],
+                    x[lo : lo + group],
+                )
+                for lo in range(0, m, group)
+            ]
+        )
+    return _mlp_forward(layers, x)
+
+
+def _mlp_forward(layers: Layers, x: torch.Tensor) -> torch.Tensor:
     last = len(layers) - 1
     for i, (w, b) in enumerate(layers):
         x = linear(b, x, w)
@@ -170,10 +208,6 @@ def critic_forward(
 ) -> torch.Tensor:
     """Q(x, a_1..a_N): state [M, R, Ds], joint_action [M, R, N*A] -> q [M, R]."""
     return mlp_forward(layers, torch.cat((state, joint_action), dim=-1)).squeeze(-1)
-
-
-CHUNK_ELEMENTS = 1 << 20  # hidden activations per chunk (~4 MB float32): keeps them in cache
-GROUP_ELEMENTS = 1 << 18  # hidden activations per member group of a seed stack (~1 MB)
 
 
 def critic_forward_samples(
