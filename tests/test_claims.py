@@ -247,6 +247,8 @@ def test_search_section_reads_the_last_evaluation_of_each_seed(dataset):
     assert "Every seed at every value: MA-SD3." in text
     assert "| MA-SD3 | **0.70-0.85 (6/6)** |" in text
     assert "| MA-TD3 | 0.50-0.65 (1/6) |" in text
+    assert report.search_missing["accuracy"] == ["ma_ddpg", "sd3_joint"]
+    assert "so not shown: MA-DDPG, SD3." in text
     assert json.loads(json.dumps(report.to_dict()))["search"]["accuracy"] == entries
 
 

@@ -324,6 +324,33 @@ def test_reproduce_from_another_dataset_is_refused_before_any_work(tmp_path, mon
     assert info.value.field == "out" and calls == [8]  # the sweep never started
 
 
+def test_outputs_committed_from_one_checkout_match_the_same_folder_of_a_clone(
+    tmp_path, monkeypatch
+):
+    """Outputs made in checkout A with an absolute --results (e.g. from a worktree) and
+    committed: in a clone B, `reproduce` with B's results folder re-renders them (the record's
+    checkout-relative folder matches; A's absolute path does not exist there); another folder
+    of the same checkout is still refused."""
+    from uavsearch.cli import figure_cmds
+
+    sweeps_dir, calls = _reproduce_setup(tmp_path, monkeypatch)
+    a, b = tmp_path / "a", tmp_path / "b"
+    (a / ".git").mkdir(parents=True)
+    figure_cmds.run_reproduce("accuracy", "quick", (a / "res").resolve(), a / "figs", None,
+                              "serial", sweeps_dir, False)  # fmt: skip
+    timing = json.loads((a / "figs" / "reproduce_timing.json").read_text())
+    assert timing["results_dir_in_checkout"] == "res"
+    shutil.copytree(a, b)
+    shutil.rmtree(a)
+    monkeypatch.chdir(b)
+    figure_cmds.run_reproduce("accuracy", "quick", Path("res"), Path("figs"), None, "serial",
+                              sweeps_dir, False)  # fmt: skip
+    assert calls == [8, 0]
+    with pytest.raises(UserInputError, match="was made from"):
+        figure_cmds.run_reproduce("accuracy", "quick", Path("other"), Path("figs"), None,
+                                  "serial", sweeps_dir, False)  # fmt: skip
+
+
 def test_reproduce_with_another_spec_folder_is_refused_before_any_work(tmp_path, monkeypatch):
     """`reproduce --sweeps <recipe folder>` without `--out` would replace the paper-literal
     figures and claims made from the same results folder: refused before the sweep starts."""

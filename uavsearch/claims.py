@@ -131,10 +131,13 @@ class ClaimsReport:
     bounds: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     #: sweep -> one entry per (algorithm, x): cells per slot at the last evaluation over seeds
     search: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    #: sweep -> algorithms of the sweep with no stored diagnostics (parts written before them)
+    search_missing: dict[str, list[str]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "results_dir": self.results_dir,
+            "results_dir_in_checkout": figures.checkout_path(self.results_dir),
             "scale": self.scale,
             "specs": self.specs,
             "treatment": TREATMENT,
@@ -147,6 +150,7 @@ class ClaimsReport:
             "tight_bound_assumes": figures.TIGHT_BOUND_TEXT,
             "search_share": SEARCH_SHARE,
             "search": self.search,
+            "search_missing": self.search_missing,
             "verdicts": [v.to_dict() for v in self.verdicts],
             "rows": [r.to_dict() for r in self.rows],
         }
@@ -353,8 +357,25 @@ def build_claims(
     # read once the folder is known to hold the sweeps (its errors come from load_inputs)
     diagnostics = results.load_diagnostics(results_dir, strict=False)
     search = {sweep: search_table(f, diagnostics, CLAIM_AXES[sweep]) for sweep, f in finals.items()}
+    search_missing = {
+        sweep: [
+            a
+            for a in figures._ordered(f["algorithm"].unique())
+            if a not in {e["algorithm"] for e in search[sweep]}
+        ]
+        for sweep, f in finals.items()
+    }
     return ClaimsReport(
-        str(results_dir), scale, specs, rows, verdicts, missing, absent, bounds, search
+        str(results_dir),
+        scale,
+        specs,
+        rows,
+        verdicts,
+        missing,
+        absent,
+        bounds,
+        search,
+        search_missing,
     )
 
 
@@ -534,6 +555,16 @@ def _search_markdown(report: ClaimsReport) -> list[str]:
             "Every seed at every value: "
             + (", ".join(figures.LABELS.get(a, a) for a in met) if met else "none")
             + ".",
+        ]
+        if report.search_missing.get(sweep):
+            lines += [
+                "",
+                "No stored diagnostics (cells written before diagnostics existed), so not "
+                "shown: "
+                + ", ".join(figures.LABELS.get(a, a) for a in report.search_missing[sweep])
+                + ".",
+            ]
+        lines += [
             "",
             "| algorithm | " + " | ".join(f"{x:g}" for x in xs) + " |",
             "|---" * (len(xs) + 1) + "|",

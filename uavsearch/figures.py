@@ -1067,6 +1067,7 @@ def build_manifest(
         "spec": spec,
         "scale": inputs.scale,
         "results_dir": str(inputs.results_dir),
+        "results_dir_in_checkout": checkout_path(inputs.results_dir),
         "metric": METRIC_TEXT,
         "episodes_used": (
             "one evaluation episode (illustration)"
@@ -1099,7 +1100,23 @@ def build_manifest(
 # ----------------------------------------------------------------------------- overwriting
 
 
-def _same_folder(recorded: str | None, current: str | Path) -> bool:
+def checkout_path(path: str | Path) -> str | None:
+    """``path`` relative to the root of the git checkout that holds it (POSIX), else None.
+
+    Recorded beside ``results_dir`` so that outputs committed from one checkout (e.g. run from
+    a worktree with an absolute ``--results``) still match the same folder of a fresh clone."""
+    p = Path(path).resolve()
+    for root in (p, *p.parents):
+        if (root / ".git").exists():
+            return p.relative_to(root).as_posix()
+    return None
+
+
+def _same_folder(
+    recorded: str | None, current: str | Path, recorded_in_checkout: str | None = None
+) -> bool:
+    if recorded_in_checkout is not None and recorded_in_checkout == checkout_path(current):
+        return True
     if recorded is None:
         return False
     a, b = Path(recorded), Path(current)
@@ -1186,7 +1203,7 @@ def check_overwrite(
             record = {}
         recorded_dir, recorded_scale = record.get("results_dir"), record.get("scale")
         same = recorded_scale == scale and (
-            _same_folder(recorded_dir, results_dir)
+            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"))
             or _same_parts(record.get("parquet_parts"), results_dir)
         )
         if not same:
@@ -1468,6 +1485,7 @@ def render_diagnostics(
         else {"path": str(spec_path), "sha256": sha256_file(Path(spec_path))},
         "scale": scale,
         "results_dir": str(results_dir),
+        "results_dir_in_checkout": checkout_path(results_dir),
         "package_versions": package_versions(),
         "caption": caption,
         "data": data,

@@ -273,6 +273,7 @@ def run_reproduce(
         "scale": scale,
         "backend": backend,
         "results_dir": str(results_dir),
+        "results_dir_in_checkout": figures.checkout_path(results_dir),
         "cells": len(cells),
         "cells_skipped": summary.skipped,
         "cells_finished_now": len(summary.finished),
