@@ -127,16 +127,18 @@ CHUNK_ELEMENTS = 1 << 20  # hidden activations per chunk (~4 MB float32): keeps 
 GROUP_ELEMENTS = 1 << 18  # hidden activations per member group of a seed stack (~1 MB)
 
 
-MIN_GROUP = 8  # fewer members per group: each member's matrices are large enough alone
+MIN_GROUP = 8  # smaller groups: members this large (paper sizes) stay in one pass
 
 
 def member_group(members: int, elements_per_member: int) -> int:
     """Members per group so that a group's widest activations hold ~``GROUP_ELEMENTS`` floats,
-    or ``members`` (no split) unless that makes at least two groups of >= ``MIN_GROUP`` members.
-    Measured (1 thread): the target actors of 10 stacked quick MA-SD3 seeds 2x faster, the whole
-    update ~5 %; at paper sizes groups of 2 made an MA-TD3 update 18 % slower, hence
-    ``MIN_GROUP`` (and groups of 10 in a pass with autograd slower too: :func:`mlp_forward`). Depends on the rows and widths per member only, never on the seed count, so a
-    member's bits do not either."""
+    or ``members`` (no split) unless that makes at least two groups of >= ``MIN_GROUP``.
+
+    Measured (1 thread, in-process A/B): the target actors of 10 stacked quick MA-SD3 seeds
+    20 -> 15.5 ms, the whole update ~3 % (paired median of 20 blocks). Groups of 10 in a pass
+    with autograd made a paper-size MA-TD3 update 18 % slower, hence no-grad passes only
+    (:func:`mlp_forward`); groups below ``MIN_GROUP`` were not measured. Depends on the rows and
+    widths per member only, never on the seed count, so a member's bits do not either."""
     group = max(2, GROUP_ELEMENTS // max(1, elements_per_member))
     return members if group < MIN_GROUP or 2 * group > members else group
 
@@ -166,8 +168,8 @@ def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
     """x [M, R, D_in] -> [M, R, D_out]; ReLU after every layer but the last.
 
     A large stack without autograd runs in groups of members whose hidden activations fit in
-    cache (:func:`member_group`; e.g. the target actors of 10 stacked MA-SD3 seeds, 2x faster); a
-    member's bits do not depend on the other members of its matmul (module doc)."""
+    cache (:func:`member_group`; e.g. the target actors of 10 stacked MA-SD3 seeds); a member's
+    bits do not depend on the other members of its matmul (module doc)."""
     if isinstance(layers, Joined):
         if not layers.split_pays():
             return mlp_forward(layers.concatenated(), x)
