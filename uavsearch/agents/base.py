@@ -129,11 +129,14 @@ class StackedLearner:
         self._own_mask = own.view(m, 1, n, 1)  # [S*N, 1, N_m, 1]: slot m == k
         self._others_mask = 1.0 - self._own_mask
         # first-layer rows of member's own action in concat(state, a_1..a_N): [S*N, A]
-        self._own_rows = ns.state_dim + self._member_agent[:, None] * a + torch.arange(a)
+        self._own_rows = (
+            ns.state_dim + self._member_agent[:, None] * a + torch.arange(a, device=self.device)
+        )
         # [S*N, 1, Ds + N*A]: 1 except the member's own action columns
-        self._own_columns_zero = torch.ones(m, 1, ns.state_dim + n * a, dtype=dtype)
+        self._own_columns_zero = torch.ones(
+            m, 1, ns.state_dim + n * a, dtype=dtype, device=self.device
+        )
         self._own_columns_zero[self._members[:, None], 0, self._own_rows] = 0.0
-        self._own_columns_zero = self._own_columns_zero.to(self.device)
         self.nets: dict[str, StackedMLP] = {}
         self.optimizers: dict[str, StackedAdam] = {}
         self._build()
