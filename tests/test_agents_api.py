@@ -171,6 +171,18 @@ def test_load_rejects_a_checkpoint_of_another_learner():
         )
 
 
+def test_checkpoint_resumes_only_on_the_device_type_it_was_written_on():
+    """Generator states (mt19937 on CPU, Philox on CUDA) and random streams differ by device:
+    a checkpoint from another device type is a one-line error, not a failure deep inside
+    Generator.set_state; a checkpoint from before the device was recorded counts as CPU."""
+    learner = make_learner("ma_td3", MA_SPEC, smoke(), seed=0)
+    state = make_learner("ma_td3", MA_SPEC, smoke(), seed=0).state_dict()
+    assert state["device"] == "cpu"
+    with pytest.raises(UserInputError, match="checkpoint: device is 'cuda', this learner has"):
+        learner.load_state_dict({**state, "device": "cuda"})
+    learner.load_state_dict({k: v for k, v in state.items() if k != "device"})
+
+
 # ---------------------------------------------------------------- storage
 def test_store_layout_and_active_mask():
     learner = make_learner("ma_ddpg", MA_SPEC, smoke(), seed=0)

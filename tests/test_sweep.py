@@ -19,6 +19,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from uavsearch import results, sweep
@@ -107,6 +108,16 @@ def ray_local():
 # ----------------------------------------------------------------------------- serial backend
 
 
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without a GPU")
+def test_serial_cuda_sweep_without_a_gpu_is_refused_before_any_work(tmp_path):
+    spec, _ = _spec(tmp_path)
+    out = tmp_path / "res"
+    with pytest.raises(UserInputError, match="no") as info:
+        sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False, device="cuda")
+    assert info.value.field == "device"
+    assert not out.exists() or not any(out.iterdir())  # no parts, no failure records
+
+
 def test_serial_sweep_writes_every_cell_once_then_skips(tmp_path):
     spec, _ = _spec(tmp_path)
     cells = spec.cells("smoke")
@@ -127,6 +138,7 @@ def test_serial_sweep_writes_every_cell_once_then_skips(tmp_path):
     assert meta["cell_meta"]["torch_threads"] == 1
     assert meta["cell_meta"]["launch"] == summary.launch
     assert meta["cell_meta"]["resumed_from"] is None
+    assert meta["cell_meta"]["device"] == "cpu"  # results depend on the device type
     mtimes = {p: p.stat().st_mtime_ns for p in out.rglob("part-*.parquet")}
 
     again = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from uavsearch import results
@@ -82,6 +83,25 @@ def test_bad_options_exit_2_naming_the_option_and_write_nothing(
     lines = [line for line in res.output.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and lines[0].startswith(f"error: {field}:"), res.output
     assert list(tmp_path.iterdir()) == []  # no results folder, no checkpoint, nothing
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without a GPU")
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--algo", "ma_sd3", "--seed", "0"],
+        ["--algo", "ma_td3", "--seeds", "0-1"],
+        ["--algo", "greedy", "--seed", "0"],  # a baseline would have run on CPU
+    ],
+)
+def test_cuda_without_a_gpu_exits_2_in_one_line_and_writes_nothing(tmp_path: Path, args):
+    res = invoke("train", *args, "--scale", "smoke", "--device", "cuda",
+                 "--results", str(tmp_path / "res"), "--checkpoint", str(tmp_path / "ck"))  # fmt: skip
+    assert res.exit_code == 2, res.output
+    assert res.output.strip().splitlines() == [
+        "error: --device: cuda requested but no CUDA device is available; allowed: cpu, auto"
+    ]
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_results_path_that_is_a_file_is_refused(tmp_path: Path):

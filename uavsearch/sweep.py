@@ -179,6 +179,10 @@ def run_cells(
     check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
     if device not in SWEEP_DEVICES:
         raise UserInputError("device", f"must be one of {', '.join(SWEEP_DEVICES)}, got {device!r}")
+    if device == "cuda" and backend == "serial" and not torch.cuda.is_available():
+        raise UserInputError(
+            "device", "cuda with --backend serial needs a GPU on this machine; it has none"
+        )
     if connect_timeout_s <= 0:
         raise UserInputError("connect_timeout", f"must be > 0 seconds, got {connect_timeout_s}")
     t0 = time.perf_counter()
@@ -358,7 +362,13 @@ def run_one_stack(
     cfgs = [c for c in cfgs if c.cell_id() not in done]
     t0 = time.perf_counter()
     walls: dict[str, float] = {}
-    meta = {**(cell_meta or {}), "torch_threads": threads, "stack_seeds": [c.seed for c in cfgs]}
+    meta = {
+        **(cell_meta or {}),
+        "torch_threads": threads,
+        "stack_seeds": [c.seed for c in cfgs],
+        # results depend on the device type (its random generators): recorded with each part
+        "device": "cuda" if cfgs and cfgs[0].device == "cuda" else "cpu",
+    }
 
     def write(result: train.RunResult) -> None:
         cell_id = result.config.cell_id()

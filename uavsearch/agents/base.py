@@ -577,7 +577,19 @@ class StackedLearner:
             "algorithm": self.algorithm,
             "spec": self.spec.to_dict(),
             "config": self.config.to_dict(),
+            # generator states differ by device (mt19937 on CPU, Philox on CUDA), and so do the
+            # random streams: a checkpoint resumes on the device type it was written on
+            "device": self.device.type,
         }
+
+    def _check_header(self, state: dict[str, Any]) -> None:
+        for key, mine in self._header().items():
+            saved = state.get(key, "cpu" if key == "device" else None)  # older: CPU only
+            if saved != mine:
+                hint = " (resume on the device it was written on)" if key == "device" else ""
+                raise UserInputError(
+                    "checkpoint", f"{key} is {saved!r}, this learner has {mine!r}{hint}"
+                )
 
     def seed_state_dict(self, i: int) -> dict[str, Any]:
         """Seed index ``i``'s state, equal to what a single learner of ``seeds[i]`` returns:
@@ -609,11 +621,7 @@ class StackedLearner:
     def load_seed_state_dict(self, i: int, state: dict[str, Any]) -> None:
         """Put a single-seed state (:meth:`seed_state_dict`, or a single learner's
         ``state_dict()``) into slot ``i``; ``seeds[i]`` becomes the saved seed."""
-        for key, mine in self._header().items():
-            if state.get(key) != mine:
-                raise UserInputError(
-                    "checkpoint", f"{key} is {state.get(key)!r}, this learner has {mine!r}"
-                )
+        self._check_header(state)
         with torch.no_grad():
             for name, net in self.nets.items():
                 index = torch.as_tensor(self.seed_members(i, self._roles(net)), device=self.device)
@@ -648,11 +656,7 @@ class StackedLearner:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict` of a stack with the same algorithm/spec/config and S."""
-        for key, mine in self._header().items():
-            if state.get(key) != mine:
-                raise UserInputError(
-                    "checkpoint", f"{key} is {state.get(key)!r}, this learner has {mine!r}"
-                )
+        self._check_header(state)
         per_seed = state.get("per_seed")
         if not isinstance(per_seed, list) or len(per_seed) != self.n_seeds:
             raise UserInputError(

@@ -178,7 +178,8 @@ def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
         )
     m = x.shape[0]
     group = member_group(m, x.shape[1] * max(w.shape[-1] for w, _ in layers))
-    if group < m and not torch.is_grad_enabled():  # with autograd: slower (paper MA-TD3 +18 %)
+    # with autograd slower (paper MA-TD3 +18 %); on a GPU more kernel launches for nothing
+    if group < m and not torch.is_grad_enabled() and x.device.type == "cpu":
         return torch.cat(
             [
                 _mlp_forward(

@@ -131,13 +131,17 @@ def train(
         import torch
 
         from uavsearch import results, train
+        from uavsearch.agents import resolve_device
         from uavsearch.errors import DivergenceError
         from uavsearch.runtime import keep_freed_memory
 
+        # before any output, for baselines too (they would run on CPU): "cuda" without a GPU
+        # is a one-line error; the device that ran is recorded with every part
+        ran_on = resolve_device(device).type
         keep_freed_memory()
         torch.set_num_threads(threads)
         if seeds is not None:
-            _train_stack(cfgs, results_dir, checkpoint_dir, quiet)
+            _train_stack(cfgs, results_dir, checkpoint_dir, quiet, ran_on)
             return
         typer.echo(
             f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
@@ -155,7 +159,9 @@ def train(
             hint = "rerun the same command to resume" if checkpoint_dir else "nothing was written"
             typer.echo(f"interrupted; {hint}", err=True)
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
-        part = results.write_cell(results_dir, result, {"command": "uavsearch train"})
+        part = results.write_cell(
+            results_dir, result, {"command": "uavsearch train", "device": ran_on}
+        )
         typer.echo(_run_summary(result, part))
 
 
@@ -186,7 +192,9 @@ def parse_seeds(text: str) -> list[int]:
     return sorted(seeds)
 
 
-def _train_stack(cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool):
+def _train_stack(
+    cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool, ran_on: str
+):
     """Train one stack of seeds (``train.run_stack``), writing each cell as its seed finishes."""
     from uavsearch import results, train
     from uavsearch.errors import DivergenceError
@@ -201,7 +209,9 @@ def _train_stack(cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None
     written: list[int] = []
 
     def on_seed_done(result: Any) -> None:
-        part = results.write_cell(results_dir, result, {"command": "uavsearch train --seeds"})
+        part = results.write_cell(
+            results_dir, result, {"command": "uavsearch train --seeds", "device": ran_on}
+        )
         written.append(result.config.seed)
         typer.echo(
             f"seed {result.config.seed}: " + _run_summary(result, part).replace("\n", "\n  ")
