@@ -8,7 +8,9 @@ estimate "unknown", naming what is missing):
   reference RunConfig of each algorithm (budget, evaluation schedule, update_every) is read
   from one of that folder's parts.
 - ``update.json``: measured CPU milliseconds per learner update (1 thread, batched learner) per
-  (algorithm, scale); rows with ``"device": "cuda"`` give GPU costs.
+  (algorithm, scale); rows with ``"device": "cuda"`` give GPU costs, as do the rows of
+  ``update_cuda.json`` (``benchmarks/bench_gpu.py --device cuda``, wall ms with the GPU
+  synchronised).
 - ``update.json`` ``stacked_rows``: ``stacked_seeds_ratio`` r_S, the measured speed-up of S
   seeds stacked over S seeds alone, per (algorithm, scale); a stack of n seeds gains
   r(n) = 1 + (r_S - 1)(n - 1)/(S - 1) below S, r_S from S on (:func:`stack_gain`). Otherwise a
@@ -85,22 +87,32 @@ def load_measurements(
             m.cell_s[str(row["algorithm"])] = float(row["mean"])
     if m.cell_s:
         m.sources.append(str(bench_dir / "reproduce.json"))
-    update = _read_json(bench_dir / "update.json")
-    for run in (update or {}).get("runs", []):
-        if int(run.get("threads", 1)) != 1:
-            continue
-        for row in run.get("rows", []):
-            with contextlib.suppress(KeyError, TypeError, ValueError):
-                key = (str(row["algorithm"]), str(row["scale"]), str(row.get("device", "cpu")))
-                timing = row["batched_ms"]
-                ms = timing["cpu_median_ms"] if "cpu_median_ms" in timing else timing["median_ms"]
-                m.update_ms[key] = float(ms)
-        for row in run.get("stacked_rows", []):
-            with contextlib.suppress(KeyError, TypeError, ValueError):
-                key2 = (str(row["algorithm"]), str(row["scale"]))
-                m.stacked[key2] = (int(row["seeds"]), float(row["stacked_seeds_ratio"]))
-    if m.update_ms:
-        m.sources.append(str(bench_dir / "update.json"))
+    for name in ("update.json", "update_cuda.json"):  # bench_update.py; bench_gpu.py on a GPU
+        update = _read_json(bench_dir / name)
+        found = False
+        for run in (update or {}).get("runs", []):
+            if int(run.get("threads", 1)) != 1:
+                continue
+            for row in run.get("rows", []):
+                with contextlib.suppress(KeyError, TypeError, ValueError):
+                    device = str(row.get("device", "cpu"))
+                    key = (str(row["algorithm"]), str(row["scale"]), device)
+                    timing = row["batched_ms"]
+                    ms = (
+                        timing["cpu_median_ms"]
+                        if "cpu_median_ms" in timing
+                        else timing["median_ms"]
+                    )
+                    m.update_ms[key] = float(ms)
+                    found = True
+            for row in run.get("stacked_rows", []):
+                if str(row.get("device", "cpu")) != "cpu":
+                    continue  # the CPU stacking gain (a GPU's stacks are costed alone)
+                with contextlib.suppress(KeyError, TypeError, ValueError):
+                    key2 = (str(row["algorithm"]), str(row["scale"]))
+                    m.stacked[key2] = (int(row["seeds"]), float(row["stacked_seeds_ratio"]))
+        if found:
+            m.sources.append(str(bench_dir / name))
     for path in sorted(bench_dir.glob("*.json")) if bench_dir.is_dir() else []:
         data = _read_json(path)
         ratio = data.get("stacked_seeds_ratio") if isinstance(data, dict) else None
