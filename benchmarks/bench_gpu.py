@@ -95,7 +95,7 @@ def bench(algorithm: str, scale: str, seeds: int, updates: int, repeats: int, de
         "scale": scale,
         "device": device.type,
         "seeds": seeds,
-        "batched_ms": times["alone"],  # the name uavsearch/cost.py reads (one seed, batched)
+        "batched_ms": times["alone"],  # one seed, batched over agents (cost.py's name)
         "alone_ms": times["alone"],
         "stacked_ms": times["stacked"],
         "per_seed_ms": per_seed,
@@ -186,6 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
     }
     run = results["runs"][0]
     scales = [("quick", 40)] + ([] if args.quick_only else [("paper", 10)])
+    args.out.mkdir(parents=True, exist_ok=True)
     for scale, updates in scales:
         for algorithm in args.algos:
             row = bench(algorithm, scale, args.seeds, updates, args.repeats, device)
@@ -198,11 +199,13 @@ def main(argv: list[str] | None = None) -> dict:
                 f"(x{row['stacked_seeds_ratio']:.1f}), deviation {row['max_stack_deviation']:.3g}",
                 flush=True,
             )
-            run["rows"].append(row)
+            # rows: one seed's cost as uavsearch/cost.py reads it; stacked_rows: everything
+            keys = ("algorithm", "scale", "device", "batched_ms")
+            run["rows"].append({k: row[k] for k in keys})
             run["stacked_rows"].append(row)
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / f"update_{device.type}.json").write_text(json.dumps(results, indent=2) + "\n")
-    (args.out / f"update_{device.type}.md").write_text(markdown(results))
+            # after every row: a run stopped at its time limit keeps what it measured
+            (args.out / f"update_{device.type}.json").write_text(json.dumps(results, indent=2))
+            (args.out / f"update_{device.type}.md").write_text(markdown(results))
     return results
 
 

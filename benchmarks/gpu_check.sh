@@ -9,8 +9,9 @@
 #   python3 -m pip download --no-deps --only-binary=:all: --python-version 3.12 \
 #     --implementation cp --platform manylinux_2_17_x86_64 --platform manylinux2014_x86_64 \
 #     -d .whl pydantic==2.14.4 pydantic-core==2.50.5 annotated-types==0.8.0 \
-#     typing-inspection==0.4.5
-# Then on the device (carry [".whl"], timeout ~480 s): bash benchmarks/gpu_check.sh
+#     typing-inspection==0.4.5 typing-extensions==4.16.0
+# Then on the device (carry [".whl"], timeout_s ~420: the two steps below stop by ~360 s, and
+# bench_gpu.py rewrites its results after every row): bash benchmarks/gpu_check.sh
 # and copy $OUT/update_cuda.{json,md} to benchmarks/results/ (then benchmarks/make_report.py):
 # `uavsearch sweep --dry-run` then costs GPU stacks from them (uavsearch/cost.py).
 set -o pipefail
@@ -25,6 +26,6 @@ fi
 nvidia-smi -L | tee "$OUT/gpu.txt"
 python3 -c "import torch; print(torch.__version__, torch.cuda.get_device_name())" | tee -a "$OUT/gpu.txt"
 # every learner on the GPU, stack vs alone (largest difference printed), resume, sweep record
-timeout 240 python3 -m pytest -q -s -p no:cacheprovider tests/test_gpu.py 2>&1 | tee "$OUT/test_gpu.log"
+timeout 150 python3 -m pytest -q -s -p no:cacheprovider tests/test_gpu.py 2>&1 | tee "$OUT/test_gpu.log"
 # per-update cost alone and stacked (S = 10), quick and paper sizes, and the stack deviation
-timeout 300 python3 benchmarks/bench_gpu.py --device cuda --out "$OUT" 2>&1 | tee "$OUT/bench_gpu.log"
+timeout 200 python3 benchmarks/bench_gpu.py --device cuda --out "$OUT" 2>&1 | tee "$OUT/bench_gpu.log"

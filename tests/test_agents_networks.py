@@ -70,12 +70,19 @@ def test_member_groups_give_the_bits_of_one_pass(monkeypatch, members: int):
     g = torch.Generator().manual_seed(4)
     net = StackedMLP(members, 9, (32, 32), 7, generator=g)
     x = torch.randn(members, 40, 9, generator=g)
-    whole = mlp_forward(net.layers(), x)
-    assert networks.member_group(members, 40 * 32) == members  # default: one pass
-    monkeypatch.setattr(networks, "GROUP_ELEMENTS", 2 * 40 * 32)
-    monkeypatch.setattr(networks, "MIN_GROUP", 2)
-    assert networks.member_group(members, 40 * 32) == 2
-    assert torch.equal(mlp_forward(net.layers(), x), whole)
+    passes: list[int] = []
+    plain = networks._mlp_forward
+    monkeypatch.setattr(
+        networks, "_mlp_forward", lambda layers, x: passes.append(x.shape[0]) or plain(layers, x)
+    )
+    with torch.no_grad():  # groups are for passes without autograd
+        whole = mlp_forward(net.layers(), x)
+        assert passes == [members]  # default sizes: one pass
+        monkeypatch.setattr(networks, "GROUP_ELEMENTS", 2 * 40 * 32)
+        monkeypatch.setattr(networks, "MIN_GROUP", 2)
+        grouped = mlp_forward(net.layers(), x)
+    assert passes[1:] == [2] * (members // 2) + [1] * (members % 2)
+    assert torch.equal(grouped, whole)
 
 
 def test_polyak_update_is_the_lerp_formula():

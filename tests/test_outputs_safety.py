@@ -349,6 +349,13 @@ def test_outputs_committed_from_one_checkout_match_the_same_folder_of_a_clone(
     with pytest.raises(UserInputError, match="was made from"):
         figure_cmds.run_reproduce("accuracy", "quick", Path("other"), Path("figs"), None,
                                   "serial", sweeps_dir, False)  # fmt: skip
+    # another checkout's folder of the same name is another dataset
+    c = tmp_path / "c"
+    (c / ".git").mkdir(parents=True)
+    shutil.copytree(b / "res", c / "res")
+    with pytest.raises(UserInputError, match="was made from"):
+        figure_cmds.run_reproduce("accuracy", "quick", c / "res", b / "figs", None, "serial",
+                                  sweeps_dir, False)  # fmt: skip
 
 
 def test_reproduce_with_another_spec_folder_is_refused_before_any_work(tmp_path, monkeypatch):

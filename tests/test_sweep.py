@@ -112,7 +112,7 @@ def ray_local():
 def test_serial_cuda_sweep_without_a_gpu_is_refused_before_any_work(tmp_path):
     spec, _ = _spec(tmp_path)
     out = tmp_path / "res"
-    with pytest.raises(UserInputError, match="no") as info:
+    with pytest.raises(UserInputError, match="needs a GPU on this machine") as info:
         sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False, device="cuda")
     assert info.value.field == "device"
     assert not out.exists() or not any(out.iterdir())  # no parts, no failure records

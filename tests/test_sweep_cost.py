@@ -179,24 +179,25 @@ def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):
     assert t == pytest.approx(2.0 * cost._eval_episodes(gl.model_dump()))
 
 
-def test_bench_gpu_rows_feed_the_gpu_estimate(tmp_path):
+def test_bench_gpu_rows_feed_the_gpu_estimate(tmp_path, monkeypatch):
     """benchmarks/bench_gpu.py (run here with --device cpu: the same code path but for the
     synchronisation) writes rows the cost model reads from update_cuda.json; the stack-vs-alone
     deviation is 0 on CPU with one thread and would show a real difference."""
     import importlib.util
     import sys
 
+    monkeypatch.setattr(sys, "path", list(sys.path))  # the bench prepends the repo and tests/
     path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_gpu.py"
     spec = importlib.util.spec_from_file_location("bench_gpu", path)
     bench_gpu = importlib.util.module_from_spec(spec)
-    sys.modules["bench_gpu"] = bench_gpu
+    monkeypatch.setitem(sys.modules, "bench_gpu", bench_gpu)
     spec.loader.exec_module(bench_gpu)
     out = tmp_path / "bench"
     res = bench_gpu.main(["--device", "cpu", "--quick-only", "--algos", "ma_td3", "--seeds", "2",
                           "--repeats", "1", "--deviation-seeds", "2", "--deviation-updates", "2",
                           "--out", str(out)])  # fmt: skip
-    row = res["runs"][0]["rows"][0]
-    assert row["max_stack_deviation"] == 0.0 and row["batched_ms"]["median_ms"] > 0
+    row, full = res["runs"][0]["rows"][0], res["runs"][0]["stacked_rows"][0]
+    assert full["max_stack_deviation"] == 0.0 and row["batched_ms"]["median_ms"] > 0
     assert (out / "update_cpu.md").read_text().count("| ma_td3 | quick | 2 |") == 1
     a = {"w": torch.zeros(3)}
     assert bench_gpu._max_abs(a, {"w": torch.tensor([0.0, 0.5, -2.0])}) == 2.0

@@ -1100,23 +1100,38 @@ def build_manifest(
 # ----------------------------------------------------------------------------- overwriting
 
 
+def _checkout_root(path: str | Path) -> Path | None:
+    """The root of the git checkout (a ``.git`` folder or worktree file) holding ``path``."""
+    p = Path(path).resolve()
+    return next((root for root in (p, *p.parents) if (root / ".git").exists()), None)
+
+
 def checkout_path(path: str | Path) -> str | None:
     """``path`` relative to the root of the git checkout that holds it (POSIX), else None.
 
     Recorded beside ``results_dir`` so that outputs committed from one checkout (e.g. run from
     a worktree with an absolute ``--results``) still match the same folder of a fresh clone."""
-    p = Path(path).resolve()
-    for root in (p, *p.parents):
-        if (root / ".git").exists():
-            return p.relative_to(root).as_posix()
-    return None
+    root = _checkout_root(path)
+    return None if root is None else Path(path).resolve().relative_to(root).as_posix()
 
 
 def _same_folder(
-    recorded: str | None, current: str | Path, recorded_in_checkout: str | None = None
+    recorded: str | None,
+    current: str | Path,
+    recorded_in_checkout: str | None = None,
+    out_dir: str | Path | None = None,
 ) -> bool:
-    if recorded_in_checkout is not None and recorded_in_checkout == checkout_path(current):
-        return True
+    """Same results folder: the same path, or (``recorded_in_checkout``) the same folder of the
+    checkout that holds the outputs (``out_dir``): committed outputs and their committed results
+    travel together into a clone; another checkout's folder of that name is not the same."""
+    if recorded_in_checkout is not None and out_dir is not None:
+        root = _checkout_root(current)
+        if (
+            root is not None
+            and root == _checkout_root(out_dir)
+            and recorded_in_checkout == checkout_path(current)
+        ):
+            return True
     if recorded is None:
         return False
     a, b = Path(recorded), Path(current)
@@ -1203,7 +1218,7 @@ def check_overwrite(
             record = {}
         recorded_dir, recorded_scale = record.get("results_dir"), record.get("scale")
         same = recorded_scale == scale and (
-            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"))
+            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"), out)
             or _same_parts(record.get("parquet_parts"), results_dir)
         )
         if not same:

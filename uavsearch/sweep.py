@@ -367,7 +367,9 @@ def run_one_stack(
         "torch_threads": threads,
         "stack_seeds": [c.seed for c in cfgs],
         # results depend on the device type (its random generators): recorded with each part
-        "device": "cuda" if cfgs and cfgs[0].device == "cuda" else "cpu",
+        "device": "cuda"
+        if cfgs and cfgs[0].device == "cuda" and not cfgs[0].is_baseline
+        else "cpu",
     }
 
     def write(result: train.RunResult) -> None:

@@ -151,8 +151,10 @@ class RunConfig(BaseModel):
 
     ``budget`` is training episodes for ``task="uavsearch"`` and total training env steps for
     ``gym:<id>`` tasks; ``eval_every`` is in the same unit. Baselines carry no learner
-    (``learner`` is dropped), Gymnasium tasks no scenario. ``device`` and ``checkpoint_every``
-    do not change results and are left out of :meth:`cell_id`.
+    (``learner`` is dropped), Gymnasium tasks no scenario. ``checkpoint_every`` does not change
+    results; ``device`` does (CUDA generators are Philox, CPU ones mt19937) but is left out of
+    :meth:`cell_id` so that cells finished on one device are not recomputed on another: every
+    part records the device that ran it (``cell_meta.device``).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
@@ -217,7 +219,8 @@ class RunConfig(BaseModel):
         return self.algorithm in BASELINES
 
     def cell_id(self) -> str:
-        """Stable 16-hex sha256 of everything that affects the rows (not device/checkpoints).
+        """Stable 16-hex sha256 of the config but ``device`` and ``checkpoint_every`` (the
+        device changes the rows, see the class doc; the part records it).
 
         Learning-recipe fields at their paper-literal default are left out (:func:`_identity`),
         so a config that existed before the recipe fields did keeps its cell id.

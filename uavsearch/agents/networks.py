@@ -137,9 +137,10 @@ def member_group(members: int, elements_per_member: int) -> int:
     Measured (1 thread, in-process A/B): the target actors of 10 stacked quick MA-SD3 seeds
     20 -> 15.5 ms, the whole update ~3 % (paired median of 20 blocks). Groups of 10 in a pass
     with autograd made a paper-size MA-TD3 update 18 % slower, hence no-grad passes only
-    (:func:`mlp_forward`); groups below ``MIN_GROUP`` were not measured. Depends on the rows and
-    widths per member only, never on the seed count, so a member's bits do not either."""
-    group = max(2, GROUP_ELEMENTS // max(1, elements_per_member))
+    (:func:`mlp_forward`); groups below ``MIN_GROUP`` were not measured. Whether and how a stack
+    is split depends on its size, but a member's bits do not: a member's result does not depend
+    on the other members of its matmul (module doc; a lone member is padded)."""
+    group = max(2, GROUP_ELEMENTS // max(1, elements_per_member))  # a group has >= 2 members
     return members if group < MIN_GROUP or 2 * group > members else group
 
 

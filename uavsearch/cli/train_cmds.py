@@ -138,6 +138,8 @@ def train(
         # before any output, for baselines too (they would run on CPU): "cuda" without a GPU
         # is a one-line error; the device that ran is recorded with every part
         ran_on = resolve_device(device).type
+        if cfg.is_baseline:  # a baseline acts on the CPU whatever the device
+            ran_on = "cpu"
         keep_freed_memory()
         torch.set_num_threads(threads)
         if seeds is not None:
