@@ -7,35 +7,32 @@ import os
 import platform
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 from uavsearch import runtime
 
-TESTS = Path(__file__).resolve().parent
 
 CHILD = """
-import resource, statistics, sys
-import numpy as np, torch
+import ctypes, resource
+import torch
 from uavsearch.runtime import keep_freed_memory
 applied = keep_freed_memory()
-torch.set_num_threads(1)
-from reference_learners import random_transitions
-from uavsearch.agents import EnvSpec, LearnerConfig, make_stacked_learner
-spec = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
-cfg = LearnerConfig.from_scale("quick", warmup_steps=0, buffer_size=4000)
-stack = make_stacked_learner("ma_sd3", spec, cfg, seeds=list(range(10)))
-t = random_transitions(spec, 2000, seed=0)
-stack.store(**{k: np.stack([v] * 10) for k, v in t.items()})
-for _ in range(3):
-    stack.update_with(stack.draw_plan())
-faults = []
-for _ in range(9):
-    before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-    stack.update_with(stack.draw_plan())
-    faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
-print(applied, statistics.median(faults))
+names = ("arena", "ordblks", "smblks", "hblks", "hblkhd", "usmblks", "fsmblks", "uordblks",
+         "fordblks", "keepcost")
+class MallInfo2(ctypes.Structure):
+    _fields_ = [(n, ctypes.c_size_t) for n in names]
+libc = ctypes.CDLL("libc.so.6")
+libc.mallinfo2.restype = MallInfo2
+before = libc.mallinfo2().hblkhd
+x = torch.empty(4 << 20)
+x.fill_(1.0)  # 16 MiB, touched
+mapped = libc.mallinfo2().hblkhd - before
+del x
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+y = torch.empty(4 << 20)
+y.fill_(1.0)
+print(applied, mapped, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
 """
 
 glibc = pytest.mark.skipif(
@@ -43,29 +40,29 @@ glibc = pytest.mark.skipif(
 )
 
 
-def _faults_per_update(setting: str) -> tuple[bool, float]:
-    env = {
-        **os.environ,
-        "UAVSEARCH_KEEP_FREED_MEMORY": setting,
-        "PYTHONPATH": os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]),
-    }
+def _allocate_twice(setting: str) -> tuple[bool, int, int]:
+    """In a fresh process: (setting applied, bytes mmapped for a live 16 MiB tensor, page faults
+    of a second 16 MiB tensor after the first was freed: reported, not asserted)."""
+    env = {**os.environ, "UAVSEARCH_KEEP_FREED_MEMORY": setting}
     out = subprocess.run(
         [sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, check=True
     ).stdout.split()
-    return out[0] == "True", float(out[1])
+    return out[0] == "True", int(out[1]), int(out[2])
 
 
 @glibc
-def test_stacked_updates_stop_faulting_memory_in():
-    """10 MA-SD3 seeds stacked, quick sizes, median minor page faults over 9 updates: measured
-    ~6 000 with glibc's defaults (the freed temporaries are unmapped or trimmed, then faulted in
-    again by the next update), 0-1 with the memory kept. The median, not the mean: with the
-    memory kept an occasional update still grows the heap (bursts of 300-2 000 faults, more often
-    under load; a CI run's mean was 454 against 2 975)."""
-    applied, kept = _faults_per_update("1")
-    default_applied, default = _faults_per_update("0")
-    assert applied and not default_applied
-    assert kept * 10 < default, (kept, default)
+def test_large_tensors_come_from_the_heap_not_their_own_mmap():
+    """The mechanism, deterministically: with the setting a 16 MiB tensor comes from the heap
+    (mmap threshold 32 MiB), so its memory stays in the process when freed; with glibc's
+    defaults it is its own mmap, returned on free. The speed effect is a benchmark (stacked
+    updates of 10 quick MA-SD3 seeds faulted ~4 800 pages in per update with the defaults, 45-140
+    with the setting; BENCHMARKS.md), not asserted here: page-fault counts on this host vary
+    (a CI run under load found 0 faults per update with both settings, and re-touching the
+    freed 16 MiB faulted 0 or 4 096 pages with the setting from run to run)."""
+    applied, mapped, _ = _allocate_twice("1")
+    assert applied and mapped == 0, mapped
+    default_applied, default_mapped, _ = _allocate_twice("0")
+    assert not default_applied and default_mapped >= 16 << 20, default_mapped
 
 
 def test_opt_out_leaves_the_allocator_alone(monkeypatch):
