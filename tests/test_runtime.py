@@ -12,7 +12,6 @@ import pytest
 
 from uavsearch import runtime
 
-
 CHILD = """
 import ctypes, resource
 import torch
