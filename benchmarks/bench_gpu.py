@@ -27,22 +27,16 @@ from typing import Any
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_update import RESULTS, SPEC  # noqa: E402  (same sizes; puts the repo on sys.path)
 from reference_learners import random_transitions  # noqa: E402
 
 from uavsearch.agents import (  # noqa: E402
-    EnvSpec,
     LearnerConfig,
     make_learner,
     make_stacked_learner,
-    resolve_device,
+    resolve_device,  # noqa: E402
 )
-
-SPEC = EnvSpec(n_agents=4, obs_dim=105, state_dim=117, action_dim=7)
-RESULTS = ROOT / "benchmarks" / "results"
 
 
 def _sync(device: torch.device) -> None:
