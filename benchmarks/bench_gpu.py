@@ -18,9 +18,7 @@ import argparse
 import json
 import os
 import platform
-import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +26,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_update import RESULTS, SPEC  # noqa: E402  (same sizes; puts the repo on sys.path)
+from bench_update import RESULTS, SPEC, time_interleaved  # noqa: E402  (same sizes; puts the repo on sys.path)
 from reference_learners import random_transitions  # noqa: E402
 
 from uavsearch.agents import (  # noqa: E402
@@ -39,26 +37,11 @@ from uavsearch.agents import (  # noqa: E402
 )
 
 
-def _sync(device: torch.device) -> None:
+def _sync(device: torch.device):
+    """The device's synchronisation (nothing on CPU), for ``time_interleaved``."""
     if device.type == "cuda":
-        torch.cuda.synchronize(device)
-
-
-def _timed(steps: dict[str, Any], counts: dict[str, int], repeats: int, device: torch.device):
-    """ms per call of each step (min / median over interleaved blocks, device synchronised)."""
-    for step in steps.values():
-        for _ in range(3):
-            step()
-    wall: dict[str, list[float]] = {name: [] for name in steps}
-    for _ in range(repeats):
-        for name, step in steps.items():
-            _sync(device)
-            t = time.perf_counter()
-            for _ in range(counts[name]):
-                step()
-            _sync(device)
-            wall[name].append((time.perf_counter() - t) / counts[name] * 1e3)
-    return {n: {"min_ms": min(w), "median_ms": statistics.median(w)} for n, w in wall.items()}
+        return lambda: torch.cuda.synchronize(device)
+    return lambda: None
 
 
 def _filled(learner: Any, seeds: int | None) -> Any:
@@ -74,15 +57,17 @@ def bench(algorithm: str, scale: str, seeds: int, updates: int, repeats: int, de
         make_stacked_learner(algorithm, SPEC, cfg, seeds=list(range(seeds)), device=device.type),
         seeds,
     )
-    times = _timed(
+    times = time_interleaved(
         {
             "alone": lambda: alone.update_with(alone.draw_plan()),
             "stacked": lambda: stack.update_with(stack.draw_plan()),
         },
         {"alone": updates, "stacked": max(2, updates // seeds)},
         repeats,
-        device,
+        _sync(device),
     )
+    # wall time only: process CPU time says nothing about a GPU (cost.py prefers a CPU key)
+    times = {n: {k: t[k] for k in ("min_ms", "median_ms")} for n, t in times.items()}
     per_seed = times["stacked"]["median_ms"] / seeds
     return {
         "algorithm": algorithm,

@@ -92,9 +92,12 @@ def matmul_peak_gflops(size: int = 2048, repeats: int = 5) -> float:
     return 2 * size**3 / best / 1e9
 
 
-def time_interleaved(steps: dict, updates: dict, repeats: int) -> dict[str, dict[str, float]]:
+def time_interleaved(
+    steps: dict, updates: dict, repeats: int, sync=lambda: None
+) -> dict[str, dict[str, float]]:
     """ms per update of each step function, wall and process CPU time (min / median over
-    repeats); blocks alternate so both see the same machine load."""
+    repeats); blocks alternate so both see the same machine load. ``sync`` runs before and
+    after each block (a GPU's synchronisation: bench_gpu.py)."""
     for step in steps.values():
         for _ in range(3):
             step()
@@ -102,9 +105,11 @@ def time_interleaved(steps: dict, updates: dict, repeats: int) -> dict[str, dict
     cpu: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(repeats):
         for name, step in steps.items():
+            sync()
             t, c = time.perf_counter(), time.process_time()
             for _ in range(updates[name]):
                 step()
+            sync()
             wall[name].append((time.perf_counter() - t) / updates[name] * 1e3)
             cpu[name].append((time.process_time() - c) / updates[name] * 1e3)
     return {

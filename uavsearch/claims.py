@@ -357,12 +357,9 @@ def build_claims(
     # read once the folder is known to hold the sweeps (its errors come from load_inputs)
     diagnostics = results.load_diagnostics(results_dir, strict=False)
     search = {sweep: search_table(f, diagnostics, CLAIM_AXES[sweep]) for sweep, f in finals.items()}
+    shown = {sweep: {e["algorithm"] for e in entries} for sweep, entries in search.items()}
     search_missing = {
-        sweep: [
-            a
-            for a in figures._ordered(f["algorithm"].unique())
-            if a not in {e["algorithm"] for e in search[sweep]}
-        ]
+        sweep: [a for a in figures._ordered(f["algorithm"].unique()) if a not in shown[sweep]]
         for sweep, f in finals.items()
     }
     return ClaimsReport(

@@ -1129,7 +1129,7 @@ def _same_folder(
         if (
             root is not None
             and root == _checkout_root(out_dir)
-            and recorded_in_checkout == checkout_path(current)
+            and recorded_in_checkout == Path(current).resolve().relative_to(root).as_posix()
         ):
             return True
     if recorded is None:

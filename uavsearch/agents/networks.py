@@ -177,10 +177,12 @@ def mlp_forward(layers: Layers | Joined, x: torch.Tensor) -> torch.Tensor:
         return torch.cat(
             [mlp_forward(p, xi) for p, xi in zip(layers.parts, layers.split(x), strict=True)]
         )
+    # with autograd slower (paper MA-TD3 +18 %); on a GPU more kernel launches for nothing
+    if torch.is_grad_enabled() or x.device.type != "cpu":
+        return _mlp_forward(layers, x)
     m = x.shape[0]
     group = member_group(m, x.shape[1] * max(w.shape[-1] for w, _ in layers))
-    # with autograd slower (paper MA-TD3 +18 %); on a GPU more kernel launches for nothing
-    if group < m and not torch.is_grad_enabled() and x.device.type == "cpu":
+    if group < m:
         return torch.cat(
             [
                 _mlp_forward(
