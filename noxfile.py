@@ -52,6 +52,7 @@ def bench(session: nox.Session) -> None:
     _install(session, "test,bench")
     for script in ("bench_env.py", "bench_update.py", "bench_train.py", "bench_ray.py"):
         session.run("python", f"benchmarks/{script}")
+    session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
     session.run("python", "benchmarks/make_report.py")
 
 

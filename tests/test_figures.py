@@ -655,10 +655,9 @@ def test_cli_figure_names_match_the_library():
     assert figure_cmds.FIGURE_NAMES == figures.FIGURES
 
 
-def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
-    from uavsearch import sweep
-
-    sweeps_dir = tmp_path / "sweeps"
+def _reproduce_specs(sweeps_dir: Path) -> None:
+    """Five small specs sharing the rho 0.6 / K 4 / 0.15 W point: 18 unique cells, 9 stacks of 2
+    seeds (4 points x ma_sd3 and greedy, + ma_sd3 at beta 0.1)."""
     _real_spec(sweeps_dir, "accuracy")
     for name, axis, values in (
         ("pairs", "pairs", "[2, 4]"),
@@ -684,6 +683,12 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
     )
     (sweeps_dir / "beta.toml").write_text(beta + "\n[grid]\nsoftmax_beta = [0.1, 1.0]\n")
 
+
+def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
+    from uavsearch import sweep
+
+    sweeps_dir = tmp_path / "sweeps"
+    _reproduce_specs(sweeps_dir)
     calls = []
 
     def fake_run_cells(cells, results_dir, **options):
@@ -743,6 +748,32 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
         *(f"figure:{n}" for n in figures.FIGURES),
     }
     assert timing["ok"] and timing["cells"] == 18
+
+
+def test_reproduce_dry_run_counts_the_union_once_and_writes_nothing(tmp_path, monkeypatch):
+    from uavsearch import sweep
+
+    sweeps_dir, res, out = tmp_path / "sweeps", tmp_path / "res", tmp_path / "figs"
+    _reproduce_specs(sweeps_dir)
+    monkeypatch.setattr(sweep, "run_cells", lambda *a, **k: pytest.fail("the dry run trained"))
+    base = ["reproduce", "all", "--scale", "quick", "--results", str(res), "--out", str(out),
+            "--sweeps", str(sweeps_dir), "--dry-run"]  # fmt: skip
+    result = _cli(base)
+    assert result.exit_code == 0, result.output
+    assert "cells: 18 (0 finished, 0 damaged and to be recomputed, 18 to run)" in result.output
+    assert "stacks: 9 to run, 2 seeds each" in result.output
+    assert "this machine (" in result.output and "accuracy.toml" in result.output
+    assert not res.exists() and not out.exists()
+    from uavsearch.cli import figure_cmds
+
+    cells, _ = figure_cmds.reproduce_cells("all", "quick", sweeps_dir)
+    for cfg in list(cells.values())[:4]:  # 4 cells finished: the dry run counts them
+        write_sweep_cell(res, cfg, 0.5)
+    result = _cli(base)
+    assert "cells: 18 (4 finished, 0 damaged and to be recomputed, 14 to run)" in result.output
+    assert not out.exists()
+    bad = _cli([*base, "--nodes", "0"])
+    assert bad.exit_code == 2 and "nodes" in bad.output and "must be >= 1" in bad.output
 
 
 def test_reproduce_convergence_smoke_end_to_end(tmp_path):

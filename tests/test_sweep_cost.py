@@ -208,3 +208,25 @@ def test_bench_gpu_rows_feed_the_gpu_estimate(tmp_path, monkeypatch):
     assert m.update_ms[("ma_td3", "quick", "cuda")] == row["batched_ms"]["median_ms"]
     assert ("ma_td3", "quick") not in m.stacked  # a GPU's stacking gain is not the CPU's
     assert str(out / "update_cuda.json") in m.sources
+
+
+def test_the_committed_reproduction_goal_file_matches_the_committed_results():
+    """benchmarks/reproduce_goal.py recomputes issue 9's reproduction goal from results/quick:
+    the committed reproduce_goal.json must be what the committed results give."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "reproduce_goal", root / "benchmarks" / "reproduce_goal.py"
+    )
+    goal = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(goal)
+    info = goal.measure(root / "results" / "quick")
+    committed = json.loads((root / "benchmarks" / "results" / "reproduce_goal.json").read_text())
+    info["results_dir"] = committed["results_dir"]
+    assert json.loads(json.dumps(info)) == committed
+    learners = {"ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp"}
+    assert {r["algorithm"] for r in info["learners"]} == learners
+    assert info["min_seeds_per_point"] == 5
+    on_time = info["dry_run_estimate_s"] <= goal.GOAL_S
+    assert ("<= 60 min on 2 cores: met" in goal.markdown(info)) == on_time

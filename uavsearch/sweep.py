@@ -312,7 +312,21 @@ def dry_run_text(
         lines.append(f"stacks: {len(stacks) * points:,} of {seeds} seeds")
         lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
         return "\n".join(lines)
-    cells = spec.cells(scale, max_cells=None)
+    lines += cells_dry_run_lines(spec.cells(scale, max_cells=None), results_dir, cores, nodes)
+    return "\n".join(lines)
+
+
+def cells_dry_run_lines(
+    cells: Sequence[RunConfig],
+    results_dir: str | os.PathLike[str],
+    cores: int,
+    nodes: int,
+) -> list[str]:
+    """The dry run of a list of cells (one spec's, or ``reproduce``'s union of specs): finished /
+    damaged / to run in ``results_dir``, the stacks to run and their estimated wall time."""
+    from uavsearch import cost
+
+    lines = []
     root = Path(results_dir).expanduser()
     scan = results.scan(root, [c.cell_id() for c in cells]) if root.is_dir() else results.Scan()
     pending = [c for c in cells if c.cell_id() not in scan.finished]
@@ -333,7 +347,7 @@ def dry_run_text(
         lines.append(f"  damaged {cell_id}: {_last_line(why)}")
     if stacks:
         lines += cost.cost_lines(stacks, cores=cores, nodes=nodes)
-    return "\n".join(lines)
+    return lines
 
 
 # ----------------------------------------------------------------------------- one stack

@@ -197,6 +197,29 @@ def claims(
     typer.echo(f"wrote {md}")
 
 
+def reproduce_cells(
+    target: str, scale: str, sweeps_dir: Path | None
+) -> tuple[dict[str, Any], dict[str, Path]]:
+    """The union of the target's spec cells (cell id -> RunConfig, each shared cell once) and
+    the spec file of each of its sweeps."""
+    from uavsearch.spec import load_spec
+
+    if target not in REPRODUCE_TARGETS:
+        raise UserInputError(
+            "target", f"unknown {target!r}; choose one of {', '.join(REPRODUCE_TARGETS)}"
+        )
+    cells: dict[str, Any] = {}
+    spec_files = {}
+    for name in _PLAN[target][0]:
+        path = spec_path(name, sweeps_dir)
+        if not path.is_file():
+            raise UserInputError("sweeps", f"{path} not found; pass --sweeps <folder of specs>")
+        for cfg in load_spec(path).cells(scale):
+            cells.setdefault(cfg.cell_id(), cfg)
+        spec_files[name] = path
+    return cells, spec_files
+
+
 def run_reproduce(
     target: str,
     scale: str,
@@ -222,23 +245,10 @@ def run_reproduce(
     """
     from uavsearch import claims as claims_module
     from uavsearch import figures, results
-    from uavsearch.spec import load_spec
 
-    if target not in REPRODUCE_TARGETS:
-        raise UserInputError(
-            "target", f"unknown {target!r}; choose one of {', '.join(REPRODUCE_TARGETS)}"
-        )
-    spec_names, figure_names, with_claims = _PLAN[target]
     t_start = time.perf_counter()
-    cells: dict[str, Any] = {}
-    spec_files = {}
-    for name in spec_names:
-        path = spec_path(name, sweeps_dir)
-        if not path.is_file():
-            raise UserInputError("sweeps", f"{path} not found; pass --sweeps <folder of specs>")
-        for cfg in load_spec(path).cells(scale):
-            cells.setdefault(cfg.cell_id(), cfg)
-        spec_files[name] = path
+    cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
+    _, figure_names, with_claims = _PLAN[target]
     results.check_writable(results_dir, "results")
     results.check_writable(out_dir, "out")
     outputs = [*figure_names, *(["claims"] if with_claims else []), "reproduce_timing"]
@@ -384,6 +394,13 @@ def reproduce(
         help="Replace figures/claims in --out even if made from another results folder or "
         "scale (otherwise refused before any work).",
     ),
+    dry_run: bool = typer.Option(
+        False,
+        "--dry-run",
+        help="Print the cells of all the target's sweeps (shared cells once), the stacks and "
+        "the estimated wall time; run and write nothing.",
+    ),
+    nodes: int = typer.Option(4, "--nodes", help="Cluster size for the dry run's N-node estimate."),
 ) -> None:
     """Run the sweeps of TARGET once (resumable, shared cells once), then every figure + claims.
 
@@ -392,6 +409,9 @@ def reproduce(
     """
     with user_errors("re-run the same command to resume"):
         target_dir = results_dir if results_dir is not None else Path("results") / scale
+        if dry_run:
+            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes)
+            return
         record = run_reproduce(
             target,
             scale,
@@ -427,6 +447,22 @@ def reproduce(
     typer.echo(f"wrote {Path(out_dir) / 'reproduce_timing.json'}")
     if not record["ok"]:
         raise typer.Exit(code=EXIT_INCOMPLETE)
+
+
+def _reproduce_dry_run(
+    target: str, scale: str, results_dir: Path, sweeps_dir: Path | None, nodes: int
+) -> None:
+    from uavsearch import cost
+    from uavsearch.sweep import cells_dry_run_lines
+
+    if nodes < 1:
+        raise UserInputError("nodes", f"must be >= 1, got {nodes}")
+    cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
+    specs = ", ".join(str(path) for path in spec_files.values())
+    typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
+    lines = cells_dry_run_lines(list(cells.values()), results_dir, cost.available_cores(), nodes)
+    typer.echo("\n".join(lines))
+    typer.echo("(figures and claims not counted: seconds, from results already written)")
 
 
 def register(app: typer.Typer) -> None:

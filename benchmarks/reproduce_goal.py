@@ -1,0 +1,161 @@
+"""Issue 9's reproduction goal, checked from the committed results (no training).
+
+Goal: ``reproduce all --scale quick`` trains every learner run for >= 4x the env steps per run
+of the quick reproduction when the issue was filed (the paper-literal specs in ``sweeps/``),
+with >= 5 seeds per point, and finishes within 60 minutes on 2 cores.
+
+Reads the parts of both reproductions in ``results/quick`` (the paper-literal one, ``sweeps/``,
+and the recipe one, ``sweeps/recipe_v3_tuned/``; their cells from the same spec union that
+``uavsearch reproduce all`` runs) and writes, per learner: median env steps per run in each,
+their ratio, seeds per point, and the training wall time the recipe cells took (the sum over
+stacks of a stack's wall time, the last of its parts' ``wall_s``), beside the dry run's
+estimate for the whole recipe reproduction from an empty folder on this machine. Writes
+``benchmarks/results/reproduce_goal.{json,md}``.
+
+    python benchmarks/reproduce_goal.py [--results results/quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+from pathlib import Path
+
+from uavsearch import cost, results
+from uavsearch.cli.figure_cmds import reproduce_cells
+from uavsearch.sweep import group_stacks
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "benchmarks" / "results"
+GOAL_STEPS, GOAL_SEEDS, GOAL_S, CORES = 4.0, 5, 3600.0, 2
+
+
+def _per_cell(frame, cell_ids: set[str]) -> dict[str, tuple[int, float]]:
+    """cell id -> (env steps of the run, wall s of its last row) for the cells with parts."""
+    rows = (
+        frame[frame.cell_id.isin(cell_ids)]
+        .groupby("cell_id")
+        .agg(steps=("env_steps", "max"), wall=("wall_s", "max"))
+    )
+    return {cid: (int(r.steps), float(r.wall)) for cid, r in rows.iterrows()}
+
+
+def measure(results_dir: Path) -> dict:
+    frame = results.load(results_dir)
+    paper, _ = reproduce_cells("all", "quick", ROOT / "sweeps")
+    recipe, _ = reproduce_cells("all", "quick", ROOT / "sweeps" / "recipe_v3_tuned")
+    done_paper = _per_cell(frame, set(paper))
+    done_recipe = _per_cell(frame, set(recipe))
+    learners = sorted({c.algorithm for c in recipe.values() if not c.is_baseline})
+    rows = []
+    for algorithm in learners:
+        mine = [c for c in recipe.values() if c.algorithm == algorithm]
+        before = [
+            done_paper[i][0]
+            for i, c in paper.items()
+            if c.algorithm == algorithm and i in done_paper
+        ]
+        after = [done_recipe[c.cell_id()][0] for c in mine if c.cell_id() in done_recipe]
+        stacks = group_stacks(mine)
+        walls = [
+            max(done_recipe[c.cell_id()][1] for c in stack)
+            for stack in stacks
+            if all(c.cell_id() in done_recipe for c in stack)
+        ]
+        ratio = statistics.median(after) / statistics.median(before) if before and after else None
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "runs_before": len(before),
+                "steps_per_run_before": statistics.median(before) if before else None,
+                "runs_after": len(after),
+                "steps_per_run_after": statistics.median(after) if after else None,
+                "steps_ratio": ratio,
+                "seeds_per_point": min(len(s) for s in stacks),
+                "stacks": len(stacks),
+                "stacks_measured": len(walls),
+                "training_wall_s": sum(walls),
+            }
+        )
+    stacks = group_stacks(list(recipe.values()))
+    m = cost.load_measurements()
+    est = cost.estimate(stacks, m, workers=CORES)
+    baseline_wall = sum(
+        max(done_recipe[c.cell_id()][1] for c in stack)
+        for stack in stacks
+        if stack[0].is_baseline and all(c.cell_id() in done_recipe for c in stack)
+    )
+    measured = sum(r["training_wall_s"] for r in rows) + baseline_wall
+    return {
+        "results_dir": str(results_dir),
+        "cells": len(recipe),
+        "learners": rows,
+        "min_steps_ratio": min((r["steps_ratio"] for r in rows if r["steps_ratio"]), default=None),
+        "min_seeds_per_point": min(r["seeds_per_point"] for r in rows),
+        "measured_stack_wall_s": measured,
+        "measured_on_2_cores_s": measured / CORES,
+        "dry_run_estimate_s": est.seconds,
+    }
+
+
+def markdown(info: dict) -> str:
+    def num(x, fmt="{:,.0f}"):
+        return "-" if x is None else fmt.format(x)
+
+    lines = [
+        "## Reproduction goal of issue 9 (`benchmarks/reproduce_goal.py`, from committed results)",
+        "",
+        "Goal: `reproduce all --scale quick` trains every learner run for >= 4x the env steps per "
+        "run of the quick reproduction when the issue was filed (the paper-literal `sweeps/`), "
+        "with >= 5 seeds per point, within 60 min on 2 cores. Measured on the recipe "
+        f"reproduction (`--sweeps sweeps/recipe_v3_tuned`, {info['cells']} cells) in "
+        f"`{info['results_dir']}`. Env steps: median over a learner's runs. Training wall: "
+        "the sum of its stacks' wall times (each stack on one core; the committed stacks ran "
+        "on several hosts and commits, some beside other jobs).",
+        "",
+        "| learner | steps/run before | steps/run recipe | ratio | seeds/point | stacks "
+        "| training wall s (one core) |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in info["learners"]:
+        lines.append(
+            f"| {r['algorithm']} | {num(r['steps_per_run_before'])} "
+            f"| {num(r['steps_per_run_after'])} | {num(r['steps_ratio'], '{:.2f}x')} "
+            f"| {r['seeds_per_point']} | {r['stacks_measured']}/{r['stacks']} "
+            f"| {num(r['training_wall_s'])} |"
+        )
+    ratio, seeds = info["min_steps_ratio"], info["min_seeds_per_point"]
+    on2, est = info["measured_on_2_cores_s"], info["dry_run_estimate_s"]
+    verdict = [
+        f"steps >= {GOAL_STEPS:g}x: {'met' if ratio and ratio >= GOAL_STEPS else 'MISSED'} "
+        f"(smallest {num(ratio, '{:.2f}x')})",
+        f"seeds >= {GOAL_SEEDS}: {'met' if seeds >= GOAL_SEEDS else 'MISSED'} ({seeds})",
+        f"<= 60 min on 2 cores: {'met' if est is not None and est <= GOAL_S else 'MISSED'} "
+        f"(measured stacks, learners and baselines, / 2 cores: "
+        f"{cost.format_duration(on2)}; `reproduce all --dry-run` from an empty folder: "
+        f"{cost.format_duration(est)})",
+    ]
+    lines += ["", *(f"- {v}" for v in verdict)]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--results", type=Path, default=ROOT / "results" / "quick")
+    args = parser.parse_args()
+    info = measure(args.results)
+    info["results_dir"] = str(
+        args.results.resolve().relative_to(ROOT)
+        if args.results.resolve().is_relative_to(ROOT)
+        else args.results
+    )
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "reproduce_goal.json").write_text(json.dumps(info, indent=2) + "\n")
+    text = markdown(info)
+    (OUT / "reproduce_goal.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
