@@ -74,7 +74,13 @@ def test_missing_numbers_are_unknown_not_invented(tmp_path):
     m = _bench(tmp_path)
     paper = RunConfig.from_scale("ma_td3", "paper", 0)
     est = cost.estimate([[paper]], m, workers=1, device="cuda")
-    assert est.seconds is None and "update cost for ma_td3 at paper on cuda" in est.why
+    assert est.seconds is None and "update cost at paper on cuda for ma_td3;" in est.why
+    assert "bench_gpu.py --device cuda" in est.why
+    # several algorithms short of one measurement: named once, together
+    why = cost._join_missing([f"no measured update cost for {a} at paper on cuda" for a in
+                              ("ma_td3", "ma_ddpg")] + ["no cell time"])  # fmt: skip
+    assert why.startswith("no measured update cost at paper on cuda for ma_td3, ma_ddpg; run ")
+    assert why.endswith("; no cell time") and why.count("no measured update cost") == 1
     assert cost.estimate([[paper]], _bench(tmp_path / "g", gpu=True), workers=1,
                          device="cuda").seconds is not None  # fmt: skip
     sd3 = RunConfig.from_scale("ma_sd3", "quick", 0)

@@ -47,6 +47,7 @@ import contextlib
 import json
 import math
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -306,8 +307,39 @@ def estimate(
     note = ", ".join(f"{a} at {sc}" for a, sc in sorted(no_gain))
     recipes = ", ".join(sorted(unmeasured))
     if missing:
-        return Estimate(None, "; ".join(missing), workers, wall, known_cells, cells, note, recipes)
+        why = _join_missing(missing)
+        return Estimate(None, why, workers, wall, known_cells, cells, note, recipes)
     return Estimate(wall, "", workers, wall, known_cells, cells, note, recipes)
+
+
+_MISSING_UPDATE = re.compile(r"no measured update cost for (\S+) at (\S+) on (\S+)")
+
+
+def _join_missing(missing: Sequence[str]) -> str:
+    """The reasons, the missing update costs of one (scale, device) named once with all their
+    algorithms (and, for a GPU, the benchmark that measures them)."""
+    grouped: dict[tuple[str, str], list[str]] = {}
+    reasons: list[str | tuple[str, str]] = []
+    for why in missing:
+        match = _MISSING_UPDATE.fullmatch(why)
+        if match is None:
+            reasons.append(why)
+            continue
+        algorithm, where = match.group(1), (match.group(2), match.group(3))
+        if where not in grouped:
+            grouped[where] = []
+            reasons.append(where)
+        grouped[where].append(algorithm)
+    texts = []
+    for reason in reasons:
+        if isinstance(reason, str):
+            texts.append(reason)
+            continue
+        scale, device = reason
+        hint = "; run benchmarks/bench_gpu.py --device cuda on a GPU" if device == "cuda" else ""
+        names = ", ".join(grouped[reason])
+        texts.append(f"no measured update cost at {scale} on {device} for {names}{hint}")
+    return "; ".join(texts)
 
 
 def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]] | None:
