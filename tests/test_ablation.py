@@ -7,8 +7,8 @@ import pandas as pd
 import pytest
 
 from uavsearch import ablation as ab
-from uavsearch.agents.config import RECIPES, recipe_settings
 from uavsearch.errors import UserInputError
+from uavsearch.learner_config import RECIPES, recipe_settings
 
 
 @pytest.mark.parametrize(

@@ -5,8 +5,8 @@ from __future__ import annotations
 import pytest
 
 from uavsearch import tuning
-from uavsearch.agents.config import LearnerConfig, recipe_settings
 from uavsearch.errors import UserInputError
+from uavsearch.learner_config import LearnerConfig, recipe_settings
 from uavsearch.train import RunConfig
 
 
@@ -151,3 +151,41 @@ def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monke
     assert both["ma_td3"] == written["ma_td3"] and "ma_ddpg" in both
     other = runner.invoke(app, [*args, "--algo", "ma_sd3", "--trials", "2"])
     assert other.exit_code == 2 and "another search" in other.output  # budgets must match
+
+
+def test_infer_recipe_names_the_recipe_of_a_stored_learner_config():
+    def learner(recipe="paper", tuned=False, **overrides):
+        cfg = RunConfig.from_scale("ma_sd3", "quick", 0, recipe=recipe, tuned=tuned, **overrides)
+        return cfg.learner.to_dict()
+
+    assert tuning.infer_recipe("greedy", "quick", None) == "-"
+    assert tuning.infer_recipe("ma_sd3", "quick", learner()) == "paper"
+    assert tuning.infer_recipe("ma_sd3", "quick", learner("v2")) == "v2"
+    assert tuning.infer_recipe("ma_sd3", "quick", learner("v3")) == "v3"
+    assert tuning.infer_recipe("ma_sd3", "quick", learner("v3", True)) == "v3 tuned"
+    # the softmax_beta sweep axis does not count; other settings are counted
+    assert tuning.infer_recipe("ma_sd3", "quick", learner("v3", softmax_beta=0.1)) == "v3"
+    assert tuning.infer_recipe("ma_sd3", "quick", learner("v3", codec="landed")) == "v3 +1"
+    # a part written before the recipe fields existed: the paper-literal learner
+    old = {k: v for k, v in learner().items() if k not in ("codec", "observation", "warmup")}
+    assert tuning.infer_recipe("ma_sd3", "quick", old) == "paper"
+    assert tuning.infer_recipe("ma_sd3", "quick", {"batch_size": -1}) == "?"
+
+
+def test_results_table_shows_the_recipe_and_a_config_only_where_groups_read_the_same():
+    from uavsearch import results
+
+    def group(recipe, config_hash, task="uavsearch"):
+        return {"algorithm": "ma_sd3", "task": task, "scale": "quick", "preset": "paper",
+                "pairs": 4, "detection_accuracy": 0.6, "jammer_power_w": 0.15,
+                "softmax_beta": 1.0, "config_hash": config_hash, "recipe": recipe,
+                "seeds": [0, 1], "train_episodes": 2, "eval_episodes": 4}  # fmt: skip
+
+    def columns(groups):
+        info = {"dataset": "d", "groups": groups}
+        return [c.header for c in results.summary_table(info).columns]
+
+    assert columns([group("paper", "a" * 16), group("v3", "b" * 16)]) == [
+        "algorithm", "scenario", "scale", "recipe", "beta", "seeds", "train ep", "eval ep"]  # fmt: skip
+    assert "config" in columns([group("v3 +1", "a" * 16), group("v3 +1", "b" * 16)])
+    assert "task" in columns([group("v3", "a" * 16, task="gym:Pendulum-v1")])

@@ -1,7 +1,7 @@
 """Ablation of the learning recipe: the recipe with each element removed in turn (issue 8).
 
 A variant is a set of LearnerConfig field values on top of a recipe preset
-(``uavsearch.agents.config.RECIPES``):
+(``uavsearch.learner_config.RECIPES``):
 
 - ``recipe``: the full recipe;
 - ``-<element>``: the recipe with that element set back to its paper-literal value;
@@ -61,7 +61,7 @@ def variants(recipe: str, paper: str = PAPER, scale: str = "quick") -> list[Vari
     Elements whose fields already equal the paper preset are skipped (removing them would run
     the full recipe again under another name).
     """
-    from uavsearch.agents.config import recipe_settings
+    from uavsearch.learner_config import recipe_settings
 
     # what each recipe fixes at this scale (recipe fields + per-scale fields such as the
     # warm-up length); unknown names raise UserInputError("recipe", ...)

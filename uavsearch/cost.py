@@ -130,7 +130,7 @@ def _paper_recipe(learner: dict[str, Any] | None) -> bool:
 
     Only the recipe fields count: the recipe-scale fields (warm-up steps) of the paper recipe
     are the scale preset's, which the update-cost ratio already covers."""
-    from uavsearch.agents.config import RECIPES
+    from uavsearch.learner_config import RECIPES
 
     # a field missing from an older part is at its default (as for the cell id)
     return not learner or all(learner.get(f, v) == v for f, v in RECIPES["paper"].items())
@@ -148,7 +148,7 @@ def recipe_signature(learner: dict[str, Any] | None) -> str:
 
     :data:`_ON_OFF_FIELDS` enter as on/off and :data:`_COSTLESS_FIELDS` not at all, so the key
     groups the parts whose episodes cost the same."""
-    from uavsearch.agents.config import RECIPE_FIELDS, RECIPE_SCALE_FIELDS, LearnerConfig
+    from uavsearch.learner_config import RECIPE_FIELDS, RECIPE_SCALE_FIELDS, LearnerConfig
 
     if not learner:
         return ""

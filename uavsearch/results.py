@@ -523,7 +523,7 @@ def summary(
         if problem is not None:
             bad_parts.append(problem)
             continue
-        table = _read_part(part, "episodes", cell_id, columns=_SUMMARY_COLUMNS)
+        table, meta = _read_part_and_metadata(part, "episodes", cell_id, _SUMMARY_COLUMNS)
         frame = table.to_pandas()
         first = frame.iloc[0]
         phases = frame["phase"].value_counts()
@@ -534,8 +534,11 @@ def summary(
                 **{c: first[c] for c in _SUMMARY_COLUMNS if c not in ("cell_id", "phase")},
                 "train_episodes": int(phases.get("train", 0)),
                 "eval_episodes": int(phases.get("eval", 0)),
+                "learner": (meta.get("config") or {}).get("learner"),
             }
         )
+    from uavsearch.tuning import infer_recipe
+
     groups: dict[tuple, dict[str, Any]] = {}
     for row in rows:
         key = (row["algorithm"], row["task"], row["scale"], row["config_hash"])
@@ -551,6 +554,7 @@ def summary(
                 "jammer_power_w": float(row["jammer_power_w"]),
                 "softmax_beta": float(row["softmax_beta"]),
                 "config_hash": row["config_hash"],
+                "recipe": infer_recipe(row["algorithm"], row["scale"], row["learner"]),
                 "seeds": [],
                 "train_episodes": 0,
                 "eval_episodes": 0,
@@ -594,15 +598,26 @@ def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
     from rich.table import Table
 
     table = Table(title=f"results: {info['dataset']}")
-    for name in ("algorithm", "task", "scenario", "scale", "beta", "seeds", "train ep", "eval ep"):
+    groups = info["groups"]
+    # the task only where not every group is on uavsearch; the config hash only where two
+    # groups would otherwise read the same
+    tasks = any(g["task"] != "uavsearch" for g in groups)
+    shown = [(g["algorithm"], g["task"], _scenario_text(g), g["scale"], g["softmax_beta"],
+              g.get("recipe", "")) for g in groups]  # fmt: skip
+    configs = len(set(map(str, shown))) < len(shown)
+    names = ["algorithm", *(["task"] if tasks else []), "scenario", "scale", "recipe", "beta",
+             *(["config"] if configs else []), "seeds", "train ep", "eval ep"]  # fmt: skip
+    for name in names:
         table.add_column(name, justify="right" if name.endswith(("ep", "seeds")) else "left")
-    for group in info["groups"]:
+    for group in groups:
         table.add_row(
             group["algorithm"],
-            group["task"],
+            *([group["task"]] if tasks else []),
             _scenario_text(group),
             group["scale"],
+            group.get("recipe", ""),
             _num(group["softmax_beta"]),
+            *([group["config_hash"][:8]] if configs else []),
             f"{len(group['seeds'])} ({_ranges(group['seeds'])})",
             str(group["train_episodes"]),
             str(group["eval_episodes"]),
@@ -621,7 +636,8 @@ def format_summary(info: Mapping[str, Any], groups: bool = True) -> str:
     for group in info["groups"] if groups else ():
         lines.append(
             f"  {group['algorithm']:<10} {group['task']:<16} {_scenario_text(group):<28} "
-            f"{group['scale']:<6} seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
+            f"{group['scale']:<6} {group.get('recipe', ''):<10} {group['config_hash'][:8]} "
+            f"seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
         )
     lines.append(f"failed: {len(info['failed'])}")
     for cid, err in sorted(info["failed"].items()):

@@ -45,9 +45,9 @@ from pydantic import (
     field_validator,
 )
 
-from uavsearch.agents.config import LearnerConfig
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import UserInputError
+from uavsearch.learner_config import LearnerConfig
 from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, RunConfig
 
 #: Algorithms a uavsearch sweep may list: the env learners and the non-learning baselines.
@@ -97,7 +97,7 @@ class SweepSpec(BaseModel):
     description: str = ""
     preset: str = Field("paper", description="ScenarioConfig preset: paper or extended")
     recipe: str | None = Field(
-        None, description="learning recipe of the learners (agents.config.RECIPES; None: paper)"
+        None, description="learning recipe of the learners (learner_config.RECIPES; None: paper)"
     )
     tuned: bool = Field(
         False,
@@ -276,7 +276,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
 
     if spec.preset not in PRESETS:
         bad("preset", f"unknown preset {spec.preset!r}; allowed: {', '.join(PRESETS)}")
-    from uavsearch.agents.config import RECIPES
+    from uavsearch.learner_config import RECIPES
 
     if spec.recipe is not None and spec.recipe not in RECIPES:
         bad("recipe", f"unknown recipe {spec.recipe!r}; allowed: {', '.join(RECIPES)}")

@@ -38,11 +38,11 @@ from uavsearch.agents import (
     LearnerConfig,
     make_learner,
 )
-from uavsearch.agents.config import RECIPE_FIELDS
 from uavsearch.atomic import atomic_file
 from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
+from uavsearch.learner_config import RECIPE_FIELDS
 
 SCHEMA_VERSION = 1  # must equal results.SCHEMA_VERSION (checked in tests)
 

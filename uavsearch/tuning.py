@@ -20,6 +20,7 @@ and a run asks for them only with the recipe they were tuned on. Ray is imported
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import functools
 import math
@@ -58,7 +59,7 @@ def recipe_point(recipe_fields: Mapping[str, Any], scale: str) -> dict[str, Any]
     search. A :data:`SEARCH_SPACE` field whose recipe value lies outside its range (the paper
     recipe's penalty 0, the cloning weight 0 of recipes without cloning) is not searched, so a
     search never switches a recipe element on."""
-    from uavsearch.agents.config import LearnerConfig
+    from uavsearch.learner_config import LearnerConfig
 
     at_recipe = LearnerConfig.from_scale(scale, **recipe_fields)
     point = {}
@@ -112,6 +113,37 @@ def _read(path: Path, mtime_ns: int) -> dict[str, Any]:
             return tomllib.load(handle)
     except tomllib.TOMLDecodeError as exc:
         raise UserInputError("tuned", f"{path} is not valid TOML ({exc})") from None
+
+
+def infer_recipe(algorithm: str, scale: str, learner: Mapping[str, Any] | None) -> str:
+    """The learning recipe a stored learner config runs, as the ``results`` summary names it:
+    ``paper``, ``v3``, ``v3 tuned`` (the committed ``uavsearch tune`` choices for it), and
+    ``v3 +2`` for the nearest of those with 2 other settings changed (``--set``; the
+    ``softmax_beta`` axis not counted); ``-`` for a baseline."""
+    from pydantic import ValidationError
+
+    from uavsearch.learner_config import RECIPES, LearnerConfig
+
+    if not learner:
+        return "-"
+    try:
+        given = LearnerConfig.model_validate(dict(learner)).to_dict()
+        presets = {r: LearnerConfig.from_scale(scale, r).to_dict() for r in RECIPES}
+    except (ValidationError, UserInputError):
+        return "?"
+    candidates = []
+    for recipe, preset in presets.items():
+        candidates.append((recipe, preset))
+        with contextlib.suppress(UserInputError):
+            tuned = LearnerConfig(**{**preset, **tuned_settings(scale, algorithm, recipe)})
+            candidates.append((f"{recipe} tuned", tuned.to_dict()))
+
+    def changed(expected: dict[str, Any]) -> int:
+        return sum(1 for k, v in given.items() if k != "softmax_beta" and expected.get(k) != v)
+
+    name, preset = min(candidates, key=lambda c: changed(c[1]))  # first of equals: untuned
+    n = changed(preset)
+    return name if n == 0 else f"{name} +{n}"
 
 
 def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[str, Any]:

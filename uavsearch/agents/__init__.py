@@ -33,7 +33,6 @@ import numpy as np
 import torch
 
 from uavsearch.agents.base import Learner, StackedLearner
-from uavsearch.agents.config import RECIPE_FIELDS, RECIPES, SCALES, EnvSpec, LearnerConfig
 from uavsearch.agents.ddpg import DDPGLearner, StackedDDPG
 from uavsearch.agents.sd3 import (
     JointSD3Learner,
@@ -44,6 +43,7 @@ from uavsearch.agents.sd3 import (
 )
 from uavsearch.agents.td3 import StackedTD3, TD3Learner
 from uavsearch.errors import UserInputError
+from uavsearch.learner_config import RECIPE_FIELDS, RECIPES, SCALES, EnvSpec, LearnerConfig
 
 MULTI_AGENT_LEARNERS: tuple[str, ...] = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
 SINGLE_AGENT_LEARNERS: tuple[str, ...] = ("sd3", "td3", "ddpg")  # Gymnasium tasks (n_agents=1)

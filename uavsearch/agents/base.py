@@ -26,7 +26,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from uavsearch.agents.config import EnvSpec, LearnerConfig
 from uavsearch.agents.networks import (
     Joined,
     Layers,
@@ -38,6 +37,7 @@ from uavsearch.agents.networks import (
 from uavsearch.agents.optim import StackedAdam
 from uavsearch.agents.replay import ReplayBuffer, SeedReplay
 from uavsearch.errors import DivergenceError, UserInputError
+from uavsearch.learner_config import EnvSpec, LearnerConfig
 
 STATE_DICT_VERSION = 2  # 2: per-seed state of a stack (StackedAdam moments, per-member steps)
 GENERATORS = ("init", "sample", "target_noise", "explore")

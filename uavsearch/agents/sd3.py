@@ -18,7 +18,6 @@ import torch
 from torch import nn
 
 from uavsearch.agents.base import Learner, Plan, StackedLearner, Stats
-from uavsearch.agents.config import EnvSpec, LearnerConfig
 from uavsearch.agents.networks import (
     Joined,
     Layers,
@@ -31,6 +30,7 @@ from uavsearch.agents.networks import (
     polyak_update,
 )
 from uavsearch.agents.replay import Minibatch
+from uavsearch.learner_config import EnvSpec, LearnerConfig
 
 HALVES = (0, 1)
 

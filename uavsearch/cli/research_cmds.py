@@ -116,8 +116,8 @@ def tune(
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
         from uavsearch import tuning
-        from uavsearch.agents.config import RECIPES, recipe_settings
         from uavsearch.errors import UserInputError
+        from uavsearch.learner_config import RECIPES, recipe_settings
         from uavsearch.train import ENV_LEARNERS, SCALES
 
         if scale not in SCALES:

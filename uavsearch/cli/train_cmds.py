@@ -253,8 +253,9 @@ def results_cmd(
 ) -> None:
     """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells.
 
-    The folder is given with --results (as for train, sweep, figure); a positional folder
-    still works.
+    A group is the cells that differ only by seed; its recipe column names the learning recipe
+    (paper, v3, "v3 tuned", "v3 +2" = 2 other settings changed). The folder is given with
+    --results (as for train, sweep, figure); a positional folder still works.
     """
     with user_errors():
         from uavsearch import results
@@ -401,7 +402,7 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
     """``["codec=ranked", "warmup_steps=4000", "hidden_sizes=128,128"]`` -> field values:
     integers, floats, true/false and comma lists of numbers are converted, anything else stays
     a string; LearnerConfig validates the values (UserInputError "learner:<field>")."""
-    from uavsearch.agents.config import LearnerConfig
+    from uavsearch.learner_config import LearnerConfig
 
     out: dict[str, Any] = {}
     for item in items:
