@@ -48,6 +48,7 @@ import pyarrow.parquet as pq
 from uavsearch import provenance
 from uavsearch.atomic import atomic_file as _atomic_file
 from uavsearch.errors import ResultsError, UserInputError
+from uavsearch.tuning import infer_recipe
 
 if TYPE_CHECKING:
     from uavsearch.train import RunConfig, RunResult
@@ -537,8 +538,6 @@ def summary(
                 "learner": (meta.get("config") or {}).get("learner"),
             }
         )
-    from uavsearch.tuning import infer_recipe
-
     groups: dict[tuple, dict[str, Any]] = {}
     for row in rows:
         key = (row["algorithm"], row["task"], row["scale"], row["config_hash"])

@@ -134,7 +134,7 @@ def infer_recipe(algorithm: str, scale: str, learner: Mapping[str, Any] | None) 
     candidates = []
     for recipe, preset in presets.items():
         candidates.append((recipe, preset))
-        with contextlib.suppress(UserInputError):
+        with contextlib.suppress(UserInputError, ValidationError):  # no (valid) tuned file
             tuned = LearnerConfig(**{**preset, **tuned_settings(scale, algorithm, recipe)})
             candidates.append((f"{recipe} tuned", tuned.to_dict()))
 
