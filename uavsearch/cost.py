@@ -32,7 +32,10 @@ the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
 RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
 ``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
 seconds per training episode (a stacked part's wall time is its stack's, so it is multiplied by
-r(n) / n), median over parts, times ``budget`` and the ``update_every`` ratio. Without such
+r(n) / n), median over parts, times ``budget`` and the ``update_every`` ratio, times the
+calibration of that (algorithm, scale, recipe) where ``stack_costs.json`` has one
+(``benchmarks/bench_stacks.py``: committed cells' stacks retimed at the current code, 2 at a
+time; the factor is their per-episode cost over the committed parts'). Without such
 parts the reference formula is used and the estimate names the recipe as unmeasured (likely an
 underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
@@ -74,13 +77,18 @@ class Measurements:
     #: update_every)] of the committed parts with that recipe; baselines (signature ""):
     #: [(s per evaluation episode, 1)]
     recipe_cells: dict[tuple[str, str, str], list[tuple[float, int]]] = field(default_factory=dict)
+    #: cell id -> its committed part's alone-equivalent s per training episode (learners)
+    part_costs: dict[str, float] = field(default_factory=dict)
+    #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
+    calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
 
 
 def load_measurements(
-    bench_dir: Path = BENCH_DIR, reference_results: Path = REFERENCE_RESULTS
+    bench_dir: Path = BENCH_DIR, reference_results: Path = REFERENCE_RESULTS, calibrate: bool = True
 ) -> Measurements:
-    """Read every measured number the model uses; missing files leave gaps (never raise)."""
+    """Read every measured number the model uses; missing files leave gaps (never raise).
+    ``calibrate``: scale recipe costs by ``stack_costs.json`` (:func:`_calibrate`)."""
     m = Measurements()
     reproduce = _read_json(bench_dir / "reproduce.json")
     for row in (reproduce or {}).get("cell_seconds_by_algorithm", []):
@@ -122,7 +130,26 @@ def load_measurements(
             m.sources.append(str(path))
             break
     _scan_parts(m, reference_results)
+    if calibrate:
+        _calibrate(m, bench_dir / "stack_costs.json")
     return m
+
+
+def _calibrate(m: Measurements, path: Path) -> None:
+    """Recipe costs now: ``benchmarks/bench_stacks.py`` timed stacks of committed cells at the
+    current code (2 at a time, as a sweep runs them); the ratio of their per-episode cost to the
+    committed parts' scales every committed cost of that (algorithm, scale, recipe)."""
+    data = _read_json(path)
+    for row in (data or {}).get("stacks", []) if isinstance(data, dict) else []:
+        with contextlib.suppress(KeyError, TypeError, ValueError, ZeroDivisionError):
+            committed = [m.part_costs[c] for c in row["cell_ids"]]
+            n, algorithm, scale = int(row["seeds"]), str(row["algorithm"]), str(row["scale"])
+            gain = _gain(algorithm, scale, n, m) or 1.0
+            now = float(row["wall_s"]) * gain / n / int(row["train_episodes"])
+            key = (algorithm, scale, str(row["recipe_signature"]))
+            m.calibration[key] = now / _median(committed)
+    if m.calibration:
+        m.sources.append(str(path))
 
 
 def _paper_recipe(learner: dict[str, Any] | None) -> bool:
@@ -188,9 +215,12 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
             gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
             key = (algorithm, scale, recipe_signature(learner))
+            per_episode = wall * gain / n / episodes
             m.recipe_cells.setdefault(key, []).append(
-                (wall * gain / n / episodes, int((learner or {}).get("update_every", 1)))
+                (per_episode, int((learner or {}).get("update_every", 1)))
             )
+            if learner:
+                m.part_costs[str(meta["cell_id"])] = per_episode
     if m.recipe_cells:
         m.sources.append(str(reference_results))
 
@@ -236,7 +266,8 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     own = _own_recipe_cells(cfg, m)
     if own and device == "cpu":
         every = cfg.learner.update_every
-        return _median([t * e / every for t, e in own]) * cfg.budget, ""
+        factor = m.calibration.get(_recipe_key(cfg), 1.0)
+        return _median([t * e / every for t, e in own]) * cfg.budget * factor, ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     ref_scale = str(ref.get("scale", "quick"))
@@ -350,7 +381,12 @@ def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]
     learner = cfg.learner.model_dump(mode="json")
     if cfg.algorithm in m.reference and _paper_recipe(learner):  # the reference cells' recipe
         return None
-    return m.recipe_cells.get((cfg.algorithm, cfg.scale, recipe_signature(learner)), [])
+    return m.recipe_cells.get(_recipe_key(cfg), [])
+
+
+def _recipe_key(cfg: RunConfig) -> tuple[str, str, str]:
+    learner = None if cfg.learner is None else cfg.learner.model_dump(mode="json")
+    return (cfg.algorithm, cfg.scale, recipe_signature(learner))
 
 
 def recipe_measured(cfg: RunConfig, m: Measurements, device: str = "cpu") -> bool:
@@ -419,6 +455,14 @@ def cost_lines(
         )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
+    scaled = {
+        k[0]: f for k, f in m.calibration.items() if any(_recipe_key(st[0]) == k for st in stacks)
+    }
+    if scaled:
+        factors = ", ".join(f"{a} x{f:.2f}" for a, f in sorted(scaled.items()))
+        lines.append(
+            f"  (CPU recipe costs scaled to the current code by stack_costs.json: {factors})"
+        )
     return lines
 
 

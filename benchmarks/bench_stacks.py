@@ -1,0 +1,162 @@
+"""Wall time of one sweep stack per learner at the current code: the dry run's calibration.
+
+``sweep --dry-run`` costs a recipe's cells from the committed parts of that recipe, which were
+written at older commits, on other hosts, beside other jobs. This benchmark trains, for every
+multi-agent learner, the default cell's stack of 5 seeds (quick scale, recipe v3 with the tuned
+settings: the cells of ``sweeps/recipe_v3_tuned/convergence.toml``) with ``uavsearch train
+--seeds 0-4 --threads 1``, two stacks at a time as a 2-core sweep runs them, and records each
+stack's wall time beside the committed parts' time for the same cells. ``uavsearch/cost.py``
+scales a recipe's committed costs by the ratio (``stack_costs.json``).
+
+    python benchmarks/bench_stacks.py [--algos ma_sd3,ma_td3] [--workers 2]
+
+Writes ``benchmarks/results/stack_costs.{json,md}``. About 13 minutes on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from uavsearch import cost, results
+from uavsearch.provenance import git_revision
+from uavsearch.train import MULTI_AGENT_LEARNERS, RunConfig
+
+ROOT = Path(__file__).resolve().parent.parent
+OUT = ROOT / "benchmarks" / "results"
+SEEDS = (0, 1, 2, 3, 4)
+RECIPE = "v3"
+
+
+def cells(algorithm: str) -> list[RunConfig]:
+    return [RunConfig.from_scale(algorithm, "quick", s, recipe=RECIPE, tuned=True) for s in SEEDS]
+
+
+def committed_wall(configs: list[RunConfig], reference: Path) -> tuple[float | None, str]:
+    """The stack's wall time in the committed parts of these cells (the last seed's
+    ``wall_s``) and the commit that wrote them; None when a part is missing."""
+    walls, revisions = [], set()
+    for cfg in configs:
+        part = reference / f"algorithm={cfg.algorithm}" / f"part-{cfg.cell_id()}.parquet"
+        if not part.is_file():
+            return None, ""
+        walls.append(max(pq.read_table(part, columns=["wall_s"]).column("wall_s").to_pylist()))
+        revision = (results.read_metadata(part).get("git") or {}).get("revision", "")
+        revisions.add(str(revision)[:7])
+    return max(walls), ",".join(sorted(revisions))
+
+
+def train_stack(algorithm: str, scratch: Path) -> float:
+    """Wall seconds of ``uavsearch train`` for the 5-seed stack (a process per stack)."""
+    command = [
+        sys.executable, "-m", "uavsearch", "train", "--algo", algorithm, "--scale", "quick",
+        "--seeds", f"{SEEDS[0]}-{SEEDS[-1]}", "--recipe", RECIPE, "--tuned", "--threads", "1",
+        "--results", str(scratch / algorithm), "--quiet",
+    ]  # fmt: skip
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    t0 = time.perf_counter()
+    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL, cwd=ROOT)
+    return time.perf_counter() - t0
+
+
+def measure(algorithms: list[str], workers: int) -> dict:
+    reference = cost.REFERENCE_RESULTS
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-stacks-") as scratch,
+        ThreadPoolExecutor(max_workers=workers) as pool,
+    ):
+        timed = pool.map(lambda a: train_stack(a, Path(scratch)), algorithms)
+        walls = dict(zip(algorithms, timed, strict=True))
+    rows = []
+    for algorithm in algorithms:
+        configs = cells(algorithm)
+        before, revision = committed_wall(configs, reference)
+        m = cost.load_measurements(calibrate=False)
+        estimate = cost.estimate([configs], m, workers=1).seconds
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "scale": "quick",
+                "recipe_signature": cost.recipe_signature(configs[0].learner.to_dict()),
+                "cell_ids": [c.cell_id() for c in configs],
+                "seeds": len(configs),
+                "train_episodes": configs[0].budget,
+                "wall_s": walls[algorithm],
+                "committed_wall_s": before,
+                "committed_revision": revision,
+                "ratio_to_committed": None if before is None else walls[algorithm] / before,
+                "uncalibrated_estimate_s": estimate,
+            }
+        )
+    revision, dirty = git_revision(ignore=[OUT])
+    return {
+        "revision": {"revision": revision, "dirty": dirty},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+        },
+        "concurrent_stacks": workers,
+        "stacks": rows,
+    }
+
+
+def markdown(info: dict) -> str:
+    rev = info["revision"]
+    lines = [
+        "## One sweep stack per learner, now vs the committed parts (`benchmarks/bench_stacks.py`)",
+        "",
+        f"Commit {str(rev.get('revision', ''))[:7]}{' (dirty)' if rev.get('dirty') else ''}, "
+        f"{info['machine']['cpus']} cores, {info['concurrent_stacks']} stacks at a time (as a "
+        "2-core sweep runs them), one torch thread each. Each stack: the default cell's 5 seeds "
+        "(quick, recipe v3 tuned, 240 episodes). `sweep --dry-run` scales each learner's "
+        "recipe costs from the committed parts by the ratio now / committed.",
+        "",
+        "| learner | now s | committed s (commit) | now / committed | dry run before s |",
+        "|---|---:|---:|---:|---:|",
+    ]
+    for r in info["stacks"]:
+        before = "-" if r["committed_wall_s"] is None else f"{r['committed_wall_s']:.1f}"
+        ratio = "-" if r["ratio_to_committed"] is None else f"{r['ratio_to_committed']:.2f}"
+        est = r["uncalibrated_estimate_s"]
+        lines.append(
+            f"| {r['algorithm']} | {r['wall_s']:.1f} | {before} ({r['committed_revision']}) "
+            f"| {ratio} | {'-' if est is None else f'{est:.1f}'} |"
+        )
+    ratios = [r["ratio_to_committed"] for r in info["stacks"] if r["ratio_to_committed"]]
+    if ratios:
+        lines += [
+            "",
+            f"Median now / committed: {statistics.median(ratios):.2f} (the committed parts ran "
+            "at older commits, on other hosts, some beside other jobs).",
+        ]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algos", default=",".join(MULTI_AGENT_LEARNERS))
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    algorithms = [a for a in args.algos.split(",") if a]
+    info = measure(algorithms, args.workers)
+    OUT.mkdir(parents=True, exist_ok=True)
+    (OUT / "stack_costs.json").write_text(json.dumps(info, indent=2) + "\n")
+    text = markdown(info)
+    (OUT / "stack_costs.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
