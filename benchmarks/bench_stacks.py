@@ -8,7 +8,7 @@ settings: the cells of ``sweeps/recipe_v3_tuned/convergence.toml``) with ``uavse
 stack's wall time beside the committed parts' time for the same cells. ``uavsearch/cost.py``
 scales a recipe's committed costs by the ratio (``stack_costs.json``).
 
-    python benchmarks/bench_stacks.py [--algos ma_sd3,ma_td3] [--workers 2]
+    python benchmarks/bench_stacks.py [--algos ma_sd3,ma_td3] [--workers 2] [--report]
 
 Writes ``benchmarks/results/stack_costs.{json,md}``. About 13 minutes on 2 cores.
 """
@@ -82,8 +82,6 @@ def measure(algorithms: list[str], workers: int) -> dict:
     for algorithm in algorithms:
         configs = cells(algorithm)
         before, revision = committed_wall(configs, reference)
-        m = cost.load_measurements(calibrate=False)
-        estimate = cost.estimate([configs], m, workers=1).seconds
         rows.append(
             {
                 "algorithm": algorithm,
@@ -96,9 +94,9 @@ def measure(algorithms: list[str], workers: int) -> dict:
                 "committed_wall_s": before,
                 "committed_revision": revision,
                 "ratio_to_committed": None if before is None else walls[algorithm] / before,
-                "uncalibrated_estimate_s": estimate,
             }
         )
+    add_estimates(rows)
     revision, dirty = git_revision(ignore=[OUT])
     return {
         "revision": {"revision": revision, "dirty": dirty},
@@ -110,6 +108,14 @@ def measure(algorithms: list[str], workers: int) -> dict:
         "concurrent_stacks": workers,
         "stacks": rows,
     }
+
+
+def add_estimates(rows: list[dict]) -> None:
+    """The dry run's estimate of each stack without the calibration (what it would print)."""
+    m = cost.load_measurements(calibrate=False)
+    for row in rows:
+        estimate = cost.estimate([cells(row["algorithm"])], m, workers=1)
+        row["uncalibrated_estimate_s"] = estimate.seconds
 
 
 def markdown(info: dict) -> str:
@@ -148,9 +154,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", default=",".join(MULTI_AGENT_LEARNERS))
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--report", action="store_true", help="no training: rewrite the files from the JSON, "
+        "the dry run's estimates recomputed with the current cost model",
+    )  # fmt: skip
     args = parser.parse_args()
     algorithms = [a for a in args.algos.split(",") if a]
-    info = measure(algorithms, args.workers)
+    if args.report:
+        info = json.loads((OUT / "stack_costs.json").read_text())
+        add_estimates(info["stacks"])
+    else:
+        info = measure(algorithms, args.workers)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "stack_costs.json").write_text(json.dumps(info, indent=2) + "\n")
     text = markdown(info)

@@ -173,6 +173,35 @@ def test_a_recipe_cell_is_costed_from_parts_of_its_own_recipe(tmp_path):
     assert not cost.recipe_measured(no_bc, m)
 
 
+def test_recipe_costs_are_scaled_by_the_stacks_retimed_now(tmp_path):
+    """stack_costs.json (benchmarks/bench_stacks.py): committed cells' stack retimed at the
+    current code; its per-episode cost over the committed parts' scales that recipe's costs."""
+    _bench(tmp_path, ratio=3.0)
+    v3 = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=240, eval_every=20)
+    seed1 = v3.model_copy(update={"seed": 1})
+    for cfg in (v3, seed1):  # a 2-seed stack: 90 s over 3 episodes, 45 s per episode alone
+        _write_part(tmp_path / "ref", cfg, wall_s=90.0, train=3, stack_seeds=[0, 1])
+    row = {"algorithm": "ma_td3", "scale": "quick", "seeds": 2, "train_episodes": 3,
+           "recipe_signature": cost.recipe_signature(v3.learner.model_dump(mode="json")),
+           "cell_ids": [v3.cell_id(), seed1.cell_id()], "wall_s": 30.0}  # fmt: skip
+    (tmp_path / "bench" / "stack_costs.json").write_text(json.dumps({"stacks": [row]}))
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    assert m.calibration == {("ma_td3", "quick", row["recipe_signature"]): pytest.approx(1 / 3)}
+    assert cost.cell_seconds(v3, m)[0] == pytest.approx(15.0 * 240)
+    lines = cost.cost_lines([[v3, seed1]], cores=2, nodes=1, m=m)
+    assert any("stack_costs.json: ma_td3 x0.33" in line for line in lines)
+    plain = RunConfig.from_scale("ma_td3", "quick", 0, budget=240, eval_every=20)
+    assert cost.cell_seconds(plain, m)[0] == pytest.approx(30.0)  # another recipe: unscaled
+    assert not any("stack_costs" in line for line in cost.cost_lines([[plain]], cores=2,
+                                                                     nodes=1, m=m))  # fmt: skip
+    raw = cost.load_measurements(tmp_path / "bench", tmp_path / "ref", calibrate=False)
+    assert cost.cell_seconds(v3, raw)[0] == pytest.approx(45.0 * 240) and not raw.calibration
+    # a retimed cell without a committed part: no factor
+    row["cell_ids"] = [v3.cell_id(), "0" * 16]
+    (tmp_path / "bench" / "stack_costs.json").write_text(json.dumps({"stacks": [row]}))
+    assert not cost.load_measurements(tmp_path / "bench", tmp_path / "ref").calibration
+
+
 def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):
     _bench(tmp_path)
     gl = RunConfig.from_scale("greedy_local", "quick", 0, budget=240, eval_every=40)

@@ -79,6 +79,8 @@ class Measurements:
     recipe_cells: dict[tuple[str, str, str], list[tuple[float, int]]] = field(default_factory=dict)
     #: cell id -> its committed part's alone-equivalent s per training episode (learners)
     part_costs: dict[str, float] = field(default_factory=dict)
+    #: stack key -> the part costs of that stack's committed cells (the same cell, other seeds)
+    stack_costs: dict[str, list[float]] = field(default_factory=dict)
     #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
     calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
@@ -221,6 +223,8 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             )
             if learner:
                 m.part_costs[str(meta["cell_id"])] = per_episode
+                stack = RunConfig.model_validate(config).stack_key()
+                m.stack_costs.setdefault(stack, []).append(per_episode)
     if m.recipe_cells:
         m.sources.append(str(reference_results))
 
@@ -265,8 +269,11 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     own = _own_recipe_cells(cfg, m)
     if own and device == "cpu":
-        every = cfg.learner.update_every
         factor = m.calibration.get(_recipe_key(cfg), 1.0)
+        same_cell = m.stack_costs.get(cfg.stack_key())
+        if same_cell:  # this cell committed (other seeds, or this one): its own episodes
+            return _median(same_cell) * cfg.budget * factor, ""
+        every = cfg.learner.update_every
         return _median([t * e / every for t, e in own]) * cfg.budget * factor, ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
