@@ -8,7 +8,7 @@ settings: the cells of ``sweeps/recipe_v3_tuned/convergence.toml``) with ``uavse
 stack's wall time beside the committed parts' time for the same cells. ``uavsearch/cost.py``
 scales a recipe's committed costs by the ratio (``stack_costs.json``).
 
-    python benchmarks/bench_stacks.py [--algos ma_sd3,ma_td3] [--workers 2] [--report]
+    python benchmarks/bench_stacks.py [--algos ma_sd3,ma_td3] [--workers 2] [--report] [--validate]
 
 Writes ``benchmarks/results/stack_costs.{json,md}``. About 13 minutes on 2 cores.
 """
@@ -39,8 +39,15 @@ SEEDS = (0, 1, 2, 3, 4)
 RECIPE = "v3"
 
 
-def cells(algorithm: str) -> list[RunConfig]:
-    return [RunConfig.from_scale(algorithm, "quick", s, recipe=RECIPE, tuned=True) for s in SEEDS]
+#: out-of-sample checks (``--validate``): stacks of other cells, whose factor is not measured
+VALIDATION = (("ma_td3", {"jammer_power_w": 0.0}), ("ma_ddpg", {"jammer_power_w": 0.0}))
+
+
+def cells(algorithm: str, **scenario: float) -> list[RunConfig]:
+    return [
+        RunConfig.from_scale(algorithm, "quick", s, recipe=RECIPE, tuned=True, **scenario)
+        for s in SEEDS
+    ]
 
 
 def committed_wall(configs: list[RunConfig], reference: Path) -> tuple[float | None, str]:
@@ -57,12 +64,13 @@ def committed_wall(configs: list[RunConfig], reference: Path) -> tuple[float | N
     return max(walls), ",".join(sorted(revisions))
 
 
-def train_stack(algorithm: str, scratch: Path) -> float:
+def train_stack(algorithm: str, scratch: Path, scenario: dict[str, float] | None = None) -> float:
     """Wall seconds of ``uavsearch train`` for the 5-seed stack (a process per stack)."""
+    options = [f"--{k.replace('_', '-')}={v}" for k, v in (scenario or {}).items()]
     command = [
         sys.executable, "-m", "uavsearch", "train", "--algo", algorithm, "--scale", "quick",
         "--seeds", f"{SEEDS[0]}-{SEEDS[-1]}", "--recipe", RECIPE, "--tuned", "--threads", "1",
-        "--results", str(scratch / algorithm), "--quiet",
+        "--results", str(scratch / f"{algorithm}-{len(options)}"), "--quiet", *options,
     ]  # fmt: skip
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
@@ -110,6 +118,33 @@ def measure(algorithms: list[str], workers: int) -> dict:
     }
 
 
+def validate(workers: int) -> list[dict]:
+    """Stacks of other cells than the calibrated ones, timed as in :func:`measure`, beside the
+    dry run's estimates with and without the calibration."""
+    with (
+        tempfile.TemporaryDirectory(prefix="bench-stacks-") as scratch,
+        ThreadPoolExecutor(max_workers=workers) as pool,
+    ):
+        timed = list(pool.map(lambda v: train_stack(v[0], Path(scratch), v[1]), VALIDATION))
+    calibrated, raw = cost.load_measurements(), cost.load_measurements(calibrate=False)
+    rows = []
+    for (algorithm, scenario), wall in zip(VALIDATION, timed, strict=True):
+        configs = cells(algorithm, **scenario)
+        before, revision = committed_wall(configs, cost.REFERENCE_RESULTS)
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "scenario": scenario,
+                "wall_s": wall,
+                "committed_wall_s": before,
+                "committed_revision": revision,
+                "estimate_s": cost.estimate([configs], calibrated, workers=1).seconds,
+                "uncalibrated_estimate_s": cost.estimate([configs], raw, workers=1).seconds,
+            }
+        )
+    return rows
+
+
 def add_estimates(rows: list[dict]) -> None:
     """The dry run's estimate of each stack without the calibration (what it would print)."""
     m = cost.load_measurements(calibrate=False)
@@ -147,6 +182,23 @@ def markdown(info: dict) -> str:
             f"Median now / committed: {statistics.median(ratios):.2f} (the committed parts ran "
             "at older commits, on other hosts, some beside other jobs).",
         ]
+    if info.get("validation"):
+        lines += [
+            "",
+            "Out of sample (`--validate`: cells whose ratio was not measured, timed the same "
+            "way): the dry run's estimate with and without the calibration.",
+            "",
+            "| learner | cell | now s | committed s | estimate s | estimate / now "
+            "| uncalibrated s |",
+            "|---|---|---:|---:|---:|---:|---:|",
+        ]
+        for r in info["validation"]:
+            cell = ", ".join(f"{k}={v}" for k, v in r["scenario"].items())
+            est, raw = r["estimate_s"], r["uncalibrated_estimate_s"]
+            lines.append(
+                f"| {r['algorithm']} | {cell} | {r['wall_s']:.1f} | {r['committed_wall_s']:.1f} "
+                f"| {est:.1f} | {est / r['wall_s']:.2f} | {raw:.1f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -158,13 +210,19 @@ def main() -> None:
         "--report", action="store_true", help="no training: rewrite the files from the JSON, "
         "the dry run's estimates recomputed with the current cost model",
     )  # fmt: skip
+    parser.add_argument(
+        "--validate", action="store_true", help="time the VALIDATION stacks (other cells) and "
+        "add them, with the dry run's estimates, to the existing files",
+    )  # fmt: skip
     args = parser.parse_args()
     algorithms = [a for a in args.algos.split(",") if a]
-    if args.report:
+    if args.report or args.validate:
         info = json.loads((OUT / "stack_costs.json").read_text())
         add_estimates(info["stacks"])
     else:
         info = measure(algorithms, args.workers)
+    if args.validate:
+        info["validation"] = validate(args.workers)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "stack_costs.json").write_text(json.dumps(info, indent=2) + "\n")
     text = markdown(info)
