@@ -196,6 +196,16 @@ def test_recipe_costs_are_scaled_by_the_stacks_retimed_now(tmp_path):
                                                                      nodes=1, m=m))  # fmt: skip
     raw = cost.load_measurements(tmp_path / "bench", tmp_path / "ref", calibrate=False)
     assert cost.cell_seconds(v3, raw)[0] == pytest.approx(45.0 * 240) and not raw.calibration
+    # a committed cell of longer episodes (K = 2 here) is costed from its own parts, other cells
+    # of the recipe from the median over the recipe's parts (45, 45, 180 s per episode)
+    k2 = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=240, eval_every=20,
+                              pairs=2)  # fmt: skip
+    _write_part(tmp_path / "ref", k2, wall_s=360.0, train=3, stack_seeds=[0, 1])
+    raw = cost.load_measurements(tmp_path / "bench", tmp_path / "ref", calibrate=False)
+    assert cost.cell_seconds(k2.model_copy(update={"seed": 7}), raw)[0] == pytest.approx(180 * 240)
+    k6 = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=240, eval_every=20,
+                              pairs=6)  # fmt: skip
+    assert cost.cell_seconds(k6, raw)[0] == pytest.approx(45.0 * 240)
     # a retimed cell without a committed part: no factor
     row["cell_ids"] = [v3.cell_id(), "0" * 16]
     (tmp_path / "bench" / "stack_costs.json").write_text(json.dumps({"stacks": [row]}))

@@ -32,7 +32,8 @@ the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
 RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
 ``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
 seconds per training episode (a stacked part's wall time is its stack's, so it is multiplied by
-r(n) / n), median over parts, times ``budget`` and the ``update_every`` ratio, times the
+r(n) / n), median over parts (the parts of the cell itself, i.e. of its stack key, where
+committed: its own episode lengths), times ``budget`` and the ``update_every`` ratio, times the
 calibration of that (algorithm, scale, recipe) where ``stack_costs.json`` has one
 (``benchmarks/bench_stacks.py``: committed cells' stacks retimed at the current code, 2 at a
 time; the factor is their per-episode cost over the committed parts'). Without such
@@ -80,7 +81,7 @@ class Measurements:
     #: cell id -> its committed part's alone-equivalent s per training episode (learners)
     part_costs: dict[str, float] = field(default_factory=dict)
     #: stack key -> the part costs of that stack's committed cells (the same cell, other seeds)
-    stack_costs: dict[str, list[float]] = field(default_factory=dict)
+    same_cell_costs: dict[str, list[float]] = field(default_factory=dict)
     #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
     calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
@@ -224,7 +225,7 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             if learner:
                 m.part_costs[str(meta["cell_id"])] = per_episode
                 stack = RunConfig.model_validate(config).stack_key()
-                m.stack_costs.setdefault(stack, []).append(per_episode)
+                m.same_cell_costs.setdefault(stack, []).append(per_episode)
     if m.recipe_cells:
         m.sources.append(str(reference_results))
 
@@ -270,7 +271,7 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     own = _own_recipe_cells(cfg, m)
     if own and device == "cpu":
         factor = m.calibration.get(_recipe_key(cfg), 1.0)
-        same_cell = m.stack_costs.get(cfg.stack_key())
+        same_cell = m.same_cell_costs.get(cfg.stack_key())
         if same_cell:  # this cell committed (other seeds, or this one): its own episodes
             return _median(same_cell) * cfg.budget * factor, ""
         every = cfg.learner.update_every
