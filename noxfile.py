@@ -48,9 +48,17 @@ def typecheck(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Environment, learner-update and Ray-overhead benchmarks; rewrites BENCHMARKS.md."""
+    """Environment, learner-update, training, Ray-overhead and sweep-stack benchmarks, the
+    reproduction goal from the committed results; rewrites BENCHMARKS.md."""
     _install(session, "test,bench")
-    for script in ("bench_env.py", "bench_update.py", "bench_train.py", "bench_ray.py"):
+    scripts = (
+        "bench_env.py",
+        "bench_update.py",
+        "bench_train.py",
+        "bench_ray.py",
+        "bench_stacks.py",
+    )
+    for script in scripts:  # bench_stacks: the dry run's calibration (~13 min on 2 cores)
         session.run("python", f"benchmarks/{script}")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
     session.run("python", "benchmarks/make_report.py")
