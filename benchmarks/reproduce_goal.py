@@ -22,7 +22,7 @@ import json
 import statistics
 from pathlib import Path
 
-from uavsearch import cost, results
+from uavsearch import cost, figures, results
 from uavsearch.cli.figure_cmds import reproduce_cells
 from uavsearch.sweep import group_stacks
 
@@ -145,11 +145,7 @@ def main() -> None:
     parser.add_argument("--results", type=Path, default=ROOT / "results" / "quick")
     args = parser.parse_args()
     info = measure(args.results)
-    info["results_dir"] = str(
-        args.results.resolve().relative_to(ROOT)
-        if args.results.resolve().is_relative_to(ROOT)
-        else args.results
-    )
+    info["results_dir"] = figures.checkout_path(args.results) or str(args.results)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "reproduce_goal.json").write_text(json.dumps(info, indent=2) + "\n")
     text = markdown(info)

@@ -77,7 +77,7 @@ def test_missing_numbers_are_unknown_not_invented(tmp_path):
     assert est.seconds is None and "update cost at paper on cuda for ma_td3;" in est.why
     assert "bench_gpu.py --device cuda" in est.why
     # several algorithms short of one measurement: named once, together
-    why = cost._join_missing([f"no measured update cost for {a} at paper on cuda" for a in
+    why = cost._join_missing([cost._MissingUpdate(a, "paper", "cuda") for a in
                               ("ma_td3", "ma_ddpg")] + ["no cell time"])  # fmt: skip
     assert why.startswith("no measured update cost at paper on cuda for ma_td3, ma_ddpg; run ")
     assert why.endswith("; no cell time") and why.count("no measured update cost") == 1

@@ -51,7 +51,6 @@ import contextlib
 import json
 import math
 import os
-import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -268,9 +267,10 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         if per_eval:  # a baseline the reproduction did not time: its committed parts
             return _median([t for t, _ in per_eval]) * _eval_episodes(cfg.model_dump()), ""
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
-    own = _own_recipe_cells(cfg, m)
+    key = _recipe_key(cfg)
+    own = _own_recipe_cells(cfg, m, key)
     if own and device == "cpu":
-        factor = m.calibration.get(_recipe_key(cfg), 1.0)
+        factor = m.calibration.get(key, 1.0)
         same_cell = m.same_cell_costs.get(cfg.stack_key())
         if same_cell:  # this cell committed (other seeds, or this one): its own episodes
             return _median(same_cell) * cfg.budget * factor, ""
@@ -286,9 +286,25 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         theirs = m.update_ms.get((a, ref_scale, "cpu"))
         if mine is None or theirs is None:
             missing = (a, cfg.scale, device) if mine is None else (a, ref_scale, "cpu")
-            return None, "no measured update cost for {} at {} on {}".format(*missing)
+            return None, _MissingUpdate(*missing)
         ratio *= mine / theirs
     return base * cfg.budget / int(ref["budget"]) * ratio, ""
+
+
+class _MissingUpdate(str):
+    """The reason "no measured update cost for A at SCALE on DEVICE", keeping its parts so that
+    :func:`_join_missing` names one (scale, device) once for all its algorithms."""
+
+    def __new__(cls, algorithm: str, scale: str, device: str) -> _MissingUpdate:
+        text = super().__new__(
+            cls, f"no measured update cost for {algorithm} at {scale} on {device}"
+        )
+        text.algorithm, text.scale, text.device = algorithm, scale, device
+        return text
+
+    algorithm: str
+    scale: str
+    device: str
 
 
 @dataclass
@@ -351,20 +367,16 @@ def estimate(
     return Estimate(wall, "", workers, wall, known_cells, cells, note, recipes)
 
 
-_MISSING_UPDATE = re.compile(r"no measured update cost for (\S+) at (\S+) on (\S+)")
-
-
 def _join_missing(missing: Sequence[str]) -> str:
     """The reasons, the missing update costs of one (scale, device) named once with all their
     algorithms (and, for a GPU, the benchmark that measures them)."""
     grouped: dict[tuple[str, str], list[str]] = {}
     reasons: list[str | tuple[str, str]] = []
     for why in missing:
-        match = _MISSING_UPDATE.fullmatch(why)
-        if match is None:
+        if not isinstance(why, _MissingUpdate):
             reasons.append(why)
             continue
-        algorithm, where = match.group(1), (match.group(2), match.group(3))
+        algorithm, where = why.algorithm, (why.scale, why.device)
         if where not in grouped:
             grouped[where] = []
             reasons.append(where)
@@ -381,7 +393,9 @@ def _join_missing(missing: Sequence[str]) -> str:
     return "; ".join(texts)
 
 
-def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]] | None:
+def _own_recipe_cells(
+    cfg: RunConfig, m: Measurements, key: tuple[str, str, str] | None = None
+) -> list[tuple[float, int]] | None:
     """The measured parts of ``cfg``'s recipe when it is not its reference cell's recipe ([] if
     none is committed); None when the reference formula applies (same recipe, or a baseline)."""
     if cfg.learner is None:
@@ -389,7 +403,7 @@ def _own_recipe_cells(cfg: RunConfig, m: Measurements) -> list[tuple[float, int]
     learner = cfg.learner.model_dump(mode="json")
     if cfg.algorithm in m.reference and _paper_recipe(learner):  # the reference cells' recipe
         return None
-    return m.recipe_cells.get(_recipe_key(cfg), [])
+    return m.recipe_cells.get(key or _recipe_key(cfg), [])
 
 
 def _recipe_key(cfg: RunConfig) -> tuple[str, str, str]:
@@ -463,9 +477,8 @@ def cost_lines(
         )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
-    scaled = {
-        k[0]: f for k, f in m.calibration.items() if any(_recipe_key(st[0]) == k for st in stacks)
-    }
+    keys = {_recipe_key(stack[0]) for stack in stacks} if m.calibration else set()
+    scaled = {k[0]: f for k, f in m.calibration.items() if k in keys}
     if scaled:
         factors = ", ".join(f"{a} x{f:.2f}" for a, f in sorted(scaled.items()))
         lines.append(

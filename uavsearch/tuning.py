@@ -122,28 +122,47 @@ def infer_recipe(algorithm: str, scale: str, learner: Mapping[str, Any] | None) 
     ``softmax_beta`` axis not counted); ``-`` for a baseline."""
     from pydantic import ValidationError
 
-    from uavsearch.learner_config import RECIPES, LearnerConfig
+    from uavsearch.learner_config import LearnerConfig
 
     if not learner:
         return "-"
     try:
         given = LearnerConfig.model_validate(dict(learner)).to_dict()
-        presets = {r: LearnerConfig.from_scale(scale, r).to_dict() for r in RECIPES}
+        folder = tuned_dir()
+        path = None if folder is None else folder / f"{scale}.toml"
+        stamp = path.stat().st_mtime_ns if path is not None and path.is_file() else None
+        candidates = _recipe_candidates(algorithm, scale, str(folder), stamp)
     except (ValidationError, UserInputError):
         return "?"
-    candidates = []
-    for recipe, preset in presets.items():
-        candidates.append((recipe, preset))
-        with contextlib.suppress(UserInputError, ValidationError):  # no (valid) tuned file
-            tuned = LearnerConfig(**{**preset, **tuned_settings(scale, algorithm, recipe)})
-            candidates.append((f"{recipe} tuned", tuned.to_dict()))
 
-    def changed(expected: dict[str, Any]) -> int:
+    def changed(expected: Mapping[str, Any]) -> int:
         return sum(1 for k, v in given.items() if k != "softmax_beta" and expected.get(k) != v)
 
     name, preset = min(candidates, key=lambda c: changed(c[1]))  # first of equals: untuned
     n = changed(preset)
     return name if n == 0 else f"{name} +{n}"
+
+
+@functools.lru_cache(maxsize=64)
+def _recipe_candidates(
+    algorithm: str, scale: str, folder: str, stamp: int | None
+) -> tuple[tuple[str, dict[str, Any]], ...]:
+    """(name, learner dict) of every recipe at ``scale`` and, where a tuned file holds
+    ``algorithm`` for it, its tuned form: computed once per summary, not per group
+    (``folder`` / ``stamp``: the tuned folder in use and its file's mtime, so a changed or
+    switched-off file is read again)."""
+    from pydantic import ValidationError
+
+    from uavsearch.learner_config import RECIPES, LearnerConfig
+
+    candidates = []
+    for recipe in RECIPES:
+        preset = LearnerConfig.from_scale(scale, recipe).to_dict()
+        candidates.append((recipe, preset))
+        with contextlib.suppress(UserInputError, ValidationError):  # no (valid) tuned file
+            tuned = LearnerConfig(**{**preset, **tuned_settings(scale, algorithm, recipe)})
+            candidates.append((f"{recipe} tuned", tuned.to_dict()))
+    return tuple(candidates)
 
 
 def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[str, Any]:

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
-from uavsearch import results
+from uavsearch import figures, results
 from uavsearch.train import RunConfig
 
 ROOT = Path(__file__).resolve().parents[2] / "results"
@@ -28,8 +28,7 @@ def finals(folder: Path, algorithm: str, seeds=None) -> dict[int, float]:
         ids = {RunConfig.from_scale(algorithm, "quick", s, recipe="v3", tuned=True).cell_id()
                for s in seeds}
     frame = results.load(folder, include=ids)
-    frame = frame[(frame.algorithm == algorithm) & (frame.phase == "eval")]
-    last = frame[frame.train_episodes_done == frame.train_episodes_done.max()]
+    last = figures.final_eval_rows(frame[frame.algorithm == algorithm])
     return last.groupby("seed").avg_uncertainty.mean().to_dict()
 
 
