@@ -24,8 +24,15 @@ if [ -d .whl ]; then
   export PYTHONPATH="/tmp/site:$PWD"
 fi
 nvidia-smi -L | tee "$OUT/gpu.txt"
-python3 -c "import torch; print(torch.__version__, torch.cuda.get_device_name())" | tee -a "$OUT/gpu.txt"
+# no usable GPU (a CPU-only torch, a driver mismatch): stop here, or the tests below would
+# all be skipped and pytest would still exit 0
+python3 -c "import sys, torch; assert torch.cuda.is_available(), 'torch sees no CUDA GPU'
+print(torch.__version__, torch.cuda.get_device_name())" 2>&1 | tee -a "$OUT/gpu.txt" || exit 1
+status=0
 # every learner on the GPU, stack vs alone (largest difference printed), resume, sweep record
-timeout 150 python3 -m pytest -q -s -p no:cacheprovider tests/test_gpu.py 2>&1 | tee "$OUT/test_gpu.log"
+timeout 150 python3 -m pytest -q -s -rs -p no:cacheprovider tests/test_gpu.py 2>&1 \
+  | tee "$OUT/test_gpu.log" || status=1
 # per-update cost alone and stacked (S = 10), quick and paper sizes, and the stack deviation
-timeout 200 python3 benchmarks/bench_gpu.py --device cuda --out "$OUT" 2>&1 | tee "$OUT/bench_gpu.log"
+timeout 200 python3 benchmarks/bench_gpu.py --device cuda --out "$OUT" 2>&1 \
+  | tee "$OUT/bench_gpu.log" || status=1
+exit $status

@@ -63,6 +63,21 @@ def test_split_first_layer_equals_full_forward(monkeypatch, chunk_elements):
         )
 
 
+def test_sample_chunks_only_on_a_cpu():
+    """Paper sizes (K = 50, Bm = 100, 256 wide, 10 seeds x 4 agents x 2 heads): a CPU splits
+    the samples and members into cache-sized pieces, any other device (a GPU) takes one pass."""
+    layers = _net(members=80, in_dim=16, hidden=(256, 256, 128)).layers()
+    cpu = networks._sample_chunks(torch.device("cpu"), 80, 100, 50, layers, 8)
+    assert cpu[0] < 50 and cpu[1] < 80
+    assert networks._sample_chunks(torch.device("meta"), 80, 100, 50, layers, 8) == (50, 80)
+    own = torch.empty(80, 100, 50, 3, device="meta", dtype=torch.float64)
+    meta_layers = [(w.to("meta"), b.to("meta")) for w, b in layers]
+    context = torch.empty(80, 100, 16, device="meta", dtype=torch.float64)
+    rows = torch.arange(3).repeat(80, 1).to("meta")
+    q = critic_forward_samples(meta_layers, context, own, rows, 8)
+    assert q.shape == (80, 100, 50) and q.device.type == "meta"
+
+
 @pytest.mark.parametrize("members", [5, 6])
 def test_member_groups_give_the_bits_of_one_pass(monkeypatch, members: int):
     """A large stack runs in groups of members (cache-sized activations): float32 bits equal to

@@ -127,4 +127,7 @@ def test_a_gpu_sweep_records_the_device(tmp_path: Path):
     )
     assert summary.ok
     part = next((out / "algorithm=ma_td3").glob("part-*.parquet"))
-    assert results.read_metadata(part)["cell_meta"]["device"] == DEVICE
+    meta = results.read_metadata(part)["cell_meta"]
+    assert meta["device"] == DEVICE
+    if DEVICE == "cuda":  # and the GPU model (its random streams can depend on it)
+        assert meta["gpu"] == torch.cuda.get_device_name()

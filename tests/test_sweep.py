@@ -97,6 +97,7 @@ def ray_local():
     ray.init(
         address="local",
         num_cpus=2,
+        num_gpus=1,  # logical: lets a cuda sweep of baselines run here (no GPU is used)
         include_dashboard=False,
         log_to_driver=False,
         runtime_env={"env_vars": {"PYTHONPATH": str(REPO)}},
@@ -344,6 +345,37 @@ def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
     assert again.ok and again.skipped == 4 and again.launch == ""
 
 
+def test_baseline_trials_of_a_gpu_sweep_ask_for_cpus_only(tmp_path):
+    from ray import tune
+
+    spec, _ = _spec(tmp_path)
+    cells = spec.cells("smoke")
+    learner = [next(c for c in cells if c.algorithm == "ma_sd3")]
+    baseline = [next(c for c in cells if c.algorithm == "greedy")]
+    assert baseline[0].is_baseline and not learner[0].is_baseline
+    jobs = {"r0-0": learner, "r0-1": baseline}
+    ask = sweep._trial_resources(tune, jobs, {"cpu": 2, "gpu": 1})
+    assert ask({"stack": "r0-0"}).bundles == [{"CPU": 2, "GPU": 1}]
+    assert ask({"stack": "r0-1"}).bundles == [{"CPU": 2}]
+    assert sweep._trial_resources(tune, jobs, {"cpu": 1}) == {"cpu": 1}  # a CPU sweep
+    assert sweep._trial_resources(tune, {"r0-0": learner}, {"cpu": 1, "gpu": 1}) == {
+        "cpu": 1,
+        "gpu": 1,
+    }
+
+
+@pytest.mark.ray
+def test_cuda_sweep_of_baselines_runs_on_cpus(tmp_path, ray_local):
+    """On a Ray with one (logical) GPU, a cuda sweep's baseline stacks ask for CPUs only and
+    write parts that record the CPU (they have no networks)."""
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    out = tmp_path / "res"
+    summary = sweep.run_sweep(spec, "smoke", out, progress=False, device="cuda")
+    assert summary.ok and len(summary.finished) == 2, summary.format()
+    for part in out.glob("algorithm=*/part-*.parquet"):
+        assert results.read_metadata(part)["cell_meta"]["device"] == "cpu"
+
+
 @pytest.mark.ray
 def test_more_cpus_per_trial_than_the_cluster_has_is_refused(tmp_path, ray_local):
     spec, _ = _spec(tmp_path)
@@ -487,3 +519,75 @@ def test_cluster_joined_by_address_with_token_auth(tmp_path):
         assert len(results.load(out)) == 2 * (3 * 2)  # greedy: 3 evaluations of 2 episodes
     finally:
         _kill_group(head)  # `ray stop` would stop every Ray on this machine, not just ours
+
+
+def _interrupt_after_first_checkpoint(spec, out: Path, monkeypatch) -> str:
+    """Run ``spec`` (one learner cell) serially until its first checkpoint is saved, then stop
+    as Ctrl-C would; returns the cell id."""
+    from uavsearch import train
+
+    save = train.atomic_torch_save
+
+    def save_then_stop(payload, path):
+        save(payload, path)
+        raise KeyboardInterrupt
+
+    with monkeypatch.context() as patch:
+        patch.setattr(train, "atomic_torch_save", save_then_stop)
+        with pytest.raises(sweep.SweepInterrupted):
+            sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    (cell_id,) = [p.name for p in (out / "_checkpoints").iterdir()]
+    return cell_id
+
+
+def _set_checkpoint_device(path: Path, device: str) -> None:
+    payload = torch.load(path, weights_only=True, map_location="cpu")
+    payload["learner"]["device"] = device  # as a launch on that device writes it
+    torch.save(payload, path)
+
+
+ONE_LEARNER = SMALL.format(seeds=1).replace(', "greedy"', "").replace("0.3, 0.6", "0.6")
+
+
+def test_a_checkpoint_of_another_device_waits_and_the_cell_starts_afresh(tmp_path, monkeypatch):
+    """A sweep interrupted on a GPU and relaunched on the CPU: the cell's checkpoint (it resumes
+    only on the device it was written on) moves to _checkpoints_cuda/ and the cell trains
+    afresh to the uninterrupted rows; nothing fails, no checkpoint is left once it is done."""
+    spec, _ = _spec(tmp_path, ONE_LEARNER)
+    clean = tmp_path / "clean"
+    sweep.run_sweep(spec, "smoke", clean, backend="serial", progress=False)
+    out = tmp_path / "res"
+    cell_id = _interrupt_after_first_checkpoint(spec, out, monkeypatch)
+    _set_checkpoint_device(out / "_checkpoints" / cell_id / "checkpoint.pt", "cuda")
+    moved = sweep._match_checkpoints_to_device(out, spec.cells("smoke"), "cpu")
+    assert moved == {cell_id: f"its cuda checkpoint moved to _checkpoints_cuda/{cell_id}; "
+                     "starts afresh on cpu"}  # fmt: skip
+    assert (out / "_checkpoints_cuda" / cell_id / "checkpoint.pt").is_file()
+    os.replace(out / "_checkpoints_cuda" / cell_id, out / "_checkpoints" / cell_id)  # undo
+
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert summary.ok and summary.finished == [cell_id] and not summary.failed
+    assert summary.checkpoints_moved == moved and "starts afresh on cpu" in summary.format()
+    pd.testing.assert_frame_equal(_table(out), _table(clean))
+    part = next(out.glob("algorithm=*/part-*.parquet"))
+    assert results.read_metadata(part)["cell_meta"]["resumed_from"] is None
+    assert not any(out.glob("_checkpoints*"))
+
+
+def test_a_kept_checkpoint_of_the_launch_device_is_resumed(tmp_path, monkeypatch):
+    """Back on the device a checkpoint was kept for, the cell resumes from it."""
+    spec, _ = _spec(tmp_path, ONE_LEARNER)
+    clean = tmp_path / "clean"
+    sweep.run_sweep(spec, "smoke", clean, backend="serial", progress=False)
+    out = tmp_path / "res"
+    cell_id = _interrupt_after_first_checkpoint(spec, out, monkeypatch)
+    (out / "_checkpoints_cpu").mkdir()
+    os.replace(out / "_checkpoints" / cell_id, out / "_checkpoints_cpu" / cell_id)
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert summary.ok and summary.checkpoints_moved == {
+        cell_id: "resumes from its cpu checkpoint (kept by an earlier launch)"
+    }
+    pd.testing.assert_frame_equal(_table(out), _table(clean))
+    part = next(out.glob("algorithm=*/part-*.parquet"))
+    assert results.read_metadata(part)["cell_meta"]["resumed_from"] is not None
+    assert not any(out.glob("_checkpoints*"))

@@ -5,13 +5,16 @@ and the serial backend does not need it). The Parquet dataset is the ledger: a c
 ``results.finished_cells`` lists it, so a re-launch after Ctrl-C, a SIGKILLed driver or a crashed
 machine runs only what is missing. Tune's own state under ``<results>/_tune/<launch>/`` is for
 scheduling only and is never restored. A partly-done cell resumes from its checkpoint in
-``<results>/_checkpoints/<cell_id>/`` (``train.run`` resumes from a checkpoint dir that holds one).
+``<results>/_checkpoints/<cell_id>/`` (``train.run`` resumes from a checkpoint dir that holds one);
+a checkpoint written on another device than the launch trains on waits in
+``<results>/_checkpoints_<device>/<cell_id>/`` (:func:`_match_checkpoints_to_device`).
 
-One trial = one cell: the trainable sets torch's thread count to the trial's CPUs, calls
-``train.run`` with that checkpoint dir and a progress callback that calls ``tune.report`` with a
-few scalars every ``REPORT_EVERY`` episodes, writes the cell with ``results.write_cell`` and
-removes the checkpoint dir. A trial that raises is retried ``max_failures`` times (resuming from
-its checkpoint), then recorded with ``results.record_failure``; the sweep goes on.
+One trial = one stack (the seeds of one cell, :func:`group_stacks`): the trainable sets torch's
+thread count to the trial's CPUs, calls ``train.run_stack`` with the checkpoint dir and a progress
+callback that calls ``tune.report`` with a few scalars every ``REPORT_EVERY`` episodes, writes
+each seed's cell with ``results.write_cell`` as it finishes and removes its checkpoint dir. A
+trial that raises is retried ``max_failures`` times (resuming from the checkpoints), then split
+into single seeds once, then recorded with ``results.record_failure``; the sweep goes on.
 """
 
 from __future__ import annotations
@@ -92,6 +95,8 @@ class SweepSummary:
     #: cells whose parts did not read back complete (cell id -> why), moved to damaged_dir
     damaged: dict[str, str] = field(default_factory=dict)
     damaged_dir: Path | None = None
+    #: cells whose checkpoint was swapped for the launch's device (cell id -> what happened)
+    checkpoints_moved: dict[str, str] = field(default_factory=dict)
     interrupted: bool = False
 
     @property
@@ -118,6 +123,15 @@ class SweepSummary:
                 lines.append(
                     f"    ... {len(self.damaged) - 10} more ({self.damaged_dir}/reasons.json)"
                 )
+        if self.checkpoints_moved:
+            lines.append(
+                f"  {len(self.checkpoints_moved)} partly-done cells had a checkpoint of another "
+                "device (a checkpoint resumes only on the device it was written on):"
+            )
+            for cell_id, what in sorted(self.checkpoints_moved.items())[:10]:
+                lines.append(f"    {cell_id}: {what}")
+            if len(self.checkpoints_moved) > 10:
+                lines.append(f"    ... {len(self.checkpoints_moved) - 10} more")
         for cell_id, error in sorted(self.failed.items()):
             lines.append(f"  failed {cell_id}: {_last_line(error)}")
         if self.failed:
@@ -210,6 +224,7 @@ def run_cells(
                 summary.damaged_dir = results.move_damaged(root, scan.damaged)
             pending = [cfg for cid, cfg in unique.items() if cid not in scan.finished]
             summary.skipped = len(unique) - len(pending)
+            summary.checkpoints_moved = _match_checkpoints_to_device(root, pending, device)
             if pending:
                 summary.launch = _launch_name()
                 tracker = _Progress(len(pending), enabled=progress)
@@ -233,8 +248,9 @@ def run_cells(
                 except KeyboardInterrupt:
                     summary.interrupted = True
                     _settle(pending, root, summary, record_failures=backend == "ray")
-        with contextlib.suppress(OSError):  # only if empty: partly-done cells keep theirs
-            (root / "_checkpoints").rmdir()
+        for folder in _checkpoint_folders(root):
+            with contextlib.suppress(OSError):  # only if empty: partly-done cells keep theirs
+                folder.rmdir()
     summary.wall_s = time.perf_counter() - t0
     if summary.interrupted:
         raise SweepInterrupted(summary)
@@ -385,11 +401,14 @@ def run_one_stack(
         if cfgs and cfgs[0].device == "cuda" and not cfgs[0].is_baseline
         else "cpu",
     }
+    if meta["device"] == "cuda":  # CUDA random streams can depend on the GPU model too
+        meta["gpu"] = torch.cuda.get_device_name()
 
     def write(result: train.RunResult) -> None:
         cell_id = result.config.cell_id()
         results.write_cell(root, result, {**meta, "resumed_from": result.resumed_from})
-        shutil.rmtree(root / "_checkpoints" / cell_id, ignore_errors=True)
+        for folder in _checkpoint_folders(root):
+            shutil.rmtree(folder / cell_id, ignore_errors=True)
         walls[cell_id] = time.perf_counter() - t0
         if report is not None:
             report({"cell_done": cell_id, "cell_wall_s": walls[cell_id]})
@@ -594,6 +613,20 @@ def _run_ray(
     _settle(pending, root, summary, record_failures=True)
 
 
+def _trial_resources(
+    tune: Any, jobs: dict[str, list[RunConfig]], resources: dict[str, float]
+) -> dict[str, float] | Callable[[dict[str, Any]], Any]:
+    """What a trial asks Tune for: ``resources``, except that a baseline stack (no networks,
+    it never touches a GPU) asks for its CPUs only, so it neither holds a GPU that a learner's
+    stack waits for nor needs a GPU node."""
+    baselines = {sid for sid, job in jobs.items() if job[0].is_baseline}
+    if "gpu" not in resources or not baselines:
+        return resources
+    full = tune.PlacementGroupFactory([{key.upper(): n for key, n in resources.items()}])
+    cpus_only = tune.PlacementGroupFactory([{"CPU": resources["cpu"]}])
+    return lambda config: cpus_only if config["stack"] in baselines else full
+
+
 def _tune_round(
     tune: Any,
     jobs: list[list[RunConfig]],
@@ -620,7 +653,7 @@ def _tune_round(
             settings=settings,
         )
         tuner = tune.Tuner(
-            tune.with_resources(trainable, resources),
+            tune.with_resources(trainable, _trial_resources(tune, by_stack, resources)),
             param_space={"stack": tune.grid_search(chunk)},
             tune_config=tune.TuneConfig(
                 max_concurrent_trials=max_concurrent,
@@ -964,9 +997,61 @@ def _exclusive(root: Path) -> Iterator[None]:
 
 
 def _remove_stale_checkpoints(root: Path, finished: set[str]) -> None:
-    """A driver killed between write_cell and the checkpoint removal leaves one behind."""
+    """A driver killed between write_cell and the checkpoint removal leaves one behind (and a
+    finished cell's checkpoints of other devices are stale too)."""
     for cell_id in finished:
-        shutil.rmtree(root / "_checkpoints" / cell_id, ignore_errors=True)
+        for folder in _checkpoint_folders(root):
+            shutil.rmtree(folder / cell_id, ignore_errors=True)
+
+
+def _checkpoint_folders(root: Path) -> list[Path]:
+    """``_checkpoints`` (the launch's) and ``_checkpoints_<device>`` (kept for another device)."""
+    return [root / "_checkpoints", *(root / f"_checkpoints_{d}" for d in SWEEP_DEVICES)]
+
+
+def _checkpoint_device(path: Path, cell_id: str) -> str | None:
+    """The device type a learner checkpoint was written on; None without a readable one."""
+    try:
+        payload = train.read_checkpoint(path, cell_id)
+    except UserInputError:  # the trial reports it (and resumes nothing)
+        return None
+    learner = None if payload is None else payload.get("learner")
+    return None if not isinstance(learner, dict) else str(learner.get("device", "cpu"))
+
+
+def _match_checkpoints_to_device(
+    root: Path, pending: Sequence[RunConfig], device: str
+) -> dict[str, str]:
+    """Before a launch on ``device``: a checkpoint written on another device (its random
+    streams differ, so it resumes only there) moves to ``_checkpoints_<that device>/<cell_id>/``
+    and the cell starts afresh; one kept there by an earlier launch on ``device`` comes back and
+    the cell resumes from it. Nothing is deleted. Returns cell id -> what happened."""
+    moved: dict[str, str] = {}
+    for cfg in pending:
+        if cfg.is_baseline:
+            continue
+        cell_id = cfg.cell_id()
+        live = root / "_checkpoints" / cell_id
+        notes = []
+        saved = _checkpoint_device(live / train.CHECKPOINT_NAME, cell_id)
+        if saved is not None and saved != device:
+            target = root / f"_checkpoints_{saved}" / cell_id
+            shutil.rmtree(target, ignore_errors=True)  # an older one of that device
+            target.parent.mkdir(parents=True, exist_ok=True)
+            os.replace(live, target)
+            notes.append(f"its {saved} checkpoint moved to {target.relative_to(root)}")
+        kept = root / f"_checkpoints_{device}" / cell_id
+        if not (live / train.CHECKPOINT_NAME).exists():
+            if _checkpoint_device(kept / train.CHECKPOINT_NAME, cell_id) == device:
+                shutil.rmtree(live, ignore_errors=True)
+                live.parent.mkdir(parents=True, exist_ok=True)
+                os.replace(kept, live)
+                notes.append(f"resumes from its {device} checkpoint (kept by an earlier launch)")
+            elif notes:
+                notes.append(f"starts afresh on {device}")
+        if notes:
+            moved[cell_id] = "; ".join(notes)
+    return moved
 
 
 def _last_line(text: str) -> str:

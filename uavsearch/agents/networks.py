@@ -216,6 +216,33 @@ def critic_forward(
     return mlp_forward(layers, torch.cat((state, joint_action), dim=-1)).squeeze(-1)
 
 
+def _sample_chunks(
+    device: torch.device,
+    m: int,
+    r: int,
+    s: int,
+    layers: Layers,
+    members_per_seed: int | None,
+) -> tuple[int, int]:
+    """(samples per chunk, members per group) of :func:`critic_forward_samples`.
+
+    On a CPU, chunks and groups keep the hidden activations in cache (the chunk from
+    ``members_per_seed``, so a seed's bits do not depend on the stack). Elsewhere (a GPU) all
+    samples and members go in one pass: chunks there only multiply the kernel launches (paper
+    sizes, 10 seeds: ~23,000 launches per update instead of ~900)."""
+    if device.type != "cpu":
+        return s, m
+    widest = max(w.shape[-1] for w, _ in layers)
+    per_seed = m if members_per_seed is None else members_per_seed
+    chunk = max(1, min(s, CHUNK_ELEMENTS // max(1, per_seed * r * widest)))
+    # members in groups as well (a stack of many seeds): a member's bits do not depend on which
+    # other members share its matmul (>= 2 of them), only its rows per matmul must stay fixed
+    group = max(2, GROUP_ELEMENTS // max(1, r * chunk * widest))
+    if group >= m - 1:
+        group = m
+    return chunk, group
+
+
 def critic_forward_samples(
     layers: Layers | Joined,
     context: torch.Tensor,
@@ -229,10 +256,11 @@ def critic_forward_samples(
     zero; ``own_actions`` [M, R, S, A] are the S candidates for that slot; ``own_rows`` [M, A] are
     the input rows of the first layer that the own slot occupies. The first layer is split:
     context @ W1 once per row plus own @ W1[own_rows] per sample (equal to the plain forward on the
-    concatenated input up to float rounding). Large S are processed in chunks of samples so the
-    hidden activations stay in cache (1.5x faster at paper sizes); the chunk is sized from
+    concatenated input up to float rounding). On a CPU, large S are processed in chunks of samples
+    so the hidden activations stay in cache (1.5x faster at paper sizes); the chunk is sized from
     ``members_per_seed`` (default M) so that a seed's rows per matmul, and hence its bits, do not
-    depend on how many seeds are stacked. Returns q [M, R, S].
+    depend on how many seeds are stacked. On a GPU all samples go in one pass
+    (:func:`_sample_chunks`). Returns q [M, R, S].
     """
     m, r, s, a = own_actions.shape
     if isinstance(layers, Joined) and not layers.split_pays():
@@ -250,14 +278,7 @@ def critic_forward_samples(
     (w1, b1), rest = layers[0], layers[1:]
     h_context = baddbmm(b1, context, w1).unsqueeze(2)  # [M, R, 1, H1]
     w_own = w1[torch.arange(m, device=w1.device)[:, None], own_rows]  # [M, A, H1]
-    widest = max(w.shape[-1] for w, _ in layers)
-    per_seed = m if members_per_seed is None else members_per_seed
-    chunk = max(1, min(s, CHUNK_ELEMENTS // max(1, per_seed * r * widest)))
-    # members in groups as well (a stack of many seeds): a member's bits do not depend on which
-    # other members share its matmul (>= 2 of them), only its rows per matmul must stay fixed
-    group = max(2, GROUP_ELEMENTS // max(1, r * chunk * widest))
-    if group >= m - 1:
-        group = m
+    chunk, group = _sample_chunks(own_actions.device, m, r, s, layers, members_per_seed)
     parts = []
     for lo in range(0, m, group):
         hi = min(m, lo + group)
