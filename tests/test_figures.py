@@ -776,6 +776,41 @@ def test_reproduce_dry_run_counts_the_union_once_and_writes_nothing(tmp_path, mo
     assert bad.exit_code == 2 and "nodes" in bad.output and "must be >= 1" in bad.output
 
 
+def test_reproduce_dry_run_checks_what_the_run_checks(tmp_path):
+    sweeps_dir = tmp_path / "sweeps"
+    _reproduce_specs(sweeps_dir)
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    base = ["reproduce", "all", "--scale", "quick", "--sweeps", str(sweeps_dir), "--dry-run"]
+    for extra, field in (
+        (["--results", str(a_file)], "--results"),
+        (["--results", str(tmp_path / "r"), "--out", str(a_file)], "--out"),
+        (["--results", str(tmp_path / "r"), "--max-concurrent", "0"], "--max-concurrent"),
+    ):
+        result = _cli([*base, *extra])
+        assert result.exit_code == 2, result.output
+        assert result.output.startswith(f"error: {field}: "), result.output
+    assert not (tmp_path / "r").exists() and a_file.read_text() == ""
+
+
+def test_reproduce_from_another_folder_uses_the_checkouts_results(tmp_path, monkeypatch):
+    """Run from a folder without sweeps/, reproduce finds the checkout's specs and, with them,
+    its results folder (a relative results/<scale> there would retrain everything)."""
+    from uavsearch import sweep
+
+    checkout = Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sweep, "run_cells", lambda *a, **k: pytest.fail("the dry run trained"))
+    assert figures.default_project_root() == checkout
+    result = _cli(["reproduce", "accuracy", "--scale", "quick", "--dry-run"])
+    assert result.exit_code == 0, result.output
+    assert f"in {checkout / 'results' / 'quick'}" in result.output
+    assert " 0 to run)" in result.output  # the committed cells
+    (tmp_path / "sweeps").mkdir()  # a project of its own: its own folders
+    assert figures.default_project_root() == Path(".")
+    assert not any(tmp_path.glob("results*")) and not any(tmp_path.glob("figures*"))
+
+
 def test_reproduce_convergence_smoke_end_to_end(tmp_path):
     """Real specs, real training (smoke scale, serial backend), real Parquet, both figures."""
     sweeps_dir = Path(__file__).resolve().parents[1] / "sweeps"

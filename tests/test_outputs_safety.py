@@ -220,16 +220,21 @@ def test_git_revision_ignores_the_output_folders(tmp_path):
     (repo / "figures").mkdir(parents=True)
     (repo / "code.py").write_text("x = 1\n")
     (repo / "figures" / "a.json").write_text("{}\n")
+    (repo / "sweeps").mkdir()
+    (repo / "sweeps" / "s.toml").write_text("seeds = 1\n")
     _git(repo, "init", "-q")
     _git(repo, "add", ".")
     _git(repo, "-c", "user.email=a@b", "-c", "user.name=a", "commit", "-qm", "x")
     rev, dirty = provenance.git_revision(checkout=repo)
     assert rev is not None and len(rev) == 40 and dirty is False
     (repo / "figures" / "a.json").write_text('{"re": "rendered"}\n')
-    assert provenance.git_revision(checkout=repo)[1] is True
-    assert provenance.git_revision([repo / "figures"], checkout=repo) == (rev, False)
+    # the checkout's figures/ and results/ are outputs, whoever wrote them
+    assert provenance.git_revision(checkout=repo) == (rev, False)
+    (repo / "sweeps" / "s.toml").write_text("seeds = 2\n")  # an input: dirty
+    assert provenance.git_revision(checkout=repo) == (rev, True)
+    assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, False)
     (repo / "code.py").write_text("x = 2\n")
-    assert provenance.git_revision([repo / "figures"], checkout=repo) == (rev, True)
+    assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, True)
 
 
 def _reproduce_setup(tmp_path: Path, monkeypatch):

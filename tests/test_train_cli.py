@@ -175,13 +175,33 @@ def test_divergence_exits_1_and_writes_nothing(tmp_path: Path, monkeypatch):
     assert not out.exists()
 
 
+def test_a_finished_cell_is_skipped_unless_overwrite(tmp_path: Path):
+    """As in a sweep, a cell --results already holds finished is not trained (nor replaced)
+    again; a stack trains only its missing seeds; --overwrite retrains."""
+    out = tmp_path / "res"
+    common = ["train", "--algo", "ma_td3", "--scale", "smoke", "--results", str(out), "--quiet"]
+    assert invoke(*common, "--seed", "1").exit_code == 0
+    (part,) = out.glob("algorithm=*/part-*.parquet")
+    stamp = part.stat().st_mtime_ns
+    again = invoke(*common, "--seed", "1")
+    assert again.exit_code == 0 and "is already finished" in again.output
+    assert "--overwrite trains it again" in again.output and "written:" not in again.output
+    assert part.stat().st_mtime_ns == stamp
+    stack = invoke(*common, "--seeds", "0-1")
+    assert stack.exit_code == 0 and "seed 1: cell " in stack.output
+    assert "seed 0: cell " in stack.output and stack.output.count("written:") == 1
+    assert part.stat().st_mtime_ns == stamp and len(results.finished_cells(out)) == 2
+    assert invoke(*common, "--seed", "1", "--overwrite").exit_code == 0
+    assert part.stat().st_mtime_ns != stamp
+
+
 def test_checkpoint_and_resume_through_the_cli(tmp_path: Path):
     out, ckpt = tmp_path / "res", tmp_path / "ckpt"
     args = ["train", "--algo", "ma_td3", "--scale", "smoke", "--episodes", "3",
             "--results", str(out), "--checkpoint", str(ckpt), "--quiet"]  # fmt: skip
     assert invoke(*args).exit_code == 0
     first = results.load(out)
-    again = invoke(*args)  # the finished checkpoint: same rows, nothing recomputed
+    again = invoke(*args, "--overwrite")  # the finished checkpoint: same rows, no recompute
     assert again.exit_code == 0 and "resumed after 3 episodes" in again.output
     second = results.load(out)
     assert len(second) == len(first)

@@ -156,6 +156,17 @@ def default_spec_path(figure: str) -> Path:
     return checkout if checkout.is_file() else here
 
 
+def default_project_root() -> Path:
+    """Where ``reproduce``'s default ``results/`` and ``figures/`` live: the working directory
+    when it holds a ``sweeps/`` folder (a project of its own), else the checkout the package sits
+    in (where :func:`default_spec_path` finds the specs), else the working directory. So a run
+    from another folder finds the checkout's committed results instead of retraining them."""
+    if Path("sweeps").is_dir():
+        return Path(".")
+    checkout = Path(__file__).resolve().parents[1]
+    return checkout if (checkout / "sweeps").is_dir() else Path(".")
+
+
 def check_figure(figure: str) -> None:
     if figure not in FIGURES:
         raise UserInputError(

@@ -22,14 +22,20 @@ def package_versions(names: Iterable[str]) -> dict[str, str]:
     return out
 
 
+#: Top-level folders of the checkout that hold outputs only (never code or inputs).
+OUTPUT_FOLDERS = ("figures", "results")
+
+
 def git_revision(
     ignore: Iterable[str | os.PathLike[str]] = (), checkout: str | os.PathLike[str] | None = None
 ) -> tuple[str | None, bool | None]:
     """(``git rev-parse HEAD``, whether tracked files differ from it) of this checkout.
 
-    Changed files inside the ``ignore`` folders do not count as dirty: a command's own output
-    (``figures/`` re-rendered, ``results/quick`` topped up) is not a change of the code that
-    computed it. ``checkout``: a folder inside the git work tree (default: this package's).
+    Changed files inside the ``ignore`` folders, and inside the checkout's output folders
+    ``figures/`` and ``results/`` (:data:`OUTPUT_FOLDERS`), do not count as dirty: a command's
+    output (figures re-rendered, ``results/quick`` topped up, also by an earlier command) is not
+    a change of the code that computed it. ``checkout``: a folder inside the git work tree
+    (default: this package's).
     ``(None, None)`` outside a git checkout or without git.
     """
     here = Path(checkout) if checkout is not None else Path(__file__).resolve().parent
@@ -44,7 +50,7 @@ def git_revision(
     if status.returncode != 0 or top.returncode != 0:
         return rev.stdout.strip(), None
     root = Path(top.stdout.strip()).resolve()
-    skip = [Path(p).resolve() for p in ignore]
+    skip = [Path(p).resolve() for p in ignore] + [root / name for name in OUTPUT_FOLDERS]
     changed = _porcelain_paths(status.stdout)
     dirty = any(not _inside(root / path, skip) for path in changed)
     return rev.stdout.strip(), dirty

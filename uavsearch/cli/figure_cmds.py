@@ -379,9 +379,14 @@ def reproduce(
     ),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
     results_dir: Path | None = typer.Option(
-        None, "--results", help="Results dataset folder (default results/<scale>/)."
+        None,
+        "--results",
+        help="Results dataset folder (default results/<scale>/ beside the specs' sweeps/: in "
+        "the working directory if it has sweeps/, else in the checkout).",
     ),
-    out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder."),
+    out_dir: Path | None = typer.Option(
+        None, "--out", help="Output folder (default figures/ beside the default --results)."
+    ),
     max_concurrent: int | None = typer.Option(
         None, "--max-concurrent", help="At most this many cells at once (default: as CPUs allow)."
     ),
@@ -408,8 +413,17 @@ def reproduce(
     status 1 when cells failed or a figure could not be rendered (the rest is still written).
     """
     with user_errors("re-run the same command to resume"):
-        target_dir = results_dir if results_dir is not None else Path("results") / scale
-        if dry_run:
+        from uavsearch import figures
+
+        root = figures.default_project_root()
+        target_dir = results_dir if results_dir is not None else root / "results" / scale
+        out_dir = out_dir if out_dir is not None else root / "figures"
+        if dry_run:  # the real run's checks first: a dry run that passes, runs
+            from uavsearch import results, sweep
+
+            sweep.check_options(backend, max_concurrent, 1, 1, None)
+            results.check_writable(target_dir, "results")
+            results.check_writable(out_dir, "out")
             _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes)
             return
         record = run_reproduce(

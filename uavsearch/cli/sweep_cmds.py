@@ -86,7 +86,10 @@ def sweep(
             f"{count:,} cells -> {target}",
             err=True,
         )
-        if dry_run:
+        if dry_run:  # the real run's checks first: a dry run that passes, runs
+            from uavsearch import results as results_module
+
+            results_module.check_writable(target, "results")
             typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes))
             return
         cells = spec.cells(scale, max_cells=max_cells)

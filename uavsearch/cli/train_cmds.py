@@ -91,6 +91,12 @@ def train(
         help="Checkpoint folder: saved every few episodes; rerunning resumes from it.",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Train and rewrite seeds whose cell --results already holds finished (otherwise "
+        "they are skipped).",
+    ),
 ) -> None:
     """Train (or evaluate a baseline) for one seed (or a stack of --seeds); write each cell.
 
@@ -127,6 +133,11 @@ def train(
         check_writable(results_dir, "results")
         if checkpoint_dir is not None:
             check_writable(checkpoint_dir, "checkpoint")
+        if not overwrite:  # as a sweep does: a finished cell is not retrained (nor replaced)
+            cfgs = _skip_finished(cfgs, results_dir)
+            if not cfgs:
+                return
+            cfg = cfgs[0]
 
         import torch
 
@@ -165,6 +176,23 @@ def train(
             results_dir, result, {"command": "uavsearch train", "device": ran_on}
         )
         typer.echo(_run_summary(result, part))
+
+
+def _skip_finished(cfgs: list[Any], results_dir: Path) -> list[Any]:
+    """``cfgs`` without the cells ``results_dir`` already holds finished (each one named)."""
+    from uavsearch import results
+
+    if not results_dir.is_dir():
+        return cfgs
+    finished = results.scan(results_dir, [c.cell_id() for c in cfgs]).finished
+    for c in cfgs:
+        if c.cell_id() in finished:
+            typer.echo(
+                f"seed {c.seed}: cell {c.cell_id()} is already finished in {results_dir}; "
+                "skipped (--overwrite trains it again)",
+                err=True,
+            )
+    return [c for c in cfgs if c.cell_id() not in finished]
 
 
 #: at most this many seeds in one ``--seeds`` list
