@@ -55,6 +55,14 @@ def main() -> None:
             p = stats.mannwhitneyu([head[a][s] for s in common], [old[a][s] for s in common])
             print(f"  now vs faf3c7c over seeds {common[0]}-{common[-1]}: Mann-Whitney "
                   f"p = {p.pvalue:.3f}")
+            for lo, hi in ((0, 14), (15, 29)):  # the finding (0-14), then its replication
+                part = [s for s in common if lo <= s <= hi]
+                if len(part) > 5:
+                    x = [head[a][s] for s in part]
+                    y = [old[a][s] for s in part]
+                    p = stats.mannwhitneyu(x, y)
+                    print(f"    seeds {lo}-{hi}: now {np.mean(x):.3f} vs faf3c7c "
+                          f"{np.mean(y):.3f}, Mann-Whitney p = {p.pvalue:.3f}")
     for other in LEARNERS[1:]:
         common = sorted(set(head["ma_sd3"]) & set(head[other]))
         a = np.array([head["ma_sd3"][s] for s in common])
