@@ -49,7 +49,8 @@ def typecheck(session: nox.Session) -> None:
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
     """Environment, learner-update, training, Ray-overhead and sweep-stack benchmarks, the
-    reproduction goal from the committed results; rewrites BENCHMARKS.md."""
+    reproduction goal from the committed results, update cost vs stack size; rewrites
+    BENCHMARKS.md."""
     _install(session, "test,bench")
     scripts = (
         "bench_env.py",
@@ -61,6 +62,8 @@ def bench(session: nox.Session) -> None:
     for script in scripts:  # bench_stacks: the dry run's calibration (~13 min on 2 cores)
         session.run("python", f"benchmarks/{script}")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
+    # stack size vs update cost, weighted by reproduce_goal.json; torch.compile at S = 10
+    session.run("python", "benchmarks/bench_stack_size.py", "--compile", "10")
     session.run("python", "benchmarks/make_report.py")
 
 

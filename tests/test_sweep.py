@@ -591,3 +591,14 @@ def test_a_kept_checkpoint_of_the_launch_device_is_resumed(tmp_path, monkeypatch
     part = next(out.glob("algorithm=*/part-*.parquet"))
     assert results.read_metadata(part)["cell_meta"]["resumed_from"] is not None
     assert not any(out.glob("_checkpoints*"))
+
+
+def test_cli_dry_run_refuses_a_results_path_that_is_a_file(tmp_path):
+    _, path = _spec(tmp_path)
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    result = runner.invoke(
+        app, ["sweep", str(path), "--scale", "smoke", "--results", str(a_file), "--dry-run"]
+    )
+    assert result.exit_code == 2 and "error: --results: " in result.output, result.output
+    assert "is a file" in result.output and a_file.read_text() == ""

@@ -189,3 +189,34 @@ def test_results_table_shows_the_recipe_and_a_config_only_where_groups_read_the_
         "algorithm", "scenario", "scale", "recipe", "beta", "seeds", "train ep", "eval ep"]  # fmt: skip
     assert "config" in columns([group("v3 +1", "a" * 16), group("v3 +1", "b" * 16)])
     assert "task" in columns([group("v3", "a" * 16, task="gym:Pendulum-v1")])
+
+
+@pytest.mark.parametrize(
+    ("args", "field", "needle"),
+    [
+        (["--search", "bayes"], "--search", "must be one of random, optuna"),
+        (["--scheduler", "hyperband"], "--scheduler", "must be one of asha, fifo"),
+        (["--out", "{notes}"], "--out", "is not a tuned-settings file"),
+        (["--out", "{empty}"], "--out", "no [meta] table"),
+        (["--out", "{folder}"], "--out", "is a folder"),
+    ],
+)
+def test_tune_refuses_bad_options_and_foreign_out_files_before_any_trial(
+    tmp_path, monkeypatch, args, field, needle
+):
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    notes, empty, folder = tmp_path / "notes.txt", tmp_path / "empty.toml", tmp_path / "dir"
+    notes.write_text("my notes: not toml\n")
+    empty.write_text("")
+    folder.mkdir()
+    monkeypatch.setattr(tuning, "tune_learner", lambda *a, **k: pytest.fail("a search ran"))
+    monkeypatch.chdir(tmp_path)
+    args = [a.format(notes=notes, empty=empty, folder=folder) for a in args]
+    result = CliRunner().invoke(app, ["tune", "--algo", "ma_td3", "--scale", "smoke", *args])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith(f"error: {field}: ") and needle in result.output
+    assert "tuning ma_td3" not in result.output
+    assert notes.read_text() == "my notes: not toml\n" and empty.read_text() == ""

@@ -94,6 +94,11 @@ def cells(
         )
     if not seeds:
         raise UserInputError("seeds", "needs at least one seed")
+    if recipe == "paper":  # the paper-literal recipe changes nothing: one row, no ablation
+        raise UserInputError(
+            "recipe",
+            "paper is the recipe-free baseline, there is nothing to ablate; use v1, v2 or v3",
+        )
     scenario = dict(scenario or {})
     out: dict[str, list[Any]] = {}
     for variant in variants(recipe, scale=scale):

@@ -174,6 +174,15 @@ def check_figure(figure: str) -> None:
         )
 
 
+def check_results_folder(root: Path) -> None:
+    """:class:`ResultsError` unless ``root`` is a folder (a file, or nothing, at that path)."""
+    if root.is_dir():
+        return
+    if root.exists():
+        raise ResultsError("results", f"{root} is a file, not a results folder")
+    raise ResultsError("results", f"{root} is not a results folder (no such directory)")
+
+
 def load_spec_cells(spec_path: Path, scale: str) -> list[Any]:
     """The RunConfig cells of a spec at ``scale`` (``uavsearch.spec``; validates both)."""
     from uavsearch.spec import load_spec
@@ -248,8 +257,7 @@ def load_inputs(
 ) -> FigureInputs:
     """Validate the folder, spec and scale; load and select the spec's cells."""
     root = Path(results_dir)
-    if not root.is_dir():
-        raise ResultsError("results", f"{root} is not a results folder (no such directory)")
+    check_results_folder(root)
     cells = load_spec_cells(Path(spec_path), scale)
     finished = results.finished_cells(root)
     if not finished:
@@ -368,7 +376,8 @@ def _single_value(rows: pd.DataFrame, column: str, figure: str) -> float:
     if len(values) != 1:
         raise ResultsError(
             "spec",
-            f"the {figure} figure needs one {column} across its cells, found {values}",
+            f"the {figure} figure needs one {column} across its cells, found "
+            + ", ".join(f"{v:g}" if isinstance(v, float | int) else str(v) for v in values),
         )
     return values[0]
 
@@ -1460,8 +1469,7 @@ def render_diagnostics(
     root = Path(results_dir)
     results.check_writable(out_dir, "out")
     check_overwrite(out_dir, ["diagnostics"], root, scale, overwrite)
-    if not root.is_dir():
-        raise ResultsError("results", f"{root} is not a results folder (no such directory)")
+    check_results_folder(root)
     if spec_path is None and not cell_ids:
         raise UserInputError("cell", "give --spec (a sweep's cells) or --cell ID (one or more)")
     wanted: set[str] = set(cell_ids)

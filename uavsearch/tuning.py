@@ -324,6 +324,34 @@ def _trial(config: dict[str, Any]) -> None:
     tune.report({METRIC: sum(finals) / len(finals), "train_episodes": int(config["budget"])})
 
 
+def check_search(searcher: str, scheduler: str) -> None:
+    """:class:`UserInputError` unless ``searcher`` and ``scheduler`` are known names."""
+    if searcher not in SEARCHERS:
+        raise UserInputError("search", f"must be one of {', '.join(SEARCHERS)}, got {searcher!r}")
+    if scheduler not in SCHEDULERS:
+        raise UserInputError(
+            "scheduler", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}"
+        )
+
+
+def read_tuned_file(path: Path, field: str = "out") -> dict[str, Any]:
+    """The tables of a tuned-settings file written by ``uavsearch tune`` (it has a [meta]
+    table); anything else at ``path`` is a :class:`UserInputError` naming ``field``."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise UserInputError(
+            field, f"{path} is not a tuned-settings file ({exc}); give another path or remove it"
+        ) from None
+    if not isinstance(data.get("meta"), dict):
+        raise UserInputError(
+            field,
+            f"{path} is not a tuned-settings file (no [meta] table); give another path or "
+            "remove it",
+        )
+    return data
+
+
 def tune_learner(
     algorithm: str,
     scale: str,
@@ -349,12 +377,7 @@ def tune_learner(
     early should not be judged before the imitation ends).
     """
     seeds = check_tuning_seeds(seeds)
-    if searcher not in SEARCHERS:
-        raise UserInputError("search", f"must be one of {', '.join(SEARCHERS)}, got {searcher!r}")
-    if scheduler not in SCHEDULERS:
-        raise UserInputError(
-            "scheduler", f"must be one of {', '.join(SCHEDULERS)}, got {scheduler!r}"
-        )
+    check_search(searcher, scheduler)
     if trials < 1:
         raise UserInputError("trials", f"must be >= 1, got {trials}")
     if grace_period is not None and not 1 <= grace_period <= budget:

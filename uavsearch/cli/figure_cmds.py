@@ -102,9 +102,9 @@ def _figure_command(name: str):
         typer.echo(f"wrote {rendered.png}, {rendered.pdf}, {rendered.manifest}")
 
     command.__doc__ = {
-        "convergence": "Fig. 2: eval average uncertainty vs training episodes, 95% CI over seeds.",
-        "accuracy": "Fig. 3: final average uncertainty vs detection accuracy, baselines, bound.",
-        "pairs": "Fig. 4: final average uncertainty vs number of pairs, baselines, bound.",
+        "convergence": "Paper Fig 2: eval average uncertainty vs training episodes, 95% CI (seeds).",
+        "accuracy": "Paper Fig 3: final avg uncertainty vs detection accuracy, baselines, bound.",
+        "pairs": "Paper Fig 4: final average uncertainty vs number of pairs, baselines, bound.",
         "jammer": "New: final average uncertainty vs jammer power, baselines, bound.",
         "beta": "New: MA-SD3 final average uncertainty vs its softmax beta (choice of beta).",
         "trajectory": "New: 3D paths of pairs and jammer over the final map, MA-SD3 vs greedy.",
@@ -165,7 +165,11 @@ def diagnostics_cmd(
 def _spec_paths(sweeps_dir: Path | None) -> dict[str, Path]:
     from uavsearch.claims import CLAIM_SWEEPS
 
-    return {name: spec_path(name, sweeps_dir) for name in CLAIM_SWEEPS}
+    paths = {name: spec_path(name, sweeps_dir) for name in CLAIM_SWEEPS}
+    for path in paths.values():
+        if sweeps_dir is not None and not path.is_file():
+            raise UserInputError("sweeps", f"{path} not found; pass --sweeps <folder of specs>")
+    return paths
 
 
 def claims(

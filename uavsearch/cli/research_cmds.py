@@ -147,6 +147,7 @@ def tune(
             )
         if grace is not None and not 1 <= grace <= budget:
             raise UserInputError("grace", f"must be in 1..{budget} (the budget), got {grace}")
+        tuning.check_search(search, scheduler)
         if grace is not None and scheduler != "asha":
             raise UserInputError("grace", "applies to --scheduler asha only")
         # where train --tuned reads ($UAVSEARCH_TUNED_DIR or sweeps/tuned)
@@ -173,10 +174,10 @@ def tune(
         if scheduler == "asha":  # the first rung ASHA uses
             meta["grace_episodes"] = max(eval_every, budget // 4 if grace is None else grace)
         chosen: dict[str, dict] = {}
+        if target.exists() and not target.is_file():
+            raise UserInputError("out", f"{target} is a folder; give a .toml file")
         if target.is_file():
-            import tomllib
-
-            old = tomllib.loads(target.read_text())
+            old = tuning.read_tuned_file(target, "out")
             same = all(
                 old.get("meta", {}).get(k) == meta.get(k)
                 for k in (
