@@ -44,6 +44,8 @@ def test_diagnostics_figure_draws_the_stored_means(smoke, tmp_path):
         expected = mine.groupby("train_episodes_done")[column].mean().tolist()
         assert data["columns"][column] == pytest.approx(expected, nan_ok=True)
     assert "Q at t = 0 against the Monte-Carlo return" in manifest["caption"]
+    assert manifest["scale"] == "smoke" and "scale smoke" in manifest["caption"]  # the cells'
+    assert "--scale" not in manifest["command"]
     assert (out / "diagnostics.png").stat().st_size > 1000
     fig = figures.draw_diagnostics(data, "c")
     gids = {line.get_gid() for ax in fig.axes for line in ax.get_lines()}

@@ -1449,11 +1449,21 @@ def draw_diagnostics(data: dict[str, Any], caption: str) -> Figure:
     return fig
 
 
+def _cells_scale(root: Path, cell_ids: Sequence[str]) -> str:
+    """The scale the cells' rows record ("a+b" if they differ; "unknown" without rows)."""
+    try:
+        frame = results.load(root, include=set(cell_ids))
+    except ResultsError:  # none of them in the folder: the diagnostics check says so
+        return "unknown"
+    scales = sorted({str(v) for v in frame["scale"].unique()}) if len(frame) else []
+    return "+".join(scales) if scales else "unknown"
+
+
 def render_diagnostics(
     results_dir: str | Path,
     out_dir: str | Path = "figures",
     spec_path: str | Path | None = None,
-    scale: str = "quick",
+    scale: str | None = None,
     cell_ids: Sequence[str] = (),
     algorithm: str | None = None,
     command: str = "",
@@ -1462,16 +1472,19 @@ def render_diagnostics(
 ) -> RenderedFigure:
     """``diagnostics.png/.pdf/.json``: the learning diagnostics of a spec's cells or of cells.
 
-    Selection: the cells of ``spec_path`` at ``scale`` and/or the given ``cell_ids``; then only
-    ``algorithm`` (required when the selection holds several learners). Reads the diagnostics
+    Selection: the cells of ``spec_path`` at ``scale`` (default quick) and/or the given
+    ``cell_ids``; then only ``algorithm`` (required when the selection holds several learners).
+    Without a spec and ``scale`` the scale recorded is the cells' own. Reads the diagnostics
     parts stored beside the rows (``results.load_diagnostics``). Nothing is written on error.
     """
     root = Path(results_dir)
     results.check_writable(out_dir, "out")
-    check_overwrite(out_dir, ["diagnostics"], root, scale, overwrite)
     check_results_folder(root)
     if spec_path is None and not cell_ids:
         raise UserInputError("cell", "give --spec (a sweep's cells) or --cell ID (one or more)")
+    if scale is None:
+        scale = "quick" if spec_path is not None else _cells_scale(root, cell_ids)
+    check_overwrite(out_dir, ["diagnostics"], root, scale, overwrite)
     wanted: set[str] = set(cell_ids)
     if spec_path is not None:
         wanted |= {c.cell_id() for c in load_spec_cells(Path(spec_path), scale)}

@@ -135,7 +135,9 @@ def diagnostics_cmd(
     results_dir: Path = typer.Option(..., "--results", help="Results dataset folder."),
     out_dir: Path = typer.Option(Path("figures"), "--out", help="Output folder."),
     spec: Path | None = typer.Option(None, "--spec", help="Draw the cells of this sweep spec."),
-    scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
+    scale: str | None = typer.Option(
+        None, "--scale", help="Scale of --spec's cells (default quick; with --cell, theirs)."
+    ),
     cell: list[str] = typer.Option([], "--cell", help="A cell id (repeatable)."),
     algo: str | None = typer.Option(
         None, "--algo", help="Only this learner (needed when the selection holds several)."
