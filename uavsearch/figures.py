@@ -1372,7 +1372,8 @@ DIAGNOSTICS_TEXT = (
     "evaluation; (c) share of moves that reverse the previous move; (d) distinct cells visited "
     "per pair and cells searched per slot, with the number of slots; (e) the critic's Q at "
     "t = 0 against the Monte-Carlo return of the episode (critic units; NaN during warm-up); "
-    "(f) discarded-slot rate and mean offloading rates."
+    "(f) share of episodes that end in a discarded slot (the slot that cannot complete ends "
+    "the episode) and mean offloading rates."
 )
 
 
@@ -1426,18 +1427,22 @@ def draw_diagnostics(data: dict[str, Any], caption: str) -> Figure:
     ax.plot(x, col["cells_per_pair"], marker=".", label="cells per pair", gid="cells_per_pair")
     ax.plot(x, col["cells_per_slot"], marker=".", label="cells per slot", gid="cells_per_slot")
     twin = ax.twinx()
-    twin.plot(x, col["slots"], color="gray", linestyle="--", label="slots", gid="slots")
-    twin.set_ylabel("slots (dashed)", fontsize=7)
-    twin.tick_params(labelsize=6)
+    twin.plot(
+        x, col["slots"], color="gray", linestyle="--", label="slots (right axis)", gid="slots"
+    )
+    twin.tick_params(labelsize=6)  # no y label: between (d) and (e) it read as (e)'s
     ax.set_title("(d) cells visited vs slots", fontsize=8)
-    ax.legend(fontsize=5, loc="upper left")
+    lines = ax.get_lines() + twin.get_lines()
+    ax.legend(lines, [str(line.get_label()) for line in lines], fontsize=5, loc="upper left")
     ax = axes[4]
     ax.plot(x, col["q_t0"], marker=".", label="Q(t=0)", gid="q_t0")
     ax.plot(x, col["mc_return_t0"], marker=".", label="MC return", gid="mc_return_t0")
     ax.set_title("(e) Q(t=0) vs Monte-Carlo return", fontsize=8)
     ax.legend(fontsize=5)
     ax = axes[5]
-    ax.plot(x, col["discard_rate"], marker=".", label="discard rate", gid="discard_rate")
+    ax.plot(
+        x, col["discard_rate"], marker=".", label="ends in a discarded slot", gid="discard_rate"
+    )
     ax.plot(x, col["mean_offload_uav"], marker=".", label="offload UAV", gid="offload_uav")
     ax.plot(x, col["mean_offload_gv"], marker=".", label="offload GV", gid="offload_gv")
     ax.set_title("(f) discards and offloading", fontsize=8)
