@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import functools
+import logging
 import math
 import os
 import tomllib
@@ -451,7 +452,10 @@ def tune_learner(
                 verbose=0,
             ),
         )
-        grid = tuner.fit()
+        # the per-trial result files are off (sweep._TUNE_ENV: the metrics come through
+        # tune.report), so the result grid's "failed to fetch metrics" warning is noise
+        with sweep._quiet_loggers("ray.tune.analysis.experiment_analysis", level=logging.ERROR):
+            grid = tuner.fit()
     finally:
         if started_here:
             ray.shutdown()
