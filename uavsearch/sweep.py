@@ -1010,13 +1010,19 @@ def _checkpoint_folders(root: Path) -> list[Path]:
 
 
 def _checkpoint_device(path: Path, cell_id: str) -> str | None:
-    """The device type a learner checkpoint was written on; None without a readable one."""
-    try:
-        payload = train.read_checkpoint(path, cell_id)
-    except UserInputError:  # the trial reports it (and resumes nothing)
+    """The device type a learner checkpoint of ``cell_id`` was written on; None without one
+    (an unreadable one is left for the trial to report). Memory-mapped: the header is read,
+    not the replay buffer (hundreds of MB at paper scale)."""
+    if not path.is_file():
         return None
-    learner = None if payload is None else payload.get("learner")
-    return None if not isinstance(learner, dict) else str(learner.get("device", "cpu"))
+    try:
+        payload = torch.load(path, weights_only=True, map_location="cpu", mmap=True)
+    except Exception:  # noqa: BLE001 - any unreadable file: the trial reports it
+        return None
+    if not isinstance(payload, dict) or payload.get("cell_id") != cell_id:
+        return None
+    learner = payload.get("learner")
+    return str(learner.get("device", "cpu")) if isinstance(learner, dict) else None
 
 
 def _match_checkpoints_to_device(
