@@ -93,6 +93,21 @@ def test_stack_vs_alone_on_the_device(algorithm: str):
     )
 
 
+def test_the_same_stack_twice_gives_the_same_rows_on_the_device():
+    """Reproducible on one device: the same stack run twice writes the same rows. Asserted on
+    a GPU too (a read-through found no atomic-add backward in the update, and cuBLAS should
+    pick the same kernels for the same shapes): this is the check that says whether it holds."""
+    cfgs = [_cuda("ma_sd3", s) for s in (0, 1)]
+    first, second = train.run_stack(cfgs), train.run_stack(cfgs)
+    differences = {
+        f"ma_sd3 seed {a.config.seed} run twice": _largest_difference(a.episodes, b.episodes)
+        for a, b in zip(first, second, strict=True)
+    }
+    for name, worst in differences.items():
+        print(f"{name}: largest difference {worst:.3g}")
+    assert all(v == 0.0 for v in differences.values()), differences
+
+
 def test_checkpoint_resumes_on_the_gpu(tmp_path: Path):
     cfgs = [_cuda("ma_sd3", s) for s in (0, 1)]
     whole = train.run_stack(cfgs)
