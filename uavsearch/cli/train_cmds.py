@@ -88,7 +88,8 @@ def train(
     checkpoint_dir: Path | None = typer.Option(
         None,
         "--checkpoint",
-        help="Checkpoint folder: saved every few episodes; rerunning resumes from it.",
+        help="Checkpoint folder: saved every few episodes, rerunning resumes from it; kept after "
+        "the run (it holds the trained networks).",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     overwrite: bool = typer.Option(
