@@ -167,11 +167,9 @@ def diagnostics_cmd(
 def _spec_paths(sweeps_dir: Path | None) -> dict[str, Path]:
     from uavsearch.claims import CLAIM_SWEEPS
 
-    paths = {name: spec_path(name, sweeps_dir) for name in CLAIM_SWEEPS}
-    for path in paths.values():
-        if sweeps_dir is not None and not path.is_file():
-            raise UserInputError("sweeps", f"{path} not found; pass --sweeps <folder of specs>")
-    return paths
+    if sweeps_dir is not None and not sweeps_dir.is_dir():  # (a missing spec in it is fine)
+        raise UserInputError("sweeps", f"{sweeps_dir} is not a folder; pass a folder of specs")
+    return {name: spec_path(name, sweeps_dir) for name in CLAIM_SWEEPS}
 
 
 def claims(
