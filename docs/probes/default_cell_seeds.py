@@ -65,12 +65,17 @@ def main() -> None:
                           f"{np.mean(y):.3f}, Mann-Whitney p = {p.pvalue:.3f}")
     for other in LEARNERS[1:]:
         common = sorted(set(head["ma_sd3"]) & set(head[other]))
-        a = np.array([head["ma_sd3"][s] for s in common])
-        b = np.array([head[other][s] for s in common])
-        print(f"now, ma_sd3 vs {other}, seeds {common[0]}-{common[-1]}: {a.mean():.3f} vs "
-              f"{b.mean():.3f} ({1 - a.mean() / b.mean():.1%} lower), Mann-Whitney "
-              f"p = {stats.mannwhitneyu(a, b).pvalue:.4f}, paired t on log U "
-              f"p = {stats.ttest_rel(np.log(a), np.log(b)).pvalue:.4f}")
+        halves = [(common[0], common[-1])]
+        if common[-1] >= 29:  # seeds 0-14 (the finding), 15-29 (its replication), 0-29
+            halves = [(0, 14), (15, 29), (0, 29)]
+        for lo, hi in halves:
+            part = [s for s in common if lo <= s <= hi]
+            a = np.array([head["ma_sd3"][s] for s in part])
+            b = np.array([head[other][s] for s in part])
+            print(f"now, ma_sd3 vs {other}, seeds {lo}-{hi}: {a.mean():.3f} vs "
+                  f"{b.mean():.3f} ({1 - a.mean() / b.mean():.1%} lower), Mann-Whitney "
+                  f"p = {stats.mannwhitneyu(a, b).pvalue:.4f}, paired t on log U "
+                  f"p = {stats.ttest_rel(np.log(a), np.log(b)).pvalue:.4f}")
 
 
 if __name__ == "__main__":
