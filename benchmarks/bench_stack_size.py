@@ -7,7 +7,7 @@ configs the recipe reproduction trains), per seed, for S = 1 .. 30. With ``--com
 times ``torch.compile`` of the update at one S (the optimiser steps and the replay gather run
 eagerly: the fused Adam does not compile).
 
-Usage: python benchmarks/bench_stack_size.py [--sizes 1 2 5 10 15 20 30] [--compile 10]
+Usage: python benchmarks/bench_stack_size.py [--sizes 1 2 5 10 15 20 30] [--compile 10] [--report]
 Writes benchmarks/results/update_stack_size.{json,md}.
 """
 
@@ -38,6 +38,7 @@ from uavsearch.train import RunConfig  # noqa: E402
 
 RESULTS = ROOT / "benchmarks" / "results"
 ALGORITHMS = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
+GOAL_S = 3600  # issue 9: the quick reproduction within 60 minutes on 2 cores
 SWEEP_STACK = 5  # seeds per point of the recipe reproduction = the sweeps' stack size
 
 
@@ -157,14 +158,20 @@ def to_markdown(results: dict) -> str:
         if weighted:
             total = sum(w for w, _ in weighted)
             bound = sum(w * g for w, g in weighted) / total
-            lines += [
-                "",
+            text = (
                 f"Weighted by each learner's training wall in the recipe reproduction "
                 f"(`reproduce_goal.json`, {total / 3600:.1f} h of one core), that bounds the "
-                f"saving on the reproduction's learner training at {100 * bound:.0f} %: far from "
-                "the 2.3x that the 60-minute goal needs. Not built: the sweeps stack the seeds of "
-                "one cell.",
-            ]
+                f"saving on the reproduction's learner training at {100 * bound:.0f} %"
+            )
+            estimate = results.get("reproduction_dry_run_s")
+            if estimate:  # training is nearly all of a reproduction
+                best = estimate * (1 - bound)
+                verdict = "within" if best <= GOAL_S else "still above"
+                text += (
+                    f": the dry run's {estimate / 60:.0f} min from an empty folder would become "
+                    f"{best / 60:.0f} min at best, {verdict} the {GOAL_S // 60} min goal"
+                )
+            lines += ["", text + "."]
     for row in results.get("compile", []):
         lines += [
             "",
@@ -184,16 +191,18 @@ def main() -> None:
     parser.add_argument(
         "--compile", type=int, default=None, metavar="S", help="also time torch.compile at S"
     )
+    parser.add_argument(
+        "--report", action="store_true", help="rewrite the report from the saved JSON only"
+    )
     args = parser.parse_args()
     keep_freed_memory()
     torch.set_num_threads(1)
+    if args.report:  # the saved measurements, with the current reproduction goal
+        results = json.loads((RESULTS / "update_stack_size.json").read_text())
+        _write(_with_reproduction(results))
+        return
     results = {"machine": machine_info(), "repeats": args.repeats, "runs": [], "compile": []}
-    goal = RESULTS / "reproduce_goal.json"
-    if goal.is_file():
-        rows = json.loads(goal.read_text())["learners"]
-        results["reproduction_training_wall_s"] = {
-            r["algorithm"]: r["training_wall_s"] for r in rows
-        }
+    _with_reproduction(results)
     for algorithm in args.algorithms:
         run = bench_sizes(algorithm, args.sizes, args.repeats)
         print(
@@ -206,6 +215,23 @@ def main() -> None:
             print(row, flush=True)
             results["compile"].append(row)
     results["machine"]["load_average_1min_at_end"] = os.getloadavg()[0]
+    _write(results)
+
+
+def _with_reproduction(results: dict) -> dict:
+    """``results`` with each learner's training wall and the dry-run estimate of the recipe
+    reproduction (``reproduce_goal.json``), which the report weighs the savings by."""
+    goal = RESULTS / "reproduce_goal.json"
+    if goal.is_file():
+        data = json.loads(goal.read_text())
+        results["reproduction_training_wall_s"] = {
+            r["algorithm"]: r["training_wall_s"] for r in data["learners"]
+        }
+        results["reproduction_dry_run_s"] = data.get("dry_run_estimate_s")
+    return results
+
+
+def _write(results: dict) -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "update_stack_size.json").write_text(json.dumps(results, indent=2))
     (RESULTS / "update_stack_size.md").write_text(to_markdown(results))

@@ -366,8 +366,9 @@ def test_baseline_trials_of_a_gpu_sweep_ask_for_cpus_only(tmp_path):
 
 @pytest.mark.ray
 def test_cuda_sweep_of_baselines_runs_on_cpus(tmp_path, ray_local):
-    """On a Ray with one (logical) GPU, a cuda sweep's baseline stacks ask for CPUs only and
-    write parts that record the CPU (they have no networks)."""
+    """On a Ray with one (logical) GPU, a cuda sweep of baselines runs through Tune with the
+    per-trial resource requests (what they ask for: the test above) and writes parts that
+    record the CPU (baselines have no networks)."""
     spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
     out = tmp_path / "res"
     summary = sweep.run_sweep(spec, "smoke", out, progress=False, device="cuda")

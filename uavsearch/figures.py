@@ -145,6 +145,10 @@ class RenderedFigure:
 # ----------------------------------------------------------------------------- selection
 
 
+#: The folder above the package: the checkout when installed editable from one.
+PACKAGE_CHECKOUT = Path(__file__).resolve().parents[1]
+
+
 def default_spec_path(figure: str) -> Path:
     """``sweeps/<spec>.toml`` for a figure: in the working directory, else in the checkout."""
     check_figure(figure)
@@ -152,7 +156,7 @@ def default_spec_path(figure: str) -> Path:
     here = Path("sweeps") / name
     if here.is_file():
         return here
-    checkout = Path(__file__).resolve().parents[1] / "sweeps" / name
+    checkout = PACKAGE_CHECKOUT / "sweeps" / name
     return checkout if checkout.is_file() else here
 
 
@@ -163,8 +167,7 @@ def default_project_root() -> Path:
     from another folder finds the checkout's committed results instead of retraining them."""
     if Path("sweeps").is_dir():
         return Path(".")
-    checkout = Path(__file__).resolve().parents[1]
-    return checkout if (checkout / "sweeps").is_dir() else Path(".")
+    return PACKAGE_CHECKOUT if (PACKAGE_CHECKOUT / "sweeps").is_dir() else Path(".")
 
 
 def check_figure(figure: str) -> None:

@@ -117,21 +117,14 @@ class SweepSummary:
                 f"  {len(self.damaged)} damaged parts (not readable in full, or not matching "
                 f"their cell) moved to {self.damaged_dir} and recomputed:"
             )
-            for cell_id, why in sorted(self.damaged.items())[:10]:
-                lines.append(f"    {cell_id}: {_last_line(why)}")
-            if len(self.damaged) > 10:
-                lines.append(
-                    f"    ... {len(self.damaged) - 10} more ({self.damaged_dir}/reasons.json)"
-                )
+            damaged = {cell_id: _last_line(why) for cell_id, why in self.damaged.items()}
+            lines += _first_ten(damaged, f" ({self.damaged_dir}/reasons.json)")
         if self.checkpoints_moved:
             lines.append(
                 f"  {len(self.checkpoints_moved)} partly-done cells had a checkpoint of another "
                 "device (a checkpoint resumes only on the device it was written on):"
             )
-            for cell_id, what in sorted(self.checkpoints_moved.items())[:10]:
-                lines.append(f"    {cell_id}: {what}")
-            if len(self.checkpoints_moved) > 10:
-                lines.append(f"    ... {len(self.checkpoints_moved) - 10} more")
+            lines += _first_ten(self.checkpoints_moved)
         for cell_id, error in sorted(self.failed.items()):
             lines.append(f"  failed {cell_id}: {_last_line(error)}")
         if self.failed:
@@ -1013,15 +1006,11 @@ def _checkpoint_device(path: Path, cell_id: str) -> str | None:
     """The device type a learner checkpoint of ``cell_id`` was written on; None without one
     (an unreadable one is left for the trial to report). Memory-mapped: the header is read,
     not the replay buffer (hundreds of MB at paper scale)."""
-    if not path.is_file():
-        return None
     try:
-        payload = torch.load(path, weights_only=True, map_location="cpu", mmap=True)
-    except Exception:  # noqa: BLE001 - any unreadable file: the trial reports it
+        payload = train.read_checkpoint(path, cell_id, mmap=True)
+    except UserInputError:  # unreadable or another run's: the trial reports it
         return None
-    if not isinstance(payload, dict) or payload.get("cell_id") != cell_id:
-        return None
-    learner = payload.get("learner")
+    learner = None if payload is None else payload.get("learner")
     return str(learner.get("device", "cpu")) if isinstance(learner, dict) else None
 
 
@@ -1058,6 +1047,14 @@ def _match_checkpoints_to_device(
         if notes:
             moved[cell_id] = "; ".join(notes)
     return moved
+
+
+def _first_ten(by_cell: dict[str, str], more: str = "") -> list[str]:
+    """Indented ``cell id: text`` lines, the first ten by cell id, then ``... N more``."""
+    lines = [f"    {cell_id}: {text}" for cell_id, text in sorted(by_cell.items())[:10]]
+    if len(by_cell) > 10:
+        lines.append(f"    ... {len(by_cell) - 10} more{more}")
+    return lines
 
 
 def _last_line(text: str) -> str:

@@ -923,15 +923,18 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
     target.t0 = time.perf_counter()
 
 
-def read_checkpoint(path: Path | None, cell_id: str) -> dict[str, Any] | None:
+def read_checkpoint(
+    path: Path | None, cell_id: str, *, mmap: bool = False
+) -> dict[str, Any] | None:
     """The checkpoint at ``path`` of run ``cell_id``; None if there is none.
 
     Unreadable files, other formats and other runs' checkpoints are a :class:`UserInputError`.
+    ``mmap``: map the file instead of reading it (to look at the header only).
     """
     if path is None or not path.is_file():
         return None
     try:
-        payload = torch.load(path, weights_only=True, map_location="cpu")
+        payload = torch.load(path, weights_only=True, map_location="cpu", mmap=mmap)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
         raise UserInputError(
             "checkpoint_dir", f"{path} is not a readable checkpoint ({exc})"
