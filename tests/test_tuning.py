@@ -68,6 +68,10 @@ def test_a_bad_tuned_file_is_one_clear_error(tmp_path, monkeypatch):
 
 def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
     monkeypatch.setenv(tuning.TUNED_DIR_ENV, "off")
+    monkeypatch.chdir(tmp_path)
+    scratch = tmp_path / "scratch"
+    scratch.mkdir()
+    monkeypatch.setattr(tuning.tempfile, "tempdir", str(scratch))
     outcome = tuning.tune_learner(
         "ma_td3",
         "smoke",
@@ -78,9 +82,12 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
         recipe_fields=recipe_settings("v1", "smoke"),
         seeds=(100, 101),
         scheduler="fifo",
-        storage=tmp_path / "tune",
     )
     assert outcome.trials == 2
+    # Tune's state went to a temporary folder, removed after the search: nothing in the
+    # working directory (it used to leave ./results/_tune-search)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["scratch"]
+    assert list(scratch.iterdir()) == []
     # the first trial is the recipe's own point (the same start for every learner)
     recipe = LearnerConfig.from_scale("smoke", **recipe_settings("v1", "smoke"))
     searched = tuning.search_space(recipe_settings("v1", "smoke"), "smoke")

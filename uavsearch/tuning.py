@@ -26,6 +26,8 @@ import functools
 import logging
 import math
 import os
+import shutil
+import tempfile
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -375,7 +377,8 @@ def tune_learner(
     ``recipe_fields`` are the recipe's values (the sampled ones win; the first trial evaluates
     the recipe's own values of the searched fields); ``grace_period`` is ASHA's
     first rung in episodes (default a quarter of the budget; a recipe that imitates a heuristic
-    early should not be judged before the imitation ends).
+    early should not be judged before the imitation ends); ``storage`` is where Tune keeps its
+    own state (default: a temporary folder, removed after the search).
     """
     seeds = check_tuning_seeds(seeds)
     check_search(searcher, scheduler)
@@ -395,6 +398,11 @@ def tune_learner(
     from ray import tune
 
     started_here = not ray.is_initialized()
+    # Tune's own state is scratch (the choices go to the tuned file, a rerun resumes from it):
+    # without ``storage`` it lives in a temporary folder removed after the search, never in
+    # the working directory
+    scratch = storage is None
+    state = Path(tempfile.mkdtemp(prefix="uavsearch-tune-")) if storage is None else storage
     if started_here:
         sweep._init_ray(ray, None)
     try:
@@ -448,7 +456,7 @@ def tune_learner(
             run_config=tune.RunConfig(
                 name=name,
                 # Tune wants an absolute path or URI (a relative one fails in pyarrow)
-                storage_path=str((storage or Path("results") / "_tune-search").resolve()),
+                storage_path=str(state.resolve()),
                 verbose=0,
             ),
         )
@@ -459,6 +467,8 @@ def tune_learner(
     finally:
         if started_here:
             ray.shutdown()
+        if scratch:
+            shutil.rmtree(state, ignore_errors=True)
     table = []
     stopped = 0
     for i in range(len(grid)):
