@@ -124,7 +124,7 @@ def test_ablation_command_end_to_end(tmp_path):
     from uavsearch.cli import app
 
     out, res_dir = tmp_path / "out", tmp_path / "res"
-    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1",
+    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1", "--recipe", "v1",
             "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet"]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
@@ -153,7 +153,7 @@ def test_ablation_refuses_to_replace_another_table_before_running(tmp_path):
                  "per_seed": [{"variant": "recipe", "seed": s} for s in range(5)]}  # fmt: skip
     (out / "ablation.json").write_text(json.dumps(committed))
     (out / "ablation.md").write_text("# the committed table\n")
-    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1",
+    args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1", "--recipe", "v1",
             "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet"]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 2, result.output

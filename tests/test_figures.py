@@ -441,6 +441,21 @@ def test_trajectory_figure(tmp_path, spec_cells):
     assert not (tmp_path / "f2").exists()
 
 
+def test_trajectory_figure_refuses_a_spec_that_crosses_an_axis(tmp_path, spec_cells):
+    # its panels would show different scenarios side by side (before: the last grid point
+    # per seed won, silently, e.g. MA-SD3 at one jammer power beside greedy at another)
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    for c in spec_cells["accuracy"]:
+        if c.algorithm in ("ma_sd3", "greedy"):
+            write_trajectory_parts(root, c)
+    with pytest.raises(
+        ResultsError, match=r"one grid point.*cross detection_accuracy \(0\.4, 0\.6, 0\.8\)"
+    ):
+        figures.render("trajectory", root, tmp_path / "f", _spec_file(tmp_path, "accuracy"))
+    assert not (tmp_path / "f").exists()
+
+
 def test_manifest_has_every_field(tmp_path, spec_cells):
     root = tmp_path / "results"
     spec_cells["accuracy"] = write_accuracy_dataset(root)

@@ -65,7 +65,7 @@ def test_diagnostics_needs_a_selection_and_one_learner(smoke, tmp_path):
     greedy = figures.render_diagnostics(root, tmp_path / "d", cell_ids=cells["greedy"])
     assert greedy.data["algorithms"] == ["greedy"]  # baselines have diagnostics too (no Q)
     assert all(v != v for v in greedy.data["columns"]["q_t0"])  # NaN: no critic
-    with pytest.raises(ResultsError, match="no learning diagnostics"):
+    with pytest.raises(ResultsError, match="holds no finished cell 0123456789abcdef"):
         figures.render_diagnostics(root, tmp_path / "f", cell_ids=["0123456789abcdef"])
     res = CliRunner().invoke(app, ["figure", "diagnostics", "--results", str(root), "--out",
                                    str(tmp_path / "e"), *(f"--cell={c}" for c in both)])  # fmt: skip

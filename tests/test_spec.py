@@ -260,6 +260,12 @@ BAD_SPECS = [
     ),
     ("unknown scale key", TINY + "tweak = 1\n", "scales.smoke.tweak", ["unknown key", "seeds"]),
     (
+        "grid value given as a string",  # the message named the union's int member only
+        TINY.replace("[0.3, 0.6]", '["0.3"]'),
+        "grid.detection_accuracy.0",
+        ["should be a number (an integer or a float)", "got '0.3'"],
+    ),
+    (
         "unknown algorithm",
         TINY.replace('"greedy"', '"ma_sd4"'),
         "algorithms",

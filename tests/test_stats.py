@@ -207,6 +207,19 @@ def test_seed_means_average_episodes_first():
     assert bool(table.loc[0, "few_seeds"])
 
 
+def test_identical_seeds_are_flagged_few_only_when_few_were_run():
+    # a deterministic baseline: n = 1 and no interval, but 5 seeds run is not "few seeds"
+    # (a caption said "n = 1 and no interval" and then flagged it "fewer than 5 seeds")
+    def table(n: int) -> pd.DataFrame:
+        rows = pd.DataFrame({"algorithm": ["g"] * n, "seed": range(n), "avg_uncertainty": 0.3})
+        return stats.summarize(stats.seed_means(rows, by=["algorithm"]), by=["algorithm"])
+
+    five, three = table(5), table(3)
+    assert bool(five.loc[0, "identical_seeds"]) and five.loc[0, "n_seeds"] == 1
+    assert not bool(five.loc[0, "few_seeds"])
+    assert bool(three.loc[0, "identical_seeds"]) and bool(three.loc[0, "few_seeds"])
+
+
 def test_seed_means_names_missing_columns():
     with pytest.raises(UserInputError, match="seed"):
         stats.seed_means(

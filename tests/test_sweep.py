@@ -292,6 +292,13 @@ def test_cli_serial_smoke_uses_results_scale_by_default(tmp_path, monkeypatch):
         (SMALL.format(seeds=1), ["--cpus-per-trial", "0"], ["--cpus-per-trial"]),
         (SMALL.format(seeds=1), ["--max-failures", "-2"], ["--max-failures"]),
         (SMALL.format(seeds=1), ["--backend", "serial", "--address", "auto"], ["address"]),
+        # the dry run (and the real run, before ~20 s of Ray start-up) checks the local Ray's
+        # CPUs: this machine's cores (a dry run used to pass, the real run refused later)
+        (
+            SMALL.format(seeds=1),
+            ["--cpus-per-trial", "4096", "--dry-run"],
+            ["--cpus-per-trial", "CPUs of the local Ray", "got 4096"],
+        ),
     ],
 )
 def test_cli_bad_input_is_one_line_exit_2_and_writes_nothing(tmp_path, spec_text, args, words):

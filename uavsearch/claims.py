@@ -29,7 +29,7 @@ from typing import Any
 import pandas as pd
 
 from uavsearch import figures, results, stats
-from uavsearch.errors import ResultsError
+from uavsearch.errors import ResultsError, UserInputError
 
 TREATMENT = "ma_sd3"
 #: baseline -> the paper's "up to" reduction by MA-SD3 over the accuracy sweep (Sec. IV, Fig. 3)
@@ -327,6 +327,12 @@ def build_claims(
     absent: list[str] = []
     bounds: dict[str, list[dict[str, Any]]] = {}
     finals: dict[str, pd.DataFrame] = {}
+    if not Path(paths["accuracy"]).is_file():
+        raise UserInputError(
+            "sweeps",
+            f"{Path(paths['accuracy']).parent} has no {Path(paths['accuracy']).name}: the claims "
+            "need the accuracy sweep's spec (convergence, pairs and jammer are optional)",
+        )
     for sweep in CLAIM_SWEEPS:
         spec = Path(paths[sweep])
         if sweep != "accuracy" and not spec.is_file():

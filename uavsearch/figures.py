@@ -235,7 +235,15 @@ def select_cells(
             "another spec or scale?); "
             "run `uavsearch sweep` for this spec first",
         )
-    missing = [_describe_cell(wanted[c]) for c in sorted(set(wanted) - matched)]
+    missing = sorted(
+        (_describe_cell(wanted[c]) for c in set(wanted) - matched),
+        key=lambda m: (
+            m["algorithm"],
+            *(m.get(k, 0) for k in SCENARIO_AXES),
+            -1 if m["seed"] is None else m["seed"],
+            m["cell_id"],
+        ),
+    )
     if missing and not allow_missing:
         shown = ", ".join(
             f"{m['algorithm']} seed {m['seed']}"
@@ -565,14 +573,26 @@ def trajectory_data(
     algorithms: Sequence[str] = ("ma_sd3", "greedy"),
     seed: int | None = None,
 ) -> dict[str, Any]:
-    """Paths and final map of one evaluation episode per algorithm (lowest common seed)."""
+    """Paths and final map of one evaluation episode per algorithm (lowest common seed), all
+    at the one grid point of ``cells`` (a spec that crosses an axis is refused: its panels
+    would show different scenarios side by side)."""
+    drawn = [c for c in cells if c["algorithm"] in algorithms]
+    for axis in (*SCENARIO_AXES, "softmax_beta"):
+        values = sorted({c[axis] for c in drawn if axis in c and c[axis] == c[axis]})  # not NaN
+        if len(values) > 1:
+            raise ResultsError(
+                "spec",
+                f"the trajectory figure draws one grid point, but its cells cross {axis} ("
+                + ", ".join(f"{v:g}" for v in values)
+                + "); pass a spec with one point, e.g. sweeps/convergence.toml",
+            )
     by_algo: dict[str, dict[int, str]] = {}
-    for cell in cells:
+    for cell in drawn:
         by_algo.setdefault(cell["algorithm"], {})[cell["seed"]] = cell["cell_id"]
     absent = [a for a in algorithms if a not in by_algo]
     if absent:
         raise ResultsError(
-            "results", f"the trajectory figure needs cells of {absent} in the convergence spec"
+            "results", f"the trajectory figure needs cells of {absent} in the spec's cells"
         )
     common = sorted(set.intersection(*(set(by_algo[a]) for a in algorithms)))
     if seed is not None:
@@ -1490,6 +1510,16 @@ def render_diagnostics(
     check_results_folder(root)
     if spec_path is None and not cell_ids:
         raise UserInputError("cell", "give --spec (a sweep's cells) or --cell ID (one or more)")
+    if cell_ids:
+        held = results.finished_cells(root)
+        absent = [c for c in cell_ids if c not in held]
+        if absent:
+            raise ResultsError(
+                "cell",
+                f"{root} holds no finished cell {', '.join(absent[:5])}"
+                + (f" and {len(absent) - 5} more" if len(absent) > 5 else "")
+                + " (its cells are the algorithm=<name>/part-<cell_id>.parquet files)",
+            )
     if scale is None:
         scale = "quick" if spec_path is not None else _cells_scale(root, cell_ids)
     check_overwrite(out_dir, ["diagnostics"], root, scale, overwrite)

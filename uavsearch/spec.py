@@ -427,6 +427,10 @@ def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
     message = str(first.get("msg", exc))
     message = message.removeprefix("Value error, ")
     got = first.get("input")
+    same_input = {e.get("type") for e in errors if e.get("input") is got}
+    if {"int_type", "float_type"} <= same_input:
+        # the Number union's first member spoke for both: a grid value or setting is a number
+        message = "Input should be a number (an integer or a float)"
     if kind != "value_error" and got is not None and not isinstance(got, dict):
         message = f"{message}, got {got!r}"
     return UserInputError(f"{source}:{key}", message)

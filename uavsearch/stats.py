@@ -294,7 +294,8 @@ def summarize(
 
     Columns: ``by``..., ``mean``, ``ci_low``, ``ci_high``, ``n_seeds``, ``few_seeds``, ``seeds``,
     ``identical_seeds``. A group whose seeds all give the same value (:func:`identical_seeds`)
-    has ``n_seeds = 1`` and no interval (NaN); ``seeds`` still lists every seed run.
+    has ``n_seeds = 1`` and no interval (NaN); ``seeds`` still lists every seed run, and
+    ``few_seeds`` counts those (a deterministic baseline run on 5 seeds is not flagged).
     """
     rows = []
     for key, group in per_seed.groupby(list(by), sort=True, dropna=False):
@@ -311,7 +312,9 @@ def summarize(
                 "ci_low": interval.low,
                 "ci_high": interval.high,
                 "n_seeds": interval.n_seeds,
-                "few_seeds": interval.few_seeds,
+                # identical seeds: one exact value, no interval to be rough; few only if few
+                # seeds were run
+                "few_seeds": len(values) < FEW_SEEDS if identical else interval.few_seeds,
                 "seeds": sorted(int(s) for s in group["seed"]),
                 "identical_seeds": identical,
             }

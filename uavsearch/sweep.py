@@ -868,6 +868,16 @@ def check_options(
         raise UserInputError("address", "must be 'auto' or host:port of a Ray head node")
     if address is not None and address != "auto":
         _split_address(address)
+    ray = sys.modules.get("ray")
+    private = backend == "ray" and address is None and not os.environ.get("RAY_ADDRESS")
+    if private and not (ray is not None and ray.is_initialized()):
+        cores = _available_cores()  # the private local Ray's CPUs (_init_ray)
+        if cpus_per_trial > cores:
+            raise UserInputError(
+                "cpus_per_trial",
+                f"must be <= the {cores} CPUs of the local Ray this sweep would start, got "
+                f"{cpus_per_trial} (for a cluster pass --address)",
+            )
 
 
 def check_address(address: str, timeout_s: float = CONNECT_TIMEOUT_S) -> None:

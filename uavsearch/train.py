@@ -54,6 +54,18 @@ ENV_ALGORITHMS: tuple[str, ...] = ENV_LEARNERS + tuple(BASELINES)
 ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS + GYM_LEARNERS
 #: Algorithms whose rows carry the SD3 softmax beta (NaN for the others).
 SD3_FAMILY = frozenset({"ma_sd3", "sd3_joint", "ma_sd3_tp", "sd3"})
+_SD3_ONLY = ("softmax_beta", "softmax_samples", "importance_sampling")
+_DDPG_UNUSED = (*_SD3_ONLY, "policy_delay", "target_noise", "target_noise_clip")
+#: LearnerConfig fields a learner never reads (SD3 has no delayed actor step, TD3 no softmax,
+#: DDPG no target smoothing either). ``RunConfig.from_scale`` refuses them as overrides: they
+#: would only give a new cell id with the same rows as the cell without them.
+UNUSED_SETTINGS: dict[str, tuple[str, ...]] = {
+    **dict.fromkeys(sorted(SD3_FAMILY), ("policy_delay",)),
+    "ma_td3": _SD3_ONLY,
+    "td3": _SD3_ONLY,
+    "ma_ddpg": _DDPG_UNUSED,
+    "ddpg": _DDPG_UNUSED,
+}
 
 #: Columns of ``RunResult.diagnostics``: one row per evaluation point of a seed (issue 8, item 1).
 #: ``saturated_share_d<i>``: share of the deterministic eval actions with |a| > 0.99 in proxy
@@ -302,6 +314,18 @@ class RunConfig(BaseModel):
         if gym and scenario_kw:
             raise UserInputError(
                 next(iter(scenario_kw)), "scenario settings apply to task 'uavsearch' only"
+            )
+        unused = [k for k in learner_kw if k in UNUSED_SETTINGS.get(algorithm, ())]
+        if unused:
+            users = sorted(
+                a
+                for a in (*ENV_LEARNERS, *GYM_LEARNERS)
+                if unused[0] not in UNUSED_SETTINGS.get(a, ())
+            )
+            raise UserInputError(
+                unused[0],
+                f"{algorithm} does not use this setting (it would only make a new cell with the "
+                f"same rows); it applies to {', '.join(users)}",
             )
         if gym and preset != "paper":
             raise UserInputError("preset", "scenario presets apply to task 'uavsearch' only")

@@ -26,6 +26,33 @@ app = typer.Typer(
     rich_markup_mode=None,
 )
 
+
+def _print_version(value: bool) -> None:
+    if not value:
+        return
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        mine = version("uavsearch")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        mine = "unknown"
+    typer.echo(f"uavsearch {mine} (Python {sys.version.split()[0]})")
+    raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    show_version: bool = typer.Option(
+        False,
+        "--version",
+        callback=_print_version,
+        is_eager=True,
+        help="Print the version and exit.",
+    ),
+) -> None:
+    """Simulate, train, sweep and reproduce the MA-SD3 target-search paper's figures."""
+
+
 _COMMAND_MODULES = ("env_cmds", "train_cmds", "sweep_cmds", "figure_cmds", "research_cmds")
 
 for _name in _COMMAND_MODULES:

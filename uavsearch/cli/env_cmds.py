@@ -67,17 +67,19 @@ def bound_cmd(
     detection_accuracy: float = typer.Option(0.6, help="Detection accuracy in (0, 1)."),
     pairs: int = typer.Option(4, help="Number of UAV-GV pairs (1..6)."),
     mean_slot_s: float | None = typer.Option(
-        None, help="Mean slot length [s]; default: the 180-slot cap (all straight, no delay)."
+        None,
+        help="Mean slot length [s]; default: none, one straight move per slot and zero delay "
+        "(the 180-slot cap binds), plus the tight bound.",
     ),
     mission_time_s: float = typer.Option(240.0, help="Mission time [s], finite and > 0."),
 ) -> None:
     """Print the analytic lower bound on the final average uncertainty (env_model §5)."""
     with user_errors():
-        from uavsearch.baselines import uncertainty_lower_bound
+        from uavsearch.baselines import tight_lower_bound, uncertainty_lower_bound
         from uavsearch.config import ScenarioConfig
 
         # the same ranges as every other command (pairs 1..6, accuracy in (0, 1), ...)
-        ScenarioConfig.from_preset(
+        scenario = ScenarioConfig.from_preset(
             "paper",
             pairs=pairs,
             detection_accuracy=detection_accuracy,
@@ -90,12 +92,25 @@ def bound_cmd(
         two = uncertainty_lower_bound(
             pairs, detection_accuracy, mean_slot_s, mission_time_s, joint_detection=False
         )
+        slot_text = (
+            f"{mean_slot_s:g}"
+            if mean_slot_s is not None
+            else "none (one straight move per slot, zero delay: the 180-slot cap binds)"
+        )
+        cap = scenario.max_slots
+        slots = cap if mean_slot_s is None else min(cap, math.floor(mission_time_s / mean_slot_s))
         typer.echo(
             f"pairs={pairs} detection_accuracy={detection_accuracy} "
-            f"mean_slot_s={mean_slot_s if mean_slot_s is not None else 'min'}"
+            f"mission_time_s={mission_time_s:g} mean_slot_s={slot_text} slots={slots}"
+            + (f" (the {cap}-slot cap binds)" if mean_slot_s is not None and slots == cap else "")
         )
         typer.echo(f"lower bound on average uncertainty (A, joint detection): {joint:.4e}")
         typer.echo(f"lower bound, two independent detections (B): {two:.4e}")
+        if mean_slot_s is None:  # the figures' dash-dot line (paper preset otherwise)
+            typer.echo(
+                "tight lower bound (A; every slot at least the shortest the model allows, "
+                f"paper preset): {tight_lower_bound(scenario):.4e}"
+            )
 
 
 def mean_slot_duration(rows: list[dict[str, float]]) -> float:

@@ -20,7 +20,9 @@ def ablation(
     algorithm: str = typer.Option("ma_sd3", "--algo", help="The learner to ablate."),
     scale: str = typer.Option("quick", "--scale", help="smoke, quick or paper."),
     seeds: str = typer.Option("0-4", "--seeds", help="Reporting seeds, e.g. 0-4 or 0,2,5-7."),
-    recipe: str = typer.Option("v1", "--recipe", help="The recipe preset to ablate."),
+    recipe: str = typer.Option(
+        "v3", "--recipe", help="The recipe preset to ablate (v1, v2 or v3, the current one)."
+    ),
     results_dir: Path | None = typer.Option(
         None, "--results", help="Results folder (default results/ablation-<scale>/)."
     ),

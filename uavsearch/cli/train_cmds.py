@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +131,13 @@ def train(
         cfg = cfgs[0]
         if threads < 1:
             raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+        if cores and threads > cores:  # allowed, but oversubscribed threads only slow it down
+            typer.echo(
+                f"warning: --threads {threads} is more than the {cores} cores this process may "
+                "use; the run will be slower, not faster",
+                err=True,
+            )
         # every output location is checked before any work: a run is never lost at the end
         check_writable(results_dir, "results")
         if checkpoint_dir is not None:
@@ -297,6 +305,10 @@ def results_cmd(
         if dataset is None:
             raise UserInputError("results", "give the results folder: --results DIR")
 
+        from uavsearch.train import SCALES
+
+        if scale not in SCALES:  # also without --spec: a typo is not silently ignored
+            raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
         expected = None
         if spec_file is not None:
             from uavsearch.spec import load_spec

@@ -21,6 +21,14 @@ def parallel_env(**scenario_overrides: Any):
     observation = scenario_overrides.pop("observation", "paper")
     if scenario is None:
         scenario = ScenarioConfig.from_preset(**scenario_overrides)
+    elif scenario_overrides:  # before: silently ignored in favour of the scenario's values
+        from uavsearch.errors import UserInputError
+
+        raise UserInputError(
+            next(iter(scenario_overrides)),
+            "give scenario settings either in scenario= or as keywords, not both "
+            "(e.g. scenario.model_copy(update={...}))",
+        )
     return SearchParallelEnv(
         scenario, render_mode=render_mode, codec=codec, observation=observation
     )

@@ -12,6 +12,7 @@ an RGB ``uint8`` array with numpy only.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -95,12 +96,28 @@ class SearchParallelEnv(ParallelEnv):
             raise RuntimeError("episode is over: call reset()")
         rows = [self._zero] * len(self.possible_agents)
         for agent, action in actions.items():
+            index = self._index.get(agent)
+            if index is None:
+                raise UserInputError(
+                    "actions",
+                    f"unknown agent {agent!r}; the agents are {', '.join(self.possible_agents)}",
+                )
             row = action.tolist() if isinstance(action, np.ndarray) else list(action)
             if len(row) != self.core.action_dim:
                 raise UserInputError(
                     "actions", f"{agent}: expected {self.core.action_dim} values, got {len(row)}"
                 )
-            rows[self._index[agent]] = row
+            try:
+                finite = all(map(math.isfinite, row))
+            except TypeError:
+                finite = None
+            if not finite:  # a NaN would otherwise step silently (a diverged policy unnoticed)
+                kind = "numbers" if finite is None else "finite (no NaN or inf)"
+                raise UserInputError(
+                    "actions",
+                    f"{agent}: the {self.core.action_dim} values must be {kind}, got {row}",
+                )
+            rows[index] = row
         obs, _, rewards, done, info = self.core.advance(rows, with_state=False)
         self._state = None  # built on demand by state()
         agents = self.agents
