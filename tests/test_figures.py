@@ -856,3 +856,16 @@ def test_reproduce_convergence_smoke_end_to_end(tmp_path):
     assert len(traj["data"]["panels"][0]["pairs"]) == 4
     timing = json.loads((out / "reproduce_timing.json").read_text())
     assert timing["cells"] == 2 and timing["cells_finished_now"] == 2
+
+
+def test_seed_note_counts_the_seeds_run_of_a_deterministic_baseline():
+    # five seeds that all gave the same value: "greedy 5 (all alike: n = 1)", not flagged as
+    # fewer than 5 seeds (the caption said "greedy 1" and then "every point has >= 5 seeds")
+    alike = {"label": "greedy", "n_seeds": [1, 1], "few_seeds": [False, False],
+             "identical_seeds": [True, True], "seeds": [[0, 1, 2, 3, 4]] * 2, "x": [0.1, 0.2]}  # fmt: skip
+    learner = {"label": "MA-SD3", "n_seeds": [5, 3], "few_seeds": [False, True],
+               "identical_seeds": [False, False], "seeds": [[0, 1, 2, 3, 4], [0, 1, 2]],
+               "x": [0.1, 0.2]}  # fmt: skip
+    text, flagged = figures._seed_note([learner, alike])
+    assert text == "MA-SD3 3-5, greedy 5 (all alike: n = 1)"
+    assert flagged == ["MA-SD3@0.2"]

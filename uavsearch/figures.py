@@ -648,8 +648,15 @@ def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     parts, flagged = [], []
     for s in series:
         counts = s["n_seeds"] if isinstance(s["n_seeds"], list) else [s["n_seeds"]]
+        alike = s.get("identical_seeds", [])
+        alike = alike if isinstance(alike, list) else [alike]
+        seeds = s.get("seeds", [])
+        if alike and all(alike) and seeds:  # the seeds run (every one gave the same value)
+            runs = seeds if isinstance(seeds[0], list) else [seeds]
+            counts = [len(r) for r in runs]
         lo, hi = min(counts), max(counts)
-        parts.append(f"{s['label']} {lo}" if lo == hi else f"{s['label']} {lo}-{hi}")
+        text = f"{s['label']} {lo}" if lo == hi else f"{s['label']} {lo}-{hi}"
+        parts.append(text + (" (all alike: n = 1)" if alike and all(alike) and seeds else ""))
         flags = s["few_seeds"] if isinstance(s["few_seeds"], list) else [s["few_seeds"]]
         xs = s.get("x", [None] * len(flags))
         flagged += [
