@@ -432,8 +432,9 @@ def test_deterministic_baseline_is_drawn_and_captioned_as_n_1(tmp_path, spec_cel
     assert greedy["ci_low"] == [pytest.approx(np.nan, nan_ok=True)] * 2
     manifest = json.loads(fig.manifest.read_text())
     assert "greedy: every seed gives the same evaluation" in manifest["caption"]
-    assert "n = 1" in manifest["caption"] and "greedy 1" in manifest["caption"]
-    assert figures._label(greedy) == "greedy (n=1: deterministic†)"
+    assert "n = 1" in manifest["caption"] and "greedy 3 (all alike: n = 1)" in manifest["caption"]
+    assert figures._label(greedy) == "greedy (n=1: deterministic†)"  # 3 seeds run: few
+    assert figures._label({**greedy, "few_seeds": [False, False]}) == "greedy (n=1: deterministic)"
 
 
 # ----------------------------------------------------------------------------- friction

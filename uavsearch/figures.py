@@ -793,7 +793,9 @@ def _yerr(series: dict[str, Any]) -> np.ndarray:
 
 def _label(series: dict[str, Any]) -> str:
     counts = series["n_seeds"] if isinstance(series["n_seeds"], list) else [series["n_seeds"]]
-    mark = FEW_SEEDS_MARK if min(counts) < stats.FEW_SEEDS else ""
+    few = series.get("few_seeds", [min(counts) < stats.FEW_SEEDS])
+    few = few if isinstance(few, list) else [few]
+    mark = FEW_SEEDS_MARK if any(few) else ""  # identical seeds run on >= 5 seeds: not few
     n = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}"
     flags = series.get("identical_seeds", [])
     flags = flags if isinstance(flags, list) else [flags]
