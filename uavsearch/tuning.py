@@ -403,9 +403,9 @@ def tune_learner(
     # the working directory
     scratch = storage is None
     state = Path(tempfile.mkdtemp(prefix="uavsearch-tune-")) if storage is None else storage
-    if started_here:
-        sweep._init_ray(ray, None)
     try:
+        if started_here:
+            sweep._init_ray(ray, None)
         if searcher == "optuna":
             try:
                 from ray.tune.search.optuna import OptunaSearch
