@@ -327,11 +327,12 @@ def build_claims(
     absent: list[str] = []
     bounds: dict[str, list[dict[str, Any]]] = {}
     finals: dict[str, pd.DataFrame] = {}
-    if not Path(paths["accuracy"]).is_file():
+    accuracy = Path(paths["accuracy"])
+    if not accuracy.is_file():
         raise UserInputError(
             "sweeps",
-            f"{Path(paths['accuracy']).parent} has no {Path(paths['accuracy']).name}: the claims "
-            "need the accuracy sweep's spec (convergence, pairs and jammer are optional)",
+            f"{accuracy.parent} has no {accuracy.name}: the claims need the accuracy sweep's "
+            "spec (convergence, pairs and jammer are optional)",
         )
     for sweep in CLAIM_SWEEPS:
         spec = Path(paths[sweep])

@@ -647,17 +647,16 @@ def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     """'seeds per algorithm' text and the list of flagged (algorithm, x) groups."""
     parts, flagged = [], []
     for s in series:
-        counts = s["n_seeds"] if isinstance(s["n_seeds"], list) else [s["n_seeds"]]
-        alike = s.get("identical_seeds", [])
-        alike = alike if isinstance(alike, list) else [alike]
+        counts = _per_point(s, "n_seeds")
+        alike = _per_point(s, "identical_seeds")
         seeds = s.get("seeds", [])
-        if alike and all(alike) and seeds:  # the seeds run (every one gave the same value)
-            runs = seeds if isinstance(seeds[0], list) else [seeds]
-            counts = [len(r) for r in runs]
+        all_alike = bool(alike) and all(alike) and bool(seeds)
+        if all_alike:  # the seeds run (every one gave the same value)
+            counts = [len(r) for r in (seeds if isinstance(seeds[0], list) else [seeds])]
         lo, hi = min(counts), max(counts)
         text = f"{s['label']} {lo}" if lo == hi else f"{s['label']} {lo}-{hi}"
-        parts.append(text + (" (all alike: n = 1)" if alike and all(alike) and seeds else ""))
-        flags = s["few_seeds"] if isinstance(s["few_seeds"], list) else [s["few_seeds"]]
+        parts.append(text + (" (all alike: n = 1)" if all_alike else ""))
+        flags = _per_point(s, "few_seeds")
         xs = s.get("x", [None] * len(flags))
         flagged += [
             f"{s['label']}@{x}" if x is not None else s["label"]
@@ -667,12 +666,17 @@ def _seed_note(series: Sequence[dict[str, Any]]) -> tuple[str, list[str]]:
     return ", ".join(parts), flagged
 
 
+def _per_point(series: dict[str, Any], key: str, default: Any = ()) -> list[Any]:
+    """``series[key]`` as a list (one value per x; a convergence series stores a scalar)."""
+    value = series.get(key, list(default))
+    return value if isinstance(value, list) else [value]
+
+
 def _identical_note(series: Sequence[dict[str, Any]]) -> str:
     """Caption text naming the series whose seeds all gave the same evaluation (n = 1)."""
     names = []
     for s in series:
-        flags = s.get("identical_seeds", [])
-        flags = flags if isinstance(flags, list) else [flags]
+        flags = _per_point(s, "identical_seeds")
         if flags and any(flags):
             names.append(s["label"] if all(flags) else f"{s['label']} (at some x)")
     if not names:
@@ -792,13 +796,11 @@ def _yerr(series: dict[str, Any]) -> np.ndarray:
 
 
 def _label(series: dict[str, Any]) -> str:
-    counts = series["n_seeds"] if isinstance(series["n_seeds"], list) else [series["n_seeds"]]
-    few = series.get("few_seeds", [min(counts) < stats.FEW_SEEDS])
-    few = few if isinstance(few, list) else [few]
+    counts = _per_point(series, "n_seeds")
+    few = _per_point(series, "few_seeds", [min(counts) < stats.FEW_SEEDS])
     mark = FEW_SEEDS_MARK if any(few) else ""  # identical seeds run on >= 5 seeds: not few
     n = f"{min(counts)}" if min(counts) == max(counts) else f"{min(counts)}-{max(counts)}"
-    flags = series.get("identical_seeds", [])
-    flags = flags if isinstance(flags, list) else [flags]
+    flags = _per_point(series, "identical_seeds")
     if flags and all(flags):
         why = "deterministic" if _is_baseline(series["algorithm"]) else "identical seeds"
         return f"{series['label']} (n=1: {why}{mark})"

@@ -37,7 +37,7 @@ from typing import Any
 
 import torch
 
-from uavsearch import results, train
+from uavsearch import cost, results, train
 
 try:
     import fcntl
@@ -300,8 +300,6 @@ def dry_run_text(
     """What ``sweep --dry-run`` prints: cells (finished / damaged / to run), stacks and the
     estimated wall time (:mod:`uavsearch.cost`). Reads the results folder, writes nothing. A
     spec above ``max_cells`` is counted and estimated from its axes without building it."""
-    from uavsearch import cost
-
     count = spec.cell_count(scale)
     cores = cost.available_cores()
     lines = []
@@ -333,8 +331,6 @@ def cells_dry_run_lines(
 ) -> list[str]:
     """The dry run of a list of cells (one spec's, or ``reproduce``'s union of specs): finished /
     damaged / to run in ``results_dir``, the stacks to run and their estimated wall time."""
-    from uavsearch import cost
-
     lines = []
     root = Path(results_dir).expanduser()
     scan = results.scan(root, [c.cell_id() for c in cells]) if root.is_dir() else results.Scan()
@@ -687,7 +683,7 @@ def _init_ray(ray: Any, address: str | None) -> None:
         # head); Ray 2.59+ turns token auth on for it and says so at WARNING
         with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR):
             ray.init(
-                address="local", num_cpus=_available_cores(), include_dashboard=False, **options
+                address="local", num_cpus=cost.available_cores(), include_dashboard=False, **options
             )
         return
     try:
@@ -871,7 +867,7 @@ def check_options(
     ray = sys.modules.get("ray")
     private = backend == "ray" and address is None and not os.environ.get("RAY_ADDRESS")
     if private and not (ray is not None and ray.is_initialized()):
-        cores = _available_cores()  # the private local Ray's CPUs (_init_ray)
+        cores = cost.available_cores()  # the private local Ray's CPUs (_init_ray)
         if cpus_per_trial > cores:
             raise UserInputError(
                 "cpus_per_trial",
@@ -950,12 +946,6 @@ def _split_address(address: str) -> tuple[str, int]:
             f"{address!r} is not 'auto' or host:port of a Ray head node (e.g. 10.0.0.5:6379)",
         )
     return host, int(port_text)
-
-
-def _available_cores() -> int:
-    with contextlib.suppress(AttributeError):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def _launch_name() -> str:

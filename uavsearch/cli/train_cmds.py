@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 from typing import Any
 
@@ -131,8 +130,10 @@ def train(
         cfg = cfgs[0]
         if threads < 1:
             raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
-        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-        if cores and threads > cores:  # allowed, but oversubscribed threads only slow it down
+        from uavsearch.cost import available_cores
+
+        cores = available_cores()
+        if threads > cores:  # allowed, but oversubscribed threads only slow it down
             typer.echo(
                 f"warning: --threads {threads} is more than the {cores} cores this process may "
                 "use; the run will be slower, not faster",
