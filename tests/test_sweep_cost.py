@@ -275,3 +275,50 @@ def test_the_committed_reproduction_goal_file_matches_the_committed_results():
     assert info["min_seeds_per_point"] == 5
     on_time = info["dry_run_estimate_s"] <= goal.GOAL_S
     assert ("<= 60 min on 2 cores: met" in goal.markdown(info)) == on_time
+
+
+def test_a_longer_budget_is_costed_at_the_late_rate_plus_the_updates_past_warmup():
+    """Early episodes are cheap (no updates before warm-up, short episodes), so a budget beyond a
+    part's is costed at its second half's rate, not its mean (results/budget_960: the mean rate
+    was 1.37-1.81x low at 4x the budget; docs/probes/cost_extrapolation.py)."""
+    learner = {"warmup_steps": 100, "update_every": 2}
+    # 40 episodes of 10 steps: 1 s each for the first 20, 3 s each for the last 20
+    walls = [1.0 * (e + 1) if e < 20 else 20.0 + 3.0 * (e - 19) for e in range(40)]
+    rows = [(e, w, 10 * (e + 1)) for e, w in enumerate(walls)]
+    part = cost._part_cost(rows, total_s=85.0, scale=0.5, learner=learner)
+    assert part.per_episode == pytest.approx(85.0 * 0.5 / 40)
+    assert part.late_s == pytest.approx(1.5) and part.late_steps == pytest.approx(10.0)
+    assert part.seconds(20) == pytest.approx(part.per_episode * 20)  # within the part: the mean
+    assert part.seconds(100) == pytest.approx(42.5 + 60 * 1.5)  # warm-up passed: no update term
+    # a part still in warm-up at its end (4,000 steps, 400 stored): the updates of the steps past
+    # it are added at the measured cost of one update (here 20 ms)
+    cold = cost._part_cost(rows, 85.0, 0.5, {"warmup_steps": 4_000, "update_every": 2})
+    past = 400 + 560 * 10 - 4_000
+    assert cold.seconds(600, update_ms=20.0) == pytest.approx(42.5 + 560 * 1.5 + past / 2 * 0.02)
+    assert cold.seconds(600) == pytest.approx(42.5 + 560 * 1.5)  # cost unknown: not added
+    # too short a part to have a late rate (or none measured): the mean, as before
+    short = cost._part_cost(rows[:3], 9.0, 1.0, learner)
+    assert short.late_s == 0 and short.seconds(240) == pytest.approx(3.0 * 240)
+
+
+def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate():
+    """The probe's numbers, from the committed results/budget_960 parts: from each stack's first
+    240 episodes, the late rule lands nearer the measured 960-episode wall than the mean rule for
+    every learner."""
+    import pyarrow.parquet as pq
+
+    folder = Path(__file__).resolve().parents[1] / "results" / "budget_960"
+    for algorithm in ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp"):
+        parts = sorted((folder / f"algorithm={algorithm}").glob("part-*.parquet"))
+        assert len(parts) == 5, algorithm
+        measured, mean, late = 0.0, 0.0, 0.0
+        for path in parts:
+            learner = results.read_metadata(path)["config"]["learner"]
+            frame = pq.read_table(path, columns=["phase", "episode", "wall_s", "env_steps"])
+            train = frame.to_pandas().query("phase == 'train'").sort_values("episode")
+            cut = train[train.episode < 240]
+            rows = list(zip(cut.episode, cut.wall_s, cut.env_steps, strict=True))
+            part = cost._part_cost(rows, float(cut.wall_s.max()), 1.0, learner)
+            measured = max(measured, float(train.wall_s.max()))
+            mean, late = max(mean, part.per_episode * 960), max(late, part.seconds(960, 12.0))
+        assert abs(late / measured - 1) < abs(mean / measured - 1), algorithm

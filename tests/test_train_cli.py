@@ -191,6 +191,8 @@ def test_a_finished_cell_is_skipped_unless_overwrite(tmp_path: Path):
     assert stack.exit_code == 0 and "seed 1: cell " in stack.output
     assert "seed 0: cell " in stack.output and stack.output.count("written:") == 1
     assert part.stat().st_mtime_ns == stamp and len(results.finished_cells(out)) == 2
+    new = [p for p in out.glob("algorithm=*/part-*") if p != part]
+    assert results.read_metadata(new[0])["cell_meta"]["stack_seeds"] == [0]  # 1 was skipped
     assert invoke(*common, "--seed", "1", "--overwrite").exit_code == 0
     assert part.stat().st_mtime_ns != stamp
 
@@ -313,6 +315,12 @@ def test_seeds_train_one_stack_with_the_rows_of_each_seed_alone(tmp_path: Path):
     a = a[a["seed"] == 3].drop(columns="wall_s").reset_index(drop=True)
     b = results.load(alone).drop(columns="wall_s").reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
+    # each part's wall_s is the stack's elapsed time: its metadata names the stack's seeds
+    metas = [results.read_metadata(p)["cell_meta"] for p in stack.glob("algorithm=*/part-*")]
+    assert [m["stack_seeds"] for m in metas] == [[0, 1, 3]] * 3
+    assert all(m["torch_threads"] == 1 for m in metas)
+    (lone,) = alone.glob("algorithm=*/part-*")
+    assert results.read_metadata(lone)["cell_meta"]["torch_threads"] == 1
 
 
 def test_train_recipe_option(tmp_path: Path):

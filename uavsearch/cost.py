@@ -31,9 +31,13 @@ A learning recipe changes the cost per episode (recipe v3's episodes run ~60-90 
 the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
 RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
 ``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
-seconds per training episode (a stacked part's wall time is its stack's, so it is multiplied by
-r(n) / n), median over parts (the parts of the cell itself, i.e. of its stack key, where
-committed: its own episode lengths), times ``budget`` and the ``update_every`` ratio, times the
+seconds (a stacked part's wall time is its stack's, so it is multiplied by r(n) / n) for
+``budget`` training episodes (:meth:`PartCost.seconds`: up to the part's own episodes its mean
+per episode times ``budget``; beyond them the part's total plus its second half's seconds per
+episode for each further episode, plus the updates of the steps past warm-up the part never
+reached, at ``update_stack_size.json``'s cost of one update alone), median over parts (the
+parts of the cell itself, i.e. of its stack key, where committed: its own episode lengths),
+times the ``update_every`` ratio, times the
 calibration of that (algorithm, scale, recipe) where ``stack_costs.json`` has one
 (``benchmarks/bench_stacks.py``: committed cells' stacks retimed at the current code, 2 at a
 time; the factor is their per-episode cost over the committed parts'). Without such
@@ -63,6 +67,70 @@ BENCH_DIR = _ROOT / "benchmarks" / "results"
 REFERENCE_RESULTS = _ROOT / "results" / "quick"
 
 
+#: parts with fewer training episodes are extrapolated at their mean cost per episode
+LATE_MIN_EPISODES = 40
+
+
+@dataclass(frozen=True)
+class PartCost:
+    """One committed part's measured cost, in alone-equivalent seconds (a stack's wall time
+    times r(n) / n), and what is needed to extrapolate it to a longer budget.
+
+    A learner's episodes get dearer as it trains: the first ``warmup_steps`` env steps run no
+    updates, and its episodes lengthen as it learns to search. So a budget beyond the part's is
+    costed at the part's *late* rate (its second half's seconds per episode), not its mean,
+    plus the updates of the steps that pass ``warmup_steps`` when the part never did (e.g.
+    MA-SD3-TP: ~7 slots per episode, warm-up over around episode 560). Measured on the
+    960-episode stacks of ``results/budget_960`` against their own first 240 episodes: the mean
+    rate was 1.37-1.81x low, the late rate 1.06-1.40x low (module docstring)."""
+
+    episodes: int  # training episodes of the part (baselines: evaluation episodes)
+    total_s: float  # the whole part: its training, evaluations and final evaluation
+    late_s: float = 0.0  # s per training episode over its second half (0: use the mean)
+    steps: int = 0  # env steps at its last training episode
+    late_steps: float = 0.0  # env steps per training episode over its second half
+    warmup_steps: int = 0
+    update_every: int = 1
+
+    @property
+    def per_episode(self) -> float:
+        return self.total_s / self.episodes
+
+    def seconds(self, budget: int, update_ms: float | None = None) -> float:
+        """Alone-equivalent seconds of ``budget`` training episodes of this part's cell.
+
+        Shorter budgets scale the mean linearly (an overestimate: it counts the part's dearer
+        late episodes); ``update_ms``: the CPU ms of one update alone, for the updates past
+        warm-up (unknown: not added, an underestimate)."""
+        if budget <= self.episodes or self.late_s <= 0:
+            return self.per_episode * budget
+        extra = budget - self.episodes
+        seconds = self.total_s + extra * self.late_s
+        if update_ms is not None and self.steps < self.warmup_steps:
+            past = self.steps + extra * self.late_steps - self.warmup_steps
+            seconds += max(0.0, past) / self.update_every * update_ms / 1000.0
+        return seconds
+
+
+def _part_cost(
+    train_rows: list[tuple[int, float, int]], total_s: float, scale: float, learner: dict
+) -> PartCost:
+    """A learner part's :class:`PartCost` from its training rows (episode, wall s, env steps),
+    the part's whole wall time and ``scale`` = r(n) / n (alone-equivalent)."""
+    rows = sorted(train_rows)
+    episodes = len(rows)
+    warmup = int(learner.get("warmup_steps", 0) or 0)
+    every = int(learner.get("update_every", 1) or 1)
+    steps = int(rows[-1][2] or 0)
+    if episodes < LATE_MIN_EPISODES:
+        return PartCost(episodes, total_s * scale, 0.0, steps, 0.0, warmup, every)
+    half = episodes // 2
+    (_, wall_half, steps_half), (_, wall_end, _) = rows[half - 1], rows[-1]
+    late = (wall_end - wall_half) * scale / (episodes - half)
+    late_steps = (steps - int(steps_half or 0)) / (episodes - half)
+    return PartCost(episodes, total_s * scale, max(0.0, late), steps, late_steps, warmup, every)
+
+
 @dataclass
 class Measurements:
     """What the cost model knows, from benchmarks/results/ (see the module docstring)."""
@@ -73,14 +141,17 @@ class Measurements:
     stacked_seeds_ratio: float | None = None
     #: (algorithm, scale) -> (seeds S, measured speed-up of S stacked seeds over S alone)
     stacked: dict[tuple[str, str], tuple[int, float]] = field(default_factory=dict)
-    #: (algorithm, scale, recipe signature) -> [(alone-equivalent s per training episode,
-    #: update_every)] of the committed parts with that recipe; baselines (signature ""):
-    #: [(s per evaluation episode, 1)]
-    recipe_cells: dict[tuple[str, str, str], list[tuple[float, int]]] = field(default_factory=dict)
+    #: (algorithm, scale, recipe signature) -> the committed parts with that recipe (learners:
+    #: alone-equivalent costs per training episode; baselines, signature "": per evaluation
+    #: episode)
+    recipe_cells: dict[tuple[str, str, str], list[PartCost]] = field(default_factory=dict)
     #: cell id -> its committed part's alone-equivalent s per training episode (learners)
     part_costs: dict[str, float] = field(default_factory=dict)
     #: stack key -> the part costs of that stack's committed cells (the same cell, other seeds)
-    same_cell_costs: dict[str, list[float]] = field(default_factory=dict)
+    same_cell_costs: dict[str, list[PartCost]] = field(default_factory=dict)
+    #: (algorithm, scale) -> CPU ms of one update alone (1 thread) at the recipe reproduction's
+    #: settings (``update_stack_size.json``, S = 1): the updates a longer run adds past warm-up
+    recipe_update_ms: dict[tuple[str, str], float] = field(default_factory=dict)
     #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
     calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
@@ -131,6 +202,13 @@ def load_measurements(
             m.stacked_seeds_ratio = float(ratio)
             m.sources.append(str(path))
             break
+    sizes = _read_json(bench_dir / "update_stack_size.json")  # bench_stack_size.py
+    for run in (sizes or {}).get("runs", []) if isinstance(sizes, dict) else []:
+        with contextlib.suppress(KeyError, TypeError, ValueError, StopIteration):
+            alone = next(r for r in run["rows"] if int(r["seeds"]) == 1)
+            m.recipe_update_ms[(str(run["algorithm"]), "quick")] = float(alone["cpu_median_ms"])
+    if m.recipe_update_ms:
+        m.sources.append(str(bench_dir / "update_stack_size.json"))
     _scan_parts(m, reference_results)
     if calibrate:
         _calibrate(m, bench_dir / "stack_costs.json")
@@ -206,25 +284,30 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             algorithm = str(config["algorithm"])
             if algorithm in m.cell_s and algorithm not in m.reference and _paper_recipe(learner):
                 m.reference[algorithm] = config
-            table = pq.read_table(part, columns=["phase", "wall_s"])
-            wall = max(v for v in table.column("wall_s").to_pylist() if v is not None)
+            columns = ["phase", "episode", "wall_s", "env_steps"]
+            table = pq.read_table(part, columns=columns).to_pydict()
+            wall = max(v for v in table["wall_s"] if v is not None)
             phase = "train" if learner else "eval"  # a baseline: seconds per eval episode
-            episodes = sum(1 for v in table.column("phase").to_pylist() if v == phase)
-            if wall <= 0 or episodes < 1 or config.get("task", "uavsearch") != "uavsearch":
+            rows = [
+                (e, w, s)
+                for p, e, w, s in zip(*(table[c] for c in columns), strict=True)
+                if p == phase and w is not None
+            ]
+            if wall <= 0 or not rows or config.get("task", "uavsearch") != "uavsearch":
                 continue
             scale = str(config["scale"])
             # every seed of a stack records the stack's elapsed time; baselines gain nothing
             n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
             gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
             key = (algorithm, scale, recipe_signature(learner))
-            per_episode = wall * gain / n / episodes
-            m.recipe_cells.setdefault(key, []).append(
-                (per_episode, int((learner or {}).get("update_every", 1)))
-            )
-            if learner:
-                m.part_costs[str(meta["cell_id"])] = per_episode
-                stack = RunConfig.model_validate(config).stack_key()
-                m.same_cell_costs.setdefault(stack, []).append(per_episode)
+            if not learner:
+                m.recipe_cells.setdefault(key, []).append(PartCost(len(rows), wall / n))
+                continue
+            cost = _part_cost(rows, wall, gain / n, learner)
+            m.recipe_cells.setdefault(key, []).append(cost)
+            m.part_costs[str(meta["cell_id"])] = cost.per_episode
+            stack = RunConfig.model_validate(config).stack_key()
+            m.same_cell_costs.setdefault(stack, []).append(cost)
     if m.recipe_cells:
         m.sources.append(str(reference_results))
 
@@ -265,17 +348,20 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
             return base * _eval_episodes(cfg.model_dump()) / _eval_episodes(ref), ""
         per_eval = m.recipe_cells.get((a, cfg.scale, ""))
         if per_eval:  # a baseline the reproduction did not time: its committed parts
-            return _median([t for t, _ in per_eval]) * _eval_episodes(cfg.model_dump()), ""
+            episodes = _eval_episodes(cfg.model_dump())
+            return _median([p.per_episode for p in per_eval]) * episodes, ""
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     key = _recipe_key(cfg)
     own = _own_recipe_cells(cfg, m, key)
     if own and device == "cpu":
         factor = m.calibration.get(key, 1.0)
+        u = m.recipe_update_ms.get((a, cfg.scale), m.update_ms.get((a, cfg.scale, "cpu")))
         same_cell = m.same_cell_costs.get(cfg.stack_key())
         if same_cell:  # this cell committed (other seeds, or this one): its own episodes
-            return _median(same_cell) * cfg.budget * factor, ""
+            return _median([p.seconds(cfg.budget, u) for p in same_cell]) * factor, ""
         every = cfg.learner.update_every
-        return _median([t * e / every for t, e in own]) * cfg.budget * factor, ""
+        costs = [p.seconds(cfg.budget, u) * p.update_every / every for p in own]
+        return _median(costs) * factor, ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     ref_scale = str(ref.get("scale", "quick"))
@@ -395,7 +481,7 @@ def _join_missing(missing: Sequence[str]) -> str:
 
 def _own_recipe_cells(
     cfg: RunConfig, m: Measurements, key: tuple[str, str, str] | None = None
-) -> list[tuple[float, int]] | None:
+) -> list[PartCost] | None:
     """The measured parts of ``cfg``'s recipe when it is not its reference cell's recipe ([] if
     none is committed); None when the reference formula applies (same recipe, or a baseline)."""
     if cfg.learner is None:

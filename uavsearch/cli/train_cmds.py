@@ -182,9 +182,8 @@ def train(
             hint = "rerun the same command to resume" if checkpoint_dir else "nothing was written"
             typer.echo(f"interrupted; {hint}", err=True)
             raise typer.Exit(code=EXIT_INTERRUPTED) from None
-        part = results.write_cell(
-            results_dir, result, {"command": "uavsearch train", "device": ran_on}
-        )
+        meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
+        part = results.write_cell(results_dir, result, meta)
         typer.echo(_run_summary(result, part))
 
 
@@ -236,6 +235,8 @@ def _train_stack(
     cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool, ran_on: str
 ):
     """Train one stack of seeds (``train.run_stack``), writing each cell as its seed finishes."""
+    import torch
+
     from uavsearch import results, train
     from uavsearch.errors import DivergenceError
 
@@ -247,11 +248,17 @@ def _train_stack(
         err=True,
     )
     written: list[int] = []
+    # every seed's part records the stack's elapsed time (wall_s): say which seeds shared it,
+    # as a sweep's parts do (the cost model divides by them)
+    meta = {
+        "command": "uavsearch train --seeds",
+        "device": ran_on,
+        "torch_threads": torch.get_num_threads(),
+        "stack_seeds": [c.seed for c in cfgs],
+    }
 
     def on_seed_done(result: Any) -> None:
-        part = results.write_cell(
-            results_dir, result, {"command": "uavsearch train --seeds", "device": ran_on}
-        )
+        part = results.write_cell(results_dir, result, meta)
         written.append(result.config.seed)
         typer.echo(
             f"seed {result.config.seed}: " + _run_summary(result, part).replace("\n", "\n  ")

@@ -1,0 +1,131 @@
+"""How the cost model extrapolates a learner's cost to a longer budget, checked on measured runs.
+
+The dry run costs a learner cell from committed 240-episode parts. ``results/budget_960/`` holds
+960-episode stacks (5 seeds each, quick, recipe v3 with the tuned settings, the default cell),
+so their first 240 episodes are a 240-episode part and the rest says what the extrapolation
+should have given. This cuts every 960-episode part at 240 training episodes, builds its
+``cost.PartCost`` from that cut alone, and predicts the stack's wall time at 480, 720 and 960
+episodes two ways:
+
+- ``mean``: the cut's mean seconds per episode times the budget (the model before this probe);
+- ``late``: ``PartCost.seconds``: the cut's total plus its second half's seconds per episode for
+  each further episode, plus the updates of the steps past warm-up that the cut never reached
+  (at the S = 5 per-seed update cost of ``benchmarks/results/update_stack_size.json``).
+
+Both run in the stack's own wall-clock units (no stacking gain enters: the stack is the same
+one), on the same host, the same run: what is left is the extrapolation, and whatever load the
+host had later in the run. The stack's wall time at episode e is the latest of its seeds' rows.
+
+Then the dry run's own estimate of each stack (``cost.estimate`` on the committed benchmarks and
+``results/quick``, as ``uavsearch sweep sweeps/budget_960/convergence.toml --dry-run`` costs it)
+at 240 and 960 episodes, with the mean rule and the late rule, against the measured stacks.
+
+    python docs/probes/cost_extrapolation.py
+"""
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import pyarrow.parquet as pq
+
+from uavsearch import cost, results
+
+ROOT = Path(__file__).resolve().parents[2]
+FOLDER = ROOT / "results" / "budget_960"
+LEARNERS = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
+CUT, POINTS, STACK = 240, (480, 720, 960), 5
+
+
+def per_seed_update_ms() -> dict[str, float]:
+    """Algorithm -> CPU ms per seed of one update of a 5-seed stack (bench_stack_size.py)."""
+    data = json.loads((ROOT / "benchmarks" / "results" / "update_stack_size.json").read_text())
+    return {
+        run["algorithm"]: next(r["per_seed_ms"] for r in run["rows"] if r["seeds"] == STACK)
+        for run in data["runs"]
+    }
+
+
+def main() -> None:
+    update_ms = per_seed_update_ms()
+    print(f"stack wall time (min) at each budget, predicted from its first {CUT} episodes")
+    print("learner     budget  measured   mean (x low)   late (x low)")
+    for algorithm in LEARNERS:
+        parts = sorted((FOLDER / f"algorithm={algorithm}").glob("part-*.parquet"))
+        train = []
+        for part in parts:
+            learner = results.read_metadata(part)["config"]["learner"]
+            table = pq.read_table(part, columns=["phase", "episode", "wall_s", "env_steps"])
+            frame = table.to_pandas()
+            train.append((frame[frame.phase == "train"].set_index("episode"), learner))
+        assert len(train) == STACK, f"{algorithm}: {len(train)} parts"
+        cut = [
+            cost._part_cost(
+                [(e, r.wall_s, r.env_steps) for e, r in rows.loc[: CUT - 1].iterrows()],
+                max(rows.loc[: CUT - 1].wall_s),
+                1.0,
+                learner,
+            )
+            for rows, learner in train
+        ]
+        for budget in POINTS:
+            measured = max(rows.loc[budget - 1].wall_s for rows, _ in train)
+            mean = max(c.per_episode * budget for c in cut)
+            late = max(c.seconds(budget, update_ms[algorithm]) for c in cut)
+            print(
+                f"{algorithm:11s} {budget:6d}  {measured / 60:8.1f}   {mean / 60:6.1f} "
+                f"({measured / mean:.2f}x)  {late / 60:6.1f} ({measured / late:.2f}x)"
+            )
+    dry_run()
+
+
+def estimate(m: cost.Measurements, algorithm: str, budget: int, late: bool) -> float:
+    """The dry run's seconds for a 5-seed stack of ``algorithm`` at ``budget`` episodes
+    (``late=False``: every part's late rate dropped, i.e. the mean rule)."""
+    from uavsearch.train import RunConfig
+
+    stack = [
+        RunConfig.from_scale(algorithm, "quick", s, recipe="v3", tuned=True, budget=budget)
+        for s in range(STACK)
+    ]
+    if not late:
+        m = cost.Measurements(**m.__dict__)
+        m.same_cell_costs = {
+            k: [replace(p, late_s=0.0) for p in v] for k, v in m.same_cell_costs.items()
+        }
+        m.recipe_cells = {k: [replace(p, late_s=0.0) for p in v] for k, v in m.recipe_cells.items()}
+    seconds = cost.estimate([stack], m, workers=1).seconds
+    assert seconds is not None, algorithm
+    return seconds
+
+
+def dry_run() -> None:
+    """The dry run's estimate of each 5-seed stack (from the committed benchmarks and
+    ``results/quick``) at 240 and 960 episodes against the measured stack, with the mean rule
+    (every part's late rate dropped) and the late rule."""
+    m = cost.load_measurements()
+    print("\ndry-run estimate of each 5-seed stack (min) against the measured stack")
+    print("learner     est 240  meas 240 (x)   est 960 mean (x)   est 960 late (x)   meas 960")
+    for algorithm in LEARNERS:
+        parts = sorted((FOLDER / f"algorithm={algorithm}").glob("part-*.parquet"))
+        frames = [
+            pq.read_table(p, columns=["phase", "episode", "wall_s"]).to_pandas() for p in parts
+        ]
+        measured = {
+            b: max(f[(f.phase == "train") & (f.episode == b - 1)].wall_s.iloc[0] for f in frames)
+            for b in (CUT, 960)
+        }
+
+        e240, mean960, late960 = (
+            estimate(m, algorithm, b, late) for b, late in ((CUT, True), (960, False), (960, True))
+        )
+        print(
+            f"{algorithm:11s} {e240 / 60:7.1f}  {measured[CUT] / 60:8.1f} "
+            f"({measured[CUT] / e240:.2f}x)  {mean960 / 60:8.1f} ({measured[960] / mean960:.2f}x)"
+            f"      {late960 / 60:6.1f} ({measured[960] / late960:.2f}x)     "
+            f"{measured[960] / 60:6.1f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
