@@ -171,9 +171,11 @@ def measure_stacked(
     seq_threads: int = 1,
     recipe: str | None = None,
     tuned: bool = False,
+    split: tuple[int, ...] = (),
 ) -> list[dict]:
     """Sequential runs once (``seq_threads`` torch threads), then the stack once per entry of
-    ``threads``: one result per stacked thread count, all against the same sequential time."""
+    ``threads``, then the seeds split into k stacks run at once in k processes (one thread
+    each) per entry k of ``split``: one result each, all against the same sequential time."""
     cfgs = [
         train.RunConfig.from_scale(algorithm, scale, s, budget=episodes, recipe=recipe, tuned=tuned)
         for s in range(seeds)
@@ -183,16 +185,19 @@ def measure_stacked(
     sequential = [train.run(c) for c in cfgs]
     seq_s = time.perf_counter() - t0
     out = []
-    for n_threads in threads:
-        torch.set_num_threads(n_threads)
-        profiler = cProfile.Profile() if profile else None
-        t0 = time.perf_counter()
-        if profiler is not None:
-            profiler.enable()
-        stack = train.run_stack(cfgs)
-        if profiler is not None:
-            profiler.disable()
-        stack_s = time.perf_counter() - t0
+    for n_threads in (*threads, *[-k for k in split]):
+        profiler = cProfile.Profile() if profile and n_threads > 0 else None
+        if n_threads < 0:  # split over -n_threads processes of one thread each
+            stack, stack_s = run_split(cfgs, -n_threads)
+        else:
+            torch.set_num_threads(n_threads)
+            t0 = time.perf_counter()
+            if profiler is not None:
+                profiler.enable()
+            stack = train.run_stack(cfgs)
+            if profiler is not None:
+                profiler.disable()
+            stack_s = time.perf_counter() - t0
         steps = [r.episodes[-1]["env_steps"] for r in stack]
         updates = sum(_updates(c, n) for c, n in zip(cfgs, steps, strict=True))
         run = {
@@ -202,7 +207,9 @@ def measure_stacked(
             "episodes_per_seed": cfgs[0].budget,
             "recipe": recipe or "default",
             "tuned": tuned,
-            "threads_stacked": n_threads,
+            "threads_stacked": max(n_threads, 1),
+            # the seeds split into this many stacks, one process (1 thread) each, run at once
+            "processes": max(-n_threads, 1),
             "threads_sequential": seq_threads,
             "env_steps": sum(steps),
             "updates": updates,
@@ -223,6 +230,29 @@ def measure_stacked(
             run["profile_tottime_top25"] = buf.getvalue().splitlines()
         out.append(run)
     return out
+
+
+def _run_part(cfgs: list[train.RunConfig]) -> tuple[list[train.RunResult], float]:
+    """One process's share of a split stack (``--split``): one torch thread, one stack."""
+    keep_freed_memory()
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    return train.run_stack(cfgs), time.perf_counter() - t0
+
+
+def run_split(cfgs: list[train.RunConfig], processes: int) -> tuple[list[train.RunResult], float]:
+    """The seeds as ``processes`` stacks of consecutive seeds, one process each (spawned, one
+    torch thread), all at once, as a sweep's concurrent trials run them; wall seconds from the
+    first start to the last finish, process start-up included."""
+    import multiprocessing
+
+    bounds = np.linspace(0, len(cfgs), processes + 1).round().astype(int)
+    shares = [cfgs[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+    t0 = time.perf_counter()
+    with multiprocessing.get_context("spawn").Pool(processes) as pool:
+        done = pool.map(_run_part, shares)
+    wall = time.perf_counter() - t0
+    return [r for results, _ in done for r in results], wall
 
 
 def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -> str:
@@ -251,6 +281,8 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
     for r in runs:
         recipe = r.get("recipe", "default") + (" (tuned)" if r.get("tuned") else "")
         threads = f"{r.get('threads_sequential', 1)} / {r.get('threads_stacked', 1)}"
+        if r.get("processes", 1) > 1:
+            threads += f" ({r['processes']} stacks, a process each)"
         lines.append(
             f"| {r['algorithm']} | {recipe} | {threads} | {r['seeds']} "
             f"| {r['episodes_per_seed']} | {r['env_steps']} "
@@ -259,6 +291,13 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
             f"| {r['sequential_updates_per_s']:.0f} | {r['stacked_updates_per_s']:.0f} "
             f"| **{r['stacked_seeds_ratio']:.2f}x** | {r['identical_rows']} |"
         )
+    if any(r.get("processes", 1) > 1 for r in runs):
+        lines[2] += (
+            " Rows with `K stacks, a process each`: the seeds split into K stacks of consecutive"
+            " seeds, run at once in K spawned processes of one torch thread each, as a sweep's K"
+            " concurrent trials run them (process start-up included; each seed's rows are still"
+            " checked against its sequential run)."
+        )
     worst = min(r["stacked_seeds_ratio"] for r in runs)
     verdict = "meets" if worst >= STACKED_GOAL else "MISSES"
     lines += ["", f"Smallest ratio {worst:.2f}x: {verdict} the >= {STACKED_GOAL:.0f}x goal."]
@@ -266,7 +305,12 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
         best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
         lines[-1] += (
             f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, "
-            f"{best.get('threads_stacked', 1)} threads in the stack)."
+            + (
+                f"{best['processes']} stacks of {best['seeds'] // best['processes']} seeds in "
+                f"{best['processes']} processes at once, 1 thread each)."
+                if best.get("processes", 1) > 1
+                else f"{best.get('threads_stacked', 1)} threads in the stack)."
+            )
         )
     return "\n".join(lines) + "\n"
 
@@ -283,6 +327,8 @@ def stacked_tag(args: argparse.Namespace) -> str:
     parts = ["train_stacked"]
     if (args.threads, args.seq_threads) != ((1,), 1):
         parts.append(f"threads{args.seq_threads}-" + "+".join(map(str, args.threads)))
+    if args.split:
+        parts.append("split" + "+".join(map(str, args.split)))
     if args.recipe:
         parts.append(args.recipe + ("_tuned" if args.tuned else ""))
     return "_".join(parts)
@@ -302,11 +348,13 @@ def main_stacked(args: argparse.Namespace) -> None:
             seq_threads=args.seq_threads,
             recipe=args.recipe,
             tuned=args.tuned,
+            split=args.split,
         )
         for r in measured:
             print(
                 f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
-                f"({r['threads_stacked']} threads) {r['stacked_s']:7.1f} s  ratio "
+                f"({r['threads_stacked']} threads, {r['processes']} process(es)) "
+                f"{r['stacked_s']:7.1f} s  ratio "
                 f"{r['stacked_seeds_ratio']:.2f}x  same rows {r['identical_rows']}",
                 flush=True,
             )
@@ -320,9 +368,16 @@ def main_stacked(args: argparse.Namespace) -> None:
     payload = {
         "machine": info,
         "scale": args.scale,
-        "stacked_seeds_ratio": min(r["stacked_seeds_ratio"] for r in runs),
         "runs": runs,
     }
+    # the key the cost model reads is one process's stack (a trial has its own CPUs); the split
+    # runs use several processes at once, so they get a key of their own
+    one = [r["stacked_seeds_ratio"] for r in runs if r.get("processes", 1) == 1]
+    split = [r["stacked_seeds_ratio"] for r in runs if r.get("processes", 1) > 1]
+    if one:
+        payload["stacked_seeds_ratio"] = min(one)
+    if split:
+        payload["split_stacked_seeds_ratio"] = max(split)
     tag = stacked_tag(args)
     (out / f"{tag}.json").write_text(json.dumps(payload, indent=2) + "\n")
     (out / f"{tag}.md").write_text(stacked_markdown(runs, info, tag))
@@ -352,6 +407,13 @@ def main() -> None:
     )
     parser.add_argument(
         "--seq-threads", type=int, default=1, help="--stacked: torch threads of the sequential runs"
+    )
+    parser.add_argument(
+        "--split",
+        type=lambda text: tuple(int(t) for t in text.split(",")),
+        default=(),
+        help="--stacked: also the seeds as K stacks in K processes at once (1 thread each), "
+        "comma-separated K (e.g. 2: one stack per core)",
     )
     parser.add_argument("--recipe", default=None, help="--stacked: learning recipe (e.g. v3)")
     parser.add_argument(

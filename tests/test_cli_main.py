@@ -47,6 +47,16 @@ def test_help_keeps_units_and_shows_no_bool_metavar():
     assert "<bool>" not in train.stdout and "--quiet" in train.stdout
 
 
+@pytest.mark.parametrize("args", [(), ("figure",)])
+def test_a_bare_command_prints_its_help_not_an_error(args):
+    """``uavsearch`` (or a command group) without arguments: its help on stdout, no "error:"
+    line; exit 2 as click's no-args-is-help does."""
+    res = _run(*args)
+    assert res.returncode == 2
+    assert res.stdout.startswith("Usage: uavsearch") and "Commands:" in res.stdout
+    assert "error" not in res.stdout + res.stderr
+
+
 def _interrupt(args: list[str], ready: str, tmp_path) -> subprocess.CompletedProcess[str]:
     """Start ``uavsearch ARGS``, wait for ``ready`` on stderr, send SIGINT (Ctrl-C)."""
     import signal

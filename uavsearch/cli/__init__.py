@@ -72,8 +72,11 @@ def main() -> None:
     except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...
         ctx = getattr(exc, "ctx", None)
         message = exc.format_message()  # type: ignore[attr-defined]
-        if not message and ctx is not None:  # no arguments at all: show the help
-            typer.echo(ctx.get_help(), err=True)
+        # no arguments at all (``uavsearch``, ``uavsearch figure``): the help, not an "error:"
+        # line; exit 2 as click does (a script that forgot its command still fails)
+        bare = type(exc).__name__ == "NoArgsIsHelpError" or not message
+        if bare and ctx is not None:
+            typer.echo(ctx.get_help())
         else:
             hint = f" (see: {ctx.command_path} --help)" if ctx is not None else ""
             typer.echo(f"error: {message}{hint}", err=True)
