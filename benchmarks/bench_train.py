@@ -303,14 +303,11 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
     lines += ["", f"Smallest ratio {worst:.2f}x: {verdict} the >= {STACKED_GOAL:.0f}x goal."]
     if len(runs) > 1:
         best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
-        lines[-1] += (
-            f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, "
-            + (
-                f"{best['processes']} stacks of {best['seeds'] // best['processes']} seeds in "
-                f"{best['processes']} processes at once, 1 thread each)."
-                if best.get("processes", 1) > 1
-                else f"{best.get('threads_stacked', 1)} threads in the stack)."
-            )
+        lines[-1] += f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, " + (
+            f"{best['processes']} stacks of {best['seeds'] // best['processes']} seeds in "
+            f"{best['processes']} processes at once, 1 thread each)."
+            if best.get("processes", 1) > 1
+            else f"{best.get('threads_stacked', 1)} threads in the stack)."
         )
     return "\n".join(lines) + "\n"
 
