@@ -352,6 +352,60 @@ def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
     assert again.ok and again.skipped == 4 and again.launch == ""
 
 
+def test_fewer_stacks_than_workers_are_split_into_consecutive_seeds():
+    """A stack per core beats one stack beside idle cores (sweep.fill_workers): learner stacks
+    are split first, the widest first, never below one seed, and nothing splits when the
+    stacks already fill the workers."""
+    from uavsearch.train import RunConfig
+
+    learner = [RunConfig.from_scale("ma_td3", "smoke", s) for s in range(5)]
+    baseline = [RunConfig.from_scale("greedy", "smoke", s) for s in range(4)]
+
+    def seeds(stacks):
+        return [(s[0].algorithm, [c.seed for c in s]) for s in stacks]
+
+    assert seeds(sweep.fill_workers([learner, baseline], 2)) == seeds([learner, baseline])
+    assert seeds(sweep.fill_workers([learner, baseline], 3)) == [
+        ("ma_td3", [0, 1, 2]), ("ma_td3", [3, 4]), ("greedy", [0, 1, 2, 3])]  # fmt: skip
+    split = sweep.fill_workers([learner, baseline], 8)
+    assert seeds(split) == [("ma_td3", [0]), ("ma_td3", [1]), ("ma_td3", [2]), ("ma_td3", [3]),
+                            ("ma_td3", [4]), ("greedy", [0]), ("greedy", [1]),
+                            ("greedy", [2, 3])]  # fmt: skip
+    assert len(sweep.fill_workers([learner, baseline], 100)) == 9  # one seed each, then stops
+    assert sweep.fill_workers([], 4) == []
+
+
+def test_dry_run_names_the_split_and_costs_it(tmp_path):
+    """The dry run forms the trials as the sweep does: one cell's 4 seeds on 2 cores are 2
+    trials, and the estimate is that of two 2-seed stacks side by side."""
+    from uavsearch import cost
+    from uavsearch.train import RunConfig
+
+    cells = [RunConfig.from_scale("ma_td3", "quick", s) for s in range(4)]
+    lines = sweep.cells_dry_run_lines(cells, tmp_path / "none", cores=2, nodes=1)
+    assert "stacks: 1 to run, 4 seeds each (split into 2 trials on this machine's 2 cores)" in lines
+    m = cost.load_measurements()
+    halves = cost.estimate([cells[:2]], m, workers=1).seconds
+    assert cost.estimate([cells], m, workers=2).seconds == pytest.approx(halves)
+    assert cost.estimate([cells], m, workers=1).seconds > halves
+
+
+@pytest.mark.ray
+def test_a_ray_sweep_splits_one_cell_over_the_free_cpus(tmp_path, ray_local):
+    """One cell of 4 seeds on the 2-CPU Ray: 2 trials of 2 seeds (each part records its
+    stack's seeds), the same rows as the serial sweep's single stack."""
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=4).replace(', "greedy"', "").replace(
+        "[0.3, 0.6]", "[0.6]"))  # fmt: skip
+    via_ray, via_loop = tmp_path / "ray", tmp_path / "serial"
+    assert sweep.run_sweep(spec, "smoke", via_ray, progress=False).ok
+    metas = [results.read_metadata(p)["cell_meta"] for p in via_ray.glob("algorithm=*/part-*")]
+    assert sorted(m["stack_seeds"] for m in metas) == [[0, 1], [0, 1], [2, 3], [2, 3]]
+    assert sweep.run_sweep(spec, "smoke", via_loop, backend="serial", progress=False).ok
+    serial = [results.read_metadata(p)["cell_meta"] for p in via_loop.glob("algorithm=*/part-*")]
+    assert all(m["stack_seeds"] == [0, 1, 2, 3] for m in serial)
+    pd.testing.assert_frame_equal(_table(via_ray), _table(via_loop))
+
+
 def test_baseline_trials_of_a_gpu_sweep_ask_for_cpus_only(tmp_path):
     from ray import tune
 

@@ -65,8 +65,12 @@ def test_wall_time_is_the_larger_of_share_and_longest_stack(tmp_path):
     stacks = [[c] for c in cfgs]
     assert cost.estimate(stacks, m, workers=2).seconds == pytest.approx(45.0)  # 90 s / 2
     assert cost.estimate(stacks, m, workers=8).seconds == pytest.approx(30.0)  # longest
-    assert cost.estimate([cfgs], m, workers=2).seconds == pytest.approx(90.0)  # no gain known
+    assert cost.estimate([cfgs], m, workers=1).seconds == pytest.approx(90.0)  # no gain known
     m_fast = _bench(tmp_path / "fast", ratio=3.0)
+    assert cost.estimate([cfgs], m_fast, workers=1).seconds == pytest.approx(30.0)
+    # one stack on 2 workers is split as the sweep splits it (seeds 0-1 and 2): the longest
+    # half, 60 s without a gain, 30 s (the lone seed) with one
+    assert cost.estimate([cfgs], m, workers=2).seconds == pytest.approx(60.0)
     assert cost.estimate([cfgs], m_fast, workers=2).seconds == pytest.approx(30.0)
 
 
@@ -109,7 +113,7 @@ def test_stack_gain_from_the_stacked_update_benchmark(tmp_path):
     assert cost.stack_gain(cfgs[:4], m) == pytest.approx(1 + 0.9 * 3 / 9)
     assert cost.stack_gain(cfgs[:10], m) == pytest.approx(1.9)
     assert cost.stack_gain(cfgs, m) == pytest.approx(1.9)  # never extrapolated above S
-    assert cost.estimate([cfgs[:10]], m, workers=2).seconds == pytest.approx(300 / 1.9)
+    assert cost.estimate([cfgs[:10]], m, workers=1).seconds == pytest.approx(300 / 1.9)
     paper = [RunConfig.from_scale("ma_td3", "paper", s) for s in range(2)]
     assert cost.stack_gain(paper, m) is None  # not measured at paper: no gain assumed
     est = cost.estimate([paper], m, workers=1)

@@ -44,8 +44,9 @@ time; the factor is their per-episode cost over the committed parts'). Without s
 parts the reference formula is used and the estimate names the recipe as unmeasured (likely an
 underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
-(one CPU per trial), or N times that for an N-node cluster of such machines; one GPU runs the
-stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
+(one CPU per trial), or N times that for an N-node cluster of such machines, the stacks first
+split until there are W of them where they are fewer (``sweep.fill_workers``, as the sweep
+forms its trials on CPUs); one GPU runs the stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
 3197 s against the measured 3237 s sweep stage.
 """
 
@@ -416,10 +417,15 @@ def estimate(
     device: str = "cpu",
     multiplicity: Sequence[int] | None = None,
 ) -> Estimate:
-    """Wall time of running ``stacks`` (each one trial), ``workers`` at a time (a GPU: 1).
+    """Wall time of running ``stacks`` (each one trial), ``workers`` at a time (a GPU: 1). On
+    a CPU, fewer stacks than workers are split first, as the sweep does (``sweep.fill_workers``).
 
     ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
     too big to build counts them instead)."""
+    if device == "cpu" and multiplicity is None:  # as the sweep forms its trials
+        from uavsearch.sweep import fill_workers
+
+        stacks = fill_workers(stacks, workers)
     total, longest, cells, known_cells = 0.0, 0.0, 0, 0
     no_gain: set[tuple[str, str]] = set()
     unmeasured: set[str] = set()

@@ -9,7 +9,8 @@ scheduling only and is never restored. A partly-done cell resumes from its check
 a checkpoint written on another device than the launch trains on waits in
 ``<results>/_checkpoints_<device>/<cell_id>/`` (:func:`_match_checkpoints_to_device`).
 
-One trial = one stack (the seeds of one cell, :func:`group_stacks`): the trainable sets torch's
+One trial = one stack (the seeds of one cell, :func:`group_stacks`; on CPUs, fewer stacks than
+the cluster's trial slots are split first, :func:`fill_workers`): the trainable sets torch's
 thread count to the trial's CPUs, calls ``train.run_stack`` with the checkpoint dir and a progress
 callback that calls ``tune.report`` with a few scalars every ``REPORT_EVERY`` episodes, writes
 each seed's cell with ``results.write_cell`` as it finishes and removes its checkpoint dir. A
@@ -170,8 +171,9 @@ def run_cells(
     """Run the cells not yet in ``results_dir``; returns what happened.
 
     Cells that differ only in their seed train together as one stack (``train.run_stack``):
-    one trial per stack, with ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU
-    declared to Tune; each seed's parts are written as it finishes. ``backend="ray"`` runs the
+    one trial per stack (on CPUs, fewer stacks than the cluster's CPUs / ``cpus_per_trial``
+    are split into stacks of consecutive seeds first, :func:`fill_workers`), with
+    ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune; each seed's parts are written as it finishes. ``backend="ray"`` runs the
     trials on the cluster at ``address`` if given
     (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
     with every core (a Ray already initialised in this process is reused and left running).
@@ -290,6 +292,28 @@ def group_stacks(cells: Sequence[RunConfig]) -> list[list[RunConfig]]:
     return [sorted(group, key=lambda c: c.seed) for group in groups.values()]
 
 
+def fill_workers(stacks: Sequence[Sequence[RunConfig]], workers: int) -> list[list[RunConfig]]:
+    """The stacks split so that ``workers`` trials can run at once (CPU sweeps): while there are
+    fewer stacks than workers, the learner stack with the most seeds (baselines only once no
+    learner stack has two) is split into two stacks of consecutive seeds, in place.
+
+    A stack per core trains its seeds faster than one stack beside idle cores, and faster than
+    one stack given the cores as threads: 10 MA-SD3 seeds on this 2-core machine took 99 s as one
+    one-thread stack, 86 s with two threads, 69 s as two 5-seed stacks side by side
+    (``benchmarks/results/train_stacked_threads1-1+2_split2_v3_tuned.md``). A seed's rows do not
+    depend on its stack (DESIGN.md decision 9), so the split changes no result."""
+    out = [list(s) for s in stacks]
+    while len(out) < workers:
+        splittable = [i for i, s in enumerate(out) if len(s) > 1]
+        if not splittable:
+            break
+        widest = max(splittable, key=lambda i: (not out[i][0].is_baseline, len(out[i])))
+        stack = out[widest]
+        half = (len(stack) + 1) // 2
+        out[widest : widest + 1] = [stack[:half], stack[half:]]
+    return out
+
+
 def dry_run_text(
     spec: SweepSpec,
     scale: str,
@@ -346,6 +370,9 @@ def cells_dry_run_lines(
         size_text = str(sizes[0])
     if stacks:
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
+        trials = len(fill_workers(stacks, cores))
+        if trials > len(stacks):
+            lines[-1] += f" (split into {trials} trials on this machine's {cores} cores)"
     else:
         lines.append("stacks: none to run")
     for cell_id, why in sorted(scan.damaged.items())[:5]:
@@ -584,6 +611,9 @@ def _run_ray(
             resources["gpu"] = 1
         settings = {"results_dir": str(root), "cpus": cpus, "launch": summary.launch}
         jobs = _jobs(pending, device)
+        if device == "cpu":  # idle cores would wait for a few big stacks: split them
+            workers = cluster_cpus // cpus
+            jobs = fill_workers(jobs, min(workers, max_concurrent or workers))
         round_ = 0
         while jobs:
             failed = _tune_round(
