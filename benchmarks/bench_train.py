@@ -304,7 +304,7 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
     if len(runs) > 1:
         best = max(runs, key=lambda r: r["stacked_seeds_ratio"])
         lines[-1] += f" Largest {best['stacked_seeds_ratio']:.2f}x ({best['algorithm']}, " + (
-            f"{best['processes']} stacks of {best['seeds'] // best['processes']} seeds in "
+            f"{best['seeds']} seeds as {best['processes']} stacks in "
             f"{best['processes']} processes at once, 1 thread each)."
             if best.get("processes", 1) > 1
             else f"{best.get('threads_stacked', 1)} threads in the stack)."
@@ -417,6 +417,8 @@ def main() -> None:
         "--tuned", action="store_true", help="--stacked: with the committed tuned settings"
     )
     args = parser.parse_args()
+    if any(k < 1 or k > args.seeds for k in args.split):
+        parser.error(f"--split: each K must be in 1..{args.seeds} (the seeds), got {args.split}")
     keep_freed_memory()  # as every training entry point does (uavsearch/runtime.py)
     if args.stacked:
         if args.algos == parser.get_default("algos"):

@@ -383,11 +383,39 @@ def test_dry_run_names_the_split_and_costs_it(tmp_path):
 
     cells = [RunConfig.from_scale("ma_td3", "quick", s) for s in range(4)]
     lines = sweep.cells_dry_run_lines(cells, tmp_path / "none", cores=2, nodes=1)
-    assert "stacks: 1 to run, 4 seeds each (split into 2 trials on this machine's 2 cores)" in lines
+    split = (
+        "stacks: 1 to run, 4 seeds each (split into 2 trials on this machine's 2 cores, 1 CPU each)"
+    )
+    assert split in lines
     m = cost.load_measurements()
     halves = cost.estimate([cells[:2]], m, workers=1).seconds
     assert cost.estimate([cells], m, workers=2).seconds == pytest.approx(halves)
-    assert cost.estimate([cells], m, workers=1).seconds > halves
+    whole = cost.estimate([cells], m, workers=1).seconds
+    assert whole > halves
+    # the serial backend (or a GPU sweep) never splits: one stack, costed whole
+    lines = sweep.cells_dry_run_lines(cells, tmp_path / "none", cores=2, nodes=1, split=False)
+    assert "stacks: 1 to run, 4 seeds each" in lines
+    assert cost.estimate([cells], m, workers=2, split=False).seconds == pytest.approx(whole)
+
+
+@pytest.mark.parametrize(
+    ("args", "split"), [([], True), (["--backend", "serial"], False), (["--device", "cuda"], False)]
+)
+def test_cli_dry_run_splits_only_where_the_run_would(tmp_path, monkeypatch, args, split):
+    from uavsearch import cost
+
+    monkeypatch.setattr(cost, "available_cores", lambda: 2)
+    _, path = _spec(tmp_path, SMALL.format(seeds=4).replace(', "greedy"', ""))
+    cmd = ["sweep", str(path), "--scale", "smoke", "--results", str(tmp_path / "r"), "--dry-run"]
+    res = runner.invoke(app, [*cmd, *args])
+    assert res.exit_code == 0, res.output
+    assert "stacks: 2 to run, 4 seeds each" in res.output
+    assert ("split into" in res.output) is False  # 2 stacks fill 2 cores: nothing to split
+    one = path.with_name("one.toml")
+    one.write_text(path.read_text().replace("[0.3, 0.6]", "[0.6]"))
+    res = runner.invoke(app, [*cmd[:1], str(one), *cmd[2:], *args])
+    assert res.exit_code == 0, res.output
+    assert ("(split into 2 trials on this machine's 2 cores, 1 CPU each)" in res.output) is split
 
 
 @pytest.mark.ray

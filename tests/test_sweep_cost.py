@@ -311,7 +311,14 @@ def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate()
     every learner."""
     import pyarrow.parquet as pq
 
-    folder = Path(__file__).resolve().parents[1] / "results" / "budget_960"
+    root = Path(__file__).resolve().parents[1]
+    folder = root / "results" / "budget_960"
+    sizes = json.loads((root / "benchmarks" / "results" / "update_stack_size.json").read_text())
+    # the parts are in the stack's wall time: an update costs that of the whole 5-seed stack
+    stack_ms = {
+        run["algorithm"]: next(r["cpu_median_ms"] for r in run["rows"] if r["seeds"] == 5)
+        for run in sizes["runs"]
+    }
     for algorithm in ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp"):
         parts = sorted((folder / f"algorithm={algorithm}").glob("part-*.parquet"))
         assert len(parts) == 5, algorithm
@@ -324,5 +331,7 @@ def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate()
             rows = list(zip(cut.episode, cut.wall_s, cut.env_steps, strict=True))
             part = cost._part_cost(rows, float(cut.wall_s.max()), 1.0, learner)
             measured = max(measured, float(train.wall_s.max()))
-            mean, late = max(mean, part.per_episode * 960), max(late, part.seconds(960, 12.0))
+            mean = max(mean, part.per_episode * 960)
+            late = max(late, part.seconds(960, stack_ms[algorithm]))
         assert abs(late / measured - 1) < abs(mean / measured - 1), algorithm
+        assert 0.65 < late / measured < 1.0, (algorithm, late / measured)  # 0.71-0.96 measured

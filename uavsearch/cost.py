@@ -81,9 +81,10 @@ class PartCost:
     updates, and its episodes lengthen as it learns to search. So a budget beyond the part's is
     costed at the part's *late* rate (its second half's seconds per episode), not its mean,
     plus the updates of the steps that pass ``warmup_steps`` when the part never did (e.g.
-    MA-SD3-TP: ~7 slots per episode, warm-up over around episode 560). Measured on the
+    MA-SD3-TP: ~7 slots per episode, warm-up over around episode 520). Measured on the
     960-episode stacks of ``results/budget_960`` against their own first 240 episodes: the mean
-    rate was 1.37-1.81x low, the late rate 1.06-1.40x low (module docstring)."""
+    rate was 1.37-1.81x low at 960 episodes, the late rate 1.04-1.40x low
+    (``docs/probes/cost_extrapolation.py``)."""
 
     episodes: int  # training episodes of the part (baselines: evaluation episodes)
     total_s: float  # the whole part: its training, evaluations and final evaluation
@@ -416,13 +417,15 @@ def estimate(
     workers: int,
     device: str = "cpu",
     multiplicity: Sequence[int] | None = None,
+    split: bool = True,
 ) -> Estimate:
     """Wall time of running ``stacks`` (each one trial), ``workers`` at a time (a GPU: 1). On
-    a CPU, fewer stacks than workers are split first, as the sweep does (``sweep.fill_workers``).
+    a CPU with ``split`` (a Ray sweep's trials), fewer stacks than workers are split first, as
+    the sweep does (``sweep.fill_workers``; the serial backend never splits).
 
     ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
     too big to build counts them instead)."""
-    if device == "cpu" and multiplicity is None:  # as the sweep forms its trials
+    if split and device == "cpu" and multiplicity is None:  # as a Ray sweep forms its trials
         from uavsearch.sweep import fill_workers
 
         stacks = fill_workers(stacks, workers)
@@ -534,12 +537,14 @@ def cost_lines(
     nodes: int,
     multiplicity: Sequence[int] | None = None,
     m: Measurements | None = None,
+    split: bool = True,
 ) -> list[str]:
-    """The dry run's estimate lines: this machine, one GPU, an N-node cluster."""
+    """The dry run's estimate lines: this machine, one GPU, an N-node cluster (``split``: as
+    a Ray sweep on CPUs, whose too few stacks are split to fill the cores)."""
     m = load_measurements() if m is None else m
-    here = estimate(stacks, m, workers=cores, multiplicity=multiplicity)
+    here = estimate(stacks, m, workers=cores, multiplicity=multiplicity, split=split)
     gpu = estimate(stacks, m, workers=1, device="cuda", multiplicity=multiplicity)
-    cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity)
+    cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity, split=split)
     lines = ["estimated wall time (uavsearch/cost.py, from benchmarks/results/):"]
     for label, est in (
         (f"this machine ({cores} cores, 1 per trial)", here),

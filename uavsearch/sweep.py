@@ -320,10 +320,12 @@ def dry_run_text(
     results_dir: str | os.PathLike[str],
     max_cells: int | None,
     nodes: int,
+    split: bool = True,
 ) -> str:
     """What ``sweep --dry-run`` prints: cells (finished / damaged / to run), stacks and the
     estimated wall time (:mod:`uavsearch.cost`). Reads the results folder, writes nothing. A
-    spec above ``max_cells`` is counted and estimated from its axes without building it."""
+    spec above ``max_cells`` is counted and estimated from its axes without building it.
+    ``split``: the run would split too few stacks to fill the cores (a Ray sweep on CPUs)."""
     count = spec.cell_count(scale)
     cores = cost.available_cores()
     lines = []
@@ -343,7 +345,8 @@ def dry_run_text(
         lines.append(f"stacks: {len(stacks) * points:,} of {seeds} seeds")
         lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
         return "\n".join(lines)
-    lines += cells_dry_run_lines(spec.cells(scale, max_cells=None), results_dir, cores, nodes)
+    cells = spec.cells(scale, max_cells=None)
+    lines += cells_dry_run_lines(cells, results_dir, cores, nodes, split=split)
     return "\n".join(lines)
 
 
@@ -352,9 +355,12 @@ def cells_dry_run_lines(
     results_dir: str | os.PathLike[str],
     cores: int,
     nodes: int,
+    *,
+    split: bool = True,
 ) -> list[str]:
     """The dry run of a list of cells (one spec's, or ``reproduce``'s union of specs): finished /
-    damaged / to run in ``results_dir``, the stacks to run and their estimated wall time."""
+    damaged / to run in ``results_dir``, the stacks to run and their estimated wall time
+    (``split``: as a Ray sweep on CPUs forms its trials, :func:`fill_workers`)."""
     lines = []
     root = Path(results_dir).expanduser()
     scan = results.scan(root, [c.cell_id() for c in cells]) if root.is_dir() else results.Scan()
@@ -370,15 +376,17 @@ def cells_dry_run_lines(
         size_text = str(sizes[0])
     if stacks:
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
-        trials = len(fill_workers(stacks, cores))
+        trials = len(fill_workers(stacks, cores)) if split else len(stacks)
         if trials > len(stacks):
-            lines[-1] += f" (split into {trials} trials on this machine's {cores} cores)"
+            lines[-1] += (
+                f" (split into {trials} trials on this machine's {cores} cores, 1 CPU each)"
+            )
     else:
         lines.append("stacks: none to run")
     for cell_id, why in sorted(scan.damaged.items())[:5]:
         lines.append(f"  damaged {cell_id}: {_last_line(why)}")
     if stacks:
-        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes)
+        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, split=split)
     return lines
 
 
@@ -612,7 +620,7 @@ def _run_ray(
         settings = {"results_dir": str(root), "cpus": cpus, "launch": summary.launch}
         jobs = _jobs(pending, device)
         if device == "cpu":  # idle cores would wait for a few big stacks: split them
-            workers = cluster_cpus // cpus
+            workers = _trial_slots(ray.nodes(), cpus) or cluster_cpus // cpus
             jobs = fill_workers(jobs, min(workers, max_concurrent or workers))
         round_ = 0
         while jobs:
@@ -630,6 +638,14 @@ def _run_ray(
         if started_here:
             ray.shutdown()
     _settle(pending, root, summary, record_failures=True)
+
+
+def _trial_slots(nodes: Sequence[dict[str, Any]], cpus: int) -> int:
+    """Trials of ``cpus`` CPUs that fit at once on the live nodes (``ray.nodes()``): a trial
+    lives on one node, so three 3-CPU nodes hold three 2-CPU trials, not four."""
+    return sum(
+        int(node.get("Resources", {}).get("CPU", 0)) // cpus for node in nodes if node.get("Alive")
+    )
 
 
 def _trial_resources(

@@ -10,7 +10,7 @@ episodes two ways:
 - ``mean``: the cut's mean seconds per episode times the budget (the model before this probe);
 - ``late``: ``PartCost.seconds``: the cut's total plus its second half's seconds per episode for
   each further episode, plus the updates of the steps past warm-up that the cut never reached
-  (at the S = 5 per-seed update cost of ``benchmarks/results/update_stack_size.json``).
+  (at the cost of one update of the whole 5-seed stack, ``benchmarks/results/update_stack_size.json``).
 
 Both run in the stack's own wall-clock units (no stacking gain enters: the stack is the same
 one), on the same host, the same run: what is left is the extrapolation, and whatever load the
@@ -37,17 +37,18 @@ LEARNERS = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp")
 CUT, POINTS, STACK = 240, (480, 720, 960), 5
 
 
-def per_seed_update_ms() -> dict[str, float]:
-    """Algorithm -> CPU ms per seed of one update of a 5-seed stack (bench_stack_size.py)."""
+def stack_update_ms() -> dict[str, float]:
+    """Algorithm -> CPU ms of one update of a whole 5-seed stack (bench_stack_size.py): the
+    parts here are in the stack's own wall time, and each update steps every seed of it."""
     data = json.loads((ROOT / "benchmarks" / "results" / "update_stack_size.json").read_text())
     return {
-        run["algorithm"]: next(r["per_seed_ms"] for r in run["rows"] if r["seeds"] == STACK)
+        run["algorithm"]: next(r["cpu_median_ms"] for r in run["rows"] if r["seeds"] == STACK)
         for run in data["runs"]
     }
 
 
 def main() -> None:
-    update_ms = per_seed_update_ms()
+    update_ms = stack_update_ms()
     print(f"stack wall time (min) at each budget, predicted from its first {CUT} episodes")
     print("learner     budget  measured   mean (x low)   late (x low)")
     for algorithm in LEARNERS:

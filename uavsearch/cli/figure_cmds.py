@@ -428,7 +428,7 @@ def reproduce(
             sweep.check_options(backend, max_concurrent, 1, 1, None)
             results.check_writable(target_dir, "results")
             results.check_writable(out_dir, "out")
-            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes)
+            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes, backend == "ray")
             return
         record = run_reproduce(
             target,
@@ -468,7 +468,12 @@ def reproduce(
 
 
 def _reproduce_dry_run(
-    target: str, scale: str, results_dir: Path, sweeps_dir: Path | None, nodes: int
+    target: str,
+    scale: str,
+    results_dir: Path,
+    sweeps_dir: Path | None,
+    nodes: int,
+    split: bool = True,
 ) -> None:
     from uavsearch import cost
     from uavsearch.sweep import cells_dry_run_lines
@@ -478,7 +483,8 @@ def _reproduce_dry_run(
     cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
     specs = ", ".join(str(path) for path in spec_files.values())
     typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
-    lines = cells_dry_run_lines(list(cells.values()), results_dir, cost.available_cores(), nodes)
+    cores = cost.available_cores()
+    lines = cells_dry_run_lines(list(cells.values()), results_dir, cores, nodes, split=split)
     typer.echo("\n".join(lines))
     typer.echo("(figures and claims not counted: seconds, from results already written)")
 

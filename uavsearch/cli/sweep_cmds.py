@@ -90,7 +90,8 @@ def sweep(
             from uavsearch import results as results_module
 
             results_module.check_writable(target, "results")
-            typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes))
+            split = backend == "ray" and device == "cpu"  # as run_cells forms its trials
+            typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes, split))
             return
         cells = spec.cells(scale, max_cells=max_cells)
         try:
