@@ -46,8 +46,9 @@ underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
 (one CPU per trial), or N times that for an N-node cluster of such machines, the stacks first
 split until there are W of them where they are fewer (``sweep.fill_workers``, as the sweep
-forms its trials on CPUs); one GPU runs the stacks one after another. Check: the quick reproduction's cells sum to 6394 s, / 2 cores =
-3197 s against the measured 3237 s sweep stage.
+forms its trials on CPUs); one GPU runs the stacks one after another. Check: the quick
+reproduction's cells sum to 6394 s, / 2 cores = 3197 s against the measured 3237 s sweep
+stage.
 """
 
 from __future__ import annotations

@@ -173,8 +173,9 @@ def run_cells(
     Cells that differ only in their seed train together as one stack (``train.run_stack``):
     one trial per stack (on CPUs, fewer stacks than the cluster's CPUs / ``cpus_per_trial``
     are split into stacks of consecutive seeds first, :func:`fill_workers`), with
-    ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune; each seed's parts are written as it finishes. ``backend="ray"`` runs the
-    trials on the cluster at ``address`` if given
+    ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune; each seed's
+    parts are written as it finishes. ``backend="ray"`` runs the trials on the cluster at
+    ``address`` if given
     (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
     with every core (a Ray already initialised in this process is reused and left running).
     ``backend="serial"`` runs the same cells in this process, one after another.
