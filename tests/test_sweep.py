@@ -375,6 +375,33 @@ def test_fewer_stacks_than_workers_are_split_into_consecutive_seeds():
     assert sweep.fill_workers([], 4) == []
 
 
+def test_with_costs_the_costliest_stack_is_split_while_that_shortens_the_sweep():
+    """fill_workers with stack costs: the costliest stack first, and past one stack per worker
+    only while the estimate max(sum / workers, longest) drops (halves lose stacking gain)."""
+    from uavsearch.train import RunConfig
+
+    big = [RunConfig.from_scale("ma_sd3", "smoke", s) for s in range(4)]
+    cheap = [RunConfig.from_scale("ma_td3", "smoke", s) for s in range(4)]
+    table = {"ma_sd3": {4: 100.0, 2: 60.0, 1: 35.0}, "ma_td3": {4: 10.0, 2: 6.0, 1: 3.5}}
+
+    def seconds(stack):
+        return table[stack[0].algorithm][len(stack)]
+
+    def seeds(stacks):
+        return [(s[0].algorithm, [c.seed for c in s]) for s in stacks]
+
+    # 2 workers: 100 + 10 -> wall 100; halving the big one: 60 + 60 + 10 -> 65; halving again
+    # would give 35 + 35 + 60 + 10 -> 70, longer: stop
+    assert seeds(sweep.fill_workers([cheap, big], 2, seconds)) == [
+        ("ma_td3", [0, 1, 2, 3]), ("ma_sd3", [0, 1]), ("ma_sd3", [2, 3])]  # fmt: skip
+    # 8 workers: split until every worker has a stack, the costliest first
+    assert seeds(sweep.fill_workers([cheap, big], 8, seconds)) == [
+        ("ma_td3", [0]), ("ma_td3", [1]), ("ma_td3", [2]), ("ma_td3", [3]), ("ma_sd3", [0]),
+        ("ma_sd3", [1]), ("ma_sd3", [2]), ("ma_sd3", [3])]  # fmt: skip
+    # a cost unknown: the seed-count rule (no split once the stacks fill the workers)
+    assert seeds(sweep.fill_workers([cheap, big], 2, lambda s: None)) == seeds([cheap, big])
+
+
 def test_dry_run_names_the_split_and_costs_it(tmp_path):
     """The dry run forms the trials as the sweep does: one cell's 4 seeds on 2 cores are 2
     trials, and the estimate is that of two 2-seed stacks side by side."""

@@ -68,9 +68,10 @@ def test_wall_time_is_the_larger_of_share_and_longest_stack(tmp_path):
     assert cost.estimate([cfgs], m, workers=1).seconds == pytest.approx(90.0)  # no gain known
     m_fast = _bench(tmp_path / "fast", ratio=3.0)
     assert cost.estimate([cfgs], m_fast, workers=1).seconds == pytest.approx(30.0)
-    # one stack on 2 workers is split as the sweep splits it (seeds 0-1 and 2): the longest
-    # half, 60 s without a gain, 30 s (the lone seed) with one
-    assert cost.estimate([cfgs], m, workers=2).seconds == pytest.approx(60.0)
+    # one stack on 2 workers is split as the sweep splits it (sweep.fill_workers): without a
+    # stacking gain into single seeds (90 s / 2), with a gain of 3 into seeds 0-1 (20 s) and 2
+    # (30 s, the longest; splitting 0-1 as well would cost 90 s / 2)
+    assert cost.estimate([cfgs], m, workers=2).seconds == pytest.approx(45.0)
     assert cost.estimate([cfgs], m_fast, workers=2).seconds == pytest.approx(30.0)
 
 

@@ -45,8 +45,8 @@ parts the reference formula is used and the estimate names the recipe as unmeasu
 underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
 (one CPU per trial), or N times that for an N-node cluster of such machines, the stacks first
-split until there are W of them where they are fewer (``sweep.fill_workers``, as the sweep
-forms its trials on CPUs); one GPU runs the stacks one after another. Check: the quick
+split as a Ray sweep on CPUs splits them (``sweep.fill_workers``: until there are W, then while
+that lowers this wall time); one GPU runs the stacks one after another. Check: the quick
 reproduction's cells sum to 6394 s, / 2 cores = 3197 s against the measured 3237 s sweep
 stage.
 """
@@ -54,6 +54,7 @@ stage.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import math
 import os
@@ -411,6 +412,23 @@ class Estimate:
     unmeasured_recipes: str = ""  # learners whose recipe has no committed cell (see module doc)
 
 
+def stack_seconds(stack: Sequence[RunConfig], m: Measurements, device: str = "cpu") -> float | None:
+    """Estimated wall seconds of one stack trained as one trial (the sum of its cells' costs
+    over its stacking gain; no gain where none is measured); None when a cell's is unknown."""
+    times = [cell_seconds(cfg, m, device)[0] for cfg in stack]
+    if not times or any(t is None for t in times):
+        return None
+    gain = (stack_gain(stack, m) if device == "cpu" else None) or 1.0
+    return sum(t for t in times if t is not None) / gain
+
+
+@functools.lru_cache(maxsize=1)
+def committed_measurements() -> Measurements:
+    """The committed measurements (``load_measurements()``), read once per process: a Ray sweep
+    asks for them to balance its trials (``sweep.fill_workers``)."""
+    return load_measurements()
+
+
 def estimate(
     stacks: Sequence[Sequence[RunConfig]],
     m: Measurements,
@@ -421,15 +439,15 @@ def estimate(
     split: bool = True,
 ) -> Estimate:
     """Wall time of running ``stacks`` (each one trial), ``workers`` at a time (a GPU: 1). On
-    a CPU with ``split`` (a Ray sweep's trials), fewer stacks than workers are split first, as
-    the sweep does (``sweep.fill_workers``; the serial backend never splits).
+    a CPU with ``split`` (a Ray sweep's trials) the stacks are split first as the sweep splits
+    them (``sweep.fill_workers``; the serial backend never splits).
 
     ``multiplicity[i]``: stack i stands for that many identical stacks (the dry run of a grid
     too big to build counts them instead)."""
     if split and device == "cpu" and multiplicity is None:  # as a Ray sweep forms its trials
         from uavsearch.sweep import fill_workers
 
-        stacks = fill_workers(stacks, workers)
+        stacks = fill_workers(stacks, workers, lambda stack: stack_seconds(stack, m))
     total, longest, cells, known_cells = 0.0, 0.0, 0, 0
     no_gain: set[tuple[str, str]] = set()
     unmeasured: set[str] = set()
@@ -542,7 +560,7 @@ def cost_lines(
 ) -> list[str]:
     """The dry run's estimate lines: this machine, one GPU, an N-node cluster (``split``: as
     a Ray sweep on CPUs, whose too few stacks are split to fill the cores)."""
-    m = load_measurements() if m is None else m
+    m = committed_measurements() if m is None else m
     here = estimate(stacks, m, workers=cores, multiplicity=multiplicity, split=split)
     gpu = estimate(stacks, m, workers=1, device="cuda", multiplicity=multiplicity)
     cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity, split=split)

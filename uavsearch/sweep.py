@@ -9,8 +9,9 @@ scheduling only and is never restored. A partly-done cell resumes from its check
 a checkpoint written on another device than the launch trains on waits in
 ``<results>/_checkpoints_<device>/<cell_id>/`` (:func:`_match_checkpoints_to_device`).
 
-One trial = one stack (the seeds of one cell, :func:`group_stacks`; on CPUs, fewer stacks than
-the cluster's trial slots are split first, :func:`fill_workers`): the trainable sets torch's
+One trial = one stack (the seeds of one cell, :func:`group_stacks`; on CPUs the costliest
+stacks are split first to fill the cluster's trial slots, :func:`fill_workers`): the
+trainable sets torch's
 thread count to the trial's CPUs, calls ``train.run_stack`` with the checkpoint dir and a progress
 callback that calls ``tune.report`` with a few scalars every ``REPORT_EVERY`` episodes, writes
 each seed's cell with ``results.write_cell`` as it finishes and removes its checkpoint dir. A
@@ -171,8 +172,9 @@ def run_cells(
     """Run the cells not yet in ``results_dir``; returns what happened.
 
     Cells that differ only in their seed train together as one stack (``train.run_stack``):
-    one trial per stack (on CPUs, fewer stacks than the cluster's CPUs / ``cpus_per_trial``
-    are split into stacks of consecutive seeds first, :func:`fill_workers`), with
+    one trial per stack (on CPUs the costliest stacks are split into stacks of consecutive
+    seeds first, to fill the cluster's trial slots and shorten the sweep, :func:`fill_workers`),
+    with
     ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune; each seed's
     parts are written as it finishes. ``backend="ray"`` runs the trials on the cluster at
     ``address`` if given
@@ -293,10 +295,20 @@ def group_stacks(cells: Sequence[RunConfig]) -> list[list[RunConfig]]:
     return [sorted(group, key=lambda c: c.seed) for group in groups.values()]
 
 
-def fill_workers(stacks: Sequence[Sequence[RunConfig]], workers: int) -> list[list[RunConfig]]:
-    """The stacks split so that ``workers`` trials can run at once (CPU sweeps): while there are
-    fewer stacks than workers, the learner stack with the most seeds (baselines only once no
-    learner stack has two) is split into two stacks of consecutive seeds, in place.
+def fill_workers(
+    stacks: Sequence[Sequence[RunConfig]],
+    workers: int,
+    seconds: Callable[[Sequence[RunConfig]], float | None] | None = None,
+) -> list[list[RunConfig]]:
+    """The stacks split so that ``workers`` trials run at once and no single stack holds the
+    sweep back (CPU sweeps); each split halves a stack into two of consecutive seeds, in place.
+
+    1. While there are fewer stacks than workers, the costliest stack is split (by ``seconds``,
+       a stack's estimated wall time, ``cost.stack_seconds``; unknown costs: the learner stack
+       with the most seeds, baselines last).
+    2. With all costs known, the costliest stack is then split further while that lowers the
+       estimated wall time ``max(sum of stack times / workers, longest stack)`` (halves lose
+       some of the stacking gain, so this stops where the share, not the longest, binds).
 
     A stack per core trains its seeds faster than one stack beside idle cores, and faster than
     one stack given the cores as threads: 10 MA-SD3 seeds on this 2-core machine took 99 s as one
@@ -304,14 +316,37 @@ def fill_workers(stacks: Sequence[Sequence[RunConfig]], workers: int) -> list[li
     (``benchmarks/results/train_stacked_threads1-1+2_split2_v3_tuned.md``). A seed's rows do not
     depend on its stack (DESIGN.md decision 9), so the split changes no result."""
     out = [list(s) for s in stacks]
-    while len(out) < workers:
+    costs: list[float] | None = None
+    if seconds is not None:
+        measured = [seconds(s) for s in out]
+        costs = [c for c in measured if c is not None]
+        costs = costs if len(costs) == len(out) else None
+
+    def wall(times: list[float]) -> float:
+        return max(sum(times) / workers, max(times)) if times else 0.0
+
+    while True:
         splittable = [i for i, s in enumerate(out) if len(s) > 1]
         if not splittable:
             break
-        widest = max(splittable, key=lambda i: (not out[i][0].is_baseline, len(out[i])))
-        stack = out[widest]
-        half = (len(stack) + 1) // 2
-        out[widest : widest + 1] = [stack[:half], stack[half:]]
+        if costs is not None:
+            i = max(splittable, key=costs.__getitem__)
+        else:
+            i = max(splittable, key=lambda j: (not out[j][0].is_baseline, len(out[j])))
+        half = (len(out[i]) + 1) // 2
+        halves = [out[i][:half], out[i][half:]]
+        if costs is not None and seconds is not None:
+            their = [seconds(h) for h in halves]
+            if all(c is not None for c in their):
+                after = [*costs[:i], *(c for c in their if c is not None), *costs[i + 1 :]]
+                if len(out) >= workers and wall(after) >= wall(costs):
+                    break
+                out[i : i + 1], costs = halves, after
+                continue
+            costs = None  # a half's cost is unknown: fill the workers by seeds only
+        if len(out) >= workers:
+            break
+        out[i : i + 1] = halves
     return out
 
 
@@ -377,7 +412,9 @@ def cells_dry_run_lines(
         size_text = str(sizes[0])
     if stacks:
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
-        trials = len(fill_workers(stacks, cores)) if split else len(stacks)
+        m = cost.committed_measurements()
+        trials = len(fill_workers(stacks, cores, lambda s: cost.stack_seconds(s, m)))
+        trials = trials if split else len(stacks)
         if trials > len(stacks):
             lines[-1] += (
                 f" (split into {trials} trials on this machine's {cores} cores, 1 CPU each)"
@@ -622,7 +659,10 @@ def _run_ray(
         jobs = _jobs(pending, device)
         if device == "cpu":  # idle cores would wait for a few big stacks: split them
             workers = _trial_slots(ray.nodes(), cpus) or cluster_cpus // cpus
-            jobs = fill_workers(jobs, min(workers, max_concurrent or workers))
+            m = cost.committed_measurements()
+            jobs = fill_workers(
+                jobs, min(workers, max_concurrent or workers), lambda s: cost.stack_seconds(s, m)
+            )
         round_ = 0
         while jobs:
             failed = _tune_round(
