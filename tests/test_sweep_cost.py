@@ -293,7 +293,10 @@ def test_a_longer_budget_is_costed_at_the_late_rate_plus_the_updates_past_warmup
     part = cost._part_cost(rows, total_s=85.0, scale=0.5, learner=learner)
     assert part.per_episode == pytest.approx(85.0 * 0.5 / 40)
     assert part.late_s == pytest.approx(1.5) and part.late_steps == pytest.approx(10.0)
-    assert part.seconds(20) == pytest.approx(part.per_episode * 20)  # within the part: the mean
+    # within the part: its own curve (20 s after episode 20, x 0.5) plus its final evaluation
+    # (85 s total - 80 s at its last episode, x 0.5); the mean would say 21.25 s
+    assert part.seconds(20) == pytest.approx(20 * 0.5 + (85.0 - 80.0) * 0.5)
+    assert part.seconds(40) == pytest.approx(42.5)
     assert part.seconds(100) == pytest.approx(42.5 + 60 * 1.5)  # warm-up passed: no update term
     # a part still in warm-up at its end (4,000 steps, 400 stored): the updates of the steps past
     # it are added at the measured cost of one update (here 20 ms)
@@ -304,6 +307,9 @@ def test_a_longer_budget_is_costed_at_the_late_rate_plus_the_updates_past_warmup
     # too short a part to have a late rate (or none measured): the mean, as before
     short = cost._part_cost(rows[:3], 9.0, 1.0, learner)
     assert short.late_s == 0 and short.seconds(240) == pytest.approx(3.0 * 240)
+    # a clock that runs backwards (not one cumulative run): no curve, the mean within the part
+    back = cost._part_cost([(e, 40.0 - w, s) for e, w, s in rows], 85.0, 0.5, learner)
+    assert back.curve == () and back.seconds(20) == pytest.approx(back.per_episode * 20)
 
 
 def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate():

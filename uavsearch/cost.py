@@ -32,8 +32,8 @@ the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
 RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
 ``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
 seconds (a stacked part's wall time is its stack's, so it is multiplied by r(n) / n) for
-``budget`` training episodes (:meth:`PartCost.seconds`: up to the part's own episodes its mean
-per episode times ``budget``; beyond them the part's total plus its second half's seconds per
+``budget`` training episodes (:meth:`PartCost.seconds`: up to the part's own episodes its own
+clock at that episode plus its final evaluation; beyond them the part's total plus its second half's seconds per
 episode for each further episode, plus the updates of the steps past warm-up the part never
 reached, at ``update_stack_size.json``'s cost of one update alone), median over parts (the
 parts of the cell itself, i.e. of its stack key, where committed: its own episode lengths),
@@ -95,6 +95,8 @@ class PartCost:
     late_steps: float = 0.0  # env steps per training episode over its second half
     warmup_steps: int = 0
     update_every: int = 1
+    #: alone-equivalent seconds at the end of each training episode (empty: not kept)
+    curve: tuple[float, ...] = ()
 
     @property
     def per_episode(self) -> float:
@@ -103,9 +105,13 @@ class PartCost:
     def seconds(self, budget: int, update_ms: float | None = None) -> float:
         """Alone-equivalent seconds of ``budget`` training episodes of this part's cell.
 
-        Shorter budgets scale the mean linearly (an overestimate: it counts the part's dearer
-        late episodes); ``update_ms``: the CPU ms of one update alone, for the updates past
-        warm-up (unknown: not added, an underestimate)."""
+        A shorter budget is read off the part's own curve, plus its final evaluation (the
+        mean times ``budget`` would count the part's dearer late episodes: 1.4-1.8x too much at
+        half the budget in ``results/budget_960``); without a curve, the mean. ``update_ms``:
+        the CPU ms of one update alone, for the updates past warm-up (unknown: not added, an
+        underestimate)."""
+        if budget <= self.episodes and len(self.curve) == self.episodes:
+            return self.curve[budget - 1] + max(0.0, self.total_s - self.curve[-1])
         if budget <= self.episodes or self.late_s <= 0:
             return self.per_episode * budget
         extra = budget - self.episodes
@@ -132,7 +138,12 @@ def _part_cost(
     (_, wall_half, steps_half), (_, wall_end, _) = rows[half - 1], rows[-1]
     late = (wall_end - wall_half) * scale / (episodes - half)
     late_steps = (steps - int(steps_half or 0)) / (episodes - half)
-    return PartCost(episodes, total_s * scale, max(0.0, late), steps, late_steps, warmup, every)
+    curve = tuple(w * scale for _, w, _ in rows)
+    if any(b < a for a, b in zip(curve, curve[1:], strict=False)):
+        curve = ()  # not a cumulative clock (e.g. rows of resumed runs out of order): the mean
+    return PartCost(
+        episodes, total_s * scale, max(0.0, late), steps, late_steps, warmup, every, curve
+    )
 
 
 @dataclass
