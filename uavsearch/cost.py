@@ -108,8 +108,8 @@ class PartCost:
         A shorter budget is read off the part's own curve, plus its final evaluation (the
         mean times ``budget`` would count the part's dearer late episodes: 1.4-1.8x too much at
         half the budget for four of the five learners in ``results/budget_960``, MA-SD3-TP
-        1.0x); without a curve, the mean. ``update_ms``: the CPU ms of one update alone, for the updates past warm-up (unknown: not added, an
-        underestimate)."""
+        1.0x); without a curve, the mean. ``update_ms``: the CPU ms of one update alone, for
+        the updates past warm-up (unknown: not added, an underestimate)."""
         if budget <= self.episodes and len(self.curve) == self.episodes:
             return self.curve[budget - 1] + max(0.0, self.total_s - self.curve[-1])
         if budget <= self.episodes or self.late_s <= 0:
