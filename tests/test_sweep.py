@@ -400,6 +400,14 @@ def test_with_costs_the_costliest_stack_is_split_while_that_shortens_the_sweep()
         ("ma_sd3", [1]), ("ma_sd3", [2]), ("ma_sd3", [3])]  # fmt: skip
     # a cost unknown: the seed-count rule (no split once the stacks fill the workers)
     assert seeds(sweep.fill_workers([cheap, big], 2, lambda s: None)) == seeds([cheap, big])
+    # stacks tied for the longest are split together: halving one of two 60 s halves alone
+    # could never lower the longest (8 seeds and three single seeds on 4 workers: 2 seeds each)
+    eight = [RunConfig.from_scale("ma_sd3", "smoke", s) for s in range(8)]
+    singles = [[RunConfig.from_scale("ma_td3", "smoke", s)] for s in range(3)]
+    costs = {8: 160.0, 4: 90.0, 2: 50.0, 1: 30.0}
+    split = sweep.fill_workers([eight, *singles], 4, lambda s: costs[len(s)])
+    assert [len(s) for s in split] == [2, 2, 2, 2, 1, 1, 1]  # wall 72.5 s; stopping at 4 + 4: 90 s
+    assert sweep.fill_workers([eight], 0, lambda s: costs[len(s)]) == [eight]  # no workers
 
 
 def test_dry_run_names_the_split_and_costs_it(tmp_path):

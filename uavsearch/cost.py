@@ -110,7 +110,7 @@ class PartCost:
         half the budget for four of the five learners in ``results/budget_960``, MA-SD3-TP
         1.0x); without a curve, the mean. ``update_ms``: the CPU ms of one update alone, for
         the updates past warm-up (unknown: not added, an underestimate)."""
-        if budget <= self.episodes and len(self.curve) == self.episodes:
+        if 1 <= budget <= self.episodes and len(self.curve) == self.episodes:
             return self.curve[budget - 1] + max(0.0, self.total_s - self.curve[-1])
         if budget <= self.episodes or self.late_s <= 0:
             return self.per_episode * budget
@@ -139,8 +139,9 @@ def _part_cost(
     late = (wall_end - wall_half) * scale / (episodes - half)
     late_steps = (steps - int(steps_half or 0)) / (episodes - half)
     curve = tuple(w * scale for _, w, _ in rows)
-    if any(b < a for a, b in zip(curve, curve[1:], strict=False)):
-        curve = ()  # not a cumulative clock (e.g. rows of resumed runs out of order): the mean
+    one_per_episode = [e for e, _, _ in rows] == list(range(rows[0][0], rows[0][0] + episodes))
+    if not one_per_episode or any(b < a for a, b in zip(curve, curve[1:], strict=False)):
+        curve = ()  # not one cumulative clock, an episode each: the mean instead
     return PartCost(
         episodes, total_s * scale, max(0.0, late), steps, late_steps, warmup, every, curve
     )
@@ -435,8 +436,9 @@ def stack_seconds(stack: Sequence[RunConfig], m: Measurements, device: str = "cp
 
 @functools.lru_cache(maxsize=1)
 def committed_measurements() -> Measurements:
-    """The committed measurements (``load_measurements()``), read once per process: a Ray sweep
-    asks for them to balance its trials (``sweep.fill_workers``)."""
+    """The committed measurements (``load_measurements()``), read once per process (a process
+    that outlives a change to ``benchmarks/results/`` keeps the old numbers): a Ray sweep asks
+    for them to balance its trials (``sweep.fill_workers``), the dry run to cost them."""
     return load_measurements()
 
 

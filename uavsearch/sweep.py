@@ -306,9 +306,10 @@ def fill_workers(
     1. While there are fewer stacks than workers, the costliest stack is split (by ``seconds``,
        a stack's estimated wall time, ``cost.stack_seconds``; unknown costs: the learner stack
        with the most seeds, baselines last).
-    2. With all costs known, the costliest stack is then split further while that lowers the
-       estimated wall time ``max(sum of stack times / workers, longest stack)`` (halves lose
-       some of the stacking gain, so this stops where the share, not the longest, binds).
+    2. With all costs known, every stack tied for the longest is then split at once while that
+       lowers the estimated wall time ``max(sum of stack times / workers, longest stack)``
+       (halves lose some of the stacking gain, so this stops where the share, not the longest,
+       binds; splitting one of two tied stacks alone could never lower the longest).
 
     A stack per core trains its seeds faster than one stack beside idle cores, and faster than
     one stack given the cores as threads: 10 MA-SD3 seeds on this 2-core machine took 99 s as one
@@ -316,6 +317,8 @@ def fill_workers(
     (``benchmarks/results/train_stacked_threads1-1+2_split2_v3_tuned.md``). A seed's rows do not
     depend on its stack (DESIGN.md decision 9), so the split changes no result."""
     out = [list(s) for s in stacks]
+    if workers < 1:
+        return out
     costs: list[float] | None = None
     if seconds is not None:
         measured = [seconds(s) for s in out]
@@ -325,28 +328,39 @@ def fill_workers(
     def wall(times: list[float]) -> float:
         return max(sum(times) / workers, max(times)) if times else 0.0
 
+    def halves(i: int) -> list[list[RunConfig]]:
+        half = (len(out[i]) + 1) // 2
+        return [out[i][:half], out[i][half:]]
+
     while True:
         splittable = [i for i, s in enumerate(out) if len(s) > 1]
         if not splittable:
             break
-        if costs is not None:
-            i = max(splittable, key=costs.__getitem__)
-        else:
-            i = max(splittable, key=lambda j: (not out[j][0].is_baseline, len(out[j])))
-        half = (len(out[i]) + 1) // 2
-        halves = [out[i][:half], out[i][half:]]
         if costs is not None and seconds is not None:
-            their = [seconds(h) for h in halves]
-            if all(c is not None for c in their):
-                after = [*costs[:i], *(c for c in their if c is not None), *costs[i + 1 :]]
+            if len(out) < workers:  # fill the workers: the costliest first
+                targets = [max(splittable, key=costs.__getitem__)]
+            else:  # every stack tied for the longest, or none can shorten the sweep
+                top = max(costs)
+                targets = [i for i, c in enumerate(costs) if c >= top * (1 - 1e-9)]
+                if any(len(out[i]) < 2 for i in targets):
+                    break
+            parts = {i: halves(i) for i in targets}
+            their = {i: [seconds(h) for h in parts[i]] for i in targets}
+            if all(c is not None for cs in their.values() for c in cs):
+                new_out: list[list[RunConfig]] = []
+                after: list[float] = []
+                for i, (stack, c) in enumerate(zip(out, costs, strict=True)):
+                    new_out += parts.get(i, [stack])
+                    after += [t for t in their[i] if t is not None] if i in parts else [c]
                 if len(out) >= workers and wall(after) >= wall(costs):
                     break
-                out[i : i + 1], costs = halves, after
+                out, costs = new_out, after
                 continue
             costs = None  # a half's cost is unknown: fill the workers by seeds only
         if len(out) >= workers:
             break
-        out[i : i + 1] = halves
+        i = max(splittable, key=lambda j: (not out[j][0].is_baseline, len(out[j])))
+        out[i : i + 1] = halves(i)
     return out
 
 
@@ -412,9 +426,10 @@ def cells_dry_run_lines(
         size_text = str(sizes[0])
     if stacks:
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
-        m = cost.committed_measurements()
-        trials = len(fill_workers(stacks, cores, lambda s: cost.stack_seconds(s, m)))
-        trials = trials if split else len(stacks)
+        trials = len(stacks)
+        if split:
+            m = cost.committed_measurements()
+            trials = len(fill_workers(stacks, cores, lambda s: cost.stack_seconds(s, m)))
         if trials > len(stacks):
             lines[-1] += (
                 f" (split into {trials} trials on this machine's {cores} cores, 1 CPU each)"
