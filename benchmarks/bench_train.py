@@ -185,10 +185,11 @@ def measure_stacked(
     sequential = [train.run(c) for c in cfgs]
     seq_s = time.perf_counter() - t0
     out = []
-    for n_threads in (*threads, *[-k for k in split]):
-        profiler = cProfile.Profile() if profile and n_threads > 0 else None
-        if n_threads < 0:  # split over -n_threads processes of one thread each
-            stack, stack_s = run_split(cfgs, -n_threads)
+    # (torch threads, processes): one stack per thread count, then each split of 1-thread stacks
+    for n_threads, processes in (*((t, 1) for t in threads), *((1, k) for k in split)):
+        profiler = cProfile.Profile() if profile and processes == 1 else None
+        if processes > 1:
+            stack, stack_s = run_split(cfgs, processes)
         else:
             torch.set_num_threads(n_threads)
             t0 = time.perf_counter()
@@ -207,9 +208,9 @@ def measure_stacked(
             "episodes_per_seed": cfgs[0].budget,
             "recipe": recipe or "default",
             "tuned": tuned,
-            "threads_stacked": max(n_threads, 1),
+            "threads_stacked": n_threads,
             # the seeds split into this many stacks, one process (1 thread) each, run at once
-            "processes": max(-n_threads, 1),
+            "processes": processes,
             "threads_sequential": seq_threads,
             "env_steps": sum(steps),
             "updates": updates,
@@ -232,27 +233,28 @@ def measure_stacked(
     return out
 
 
-def _run_part(cfgs: list[train.RunConfig]) -> tuple[list[train.RunResult], float]:
+def _run_part(cfgs: list[train.RunConfig]) -> list[train.RunResult]:
     """One process's share of a split stack (``--split``): one torch thread, one stack."""
     keep_freed_memory()
     torch.set_num_threads(1)
-    t0 = time.perf_counter()
-    return train.run_stack(cfgs), time.perf_counter() - t0
+    return train.run_stack(cfgs)
 
 
 def run_split(cfgs: list[train.RunConfig], processes: int) -> tuple[list[train.RunResult], float]:
-    """The seeds as ``processes`` stacks of consecutive seeds, one process each (spawned, one
-    torch thread), all at once, as a sweep's concurrent trials run them; wall seconds from the
-    first start to the last finish, process start-up included."""
+    """The seeds split into ``processes`` stacks as a sweep splits them (``sweep.fill_workers``,
+    seed rule), one spawned one-thread process each, all at once; wall seconds from the first
+    start to the last finish, process start-up included. Results in ``cfgs`` order (the shares
+    are consecutive)."""
     import multiprocessing
 
-    bounds = np.linspace(0, len(cfgs), processes + 1).round().astype(int)
-    shares = [cfgs[lo:hi] for lo, hi in zip(bounds[:-1], bounds[1:], strict=True)]
+    from uavsearch.sweep import fill_workers
+
+    shares = fill_workers([cfgs], processes)
     t0 = time.perf_counter()
     with multiprocessing.get_context("spawn").Pool(processes) as pool:
         done = pool.map(_run_part, shares)
     wall = time.perf_counter() - t0
-    return [r for results, _ in done for r in results], wall
+    return [r for results in done for r in results], wall
 
 
 def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -> str:

@@ -290,7 +290,7 @@ def test_a_longer_budget_is_costed_at_the_late_rate_plus_the_updates_past_warmup
     # 40 episodes of 10 steps: 1 s each for the first 20, 3 s each for the last 20
     walls = [1.0 * (e + 1) if e < 20 else 20.0 + 3.0 * (e - 19) for e in range(40)]
     rows = [(e, w, 10 * (e + 1)) for e, w in enumerate(walls)]
-    part = cost._part_cost(rows, total_s=85.0, scale=0.5, learner=learner)
+    part = cost.part_cost(rows, total_s=85.0, scale=0.5, learner=learner)
     assert part.per_episode == pytest.approx(85.0 * 0.5 / 40)
     assert part.late_s == pytest.approx(1.5) and part.late_steps == pytest.approx(10.0)
     # within the part: its own curve (20 s after episode 20, x 0.5) plus its final evaluation
@@ -300,45 +300,30 @@ def test_a_longer_budget_is_costed_at_the_late_rate_plus_the_updates_past_warmup
     assert part.seconds(100) == pytest.approx(42.5 + 60 * 1.5)  # warm-up passed: no update term
     # a part still in warm-up at its end (4,000 steps, 400 stored): the updates of the steps past
     # it are added at the measured cost of one update (here 20 ms)
-    cold = cost._part_cost(rows, 85.0, 0.5, {"warmup_steps": 4_000, "update_every": 2})
+    cold = cost.part_cost(rows, 85.0, 0.5, {"warmup_steps": 4_000, "update_every": 2})
     past = 400 + 560 * 10 - 4_000
     assert cold.seconds(600, update_ms=20.0) == pytest.approx(42.5 + 560 * 1.5 + past / 2 * 0.02)
     assert cold.seconds(600) == pytest.approx(42.5 + 560 * 1.5)  # cost unknown: not added
     # too short a part to have a late rate (or none measured): the mean, as before
-    short = cost._part_cost(rows[:3], 9.0, 1.0, learner)
+    short = cost.part_cost(rows[:3], 9.0, 1.0, learner)
     assert short.late_s == 0 and short.seconds(240) == pytest.approx(3.0 * 240)
     # a clock that runs backwards (not one cumulative run): no curve, the mean within the part
-    back = cost._part_cost([(e, 40.0 - w, s) for e, w, s in rows], 85.0, 0.5, learner)
+    back = cost.part_cost([(e, 40.0 - w, s) for e, w, s in rows], 85.0, 0.5, learner)
     assert back.curve == () and back.seconds(20) == pytest.approx(back.per_episode * 20)
 
 
 def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate():
-    """The probe's numbers, from the committed results/budget_960 parts: from each stack's first
-    240 episodes, the late rule lands nearer the measured 960-episode wall than the mean rule for
-    every learner."""
-    import pyarrow.parquet as pq
+    """The probe's numbers (docs/probes/cost_extrapolation.py), from the committed
+    results/budget_960 parts: from each stack's first 240 episodes, the late rule lands nearer
+    the measured 960-episode wall than the mean rule for every learner."""
+    import importlib.util
 
-    root = Path(__file__).resolve().parents[1]
-    folder = root / "results" / "budget_960"
-    sizes = json.loads((root / "benchmarks" / "results" / "update_stack_size.json").read_text())
-    # the parts are in the stack's wall time: an update costs that of the whole 5-seed stack
-    stack_ms = {
-        run["algorithm"]: next(r["cpu_median_ms"] for r in run["rows"] if r["seeds"] == 5)
-        for run in sizes["runs"]
-    }
+    path = Path(__file__).resolve().parents[1] / "docs" / "probes" / "cost_extrapolation.py"
+    spec = importlib.util.spec_from_file_location("cost_extrapolation", path)
+    assert spec is not None and spec.loader is not None
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
     for algorithm in ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp"):
-        parts = sorted((folder / f"algorithm={algorithm}").glob("part-*.parquet"))
-        assert len(parts) == 5, algorithm
-        measured, mean, late = 0.0, 0.0, 0.0
-        for path in parts:
-            learner = results.read_metadata(path)["config"]["learner"]
-            frame = pq.read_table(path, columns=["phase", "episode", "wall_s", "env_steps"])
-            train = frame.to_pandas().query("phase == 'train'").sort_values("episode")
-            cut = train[train.episode < 240]
-            rows = list(zip(cut.episode, cut.wall_s, cut.env_steps, strict=True))
-            part = cost._part_cost(rows, float(cut.wall_s.max()), 1.0, learner)
-            measured = max(measured, float(train.wall_s.max()))
-            mean = max(mean, part.per_episode * 960)
-            late = max(late, part.seconds(960, stack_ms[algorithm]))
+        ((_, measured, mean, late),) = probe.predict(algorithm, (960,))
         assert abs(late / measured - 1) < abs(mean / measured - 1), algorithm
         assert 0.65 < late / measured < 1.0, (algorithm, late / measured)  # 0.71-0.96 measured

@@ -122,7 +122,26 @@ class PartCost:
         return seconds
 
 
-def _part_cost(
+#: the columns of a part that its cost is read from
+PART_COLUMNS = ("phase", "episode", "wall_s", "env_steps")
+
+
+def part_rows(path: Path, phase: str = "train") -> tuple[list[tuple[int, float, int]], float]:
+    """A part's ``phase`` rows as (episode, wall s, env steps) in episode order, and its whole
+    wall time (the largest ``wall_s`` of any row; 0 for none): what :func:`part_cost` reads."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path, columns=list(PART_COLUMNS)).to_pydict()
+    wall = max((v for v in table["wall_s"] if v is not None), default=0.0)
+    rows = [
+        (e, w, s)
+        for p, e, w, s in zip(*(table[c] for c in PART_COLUMNS), strict=True)
+        if p == phase and w is not None
+    ]
+    return sorted(rows, key=lambda r: (r[0], r[1])), wall
+
+
+def part_cost(
     train_rows: list[tuple[int, float, int]], total_s: float, scale: float, learner: dict
 ) -> PartCost:
     """A learner part's :class:`PartCost` from its training rows (episode, wall s, env steps),
@@ -287,8 +306,6 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
     """One pass over the committed parts: each timed algorithm's reference cell (the first
     paper-recipe part: the cell the reproduction timed, a folder may also hold recipe runs) and
     the per-episode measured costs by recipe (module docstring)."""
-    import pyarrow.parquet as pq
-
     from uavsearch import results
 
     parts = sorted(reference_results.glob("algorithm=*/part-*.parquet"))
@@ -300,15 +317,8 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             algorithm = str(config["algorithm"])
             if algorithm in m.cell_s and algorithm not in m.reference and _paper_recipe(learner):
                 m.reference[algorithm] = config
-            columns = ["phase", "episode", "wall_s", "env_steps"]
-            table = pq.read_table(part, columns=columns).to_pydict()
-            wall = max(v for v in table["wall_s"] if v is not None)
-            phase = "train" if learner else "eval"  # a baseline: seconds per eval episode
-            rows = [
-                (e, w, s)
-                for p, e, w, s in zip(*(table[c] for c in columns), strict=True)
-                if p == phase and w is not None
-            ]
+            # a baseline: seconds per eval episode
+            rows, wall = part_rows(part, "train" if learner else "eval")
             if wall <= 0 or not rows or config.get("task", "uavsearch") != "uavsearch":
                 continue
             scale = str(config["scale"])
@@ -319,7 +329,7 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             if not learner:
                 m.recipe_cells.setdefault(key, []).append(PartCost(len(rows), wall / n))
                 continue
-            cost = _part_cost(rows, wall, gain / n, learner)
+            cost = part_cost(rows, wall, gain / n, learner)
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
             stack = RunConfig.model_validate(config).stack_key()
@@ -424,14 +434,26 @@ class Estimate:
     unmeasured_recipes: str = ""  # learners whose recipe has no committed cell (see module doc)
 
 
-def stack_seconds(stack: Sequence[RunConfig], m: Measurements, device: str = "cpu") -> float | None:
+def stack_seconds(
+    stack: Sequence[RunConfig], m: Measurements | None = None, device: str = "cpu"
+) -> float | None:
     """Estimated wall seconds of one stack trained as one trial (the sum of its cells' costs
-    over its stacking gain; no gain where none is measured); None when a cell's is unknown."""
-    times = [cell_seconds(cfg, m, device)[0] for cfg in stack]
-    if not times or any(t is None for t in times):
-        return None
-    gain = (stack_gain(stack, m) if device == "cpu" else None) or 1.0
-    return sum(t for t in times if t is not None) / gain
+    over its stacking gain; no gain where none is measured); None when a cell's is unknown.
+    ``m``: default the committed measurements (:func:`committed_measurements`)."""
+    return _stack_cost(stack, committed_measurements() if m is None else m, device)[0]
+
+
+def _stack_cost(
+    stack: Sequence[RunConfig], m: Measurements, device: str
+) -> tuple[float | None, list[str], bool]:
+    """(:func:`stack_seconds`, why each unknown cell is unknown, whether no stacking gain was
+    measured for it)."""
+    times = [cell_seconds(cfg, m, device) for cfg in stack]
+    whys = [why for t, why in times if t is None]
+    gain = stack_gain(stack, m) if device == "cpu" else None
+    if whys or not times:
+        return None, whys, gain is None
+    return sum(t for t, _ in times if t is not None) / (gain or 1.0), [], gain is None
 
 
 @functools.lru_cache(maxsize=1)
@@ -468,20 +490,14 @@ def estimate(
     for i, stack in enumerate(stacks):
         if not recipe_measured(stack[0], m, device):
             unmeasured.add(stack[0].algorithm)
-        times = [cell_seconds(cfg, m, device) for cfg in stack]
+        seconds, whys, gainless = _stack_cost(stack, m, device)
         copies = 1 if multiplicity is None else multiplicity[i]
         cells += len(stack) * copies
-        known = [t for t, _ in times if t is not None]
-        for t, why in times:
-            if t is None and why not in missing:
-                missing.append(why)
-        if len(known) < len(stack):
+        missing += [why for why in dict.fromkeys(whys) if why not in missing]
+        if seconds is None:
             continue
-        gain = stack_gain(stack, m) if device == "cpu" else None
-        if gain is None:  # no stacked measurement: the seeds' sum (no gain assumed)
-            gain = 1.0
+        if gainless:  # no stacked measurement: the seeds' sum (no gain assumed)
             no_gain.add((stack[0].algorithm, stack[0].scale))
-        seconds = sum(known) / gain
         known_cells += len(stack) * copies
         total += seconds * copies
         longest = max(longest, seconds)

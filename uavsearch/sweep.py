@@ -319,49 +319,63 @@ def fill_workers(
     out = [list(s) for s in stacks]
     if workers < 1:
         return out
-    costs: list[float] | None = None
-    if seconds is not None:
-        measured = [seconds(s) for s in out]
-        costs = [c for c in measured if c is not None]
-        costs = costs if len(costs) == len(out) else None
+    costs = [seconds(s) for s in out] if seconds is not None else []
+    if seconds is None or any(c is None for c in costs):
+        return _fill_by_seeds(out, workers)
+    return _split_by_cost(out, [c for c in costs if c is not None], workers, seconds)
+
+
+def _halves(stack: list[RunConfig]) -> list[list[RunConfig]]:
+    half = (len(stack) + 1) // 2
+    return [stack[:half], stack[half:]]
+
+
+def _fill_by_seeds(out: list[list[RunConfig]], workers: int) -> list[list[RunConfig]]:
+    """Costs unknown: halve the learner stack with the most seeds (baselines last) until the
+    stacks fill the workers."""
+    while len(out) < workers:
+        splittable = [i for i, s in enumerate(out) if len(s) > 1]
+        if not splittable:
+            break
+        i = max(splittable, key=lambda j: (not out[j][0].is_baseline, len(out[j])))
+        out[i : i + 1] = _halves(out[i])
+    return out
+
+
+def _split_by_cost(
+    out: list[list[RunConfig]],
+    costs: list[float],
+    workers: int,
+    seconds: Callable[[Sequence[RunConfig]], float | None],
+) -> list[list[RunConfig]]:
+    """:func:`fill_workers` with every stack's cost known (``costs[i]`` of ``out[i]``)."""
 
     def wall(times: list[float]) -> float:
-        return max(sum(times) / workers, max(times)) if times else 0.0
-
-    def halves(i: int) -> list[list[RunConfig]]:
-        half = (len(out[i]) + 1) // 2
-        return [out[i][:half], out[i][half:]]
+        return max(sum(times) / workers, max(times))
 
     while True:
         splittable = [i for i, s in enumerate(out) if len(s) > 1]
         if not splittable:
-            break
-        if costs is not None and seconds is not None:
-            if len(out) < workers:  # fill the workers: the costliest first
-                targets = [max(splittable, key=costs.__getitem__)]
-            else:  # every stack tied for the longest, or none can shorten the sweep
-                top = max(costs)
-                targets = [i for i, c in enumerate(costs) if c >= top * (1 - 1e-9)]
-                if any(len(out[i]) < 2 for i in targets):
-                    break
-            parts = {i: halves(i) for i in targets}
-            their = {i: [seconds(h) for h in parts[i]] for i in targets}
-            if all(c is not None for cs in their.values() for c in cs):
-                new_out: list[list[RunConfig]] = []
-                after: list[float] = []
-                for i, (stack, c) in enumerate(zip(out, costs, strict=True)):
-                    new_out += parts.get(i, [stack])
-                    after += [t for t in their[i] if t is not None] if i in parts else [c]
-                if len(out) >= workers and wall(after) >= wall(costs):
-                    break
-                out, costs = new_out, after
-                continue
-            costs = None  # a half's cost is unknown: fill the workers by seeds only
-        if len(out) >= workers:
-            break
-        i = max(splittable, key=lambda j: (not out[j][0].is_baseline, len(out[j])))
-        out[i : i + 1] = halves(i)
-    return out
+            return out
+        if len(out) < workers:  # fill the workers: the costliest first
+            targets = {max(splittable, key=costs.__getitem__)}
+        else:  # every stack tied for the longest, or none can shorten the sweep
+            top = max(costs)
+            targets = {i for i, c in enumerate(costs) if c >= top * (1 - 1e-9)}
+            if not targets <= set(splittable):
+                return out
+        new_out: list[list[RunConfig]] = []
+        after: list[float] = []
+        for i, (stack, c) in enumerate(zip(out, costs, strict=True)):
+            parts = _halves(stack) if i in targets else [stack]
+            their = [seconds(p) for p in parts] if i in targets else [c]
+            if any(t is None for t in their):  # a half's cost is unknown: by seeds only
+                return _fill_by_seeds(out, workers)
+            new_out += parts
+            after += [t for t in their if t is not None]
+        if len(out) >= workers and wall(after) >= wall(costs):
+            return out
+        out, costs = new_out, after
 
 
 def dry_run_text(
@@ -428,8 +442,7 @@ def cells_dry_run_lines(
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
         trials = len(stacks)
         if split:
-            m = cost.committed_measurements()
-            trials = len(fill_workers(stacks, cores, lambda s: cost.stack_seconds(s, m)))
+            trials = len(fill_workers(stacks, cores, cost.stack_seconds))
         if trials > len(stacks):
             lines[-1] += (
                 f" (split into {trials} trials on this machine's {cores} cores, 1 CPU each)"
@@ -674,10 +687,7 @@ def _run_ray(
         jobs = _jobs(pending, device)
         if device == "cpu":  # idle cores would wait for a few big stacks: split them
             workers = _trial_slots(ray.nodes(), cpus) or cluster_cpus // cpus
-            m = cost.committed_measurements()
-            jobs = fill_workers(
-                jobs, min(workers, max_concurrent or workers), lambda s: cost.stack_seconds(s, m)
-            )
+            jobs = fill_workers(jobs, min(workers, max_concurrent or workers), cost.stack_seconds)
         round_ = 0
         while jobs:
             failed = _tune_round(

@@ -21,13 +21,13 @@ Then the dry run's own estimate of each stack (``cost.estimate`` on the committe
 at 240 and 960 episodes, with the mean rule and the late rule, against the measured stacks.
 
     python docs/probes/cost_extrapolation.py
+
+``tests/test_sweep_cost.py`` asserts on :func:`predict` at 960 episodes.
 """
 
 import json
 from dataclasses import replace
 from pathlib import Path
-
-import pyarrow.parquet as pq
 
 from uavsearch import cost, results
 
@@ -47,32 +47,35 @@ def stack_update_ms() -> dict[str, float]:
     }
 
 
+def predict(
+    algorithm: str, budgets: tuple[int, ...] = POINTS
+) -> list[tuple[int, float, float, float]]:
+    """Per budget: (budget, measured stack wall s, mean-rule s, late-rule s), each from the
+    latest of the stack's 5 seeds, the rules from each part cut at ``CUT`` episodes."""
+    update_ms = stack_update_ms()[algorithm]
+    parts = sorted((FOLDER / f"algorithm={algorithm}").glob("part-*.parquet"))
+    assert len(parts) == STACK, f"{algorithm}: {len(parts)} parts"
+    runs = []
+    for part in parts:
+        rows, _ = cost.part_rows(part)
+        learner = results.read_metadata(part)["config"]["learner"]
+        runs.append((rows, cost.part_cost(rows[:CUT], rows[CUT - 1][1], 1.0, learner)))
+    return [
+        (
+            budget,
+            max(rows[budget - 1][1] for rows, _ in runs),
+            max(cut.per_episode * budget for _, cut in runs),
+            max(cut.seconds(budget, update_ms) for _, cut in runs),
+        )
+        for budget in budgets
+    ]
+
+
 def main() -> None:
-    update_ms = stack_update_ms()
     print(f"stack wall time (min) at each budget, predicted from its first {CUT} episodes")
     print("learner     budget  measured   mean (x low)   late (x low)")
     for algorithm in LEARNERS:
-        parts = sorted((FOLDER / f"algorithm={algorithm}").glob("part-*.parquet"))
-        train = []
-        for part in parts:
-            learner = results.read_metadata(part)["config"]["learner"]
-            table = pq.read_table(part, columns=["phase", "episode", "wall_s", "env_steps"])
-            frame = table.to_pandas()
-            train.append((frame[frame.phase == "train"].set_index("episode"), learner))
-        assert len(train) == STACK, f"{algorithm}: {len(train)} parts"
-        cut = [
-            cost._part_cost(
-                [(e, r.wall_s, r.env_steps) for e, r in rows.loc[: CUT - 1].iterrows()],
-                max(rows.loc[: CUT - 1].wall_s),
-                1.0,
-                learner,
-            )
-            for rows, learner in train
-        ]
-        for budget in POINTS:
-            measured = max(rows.loc[budget - 1].wall_s for rows, _ in train)
-            mean = max(c.per_episode * budget for c in cut)
-            late = max(c.seconds(budget, update_ms[algorithm]) for c in cut)
+        for budget, measured, mean, late in predict(algorithm):
             print(
                 f"{algorithm:11s} {budget:6d}  {measured / 60:8.1f}   {mean / 60:6.1f} "
                 f"({measured / mean:.2f}x)  {late / 60:6.1f} ({measured / late:.2f}x)"
@@ -108,15 +111,7 @@ def dry_run() -> None:
     print("\ndry-run estimate of each 5-seed stack (min) against the measured stack")
     print("learner     est 240  meas 240 (x)   est 960 mean (x)   est 960 late (x)   meas 960")
     for algorithm in LEARNERS:
-        parts = sorted((FOLDER / f"algorithm={algorithm}").glob("part-*.parquet"))
-        frames = [
-            pq.read_table(p, columns=["phase", "episode", "wall_s"]).to_pandas() for p in parts
-        ]
-        measured = {
-            b: max(f[(f.phase == "train") & (f.episode == b - 1)].wall_s.iloc[0] for f in frames)
-            for b in (CUT, 960)
-        }
-
+        measured = {b: wall for b, wall, _, _ in predict(algorithm, (CUT, 960))}
         e240, mean960, late960 = (
             estimate(m, algorithm, b, late) for b, late in ((CUT, True), (960, False), (960, True))
         )
