@@ -1,5 +1,6 @@
 """A two-node Ray cluster on this machine: a head started by the test, a second node joined
-with ``ray start --address``; ``uavsearch sweep --address`` places stacks of seeds on both."""
+with ``ray start --address``; ``uavsearch sweep --address`` splits one cell's stack of seeds to
+fill the cluster's two trial slots and places the halves on both nodes."""
 
 from __future__ import annotations
 
@@ -15,16 +16,16 @@ from test_sweep import _free_port, _kill_group, _pythonpath_env, _spec, _table
 
 from uavsearch import results, sweep
 
-# 24 episodes: a stack runs ~15 s, longer than a trial actor takes to start on the second node
+# One cell of 4 seeds: one stack, split into two of 2 seeds for the two 1-CPU nodes
+# (sweep.fill_workers). 24 episodes: a stack runs ~15 s, longer than a trial actor takes to start on the second node
 # under load (with 12, ~4 s, Tune sometimes ran the second stack on the head's reused actor)
 SPEC = """
 name = "two_nodes"
 algorithms = ["ma_sd3"]
-seeds = 2
+seeds = 4
 [scenario]
 pairs = 2
-[grid]
-detection_accuracy = [0.3, 0.6]
+detection_accuracy = 0.3
 [scales.smoke]
 run.budget = 24
 run.eval_every = 6
@@ -104,7 +105,11 @@ def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
     metas = [results.read_metadata(p)["cell_meta"] for p in parts]
     assert len(parts) == 4
     assert len({m["ray_node_id"] for m in metas}) == 2, metas  # trials ran on both nodes
-    assert sorted(tuple(m["stack_seeds"]) for m in metas) == [(0, 1)] * 4  # 2 stacks of 2 seeds
+    stacks = {tuple(m["stack_seeds"]): set() for m in metas}
+    for m in metas:
+        stacks[tuple(m["stack_seeds"])].add(m["ray_node_id"])
+    assert sorted(stacks) == [(0, 1), (2, 3)], metas  # the cell's 4 seeds split in two stacks
+    assert all(len(nodes) == 1 for nodes in stacks.values()), metas  # each stack one trial
     reference = tmp_path / "serial"
     summary = sweep.run_sweep(spec, "smoke", reference, backend="serial", progress=False)
     assert summary.ok
