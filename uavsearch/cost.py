@@ -25,7 +25,9 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
 
 (the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters; the cost
 of a learner cell is taken to scale with its updates: a quick update costs ~10 ms against
-~0.5 ms of env step).
+~0.5 ms of env step). Under a ``min_env_steps`` floor, ``budget`` is the training episodes the
+floor takes, read off the cumulative env steps of committed parts of the same recipe
+(:meth:`PartCost.episodes_for`).
 
 A learning recipe changes the cost per episode (recipe v3's episodes run ~60-90 slots against
 the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
@@ -97,10 +99,31 @@ class PartCost:
     update_every: int = 1
     #: alone-equivalent seconds at the end of each training episode (empty: not kept)
     curve: tuple[float, ...] = ()
+    #: cumulative env steps at the end of each training episode (empty: not kept)
+    step_curve: tuple[int, ...] = ()
 
     @property
     def per_episode(self) -> float:
         return self.total_s / self.episodes
+
+    def episodes_for(self, budget: int, min_env_steps: int | None = None) -> int:
+        """Training episodes a run of this part's cell takes: ``budget``, or under a floor of
+        env steps the first episode from ``budget`` on whose cumulative steps reach it (read
+        off the part's steps; beyond them at its late steps per episode, else its mean)."""
+        if min_env_steps is None or self.episodes < 1:
+            return budget
+        curve = self.step_curve
+        if len(curve) == self.episodes:
+            hit = (e for e in range(budget, self.episodes + 1) if curve[e - 1] >= min_env_steps)
+            reached = next(hit, None)
+            if reached is not None:
+                return reached
+        rate = self.late_steps if self.late_steps > 0 else self.steps / self.episodes
+        if rate <= 0:
+            return budget
+        if self.steps >= min_env_steps:  # no curve: the mean rate from the start
+            return max(budget, math.ceil(min_env_steps / rate))
+        return max(budget, self.episodes + math.ceil((min_env_steps - self.steps) / rate))
 
     def seconds(self, budget: int, update_ms: float | None = None) -> float:
         """Alone-equivalent seconds of ``budget`` training episodes of this part's cell.
@@ -158,11 +181,22 @@ def part_cost(
     late = (wall_end - wall_half) * scale / (episodes - half)
     late_steps = (steps - int(steps_half or 0)) / (episodes - half)
     curve = tuple(w * scale for _, w, _ in rows)
+    step_curve = tuple(int(s or 0) for _, _, s in rows)
     one_per_episode = [e for e, _, _ in rows] == list(range(rows[0][0], rows[0][0] + episodes))
     if not one_per_episode or any(b < a for a, b in zip(curve, curve[1:], strict=False)):
         curve = ()  # not one cumulative clock, an episode each: the mean instead
+    if not one_per_episode or any(b < a for a, b in zip(step_curve, step_curve[1:], strict=False)):
+        step_curve = ()
     return PartCost(
-        episodes, total_s * scale, max(0.0, late), steps, late_steps, warmup, every, curve
+        episodes,
+        total_s * scale,
+        max(0.0, late),
+        steps,
+        late_steps,
+        warmup,
+        every,
+        curve,
+        step_curve,
     )
 
 
@@ -383,13 +417,23 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         factor = m.calibration.get(key, 1.0)
         u = m.recipe_update_ms.get((a, cfg.scale), m.update_ms.get((a, cfg.scale, "cpu")))
         same_cell = m.same_cell_costs.get(cfg.stack_key())
+        floor = cfg.min_env_steps
         if same_cell:  # this cell committed (other seeds, or this one): its own episodes
-            return _median([p.seconds(cfg.budget, u) for p in same_cell]) * factor, ""
+            costs = [p.seconds(p.episodes_for(cfg.budget, floor), u) for p in same_cell]
+            return _median(costs) * factor, ""
         every = cfg.learner.update_every
-        costs = [p.seconds(cfg.budget, u) * p.update_every / every for p in own]
+        costs = [
+            p.seconds(p.episodes_for(cfg.budget, floor), u) * p.update_every / every for p in own
+        ]
         return _median(costs) * factor, ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
+    episodes = cfg.budget
+    if cfg.min_env_steps is not None:  # the episodes the floor takes, from this recipe's parts
+        parts = m.recipe_cells.get(_recipe_key(cfg))
+        if not parts:
+            return None, f"no committed part of {a}'s recipe to cost min_env_steps from"
+        episodes = int(_median([p.episodes_for(cfg.budget, cfg.min_env_steps) for p in parts]))
     ref_scale = str(ref.get("scale", "quick"))
     ref_every = int((ref.get("learner") or {}).get("update_every", 1))
     ratio = ref_every / cfg.learner.update_every
@@ -400,7 +444,7 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
             missing = (a, cfg.scale, device) if mine is None else (a, ref_scale, "cpu")
             return None, _MissingUpdate(*missing)
         ratio *= mine / theirs
-    return base * cfg.budget / int(ref["budget"]) * ratio, ""
+    return base * episodes / int(ref["budget"]) * ratio, ""
 
 
 class _MissingUpdate(str):

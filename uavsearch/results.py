@@ -322,7 +322,8 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
     Finished means: the episode part reads back in full with this version's schema, its
     metadata names this cell, kind and algorithm, its rows carry this cell id, its row counts
     equal the ones recorded at write time, a uavsearch run has the rows its RunConfig implies
-    (``budget`` train rows for a learner, ``eval_episodes`` per evaluation), and every side part
+    (:func:`expected_episode_rows`: ``budget`` train rows for a learner, or as many as its
+    ``min_env_steps`` floor took, ``eval_episodes`` per evaluation), and every side part
     the metadata lists (or that exists) reads back complete too.
     """
     root = Path(dataset_dir)
@@ -333,9 +334,11 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
             return f"{part}: {len(table)} episode rows, {rows['episodes']} were written"
         if set(table.column("cell_id").to_pylist()) != {cell_id}:
             return f"{part}: rows of another cell"
-        expected = expected_episode_rows(meta.get("config") or {})
+        phases = table.column("phase").to_pylist()
+        columns = (table.column(c).to_pylist() for c in ("episode", "env_steps"))
+        train = sorted((e, s) for p, e, s in zip(phases, *columns, strict=True) if p == "train")
+        expected = expected_episode_rows(meta.get("config") or {}, [s for _, s in train])
         if expected is not None:
-            phases = table.column("phase").to_pylist()
             got = (phases.count("train"), phases.count("eval"))
             if got != expected:
                 return (
@@ -357,13 +360,19 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
     return None
 
 
-def expected_episode_rows(config: Mapping[str, Any]) -> tuple[int, int] | None:
+def expected_episode_rows(
+    config: Mapping[str, Any], train_env_steps: Sequence[int] | None = None
+) -> tuple[int, int] | None:
     """(train rows, eval rows) a uavsearch RunConfig (as JSON) implies, None if not knowable.
 
     The schedule of ``train.run``: one evaluation before training, one every ``eval_every``
-    training episodes and one at the end (``budget`` not a multiple of ``eval_every``), each of
-    ``eval_episodes`` episodes; a learner adds one train row per training episode, a baseline
-    none. Gymnasium tasks count env steps, so their episode count is not knowable.
+    training episodes and one at the end (the last episode not a multiple of ``eval_every``),
+    each of ``eval_episodes`` episodes; a learner adds one train row per training episode, a
+    baseline none. The run ends after ``budget`` episodes or, with ``min_env_steps``, at the
+    first episode from there whose cumulative env steps reach the floor: that needs
+    ``train_env_steps`` (the train rows' ``env_steps`` in episode order; a floor the rows never
+    reach implies one episode more than they hold). Gymnasium tasks count env steps, so their
+    episode count is not knowable.
     """
     try:
         if config.get("task", "uavsearch") != "uavsearch":
@@ -371,12 +380,23 @@ def expected_episode_rows(config: Mapping[str, Any]) -> tuple[int, int] | None:
         budget, every = int(config["budget"]), int(config["eval_every"])
         per_eval = int(config["eval_episodes"])
         learner = config.get("learner")
+        floor = config.get("min_env_steps")
+        floor = None if floor is None or learner is None else int(floor)
     except (KeyError, TypeError, ValueError):
         return None
     if budget < 1 or every < 1:
         return None
-    evaluations = 1 + budget // every + (1 if budget % every else 0)
-    return (budget if learner is not None else 0, evaluations * per_eval)
+    episodes = budget
+    if floor is not None:
+        if train_env_steps is None:
+            return None
+        steps = list(train_env_steps)
+        episodes = next(
+            (e for e in range(budget, len(steps) + 1) if steps[e - 1] >= floor),
+            max(budget, len(steps) + 1),
+        )
+    evaluations = 1 + episodes // every + (1 if episodes % every else 0)
+    return (episodes if learner is not None else 0, evaluations * per_eval)
 
 
 def move_damaged(dataset_dir: str | os.PathLike[str], damaged: Mapping[str, str]) -> Path | None:

@@ -14,6 +14,7 @@ A spec names the algorithms, the fixed scenario values, the grid axes and one se
     seeds = 1
     grid.detection_accuracy = [0.3, 0.6]
     run.budget = 2                   # training episodes
+    run.min_env_steps = 500          # optional: train on past budget until this many env steps
 
 A cell is one ``uavsearch.train.RunConfig`` (algorithm x grid point x seed). By default its run
 budget is ``uavsearch.train.SCALES[scale]`` (via ``RunConfig.from_scale``), so a cell shared by
@@ -55,7 +56,13 @@ ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS
 #: Learners with a softmax_beta: the only ones a softmax_beta axis may cross.
 SD3_ALGORITHMS: tuple[str, ...] = tuple(a for a in ENV_ALGORITHMS if a in SD3_FAMILY)
 #: RunConfig budget settings a scale section may override (``run.<name>``).
-RUN_OVERRIDES: tuple[str, ...] = ("budget", "eval_every", "eval_episodes", "checkpoint_every")
+RUN_OVERRIDES: tuple[str, ...] = (
+    "budget",
+    "min_env_steps",
+    "eval_every",
+    "eval_episodes",
+    "checkpoint_every",
+)
 #: Grid axes: three ScenarioConfig fields and one LearnerConfig field.
 SCENARIO_AXES: tuple[str, ...] = ("detection_accuracy", "pairs", "jammer_power_w")
 LEARNER_AXES: tuple[str, ...] = ("softmax_beta",)
@@ -84,7 +91,10 @@ class ScaleSection(BaseModel):
     )
     run: dict[str, StrictInt] = Field(
         default_factory=dict,
-        description="RunConfig budget overrides: budget (episodes), eval_every, eval_episodes",
+        description=(
+            "RunConfig budget overrides: budget (episodes), min_env_steps (a floor of training "
+            "env steps, learners only), eval_every, eval_episodes, checkpoint_every"
+        ),
     )
 
 
@@ -209,6 +219,7 @@ class SweepSpec(BaseModel):
                 recipe=self.recipe,
                 tuned=self.tuned,
                 budget=section.run.get("budget"),
+                min_env_steps=section.run.get("min_env_steps"),
                 eval_every=section.run.get("eval_every"),
                 eval_episodes=section.run.get("eval_episodes"),
                 checkpoint_every=section.run.get("checkpoint_every"),

@@ -83,8 +83,16 @@ class _Seed(_train._Loop):
         self.resumed_from: int | None = None
 
     @property
+    def budget_spent(self) -> bool:
+        """Its ``budget`` episodes trained (and its ``min_env_steps`` taken, with a floor): asked
+        at the end of one of its episodes only (in lockstep with the stack, a seed may pass the
+        floor mid-episode and must finish that episode)."""
+        return self.cfg.budget_spent(self.train_episodes_done, self.env_steps)
+
+    @property
     def training(self) -> bool:
-        return not self.finished and self.train_episodes_done < self.cfg.budget
+        """Until :meth:`_Stack._episodes_ended` finds its budget spent (or its checkpoint did)."""
+        return not self.finished
 
     def add_losses(self, stats: dict[str, float]) -> None:
         for kind, pattern in (("critic", _CRITIC_KEY), ("actor", _ACTOR_KEY)):
@@ -283,19 +291,16 @@ class _Stack:
 
     def _episodes_ended(self, ended: list[_Seed], progress, on_seed_done) -> None:
         """Schedule after a training episode of each seed in ``ended``: eval, checkpoint, report."""
-        due = []
-        for seed in ended:
-            done, cfg = seed.train_episodes_done, seed.cfg
-            if done % cfg.eval_every == 0 or done == cfg.budget:
-                due.append(seed)
+        due = [s for s in ended if s.train_episodes_done % s.cfg.eval_every == 0 or s.budget_spent]
         self._evaluate(due)
         for seed in ended:
             done, cfg = seed.train_episodes_done, seed.cfg
-            last = done == cfg.budget
+            last = seed.budget_spent
             seed.finished = last
             if done % cfg.checkpoint_every == 0 or last:
                 self._save(seed)
-            seed._progress(progress, done, cfg.budget)
+            # past ``budget`` (a floor of env steps not yet reached) one more episode is due
+            seed._progress(progress, done, max(cfg.budget, done + (not last)))
             if last and on_seed_done is not None:
                 on_seed_done(seed.result())
 
@@ -364,7 +369,7 @@ class _Stack:
         env = self._eval_env(len(group))
         eval_seeds = _train.eval_seeds(e)
         obs, state = env.reset(eval_seeds * len(group))
-        record = [seed.train_episodes_done == seed.cfg.budget for seed in group]
+        record = [seed.budget_spent for seed in group]
         first_rows = [j * e for j in range(len(group))]
         trajectories: list[list[list[dict[str, Any]]]] = [
             [seed._snapshot_rows(env, first_rows[j], 0, eval_seeds[0])] if record[j] else []

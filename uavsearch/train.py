@@ -162,8 +162,12 @@ class RunConfig(BaseModel):
     """One run: algorithm, task, scenario, learner settings, seed and budget.
 
     ``budget`` is training episodes for ``task="uavsearch"`` and total training env steps for
-    ``gym:<id>`` tasks; ``eval_every`` is in the same unit. Baselines carry no learner
-    (``learner`` is dropped), Gymnasium tasks no scenario. ``checkpoint_every`` does not change
+    ``gym:<id>`` tasks; ``eval_every`` is in the same unit. ``min_env_steps`` (uavsearch
+    learners; None: off) is a floor on the training env steps: after ``budget`` episodes a run
+    keeps training whole episodes until it has taken that many steps (:meth:`budget_spent`), so
+    a learner whose episodes end early still gets the env interactions of the others; the
+    evaluations stay every ``eval_every`` episodes and once at the run's end. Baselines carry
+    no learner and no floor (both are dropped), Gymnasium tasks no scenario. ``checkpoint_every`` does not change
     results; ``device`` does (CUDA generators are Philox, CPU ones mt19937) but is left out of
     :meth:`cell_id` so that cells finished on one device are not recomputed on another: every
     part records the device that ran it (``cell_meta.device``).
@@ -178,6 +182,7 @@ class RunConfig(BaseModel):
     scale: Literal["smoke", "quick", "paper"] = "quick"
     seed: int = Field(0, ge=0, le=2**31 - 1)
     budget: int = Field(ge=1, le=10**9)
+    min_env_steps: int | None = Field(None, ge=1, le=10**9)
     eval_every: int = Field(ge=1, le=10**9)
     eval_episodes: int = Field(ge=1, le=10_000)
     checkpoint_every: int = Field(10, ge=1, le=10**9)
@@ -196,6 +201,7 @@ class RunConfig(BaseModel):
             data["scenario"] = None  # a Gymnasium task has no uavsearch scenario
         if algorithm in BASELINES:
             data["learner"] = None  # baselines have no learner settings
+            data["min_env_steps"] = None  # nor training steps
         elif algorithm in ENV_LEARNERS + GYM_LEARNERS and data.get("learner") is None:
             data["learner"] = LearnerConfig.from_scale(data.get("scale", "quick"))
         return data
@@ -218,7 +224,17 @@ class RunConfig(BaseModel):
             )
         if self.device not in DEVICES:
             raise ValueError(f"device: must be one of {', '.join(DEVICES)}, got {self.device!r}")
+        if self.min_env_steps is not None and self.task != "uavsearch":
+            raise ValueError(
+                "min_env_steps: applies to task 'uavsearch' only (a gym budget is in env steps)"
+            )
         return self
+
+    def budget_spent(self, episodes: int, env_steps: int) -> bool:
+        """Whether a run that has trained ``episodes`` episodes of ``env_steps`` steps in all is
+        done: ``budget`` episodes and, with a floor, ``min_env_steps`` steps (uavsearch)."""
+        floor = self.min_env_steps
+        return episodes >= self.budget and (floor is None or env_steps >= floor)
 
     @property
     def is_gym(self) -> bool:
@@ -255,6 +271,8 @@ class RunConfig(BaseModel):
 
     def _identity(self, exclude: set[str]) -> dict[str, Any]:
         payload = self.model_dump(mode="json", exclude=exclude)
+        if self.min_env_steps is None:  # cells from before the floor keep their ids
+            payload.pop("min_env_steps", None)
         if self.learner is not None:
             payload["learner"] = _learner_identity(self.learner)
         return payload
@@ -269,6 +287,7 @@ class RunConfig(BaseModel):
         *,
         preset: str = "paper",
         budget: int | None = None,
+        min_env_steps: int | None = None,
         eval_every: int | None = None,
         eval_episodes: int | None = None,
         checkpoint_every: int | None = None,
@@ -355,6 +374,7 @@ class RunConfig(BaseModel):
             "scale": scale,
             "seed": seed,
             "budget": default_budget if budget is None else budget,
+            "min_env_steps": min_env_steps,
             "eval_every": default_eval_every if eval_every is None else eval_every,
             "eval_episodes": default_eval_episodes if eval_episodes is None else eval_episodes,
             "checkpoint_every": (

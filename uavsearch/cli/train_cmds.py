@@ -45,6 +45,12 @@ def train(
     steps: int | None = typer.Option(
         None, "--steps", help="Training env steps (gym tasks; default: the scale's)."
     ),
+    min_env_steps: int | None = typer.Option(
+        None,
+        "--min-env-steps",
+        help="Floor of training env steps: past --episodes, train whole episodes until this "
+        "many steps (task uavsearch, learners only; default: none).",
+    ),
     eval_every: int | None = typer.Option(
         None, "--eval-every", help="Episodes (gym: steps) between evaluations."
     ),
@@ -114,6 +120,7 @@ def train(
             scale=scale,
             episodes=episodes,
             steps=steps,
+            min_env_steps=min_env_steps,
             eval_every=eval_every,
             eval_episodes=eval_episodes,
             device=device,
@@ -168,7 +175,7 @@ def train(
             return
         typer.echo(
             f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
-            f"{cfg.budget} {'steps' if cfg.is_gym else 'episodes'}, cell {cfg.cell_id()}",
+            f"{_budget_text(cfg)}, cell {cfg.cell_id()}",
             err=True,
         )
         try:
@@ -231,6 +238,14 @@ def parse_seeds(text: str) -> list[int]:
     return sorted(seeds)
 
 
+def _budget_text(cfg: Any) -> str:
+    """'240 episodes', '20000 steps' (gym) or '240 episodes and >= 16728 env steps'."""
+    text = f"{cfg.budget} {'steps' if cfg.is_gym else 'episodes'}"
+    if cfg.min_env_steps is not None:
+        text += f" and >= {cfg.min_env_steps} env steps"
+    return text
+
+
 def _train_stack(
     cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool, ran_on: str
 ):
@@ -243,8 +258,7 @@ def _train_stack(
     cfg = cfgs[0]
     typer.echo(
         f"{cfg.algorithm} on {cfg.task}, seeds {', '.join(str(c.seed) for c in cfgs)} "
-        f"(one stack), scale {cfg.scale}: {cfg.budget} "
-        f"{'steps' if cfg.is_gym else 'episodes'} each",
+        f"(one stack), scale {cfg.scale}: {_budget_text(cfg)} each",
         err=True,
     )
     written: list[int] = []
@@ -369,6 +383,7 @@ def _build_config(
     eval_episodes: int | None,
     device: str,
     preset: str,
+    min_env_steps: int | None = None,
     pairs: int | None,
     detection_accuracy: float | None,
     jammer_power_w: float | None,
@@ -388,6 +403,17 @@ def _build_config(
     budget = steps if gym else episodes
     if budget is not None and budget < 1:
         raise UserInputError("steps" if gym else "episodes", f"must be >= 1, got {budget}")
+    if min_env_steps is not None:
+        if gym:
+            raise UserInputError(
+                "min-env-steps", "gym tasks are budgeted in env steps; use --steps"
+            )
+        if algo in train.BASELINES:
+            raise UserInputError(
+                "min-env-steps", "applies to learners only (a baseline does not train)"
+            )
+        if min_env_steps < 1:
+            raise UserInputError("min-env-steps", f"must be >= 1, got {min_env_steps}")
     if eval_every is not None and eval_every < 1:
         raise UserInputError("eval-every", f"must be >= 1, got {eval_every}")
     if eval_episodes is not None and eval_episodes < 1:
@@ -432,6 +458,7 @@ def _build_config(
             task,
             preset=preset,
             budget=budget,
+            min_env_steps=min_env_steps,
             eval_every=eval_every,
             eval_episodes=eval_episodes,
             device=device,
@@ -556,7 +583,8 @@ class _ProgressBar:
             f"train {short} {_fmt(p.last_train)}  eval {short} {_fmt(p.last_eval)}  "
             f"{p.steps_per_s:.0f} steps/s"
         )
-        self._progress.update(self._tasks[p.seed], completed=p.done, metrics=metrics)
+        # a min_env_steps floor moves the total past the episode budget, one episode at a time
+        self._progress.update(self._tasks[p.seed], completed=p.done, total=p.total, metrics=metrics)
 
     def _plain_line(self, p: Any) -> None:
         tenth = self.PLAIN_LINES * p.done // max(p.total, 1)
