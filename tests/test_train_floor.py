@@ -8,6 +8,7 @@ the results check counts the rows the floor took, and the cost model costs the e
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -201,3 +202,31 @@ def test_the_dry_run_costs_a_floor_from_the_committed_parts():
         pytest.skip(f"no committed cost: {why}")
     assert more is not None, why_more
     assert more > 3 * base  # its ~7-step episodes: ~9x the episodes, updates past warm-up
+
+
+def test_a_floor_sweep_and_its_convergence_figure(tmp_path: Path):
+    """Serial sweep of a spec with run.min_env_steps, then the figure: every cell finished (the
+    results check counts the floor's episodes), and the caption says the runs end apart."""
+    from uavsearch import figures, sweep
+    from uavsearch.spec import load_spec
+
+    path = tmp_path / "sweeps" / "convergence.toml"
+    path.parent.mkdir()
+    path.write_text(
+        'name = "convergence"\nalgorithms = ["ma_td3", "greedy"]\nseeds = 3\n'
+        "[scenario]\npairs = 2\n[scales.smoke]\nrun.budget = 4\nrun.min_env_steps = 60\n"
+        "run.eval_every = 2\nrun.eval_episodes = 2\n"
+    )
+    root = tmp_path / "res"
+    summary = sweep.run_sweep(load_spec(path), "smoke", root, backend="serial", progress=False)
+    assert summary.ok
+    assert len(results.scan(root).finished) == 6 and not results.scan(root).damaged
+    again = sweep.run_sweep(load_spec(path), "smoke", root, backend="serial", progress=False)
+    assert again.ok  # nothing recomputed: the floor's parts read back as finished
+    fig = figures.render("convergence", root, tmp_path / "figs", path, "smoke")
+    ends = fig.data["final_episodes"]["ma_td3"]
+    assert ends[0] >= 4 and ends[1] > 4
+    table = results.load(root)
+    train_steps = table[table["phase"] == "train"].groupby("seed")["env_steps"].max()
+    assert (train_steps >= 60).all()
+    assert "a floor of training env steps" in json.loads(fig.manifest.read_text())["caption"]

@@ -551,8 +551,15 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
             }
         )
     eval_episodes = per_point.groupby("algorithm")["episodes"].max().to_dict()
+    ends = evals[evals["algorithm"].isin(learners)].groupby(["algorithm", "seed"])
+    last = ends["train_episodes_done"].max().groupby("algorithm").agg(["min", "max"])
     return {
         "figure": "convergence",
+        # training episodes at each learner's runs' ends: one value unless a floor of env
+        # steps (RunConfig.min_env_steps) ended its seeds at different episodes
+        "final_episodes": {
+            str(a): [int(r["min"]), int(r["max"])] for a, r in last.to_dict("index").items()
+        },
         "x_axis": "train_episodes_done",
         "fixed": {k: _plain(v) for k, v in fixed.items()},
         "series": [_series(table, "train_episodes_done", a) for a in learners],
@@ -728,6 +735,17 @@ def caption_for(data: dict[str, Any]) -> str:
             "evaluation); dotted: analytic lower bound (env_model §5, zero delay: one cell per "
             "pair per slot, at most 180 slots); dash-dot: " + TIGHT_BOUND_TEXT
         )
+        ends = data.get("final_episodes", {})
+        if len({tuple(v) for v in ends.values()}) > 1 or any(lo != hi for lo, hi in ends.values()):
+            labels = {s["algorithm"]: s["label"] for s in data["series"]}
+            spans = [
+                f"{labels.get(a, a)} {lo}" if lo == hi else f"{labels.get(a, a)} {lo}-{hi}"
+                for a, (lo, hi) in ends.items()
+            ]
+            what += (
+                "; the runs end after different numbers of training episodes (a floor of "
+                f"training env steps: {', '.join(spans)}), so the last points hold fewer seeds"
+            )
     else:
         done = data["train_episodes_done"]
         what = (
