@@ -350,7 +350,45 @@ BAD_SPECS = [
         ["(0, 1)"],
     ),
     ("unknown run key", TINY + "run.episodes = 3\n", "scales.smoke.run.episodes", ["budget"]),
-    ("zero budget", TINY + "run.budget = 0\n", "scales.smoke.run.budget", [">= 1"]),
+    ("zero budget", TINY + "run.budget = 0\n", "scales.smoke.run.budget", ["1..1,000,000,000"]),
+    (
+        "budget above RunConfig's bound",  # was only caught building cells, with no file key
+        TINY + "run.budget = 99999999999\n",
+        "scales.smoke.run.budget",
+        ["1..1,000,000,000", "99999999999"],
+    ),
+    (
+        "env-step floor without a learner",
+        TINY.replace('["ma_sd3", "greedy"]', '["greedy"]') + "run.min_env_steps = 50\n",
+        "scales.smoke.run.min_env_steps",
+        ["learners only"],
+    ),
+    # scenario values exactly as typed: pydantic read `true` as K = 1, "2" and 2.0 as 2
+    (
+        "pairs a switch",
+        TINY.replace("pairs = 2", "pairs = true"),
+        "scenario.pairs",
+        ["integer", "true"],
+    ),
+    (
+        "pairs a string",
+        TINY.replace("pairs = 2", 'pairs = "2"'),
+        "scenario.pairs",
+        ["integer", '"2"'],
+    ),
+    (
+        "pairs a float",
+        TINY.replace("pairs = 2", "pairs = 2.0"),
+        "scenario.pairs",
+        ["integer", "2.0"],
+    ),
+    (
+        "switch given a number",
+        TINY.replace("pairs = 2", "observe_interference = 1"),
+        "scenario.observe_interference",
+        ["true or false"],
+    ),
+    ("tuned not a switch", 'tuned = "yes"\n' + TINY, "tuned", ["boolean"]),
     ("unknown preset", 'preset = "fancy"\n' + TINY, "preset", ["paper", "extended"]),
     (
         "missing algorithms",

@@ -49,7 +49,7 @@ class LearnerConfig(BaseModel):
     (``policy_delay`` is TD3 only; ``softmax_*`` and ``importance_sampling`` are SD3 only).
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     hidden_sizes: tuple[int, ...] = Field(
         (64, 64, 64), description="hidden layer widths of actors and critics (paper: 3 layers)"

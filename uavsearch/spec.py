@@ -40,12 +40,14 @@ from pydantic import (
     ConfigDict,
     Field,
     PrivateAttr,
+    StrictBool,
     StrictFloat,
     StrictInt,
     ValidationError,
     field_validator,
 )
 
+from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import UserInputError
 from uavsearch.learner_config import LearnerConfig
@@ -109,7 +111,7 @@ class SweepSpec(BaseModel):
     recipe: str | None = Field(
         None, description="learning recipe of the learners (learner_config.RECIPES; None: paper)"
     )
-    tuned: bool = Field(
+    tuned: StrictBool = Field(
         False,
         description="apply the committed `uavsearch tune` settings of the recipe (learners only)",
     )
@@ -305,6 +307,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
                 f"scenario.{name}",
                 f"unknown scenario field; allowed: {', '.join(ScenarioConfig.model_fields)}",
             )
+    _check_scenario_types(spec.scenario, bad)
     try:
         ScenarioConfig.from_preset(spec.preset, **spec.scenario)
     except UserInputError as exc:
@@ -325,6 +328,10 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
                 bad(f"{where}.grid.{axis}", f"not an axis of this spec; allowed: {allowed}")
         _check_axes(section.grid, f"{where}.grid", bad)
         _check_run_overrides(section.run, f"{where}.run", bad)
+        if "min_env_steps" in section.run and all(
+            a in BASELINES for a in spec.algorithms_for(scale)
+        ):
+            bad(f"{where}.run.min_env_steps", "applies to learners only (baselines do not train)")
         grid = spec.grid_for(scale)
         if "softmax_beta" in grid:
             others = [a for a in spec.algorithms_for(scale) if a not in SD3_ALGORITHMS]
@@ -374,12 +381,36 @@ def _check_axes(grid: dict[str, list[Any]], key: str, bad: Bad) -> None:
             bad(f"{key}.{axis}", f"lists a value twice: {values}")
 
 
+def _check_scenario_types(scenario: dict[str, Any], bad: Bad) -> None:
+    """Numbers and switches exactly as typed: ``pairs = true`` (pydantic: 1), ``pairs = "4"``
+    or ``pairs = 4.0`` would build a cell the spec did not say, or a second spec hash for one."""
+    for name, value in scenario.items():
+        kind = ScenarioConfig.model_fields[name].annotation
+        if kind is int:
+            ok, what = isinstance(value, int) and not isinstance(value, bool), "an integer"
+        elif kind is float:
+            ok, what = isinstance(value, int | float) and not isinstance(value, bool), "a number"
+        elif kind is bool:
+            ok, what = isinstance(value, bool), "true or false"
+        else:  # choices and coordinates: ScenarioConfig's own validation
+            continue
+        if not ok:
+            bad(f"scenario.{name}", f"must be {what}, got {json.dumps(value)}")
+
+
 def _check_run_overrides(run: dict[str, int], key: str, bad: Bad) -> None:
     for name, value in run.items():
         if name not in RUN_OVERRIDES:
             bad(f"{key}.{name}", f"unknown run setting; allowed: {', '.join(RUN_OVERRIDES)}")
-        if value < 1:
-            bad(f"{key}.{name}", f"must be an integer >= 1, got {value}")
+        most = _run_field_max(name)
+        if not 1 <= value <= most:
+            bad(f"{key}.{name}", f"must be an integer in 1..{most:,}, got {value}")
+
+
+def _run_field_max(name: str) -> int:
+    """The upper bound RunConfig puts on ``name`` (its ``le``)."""
+    bounds = [m.le for m in RunConfig.model_fields[name].metadata if hasattr(m, "le")]
+    return int(bounds[0])
 
 
 def _check_values(spec: SweepSpec, scale: str, where: str, bad: Bad) -> None:

@@ -188,15 +188,15 @@ def run_cells(
     ``<results>/_damaged/<stamp>/`` (never deleted) and their cells run again. Ctrl-C raises
     :class:`SweepInterrupted` (a KeyboardInterrupt) carrying the summary so far.
     """
-    check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
-    if device not in SWEEP_DEVICES:
-        raise UserInputError("device", f"must be one of {', '.join(SWEEP_DEVICES)}, got {device!r}")
-    if device == "cuda" and backend == "serial" and not torch.cuda.is_available():
-        raise UserInputError(
-            "device", "cuda with --backend serial needs a GPU on this machine; it has none"
-        )
-    if connect_timeout_s <= 0:
-        raise UserInputError("connect_timeout", f"must be > 0 seconds, got {connect_timeout_s}")
+    check_options(
+        backend,
+        max_concurrent,
+        cpus_per_trial,
+        max_failures,
+        address,
+        device=device,
+        connect_timeout_s=connect_timeout_s,
+    )
     t0 = time.perf_counter()
     root = Path(results_dir).expanduser().resolve()
     results.check_writable(root, "results")
@@ -960,10 +960,22 @@ def check_options(
     cpus_per_trial: int,
     max_failures: int,
     address: str | None,
+    *,
+    device: str = "cpu",
+    connect_timeout_s: float = CONNECT_TIMEOUT_S,
 ) -> None:
-    """Raise UserInputError for a bad :func:`run_cells` option (run_cells calls it first)."""
+    """Raise UserInputError for a bad :func:`run_cells` option (run_cells calls it first; a
+    dry run calls it too, so that a dry run that passes, runs)."""
     if backend not in BACKENDS:
         raise UserInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if device not in SWEEP_DEVICES:
+        raise UserInputError("device", f"must be one of {', '.join(SWEEP_DEVICES)}, got {device!r}")
+    if device == "cuda" and backend == "serial" and not torch.cuda.is_available():
+        raise UserInputError(
+            "device", "cuda with --backend serial needs a GPU on this machine; it has none"
+        )
+    if not connect_timeout_s > 0:  # NaN too
+        raise UserInputError("connect_timeout", f"must be > 0 seconds, got {connect_timeout_s}")
     if max_concurrent is not None and max_concurrent < 1:
         raise UserInputError("max_concurrent", f"must be >= 1, got {max_concurrent}")
     if cpus_per_trial < 1:

@@ -134,18 +134,24 @@ def tune(
             else [a.strip() for a in algorithms.split(",")]
         )
         bad = [a for a in names if a not in ENV_LEARNERS]
-        if bad or not names:
-            raise UserInputError(
-                "algorithm", f"{bad or algorithms!r}: allowed {', '.join(ENV_LEARNERS)} or all"
-            )
+        if bad or not names or not all(names):
+            shown = ", ".join(repr(a) for a in bad) if bad else repr(algorithms)
+            raise UserInputError("algo", f"{shown}: allowed {', '.join(ENV_LEARNERS)} or all")
+        twice = sorted({a for a in names if names.count(a) > 1})
+        if twice:
+            raise UserInputError("algo", f"lists {', '.join(twice)} twice")
+        if not 0 <= search_seed <= 2**32 - 1:  # numpy's and Optuna's seed range
+            raise UserInputError("search-seed", f"must be in 0..{2**32 - 1}, got {search_seed}")
         seed_list = tuning.check_tuning_seeds(parse_seeds(seeds), field="seeds")
         if trials < 1 or trials > 1000:
             raise UserInputError("trials", f"must be in 1..1000, got {trials}")
         budget = SCALES[scale].episodes if budget is None else budget
         eval_every = SCALES[scale].eval_every if eval_every is None else eval_every
-        if budget < 1 or eval_every < 1 or eval_every > budget:
+        if budget < 1:
+            raise UserInputError("budget", f"must be >= 1, got {budget}")
+        if not 1 <= eval_every <= budget:
             raise UserInputError(
-                "budget", f"need 1 <= eval_every <= budget, got {eval_every}, {budget}"
+                "eval-every", f"must be in 1..{budget} (the budget), got {eval_every}"
             )
         if grace is not None and not 1 <= grace <= budget:
             raise UserInputError("grace", f"must be in 1..{budget} (the budget), got {grace}")

@@ -73,13 +73,22 @@ def sweep(
         from uavsearch import sweep as sweep_module
         from uavsearch.spec import load_spec
 
-        sweep_module.check_options(backend, max_concurrent, cpus_per_trial, max_failures, address)
+        sweep_module.check_options(
+            backend,
+            max_concurrent,
+            cpus_per_trial,
+            max_failures,
+            address,
+            device=device,
+            connect_timeout_s=connect_timeout,
+        )
         if max_cells < 1:
             raise _bad("max_cells", f"must be >= 1, got {max_cells}")
         if nodes < 1:
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
         target = results_dir if results_dir is not None else Path("results") / scale
+        cells = spec.cells(scale, max_cells=max_cells)  # its errors before any output
         count = spec.cell_count(scale)
         typer.echo(
             f"{spec.name} ({spec_file}, spec {spec.spec_hash()}) at scale {scale}: "
@@ -93,7 +102,6 @@ def sweep(
             split = backend == "ray" and device == "cpu"  # as run_cells forms its trials
             typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes, split))
             return
-        cells = spec.cells(scale, max_cells=max_cells)
         try:
             summary = sweep_module.run_cells(
                 cells,
