@@ -869,3 +869,17 @@ def test_seed_note_counts_the_seeds_run_of_a_deterministic_baseline():
     text, flagged = figures._seed_note([learner, alike])
     assert text == "MA-SD3 3-5, greedy 5 (all alike: n = 1)"
     assert flagged == ["MA-SD3@0.2"]
+
+
+def test_a_sweep_figure_refuses_a_spec_that_does_not_vary_its_axis():
+    """`figure accuracy --spec sweeps/pairs.toml --allow-missing` drew one point at rho = 0.6
+    with a caption from the pairs grid."""
+    sweeps = Path(__file__).resolve().parents[1] / "sweeps"
+    pairs = figures.load_spec_cells(sweeps / "pairs.toml", "quick")
+    with pytest.raises(UserInputError, match="accuracy figure plots detection_accuracy"):
+        figures._check_spec_axis("accuracy", pairs, sweeps / "pairs.toml", "quick")
+    with pytest.raises(UserInputError, match="beta figure plots softmax_beta"):
+        figures._check_spec_axis("beta", pairs, sweeps / "pairs.toml", "quick")
+    figures._check_spec_axis("pairs", pairs, sweeps / "pairs.toml", "quick")
+    beta = figures.load_spec_cells(sweeps / "beta.toml", "quick")
+    figures._check_spec_axis("beta", beta, sweeps / "beta.toml", "quick")

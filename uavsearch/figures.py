@@ -265,11 +265,15 @@ def load_inputs(
     spec_path: str | Path,
     scale: str,
     allow_missing: bool = False,
+    figure: str | None = None,
 ) -> FigureInputs:
-    """Validate the folder, spec and scale; load and select the spec's cells."""
+    """Validate the folder, spec and scale; load and select the spec's cells. ``figure``: a
+    sweep figure's spec must vary that figure's axis."""
     root = Path(results_dir)
     check_results_folder(root)
     cells = load_spec_cells(Path(spec_path), scale)
+    if figure in SWEEP_AXES:
+        _check_spec_axis(figure, cells, Path(spec_path), scale)
     finished = results.finished_cells(root)
     if not finished:
         raise ResultsError(
@@ -288,6 +292,27 @@ def load_inputs(
             raise
     rows, missing = select_cells(episodes, cells, where, allow_missing, len(finished))
     return FigureInputs(root, scale, Path(spec_path), rows, _cell_table(rows), missing)
+
+
+def _check_spec_axis(figure: str, cells: Sequence[Any], spec_path: Path, scale: str) -> None:
+    """A sweep figure of a spec whose cells hold one value of its axis would draw one point
+    and a caption from another figure's grid (``figure accuracy --spec sweeps/pairs.toml``)."""
+    axis = SWEEP_AXES[figure]
+    values = set()
+    for cell in cells:
+        if axis == "softmax_beta":
+            if cell.learner is not None:
+                values.add(float(cell.learner.softmax_beta))
+        elif cell.scenario is not None:
+            values.add(getattr(cell.scenario, axis))
+    if len(values) < 2:
+        shown = ", ".join(f"{v:g}" for v in sorted(values)) or "none"
+        raise UserInputError(
+            "spec",
+            f"the {figure} figure plots {axis}, but the cells of {spec_path.name} at scale "
+            f"{scale} hold one value of it ({shown}); give that sweep's spec "
+            f"(e.g. sweeps/{DEFAULT_SPECS[figure]}.toml)",
+        )
 
 
 def _cell_table(rows: pd.DataFrame) -> list[dict[str, Any]]:
@@ -1389,7 +1414,7 @@ def render(
     spec = Path(spec_path) if spec_path is not None else default_spec_path(name)
     results.check_writable(out_dir, "out")
     check_overwrite(out_dir, [name], results_dir, scale, overwrite, specs={name: {"": spec}})
-    inputs = load_inputs(results_dir, spec, scale, allow_missing)
+    inputs = load_inputs(results_dir, spec, scale, allow_missing, figure=name)
     with (
         matplotlib.rc_context(),
         matplotlib.style.context("default"),
