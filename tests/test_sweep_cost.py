@@ -327,3 +327,25 @@ def test_the_committed_budget_960_stacks_are_predicted_closer_by_the_late_rate()
         ((_, measured, mean, late),) = probe.predict(algorithm, (960,))
         assert abs(late / measured - 1) < abs(mean / measured - 1), algorithm
         assert 0.65 < late / measured < 1.0, (algorithm, late / measured)  # 0.71-0.96 measured
+
+
+def test_the_calibration_scales_the_parts_clock_not_the_updates_added_past_its_warmup():
+    """stack_costs.json rescales committed parts' clocks to the current code; the updates a
+    longer run adds past the warm-up the part never left are costed at update_stack_size.json's
+    cost, measured at the current code already (MA-SD3-TP under a floor of env steps: scaling
+    both estimated its stack at 4.0 min)."""
+    cfg = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=100, eval_every=20)
+    every = cfg.learner.update_every
+    rows = [(e, 1.0 * (e + 1), 10 * (e + 1)) for e in range(40)]  # 1 s and 10 steps an episode
+    part = cost.part_cost(rows, 40.0, 1.0, {"warmup_steps": 500, "update_every": every})
+    clock, updates = part.seconds_parts(100, update_ms=10.0)
+    assert clock == pytest.approx(40.0 + 60 * 1.0)
+    assert updates == pytest.approx((400 + 60 * 10 - 500) / every * 0.010)
+    assert part.seconds(100, update_ms=10.0) == pytest.approx(clock + updates)
+    key = cost._recipe_key(cfg)
+    m = cost.Measurements(
+        recipe_cells={key: [part]},
+        calibration={key: 0.5},
+        recipe_update_ms={("ma_td3", "quick"): 10.0},
+    )
+    assert cost.cell_seconds(cfg, m)[0] == pytest.approx(clock * 0.5 + updates)

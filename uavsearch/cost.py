@@ -39,10 +39,11 @@ clock at that episode plus its final evaluation; beyond them the part's total pl
 episode for each further episode, plus the updates of the steps past warm-up the part never
 reached, at ``update_stack_size.json``'s cost of one update alone), median over parts (the
 parts of the cell itself, i.e. of its stack key, where committed: its own episode lengths),
-times the ``update_every`` ratio, times the
-calibration of that (algorithm, scale, recipe) where ``stack_costs.json`` has one
-(``benchmarks/bench_stacks.py``: committed cells' stacks retimed at the current code, 2 at a
-time; the factor is their per-episode cost over the committed parts'). Without such
+times the ``update_every`` ratio; the part's clock (not the added updates, measured at the
+current code already) times the calibration of that (algorithm, scale, recipe) where
+``stack_costs.json`` has one (``benchmarks/bench_stacks.py``: committed cells' stacks retimed at
+the current code, 2 at a time; the factor is their per-episode cost over the committed
+parts'). Without such
 parts the reference formula is used and the estimate names the recipe as unmeasured (likely an
 underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
 W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
@@ -133,16 +134,22 @@ class PartCost:
         half the budget for four of the five learners in ``results/budget_960``, MA-SD3-TP
         1.0x); without a curve, the mean. ``update_ms``: the CPU ms of one update alone, for
         the updates past warm-up (unknown: not added, an underestimate)."""
+        return sum(self.seconds_parts(budget, update_ms))
+
+    def seconds_parts(self, budget: int, update_ms: float | None = None) -> tuple[float, float]:
+        """:meth:`seconds` as (what the part's own clock gives, the updates past warm-up it
+        never reached at ``update_ms``): a calibration of committed parts to the current code
+        scales the first only, ``update_ms`` being measured at the current code already."""
         if 1 <= budget <= self.episodes and len(self.curve) == self.episodes:
-            return self.curve[budget - 1] + max(0.0, self.total_s - self.curve[-1])
+            return self.curve[budget - 1] + max(0.0, self.total_s - self.curve[-1]), 0.0
         if budget <= self.episodes or self.late_s <= 0:
-            return self.per_episode * budget
+            return self.per_episode * budget, 0.0
         extra = budget - self.episodes
-        seconds = self.total_s + extra * self.late_s
+        updates = 0.0
         if update_ms is not None and self.steps < self.warmup_steps:
             past = self.steps + extra * self.late_steps - self.warmup_steps
-            seconds += max(0.0, past) / self.update_every * update_ms / 1000.0
-        return seconds
+            updates = max(0.0, past) / self.update_every * update_ms / 1000.0
+        return self.total_s + extra * self.late_s, updates
 
 
 #: the columns of a part that its cost is read from
@@ -417,15 +424,15 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         factor = m.calibration.get(key, 1.0)
         u = m.recipe_update_ms.get((a, cfg.scale), m.update_ms.get((a, cfg.scale, "cpu")))
         same_cell = m.same_cell_costs.get(cfg.stack_key())
-        floor = cfg.min_env_steps
-        if same_cell:  # this cell committed (other seeds, or this one): its own episodes
-            costs = [p.seconds(p.episodes_for(cfg.budget, floor), u) for p in same_cell]
-            return _median(costs) * factor, ""
         every = cfg.learner.update_every
-        costs = [
-            p.seconds(p.episodes_for(cfg.budget, floor), u) * p.update_every / every for p in own
-        ]
-        return _median(costs) * factor, ""
+
+        def calibrated(p: PartCost, ratio: float) -> float:  # the part's clock to the code now
+            clock, updates = p.seconds_parts(p.episodes_for(cfg.budget, cfg.min_env_steps), u)
+            return (clock * factor + updates) * ratio
+
+        if same_cell:  # this cell committed (other seeds, or this one): its own episodes
+            return _median([calibrated(p, 1.0) for p in same_cell]), ""
+        return _median([calibrated(p, p.update_every / every) for p in own]), ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
     episodes = cfg.budget
