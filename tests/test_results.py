@@ -326,7 +326,10 @@ def test_summary_counts(tmp_path: Path):
     assert missing == {("ma_sd3", 3), ("greedy", 3)} | {("ma_td3", s) for s in range(4)}
     text = results.format_summary(info)
     assert "cells: 7" in text and "missing: 6" in text and "seeds 3 (0-2)" in text
+    assert "another spec or --scale?" not in text  # some of the spec's cells are here
     assert results.summary_table(info).row_count == 3
+    other = results.summary(tmp_path, [FakeConfig("ma_td3", s) for s in (1, 2)])
+    assert "another spec or --scale?" in results.format_summary(other)  # none of them
 
 
 def test_summary_lists_unreadable_parts(tmp_path: Path):

@@ -667,6 +667,11 @@ def format_summary(info: Mapping[str, Any], groups: bool = True) -> str:
         lines.extend(f"  {msg}" for msg in info["bad_parts"])
     if info["expected"] is not None:
         lines.append(f"expected: {info['expected']}   missing: {len(info['missing'])}")
+        if info["expected"] and len(info["missing"]) == info["expected"] and info["cells"]:
+            lines.append(
+                "  (none of the spec's cells are in this folder, which holds other cells: "
+                "another spec or --scale?)"
+            )
         lines.extend(
             f"  {m['cell_id']}  {m['algorithm']:<10} {_scenario_text(m):<28} seed {m['seed']}"
             for m in info["missing"][:20]
