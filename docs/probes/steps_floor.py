@@ -2,7 +2,8 @@
 
 Reads ``results/steps_floor/`` (``sweeps/steps_floor/convergence.toml``: quick, recipe v3 with the
 tuned settings, the default scenario, 240 training episodes and then on until 16 728 env steps,
-reporting seeds 0-4) and, for the same seeds at 240 episodes, ``results/default_cell_seeds_head/``.
+reporting seeds 0-4) and, for the same seeds at 240 episodes, ``results/default_cell_seeds_head/``
+(SD3 joint and MA-SD3-TP: the evaluation after 240 episodes in ``results/budget_960/``).
 Prints per learner: the training episodes and env steps its runs took, the steps against the
 quick reproduction's median steps per run when issue 9 was filed
 (``benchmarks/results/reproduce_goal.json``), its stack's wall time, whether its evaluation after
@@ -37,6 +38,7 @@ def main() -> None:
     floor = results.load(ROOT / "results" / "steps_floor")
     short = results.load(ROOT / "results" / "default_cell_seeds_head")
     short = short[short.seed.isin(range(5))]
+    long = results.load(ROOT / "results" / "budget_960")
     before = {r["algorithm"]: r["steps_per_run_before"] for r in json.loads(BEFORE.read_text())["learners"]}
     finals = {}
     for a in LEARNERS:
@@ -51,8 +53,13 @@ def main() -> None:
               f"x the filed reproduction's {before[a]:,.0f}: min {by_seed.steps.min() / before[a]:.2f}x; "
               f"stack wall {wall / 60:.1f} min")
         finals[a] = final_per_seed(floor, a)
-        if a in set(short.algorithm):
-            ref, at240 = per_seed(short, a), per_seed(floor, a, 240)
+        # the 240-episode runs: default_cell_seeds_head, else the evaluation after 240 episodes
+        # of results/budget_960 (bit-identical to a 240-episode run up to there)
+        ref_rows, where, end = short, "default_cell_seeds_head", None
+        if a not in set(short.algorithm):
+            ref_rows, where, end = long, "budget_960 at 240", 240
+        if a in set(ref_rows.algorithm):
+            ref, at240 = per_seed(ref_rows, a, end), per_seed(floor, a, 240)
             seeds = sorted(finals[a])
             same = all(ref[s] == at240[s] for s in seeds if s in ref)
             x240 = np.array([ref[s] for s in seeds])
@@ -60,7 +67,7 @@ def main() -> None:
             test = stats.paired_test(xf, x240)
             print(f"  final {fmt(finals[a])} vs 240 episodes {fmt(ref)}: {1 - xf.mean() / x240.mean():+.1%} "
                   f"lower, paired t on log U p = {test.t_p_value:.3f}; evaluation at 240 equals the "
-                  f"240-episode run's final one on every seed: {same}")
+                  f"240-episode run's final one ({where}) on every seed: {same}")
     for b in BASELINES:
         if b in set(floor.algorithm):
             print(f"{b}: {fmt(per_seed(floor, b))}")
