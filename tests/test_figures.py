@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
@@ -883,3 +884,32 @@ def test_a_sweep_figure_refuses_a_spec_that_does_not_vary_its_axis():
     figures._check_spec_axis("pairs", pairs, sweeps / "pairs.toml", "quick")
     beta = figures.load_spec_cells(sweeps / "beta.toml", "quick")
     figures._check_spec_axis("beta", beta, sweeps / "beta.toml", "quick")
+
+
+def test_env_step_grid_takes_each_seeds_latest_evaluation_at_every_step():
+    """Seeds evaluate at other env steps (runs under a floor of env steps): at grid point x a
+    seed shows its latest evaluation at or before x, up to the first point at or after its end."""
+    rows = []
+    # seed 0 evaluates at 0, 900, 2100 steps; seed 1 at 0, 1500 (two eval episodes each)
+    for seed, points in ((0, [(0, 0, 0.9), (10, 900, 0.5), (20, 2100, 0.2)]),
+                         (1, [(0, 0, 0.8), (10, 1500, 0.4)])):  # fmt: skip
+        for done, steps, u in points:
+            for e in range(2):
+                rows.append({"algorithm": "ma_sd3", "seed": seed, "train_episodes_done": done,
+                             "env_steps": steps, "avg_uncertainty": u + 0.01 * e})  # fmt: skip
+    grid, step = figures.env_step_grid(pd.DataFrame(rows))
+    assert step == 100  # 2100 / 30 = 70 -> the round step above it
+    per_point = grid.groupby(["seed", "train_env_steps"]).avg_uncertainty.mean()
+    assert per_point[(0, 800)] == pytest.approx(0.905)  # still the evaluation at 0 steps
+    assert per_point[(0, 900)] == pytest.approx(0.505)
+    assert per_point[(0, 2100)] == pytest.approx(0.205)
+    assert per_point[(1, 1500)] == pytest.approx(0.405)
+    assert max(per_point[1].index) == 1500 and max(per_point[0].index) == 2100
+    assert len(grid[(grid.seed == 1) & (grid.train_env_steps == 1500)]) == 2  # both episodes
+
+
+def test_only_the_convergence_figure_takes_an_x_axis(tmp_path):
+    with pytest.raises(UserInputError, match="x-axis"):
+        figures.render("accuracy", tmp_path, tmp_path / "f", x_axis="env-steps")
+    with pytest.raises(UserInputError, match="x-axis"):
+        figures.render("convergence", tmp_path, tmp_path / "f", x_axis="frames")

@@ -230,3 +230,14 @@ def test_a_floor_sweep_and_its_convergence_figure(tmp_path: Path):
     train_steps = table[table["phase"] == "train"].groupby("seed")["env_steps"].max()
     assert (train_steps >= 60).all()
     assert "a floor of training env steps" in json.loads(fig.manifest.read_text())["caption"]
+    by_steps = figures.render(
+        "convergence", root, tmp_path / "steps", path, "smoke", x_axis="env-steps"
+    )
+    series = by_steps.data["series"][0]
+    step = by_steps.data["env_step_grid"]
+    assert by_steps.data["x_axis"] == "train_env_steps" and series["x"][0] == 0
+    assert all(x % step == 0 for x in series["x"]) and series["x"][-1] >= 60
+    assert (
+        "training env steps (at every multiple"
+        in json.loads(by_steps.manifest.read_text())["caption"]
+    )

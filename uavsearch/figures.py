@@ -35,6 +35,7 @@ import numpy as np
 import pandas as pd
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 from uavsearch import provenance, results, stats
@@ -542,18 +543,71 @@ def comparisons(
     return out
 
 
-def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
-    """Eval avg_uncertainty per evaluation point for learners; final values for baselines."""
+#: convergence x axes: training episodes (the paper's Fig. 2) or training env steps
+CONVERGENCE_X = {"episodes": "train_episodes_done", "env-steps": "train_env_steps"}
+#: the env-steps axis holds about this many points (a round step: 1, 2 or 5 x 10^k)
+ENV_STEP_POINTS = 30
+
+
+def env_step_grid(evals: pd.DataFrame) -> tuple[pd.DataFrame, int]:
+    """Learner evaluation rows on a common grid of training env steps, and its step.
+
+    Seeds evaluate at different env steps (every ``eval_every`` episodes, whose lengths differ),
+    so each seed's value at grid point x is its latest evaluation at or before x, for every x up
+    to the first grid point at or after its last evaluation (where its final evaluation shows):
+    one row per (grid point, evaluation episode), column ``train_env_steps``.
+    """
+    points = evals.groupby(["algorithm", "seed", "train_episodes_done"], sort=True)
+    steps = points["env_steps"].max().rename("at").reset_index()
+    top = int(steps["at"].max()) if len(steps) else 0
+    raw = max(top / ENV_STEP_POINTS, 1.0)
+    scale = 10 ** math.floor(math.log10(raw))
+    step = int(next(m * scale for m in (1, 2, 5, 10) if m * scale >= raw))
+    frames = []
+    for _, seed_points in steps.groupby(["algorithm", "seed"], sort=True):
+        at = seed_points["at"].to_numpy()
+        grid = np.arange(0, -(-int(at.max()) // step) * step + 1, step)  # to the first >= end
+        latest = np.searchsorted(at, grid, side="right") - 1  # at is increasing per seed
+        keep = latest >= 0
+        frames.append(
+            pd.DataFrame(
+                {
+                    "algorithm": seed_points["algorithm"].iloc[0],
+                    "seed": seed_points["seed"].iloc[0],
+                    "train_episodes_done": seed_points["train_episodes_done"].to_numpy()[
+                        latest[keep]
+                    ],
+                    "train_env_steps": grid[keep],
+                }
+            )
+        )
+    grid_rows = pd.concat(frames, ignore_index=True) if frames else steps.iloc[:0]
+    on = ["algorithm", "seed", "train_episodes_done"]
+    return grid_rows.merge(evals, on=on, how="left"), step
+
+
+def convergence_data(episodes: pd.DataFrame, x_axis: str = "episodes") -> dict[str, Any]:
+    """Eval avg_uncertainty per evaluation point for learners; final values for baselines.
+
+    ``x_axis``: ``episodes`` (training episodes completed, the paper's axis) or ``env-steps``
+    (training env steps, :func:`env_step_grid`: for runs under a floor of env steps, whose
+    learners train very different numbers of episodes).
+    """
+    if x_axis not in CONVERGENCE_X:
+        raise UserInputError("x-axis", f"must be one of {', '.join(CONVERGENCE_X)}, got {x_axis!r}")
+    x_column = CONVERGENCE_X[x_axis]
     evals = episodes[episodes["phase"] == "eval"]
     if evals.empty:
         raise ResultsError("results", "the convergence cells have no evaluation episodes")
     algorithms = _ordered(evals["algorithm"].unique())
     learners = [a for a in algorithms if not _is_baseline(a)]
     baselines = [a for a in algorithms if _is_baseline(a)]
-    per_point = stats.seed_means(
-        evals[evals["algorithm"].isin(learners)], by=["algorithm", "train_episodes_done"]
-    )
-    table = stats.summarize(per_point, by=["algorithm", "train_episodes_done"])
+    learner_evals = evals[evals["algorithm"].isin(learners)]
+    step = None
+    if x_axis == "env-steps":
+        learner_evals, step = env_step_grid(learner_evals)
+    per_point = stats.seed_means(learner_evals, by=["algorithm", x_column])
+    table = stats.summarize(per_point, by=["algorithm", x_column])
     final = final_eval_rows(episodes)
     base_table = stats.summarize(
         stats.seed_means(final[final["algorithm"].isin(baselines)], by=["algorithm"]),
@@ -585,9 +639,10 @@ def convergence_data(episodes: pd.DataFrame) -> dict[str, Any]:
         "final_episodes": {
             str(a): [int(r["min"]), int(r["max"])] for a, r in last.to_dict("index").items()
         },
-        "x_axis": "train_episodes_done",
+        "env_step_grid": step,
+        "x_axis": x_column,
         "fixed": {k: _plain(v) for k, v in fixed.items()},
-        "series": [_series(table, "train_episodes_done", a) for a in learners],
+        "series": [_series(table, x_column, a) for a in learners],
         "baselines": baseline_refs,
         "bound": {"value": _bound(int(fixed["pairs"]), float(fixed["detection_accuracy"]))},
         "tight_bound": {
@@ -753,9 +808,16 @@ def caption_for(data: dict[str, Any]) -> str:
     if eval_eps and min(eval_eps.values()) != max(eval_eps.values()):
         eval_text = f"{min(eval_eps.values())}-{max(eval_eps.values())}"
     if figure == "convergence":
+        against = "training episodes completed"
+        if data.get("x_axis") == "train_env_steps":
+            against = (
+                "training env steps (at every multiple of "
+                f"{data['env_step_grid']:,} steps, each seed's latest evaluation at or before "
+                "it, up to the first multiple at or after the seed's end)"
+            )
         what = (
             f"Evaluation episodes ({eval_text} per seed at each evaluation point, deterministic "
-            "policy, fixed eval seeds) against training episodes completed; training episodes "
+            f"policy, fixed eval seeds) against {against}; training episodes "
             "(with exploration) are not plotted. Lines: learners; dashed: baselines (final "
             "evaluation); dotted: analytic lower bound (env_model §5, zero delay: one cell per "
             "pair per slot, at most 180 slots); dash-dot: " + TIGHT_BOUND_TEXT
@@ -930,7 +992,8 @@ def draw_sweep(data: dict[str, Any], caption: str) -> Figure:
 
 
 def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
-    """Eval avg_uncertainty against training episodes: band = 95 % CI over seeds."""
+    """Eval avg_uncertainty against training episodes (or env steps): band = 95 % CI over
+    seeds."""
     fig, bottom = _new_figure(6.4, 4.4, caption)
     ax = fig.add_axes((0.1, bottom, 0.54, 0.93 - bottom))
     for s in data["series"]:
@@ -984,7 +1047,10 @@ def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
             gid="tight_bound",
         )
     ax.set_yscale("log")
-    ax.set_xlabel("training episodes completed")
+    steps = data.get("x_axis") == "train_env_steps"
+    ax.set_xlabel("training env steps" if steps else "training episodes completed")
+    if steps:  # 17500 and 20000 side by side overlap
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
     ax.set_ylabel("average uncertainty (eval)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=6.5)
     ax.set_title("convergence: average uncertainty during training (Fig. 2)", fontsize=9)
@@ -1364,11 +1430,12 @@ def _to_bytes(fig: Figure) -> dict[str, bytes]:
 
 
 def _data_for(
-    name: str, inputs: FigureInputs, seed: int | None
+    name: str, inputs: FigureInputs, seed: int | None, x_axis: str = "episodes"
 ) -> tuple[dict[str, Any], list[str]]:
     """The plotted data of figure ``name`` and the cell ids it used."""
     if name == "convergence":
-        return convergence_data(inputs.episodes), [c["cell_id"] for c in inputs.cells]
+        data = convergence_data(inputs.episodes, x_axis)
+        return data, [c["cell_id"] for c in inputs.cells]
     if name in SWEEP_FIGURES:
         return sweep_data(inputs.episodes, name), [c["cell_id"] for c in inputs.cells]
     trajectories = results.load_trajectories(inputs.results_dir)
@@ -1401,8 +1468,12 @@ def render(
     *,
     overwrite: bool = False,
     revision: dict[str, Any] | None = None,
+    x_axis: str = "episodes",
 ) -> RenderedFigure:
     """Render figure ``name``: PNG, PDF and ``<name>.json`` in ``out_dir``.
+
+    ``x_axis``: the convergence figure's axis, ``episodes`` or ``env-steps``
+    (:func:`convergence_data`).
 
     Everything is validated and drawn in memory first; nothing is written on any error.
     Outputs in ``out_dir`` made from another dataset or scale are never replaced unless
@@ -1411,6 +1482,10 @@ def render(
     taken at its start).
     """
     check_figure(name)
+    if x_axis not in CONVERGENCE_X:
+        raise UserInputError("x-axis", f"must be one of {', '.join(CONVERGENCE_X)}, got {x_axis!r}")
+    if x_axis != "episodes" and name != "convergence":
+        raise UserInputError("x-axis", "only the convergence figure takes --x-axis")
     spec = Path(spec_path) if spec_path is not None else default_spec_path(name)
     results.check_writable(out_dir, "out")
     check_overwrite(out_dir, [name], results_dir, scale, overwrite, specs={name: {"": spec}})
@@ -1420,7 +1495,7 @@ def render(
         matplotlib.style.context("default"),
         matplotlib.rc_context(cast(Any, _STYLE)),
     ):
-        data, used = _data_for(name, inputs, seed)
+        data, used = _data_for(name, inputs, seed, x_axis)
         data["missing_cells"] = len(inputs.missing)
         caption = caption_for(data)
         fig = _DRAW[name](data, caption)

@@ -65,6 +65,12 @@ def _figure_command(name: str):
         seed: int | None = typer.Option(
             None, "--seed", help="trajectory only: which seed's episode (default: lowest)."
         ),
+        x_axis: str = typer.Option(
+            "episodes",
+            "--x-axis",
+            help="convergence only: episodes (training episodes, the paper's) or env-steps "
+            "(training env steps: for runs under a floor of env steps).",
+        ),
         overwrite: bool = typer.Option(
             False,
             "--overwrite",
@@ -87,6 +93,7 @@ def _figure_command(name: str):
                 scale=scale,
                 allow_missing=allow_missing,
                 seed=seed,
+                x_axis=None if x_axis == "episodes" else x_axis,
             )
             rendered = figures.render(
                 name,
@@ -98,6 +105,7 @@ def _figure_command(name: str):
                 allow_missing,
                 seed,
                 overwrite=overwrite,
+                x_axis=x_axis,
             )
         typer.echo(f"wrote {rendered.png}, {rendered.pdf}, {rendered.manifest}")
 
