@@ -1523,9 +1523,9 @@ DIAGNOSTICS_TEXT = (
     "proxy action dimension d0-d6; (b) share of moves per compass direction at the last "
     "evaluation; (c) share of moves that reverse the previous move; (d) distinct cells visited "
     "per pair and cells searched per slot, with the number of slots; (e) the critic's Q at "
-    "t = 0 against the Monte-Carlo return of the episode (critic units; NaN during warm-up); "
-    "(f) share of episodes that end in a discarded slot (the slot that cannot complete ends "
-    "the episode) and mean offloading rates."
+    "t = 0 against the Monte-Carlo return of the episode (critic units; until the first "
+    "update, the untrained critic's); (f) share of episodes that end in a discarded slot (the "
+    "slot that cannot complete ends the episode) and mean offloading rates."
 )
 
 
