@@ -88,7 +88,9 @@ def sweep(
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
         target = results_dir if results_dir is not None else Path("results") / scale
-        cells = spec.cells(scale, max_cells=max_cells)  # its errors before any output
+        # the run's cells and their errors before any output; a dry run only counts them (it
+        # may show a grid above --max-cells)
+        cells = None if dry_run else spec.cells(scale, max_cells=max_cells)
         count = spec.cell_count(scale)
         typer.echo(
             f"{spec.name} ({spec_file}, spec {spec.spec_hash()}) at scale {scale}: "
@@ -102,6 +104,7 @@ def sweep(
             split = backend == "ray" and device == "cpu"  # as run_cells forms its trials
             typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes, split))
             return
+        assert cells is not None
         try:
             summary = sweep_module.run_cells(
                 cells,
