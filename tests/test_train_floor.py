@@ -117,8 +117,9 @@ def test_the_results_check_counts_the_rows_the_floor_took(alone, tmp_path: Path)
     more = {**config, "min_env_steps": steps[-1] + 1}
     assert results.expected_episode_rows(more, steps)[0] == e + 1
     assert path.is_file()
-    baseline = {**config, "learner": None}  # a baseline trains nothing: no floor applies
-    assert results.expected_episode_rows(baseline)[0] == 0
+    greedy = RunConfig.from_scale("greedy", "smoke", 0, budget=2, eval_every=2, eval_episodes=2)
+    baseline = {**greedy.model_dump(mode="json"), "min_env_steps": FLOOR}  # dropped or not
+    assert results.expected_episode_rows(baseline) == (0, 2 * 2)  # trains nothing: no floor
 
 
 def test_a_floor_run_stopped_short_of_the_floor_is_damaged(alone, tmp_path: Path):
@@ -129,6 +130,32 @@ def test_a_floor_run_stopped_short_of_the_floor_is_damaged(alone, tmp_path: Path
     damaged = results.scan(tmp_path).damaged
     assert list(damaged) == [res.config.cell_id()]
     assert "its RunConfig implies" in next(iter(damaged.values()))
+
+
+@pytest.mark.parametrize("damage", ["drop a middle train row", "duplicate a train row"])
+def test_a_floor_part_missing_or_repeating_a_middle_row_is_damaged(alone, tmp_path, damage):
+    """Under a floor the expected train count comes from the rows' own env steps, so a part
+    that lost (or repeated) a middle row could still tally: the episodes must be 0..n-1."""
+    res = alone[("ma_td3", 0)]
+    rows = list(res.episodes)
+    middle = next(i for i, r in enumerate(rows) if r["phase"] == "train" and r["episode"] == 3)
+    if damage.startswith("drop"):
+        del rows[middle]
+    else:
+        rows.insert(middle, dict(rows[middle]))
+    results.write_cell(tmp_path, train.RunResult(**{**vars(res), "episodes": rows}))
+    damaged = results.scan(tmp_path).damaged
+    assert list(damaged) == [res.config.cell_id()]
+    assert "not episodes 0.." in next(iter(damaged.values()))
+
+
+def test_a_part_with_null_env_steps_is_damaged_not_a_traceback(alone, tmp_path: Path):
+    res = alone[("ma_td3", 2)]
+    rows = [dict(r) for r in res.episodes]
+    next(r for r in rows if r["phase"] == "train")["env_steps"] = None
+    results.write_cell(tmp_path, train.RunResult(**{**vars(res), "episodes": rows}))
+    damaged = results.scan(tmp_path).damaged
+    assert "without an episode number or env steps" in damaged[res.config.cell_id()]
 
 
 def test_baselines_drop_the_floor_and_gym_tasks_refuse_it():
@@ -188,6 +215,14 @@ def test_part_cost_counts_the_episodes_a_floor_takes():
     short = cost.PartCost(10, 10.0, steps=50)  # no curve, no late rate: the mean
     assert short.episodes_for(5, 40) == 8 and short.episodes_for(5, 80) == 16
     assert math.isclose(short.seconds(16), 16.0)
+    # 30 episodes of 20 steps, then 30 of 2: a late rate of 2 steps per episode
+    slow = [(e, float(e + 1), 20 * (e + 1) if e < 30 else 600 + 2 * (e - 29)) for e in range(60)]
+    tail = cost.part_cost(slow, 60.0, 1.0, {"warmup_steps": 0})
+    assert tail.late_steps == pytest.approx(2.0) and tail.steps == 660
+    assert tail.episodes_for(100, 500) == 100  # the part already reaches it: the budget
+    assert tail.episodes_for(100, 800) == 130  # 660 + 2 per episode past the part's 60
+    nocurve = cost.PartCost(60, 60.0, late_s=1.0, steps=660, late_steps=2.0)
+    assert nocurve.episodes_for(10, 300) == 28  # within the part: its mean 11 steps/episode
 
 
 def test_the_dry_run_costs_a_floor_from_the_committed_parts():
@@ -198,8 +233,7 @@ def test_the_dry_run_costs_a_floor_from_the_committed_parts():
     )
     base, why = cost.cell_seconds(plain, m)
     more, why_more = cost.cell_seconds(floored, m)
-    if base is None:
-        pytest.skip(f"no committed cost: {why}")
+    assert base is not None, why  # results/quick commits this recipe cell's parts
     assert more is not None, why_more
     assert more > 3 * base  # its ~7-step episodes: ~9x the episodes, updates past warm-up
 

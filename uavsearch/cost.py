@@ -66,6 +66,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavsearch.schedule import episodes_to_floor, evaluation_count
 from uavsearch.train import RunConfig
 
 _ROOT = Path(__file__).resolve().parent.parent
@@ -113,17 +114,18 @@ class PartCost:
         off the part's steps; beyond them at its late steps per episode, else its mean)."""
         if min_env_steps is None or self.episodes < 1:
             return budget
-        curve = self.step_curve
-        if len(curve) == self.episodes:
-            hit = (e for e in range(budget, self.episodes + 1) if curve[e - 1] >= min_env_steps)
-            reached = next(hit, None)
+        if len(self.step_curve) == self.episodes:
+            reached = episodes_to_floor(budget, min_env_steps, self.step_curve)
             if reached is not None:
                 return reached
-        rate = self.late_steps if self.late_steps > 0 else self.steps / self.episodes
+        mean = self.steps / self.episodes
+        if self.steps >= min_env_steps:  # the part reaches the floor
+            if budget >= self.episodes or mean <= 0:
+                return budget
+            return max(budget, math.ceil(min_env_steps / mean))  # no curve: the mean rate
+        rate = self.late_steps if self.late_steps > 0 else mean
         if rate <= 0:
             return budget
-        if self.steps >= min_env_steps:  # no curve: the mean rate from the start
-            return max(budget, math.ceil(min_env_steps / rate))
         return max(budget, self.episodes + math.ceil((min_env_steps - self.steps) / rate))
 
     def seconds(self, budget: int, update_ms: float | None = None) -> float:
@@ -689,8 +691,7 @@ def _median(values: Sequence[float]) -> float:
 
 
 def _eval_episodes(config: dict[str, Any]) -> int:
-    budget, every = int(config["budget"]), int(config["eval_every"])
-    evaluations = 1 + budget // every + (1 if budget % every else 0)
+    evaluations = evaluation_count(int(config["budget"]), int(config["eval_every"]))
     return evaluations * int(config["eval_episodes"])
 
 

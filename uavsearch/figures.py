@@ -581,7 +581,8 @@ def env_step_grid(evals: pd.DataFrame) -> tuple[pd.DataFrame, int]:
                 }
             )
         )
-    grid_rows = pd.concat(frames, ignore_index=True) if frames else steps.iloc[:0]
+    columns = ["algorithm", "seed", "train_episodes_done", "train_env_steps"]
+    grid_rows = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame(columns=columns)
     on = ["algorithm", "seed", "train_episodes_done"]
     return grid_rows.merge(evals, on=on, how="left"), step
 

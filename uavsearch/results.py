@@ -48,6 +48,7 @@ import pyarrow.parquet as pq
 from uavsearch import provenance
 from uavsearch.atomic import atomic_file as _atomic_file
 from uavsearch.errors import ResultsError, UserInputError
+from uavsearch.schedule import episodes_to_floor, evaluation_count
 from uavsearch.tuning import infer_recipe
 
 if TYPE_CHECKING:
@@ -336,7 +337,12 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
             return f"{part}: rows of another cell"
         phases = table.column("phase").to_pylist()
         columns = (table.column(c).to_pylist() for c in ("episode", "env_steps"))
-        train = sorted((e, s) for p, e, s in zip(phases, *columns, strict=True) if p == "train")
+        train = [(e, s) for p, e, s in zip(phases, *columns, strict=True) if p == "train"]
+        if any(e is None or s is None for e, s in train):
+            return f"{part}: train rows without an episode number or env steps"
+        train.sort()
+        if [e for e, _ in train] != list(range(len(train))):  # none missing, none twice
+            return f"{part}: its train rows are not episodes 0..{len(train) - 1}, once each"
         expected = expected_episode_rows(meta.get("config") or {}, [s for _, s in train])
         if expected is not None:
             got = (phases.count("train"), phases.count("eval"))
@@ -391,11 +397,9 @@ def expected_episode_rows(
         if train_env_steps is None:
             return None
         steps = list(train_env_steps)
-        episodes = next(
-            (e for e in range(budget, len(steps) + 1) if steps[e - 1] >= floor),
-            max(budget, len(steps) + 1),
-        )
-    evaluations = 1 + episodes // every + (1 if episodes % every else 0)
+        reached = episodes_to_floor(budget, floor, steps)
+        episodes = max(budget, len(steps) + 1) if reached is None else reached
+    evaluations = evaluation_count(episodes, every)
     return (episodes if learner is not None else 0, evaluations * per_eval)
 
 

@@ -43,6 +43,7 @@ from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
 from uavsearch.learner_config import RECIPE_FIELDS
+from uavsearch.schedule import floor_reached
 
 SCHEMA_VERSION = 1  # must equal results.SCHEMA_VERSION (checked in tests)
 
@@ -233,8 +234,7 @@ class RunConfig(BaseModel):
     def budget_spent(self, episodes: int, env_steps: int) -> bool:
         """Whether a run that has trained ``episodes`` episodes of ``env_steps`` steps in all is
         done: ``budget`` episodes and, with a floor, ``min_env_steps`` steps (uavsearch)."""
-        floor = self.min_env_steps
-        return episodes >= self.budget and (floor is None or env_steps >= floor)
+        return floor_reached(self.budget, self.min_env_steps, episodes, env_steps)
 
     @property
     def is_gym(self) -> bool:
