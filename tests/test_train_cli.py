@@ -344,6 +344,9 @@ def test_train_set_option(tmp_path: Path):
                                    "hidden_sizes=32,32", "importance_sampling=false"]) == {
         "codec": "ranked", "warmup_steps": 4000, "actor_lr": 3e-4, "hidden_sizes": (32, 32),
         "importance_sampling": False}  # fmt: skip
+    # the list forms a user tries (they failed with "Input should be a valid tuple"), one layer
+    for text, want in (("[64,64]", (64, 64)), ("(64, 32)", (64, 32)), ("64", (64,))):
+        assert parse_learner_settings([f"hidden_sizes={text}"]) == {"hidden_sizes": want}
     out = tmp_path / "res"
     res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--recipe", "v1",
                  "--set", "codec=ranked", "--set", "observation=sectors",

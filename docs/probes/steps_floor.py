@@ -2,7 +2,7 @@
 
 Reads ``results/steps_floor/`` (``sweeps/steps_floor/convergence.toml``: quick, recipe v3 with the
 tuned settings, the default scenario, 240 training episodes and then on until 16 728 env steps,
-reporting seeds 0-4) and, for the same seeds at 240 episodes, ``results/default_cell_seeds_head/``
+reporting seeds 0-9) and, for the same seeds at 240 episodes, ``results/default_cell_seeds_head/``
 (SD3 joint and MA-SD3-TP: the evaluation after 240 episodes in ``results/budget_960/``).
 Prints per learner: the training episodes and env steps its runs took, the steps against the
 quick reproduction's median steps per run when issue 9 was filed
@@ -37,7 +37,7 @@ def final_per_seed(frame, algorithm: str) -> dict[int, float]:
 def main() -> None:
     floor = results.load(ROOT / "results" / "steps_floor")
     short = results.load(ROOT / "results" / "default_cell_seeds_head")
-    short = short[short.seed.isin(range(5))]
+    short = short[short.seed.isin(set(floor.seed))]
     long = results.load(ROOT / "results" / "budget_960")
     before = {r["algorithm"]: r["steps_per_run_before"] for r in json.loads(BEFORE.read_text())["learners"]}
     finals = {}
@@ -60,12 +60,13 @@ def main() -> None:
             ref_rows, where, end = long, "budget_960 at 240", 240
         if a in set(ref_rows.algorithm):
             ref, at240 = per_seed(ref_rows, a, end), per_seed(floor, a, 240)
-            seeds = sorted(finals[a])
-            same = all(ref[s] == at240[s] for s in seeds if s in ref)
+            seeds = sorted(set(finals[a]) & set(ref))  # paired over the seeds both have
+            same = all(ref[s] == at240[s] for s in seeds)
             x240 = np.array([ref[s] for s in seeds])
             xf = np.array([finals[a][s] for s in seeds])
             test = stats.paired_test(xf, x240)
-            print(f"  final {fmt(finals[a])} vs 240 episodes {fmt(ref)}: {1 - xf.mean() / x240.mean():+.1%} "
+            print(f"  final {fmt(finals[a])} vs 240 episodes (seeds {seeds[0]}-{seeds[-1]}) "
+                  f"{fmt({s: ref[s] for s in seeds})}: {1 - xf.mean() / x240.mean():+.1%} "
                   f"lower, paired t on log U p = {test.t_p_value:.3f}; evaluation at 240 equals the "
                   f"240-episode run's final one ({where}) on every seed: {same}")
     for b in BASELINES:

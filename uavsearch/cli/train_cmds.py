@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, get_origin
 
 import typer
 
@@ -491,13 +491,19 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
             raise UserInputError("set", f"unknown learner field {name!r}; allowed: {allowed}")
         if name in out:
             raise UserInputError("set", f"{name} is given twice")
-        out[name] = _setting_value(text.strip())
+        value = _setting_value(text.strip())
+        annotation = LearnerConfig.model_fields[name].annotation
+        if get_origin(annotation) is tuple and not isinstance(value, tuple):
+            value = (value,)  # hidden_sizes=64: one layer
+        out[name] = value
     return out
 
 
 def _setting_value(text: str) -> Any:
     if text.lower() in ("true", "false"):
         return text.lower() == "true"
+    if len(text) >= 2 and (text[0], text[-1]) in (("[", "]"), ("(", ")")):
+        text = text[1:-1].strip()  # hidden_sizes=[64,64] or (64, 64) as 64,64
     parts = [p.strip() for p in text.split(",")]
     values: list[Any] = []
     for part in parts:
