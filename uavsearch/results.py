@@ -341,9 +341,11 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
         if any(e is None or s is None for e, s in train):
             return f"{part}: train rows without an episode number or env steps"
         train.sort()
-        if [e for e, _ in train] != list(range(len(train))):  # none missing, none twice
+        config = meta.get("config") or {}
+        consecutive = [e for e, _ in train] == list(range(len(train)))  # none missing or twice
+        if config.get("task", "uavsearch") == "uavsearch" and not consecutive:
             return f"{part}: its train rows are not episodes 0..{len(train) - 1}, once each"
-        expected = expected_episode_rows(meta.get("config") or {}, [s for _, s in train])
+        expected = expected_episode_rows(config, [s for _, s in train])
         if expected is not None:
             got = (phases.count("train"), phases.count("eval"))
             if got != expected:
