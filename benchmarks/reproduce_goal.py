@@ -9,10 +9,13 @@ and the recipe one, ``sweeps/recipe_v3_tuned/``; their cells from the same spec 
 ``uavsearch reproduce all`` runs) and writes, per learner: median env steps per run in each,
 their ratio, seeds per point, and the training wall time the recipe cells took (the sum over
 stacks of a stack's wall time, the last of its parts' ``wall_s``), beside the dry run's
-estimate for the whole recipe reproduction from an empty folder on this machine. Writes
+estimate for the whole recipe reproduction from an empty folder on this machine. With
+``--floor-results`` (default ``results/steps_floor``, read if there): the same reproduction under
+a floor of training env steps (``--floor-sweeps``, default ``sweeps/steps_floor``), the runs
+measured so far and their fewest env steps, and its dry-run estimate. Writes
 ``benchmarks/results/reproduce_goal.{json,md}``.
 
-    python benchmarks/reproduce_goal.py [--results results/quick]
+    python benchmarks/reproduce_goal.py [--results results/quick] [--floor-results results/steps_floor]
 """
 
 from __future__ import annotations
@@ -99,6 +102,40 @@ def measure(results_dir: Path) -> dict:
     }
 
 
+def measure_floor(results_dir: Path, sweeps_dir: Path, before: dict[str, float]) -> dict:
+    """The reproduction under a floor of env steps (``sweeps/steps_floor``): per learner, the
+    runs measured so far and their fewest env steps against the filed median; the dry run's
+    estimate of the whole of it from an empty folder."""
+    frame = results.load(results_dir)
+    cells, _ = reproduce_cells("all", "quick", sweeps_dir)
+    done = _per_cell(frame, set(cells))
+    rows = []
+    for algorithm in sorted({c.algorithm for c in cells.values() if not c.is_baseline}):
+        mine = [i for i, c in cells.items() if c.algorithm == algorithm]
+        steps = [done[i][0] for i in mine if i in done]
+        floor = {c.min_env_steps for i, c in cells.items() if i in mine}
+        least = min(steps) if steps else None
+        rows.append(
+            {
+                "algorithm": algorithm,
+                "min_env_steps": sorted(f for f in floor if f is not None),
+                "runs": len(mine),
+                "runs_measured": len(steps),
+                "min_steps_per_run": least,
+                "min_steps_ratio": None if least is None else least / before[algorithm],
+            }
+        )
+    stacks = group_stacks(list(cells.values()))
+    est = cost.estimate(stacks, cost.load_measurements(), workers=CORES)
+    return {
+        "results_dir": figures.checkout_path(results_dir) or str(results_dir),
+        "sweeps_dir": figures.checkout_path(sweeps_dir) or str(sweeps_dir),
+        "cells": len(cells),
+        "learners": rows,
+        "dry_run_estimate_s": est.seconds,
+    }
+
+
 def markdown(info: dict) -> str:
     def num(x, fmt="{:,.0f}"):
         return "-" if x is None else fmt.format(x)
@@ -137,15 +174,52 @@ def markdown(info: dict) -> str:
         f"{cost.format_duration(est)})",
     ]
     lines += ["", *(f"- {v}" for v in verdict)]
+    floor = info.get("floor")
+    if floor:
+        lines += [
+            "",
+            f"With a floor of training env steps (`--sweeps {floor['sweeps_dir']}`, "
+            f"{floor['cells']} cells; the runs measured so far in `{floor['results_dir']}`; "
+            "steps: the fewest of any measured run):",
+            "",
+            "| learner | floor | runs measured | fewest steps/run | x steps/run before |",
+            "|---|---:|---:|---:|---:|",
+        ]
+        for r in floor["learners"]:
+            lines.append(
+                f"| {r['algorithm']} | {', '.join(f'{f:,}' for f in r['min_env_steps']) or '-'} "
+                f"| {r['runs_measured']}/{r['runs']} | {num(r['min_steps_per_run'])} "
+                f"| {num(r['min_steps_ratio'], '{:.2f}x')} |"
+            )
+        measured = [r for r in floor["learners"] if r["min_steps_ratio"] is not None]
+        least = min((r["min_steps_ratio"] for r in measured), default=None)
+        every = len(measured) == len(floor["learners"])
+        lines += [
+            "",
+            f"- steps >= {GOAL_STEPS:g}x on every measured run: "
+            f"{'met' if every and least is not None and least >= GOAL_STEPS else 'MISSED'} "
+            f"(smallest {num(least, '{:.2f}x')}; "
+            f"{sum(r['runs_measured'] for r in floor['learners'])} of "
+            f"{sum(r['runs'] for r in floor['learners'])} runs measured)",
+            f"- <= 60 min on 2 cores: "
+            f"{'met' if (floor['dry_run_estimate_s'] or GOAL_S + 1) <= GOAL_S else 'MISSED'} "
+            f"(`reproduce all --sweeps {floor['sweeps_dir']} --dry-run` from an empty folder: "
+            f"{cost.format_duration(floor['dry_run_estimate_s'])}; not run in full)",
+        ]
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--results", type=Path, default=ROOT / "results" / "quick")
+    parser.add_argument("--floor-results", type=Path, default=ROOT / "results" / "steps_floor")
+    parser.add_argument("--floor-sweeps", type=Path, default=ROOT / "sweeps" / "steps_floor")
     args = parser.parse_args()
     info = measure(args.results)
     info["results_dir"] = figures.checkout_path(args.results) or str(args.results)
+    if args.floor_results.is_dir():
+        before = {r["algorithm"]: r["steps_per_run_before"] for r in info["learners"]}
+        info["floor"] = measure_floor(args.floor_results, args.floor_sweeps, before)
     OUT.mkdir(parents=True, exist_ok=True)
     (OUT / "reproduce_goal.json").write_text(json.dumps(info, indent=2) + "\n")
     text = markdown(info)
