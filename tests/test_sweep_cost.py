@@ -261,8 +261,9 @@ def test_bench_gpu_rows_feed_the_gpu_estimate(tmp_path, monkeypatch):
 
 
 def test_the_committed_reproduction_goal_file_matches_the_committed_results():
-    """benchmarks/reproduce_goal.py recomputes issue 9's reproduction goal from results/quick:
-    the committed reproduce_goal.json must be what the committed results give."""
+    """benchmarks/reproduce_goal.py recomputes issue 9's reproduction goal from results/quick
+    (and, under the floor of env steps, from results/steps_floor): the committed
+    reproduce_goal.json must be what the committed results give."""
     import importlib.util
 
     root = Path(__file__).resolve().parents[1]
@@ -274,7 +275,13 @@ def test_the_committed_reproduction_goal_file_matches_the_committed_results():
     info = goal.measure(root / "results" / "quick")
     committed = json.loads((root / "benchmarks" / "results" / "reproduce_goal.json").read_text())
     info["results_dir"] = committed["results_dir"]
+    before = {r["algorithm"]: r["steps_per_run_before"] for r in info["learners"]}
+    floor = goal.measure_floor(root / "results" / "steps_floor", root / "sweeps" / "steps_floor",
+                               before)  # fmt: skip
+    info["floor"] = {**floor, "results_dir": committed["floor"]["results_dir"],
+                     "sweeps_dir": committed["floor"]["sweeps_dir"]}  # fmt: skip
     assert json.loads(json.dumps(info)) == committed
+    assert min(r["min_steps_ratio"] for r in floor["learners"]) >= 4.0  # every measured run
     learners = {"ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp"}
     assert {r["algorithm"] for r in info["learners"]} == learners
     assert info["min_seeds_per_point"] == 5
