@@ -871,7 +871,8 @@ def caption_for(data: dict[str, Any]) -> str:
         )
     missing = data.get("missing_cells", 0)
     missing_text = (
-        f" INCOMPLETE: {missing} cells of the spec have no results (failed or unfinished; "
+        f" INCOMPLETE: {missing} cell{'' if missing == 1 else 's'} of the spec "
+        f"{'has' if missing == 1 else 'have'} no results (failed or unfinished; "
         "listed in the manifest)."
         if missing
         else ""

@@ -439,7 +439,8 @@ def cells_dry_run_lines(
     if len(sizes) == 1:
         size_text = str(sizes[0])
     if stacks:
-        lines.append(f"stacks: {len(stacks):,} to run, {size_text} seeds each")
+        seeds = "seed" if size_text == "1" else "seeds"
+        lines.append(f"stacks: {len(stacks):,} to run, {size_text} {seeds} each")
         trials = len(stacks)
         if split:
             trials = len(fill_workers(stacks, cores, cost.stack_seconds))

@@ -240,7 +240,8 @@ def parse_seeds(text: str) -> list[int]:
 
 def _budget_text(cfg: Any) -> str:
     """'240 episodes', '20000 steps' (gym) or '240 episodes and >= 16728 env steps'."""
-    text = f"{cfg.budget} {'steps' if cfg.is_gym else 'episodes'}"
+    unit = "step" if cfg.is_gym else "episode"
+    text = f"{cfg.budget} {unit}{'' if cfg.budget == 1 else 's'}"
     if cfg.min_env_steps is not None:
         text += f" and >= {cfg.min_env_steps} env steps"
     return text
@@ -642,7 +643,8 @@ def _run_summary(result: Any, part: Path) -> str:
         [
             f"cell {cfg.cell_id()}: {n_train} train + {n_eval} eval episodes in "
             f"{result.wall_s:.1f} s{resumed}",
-            f"final evaluation ({len(final)} episodes): mean {metric} {mean:.4g}",
+            f"final evaluation ({len(final)} episode{'' if len(final) == 1 else 's'}): "
+            f"mean {metric} {mean:.4g}",
             f"written: {part}",
         ]
     )
