@@ -82,7 +82,7 @@ def measure(results_dir: Path) -> dict:
             }
         )
     stacks = group_stacks(list(recipe.values()))
-    m = cost.load_measurements()
+    m = cost.committed_measurements()  # read once, for this and measure_floor
     est = cost.estimate(stacks, m, workers=CORES)
     baseline_wall = sum(
         max(done_recipe[c.cell_id()][1] for c in stack)
@@ -113,7 +113,7 @@ def measure_floor(results_dir: Path, sweeps_dir: Path, before: dict[str, float])
     for algorithm in sorted({c.algorithm for c in cells.values() if not c.is_baseline}):
         mine = [i for i, c in cells.items() if c.algorithm == algorithm]
         steps = [done[i][0] for i in mine if i in done]
-        floor = {c.min_env_steps for i, c in cells.items() if i in mine}
+        floor = {cells[i].min_env_steps for i in mine}
         least = min(steps) if steps else None
         rows.append(
             {
@@ -126,7 +126,7 @@ def measure_floor(results_dir: Path, sweeps_dir: Path, before: dict[str, float])
             }
         )
     stacks = group_stacks(list(cells.values()))
-    est = cost.estimate(stacks, cost.load_measurements(), workers=CORES)
+    est = cost.estimate(stacks, cost.committed_measurements(), workers=CORES)
     return {
         "results_dir": figures.checkout_path(results_dir) or str(results_dir),
         "sweeps_dir": figures.checkout_path(sweeps_dir) or str(sweeps_dir),

@@ -189,13 +189,15 @@ def part_cost(
     (_, wall_half, steps_half), (_, wall_end, _) = rows[half - 1], rows[-1]
     late = (wall_end - wall_half) * scale / (episodes - half)
     late_steps = (steps - int(steps_half or 0)) / (episodes - half)
-    curve = tuple(w * scale for _, w, _ in rows)
-    step_curve = tuple(int(s or 0) for _, _, s in rows)
     one_per_episode = [e for e, _, _ in rows] == list(range(rows[0][0], rows[0][0] + episodes))
-    if not one_per_episode or any(b < a for a, b in zip(curve, curve[1:], strict=False)):
-        curve = ()  # not one cumulative clock, an episode each: the mean instead
-    if not one_per_episode or any(b < a for a, b in zip(step_curve, step_curve[1:], strict=False)):
-        step_curve = ()
+
+    def cumulative(values: tuple[Any, ...]) -> tuple[Any, ...]:
+        """``values`` if one per episode and never falling, else () (the mean instead)."""
+        rising = all(b >= a for a, b in zip(values, values[1:], strict=False))
+        return values if one_per_episode and rising else ()
+
+    curve = cumulative(tuple(w * scale for _, w, _ in rows))
+    step_curve = cumulative(tuple(int(s or 0) for _, _, s in rows))
     return PartCost(
         episodes,
         total_s * scale,

@@ -604,6 +604,9 @@ def convergence_data(episodes: pd.DataFrame, x_axis: str = "episodes") -> dict[s
     learners = [a for a in algorithms if not _is_baseline(a)]
     baselines = [a for a in algorithms if _is_baseline(a)]
     learner_evals = evals[evals["algorithm"].isin(learners)]
+    # training episodes at each learner's runs' ends (they differ under a floor of env steps)
+    ends = learner_evals.groupby(["algorithm", "seed"])["train_episodes_done"].max()
+    last = ends.groupby("algorithm").agg(["min", "max"])
     step = None
     if x_axis == "env-steps":
         learner_evals, step = env_step_grid(learner_evals)
@@ -631,8 +634,6 @@ def convergence_data(episodes: pd.DataFrame, x_axis: str = "episodes") -> dict[s
             }
         )
     eval_episodes = per_point.groupby("algorithm")["episodes"].max().to_dict()
-    ends = evals[evals["algorithm"].isin(learners)].groupby(["algorithm", "seed"])
-    last = ends["train_episodes_done"].max().groupby("algorithm").agg(["min", "max"])
     return {
         "figure": "convergence",
         # training episodes at each learner's runs' ends: one value unless a floor of env
