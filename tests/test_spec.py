@@ -212,6 +212,24 @@ def test_spec_hash_is_stable_and_content_based(tmp_path):
     assert load_spec(SWEEPS / "accuracy.toml").spec_hash() == _spec("accuracy").spec_hash()
 
 
+def test_spec_hash_reads_whole_numbers_in_float_fields_as_floats(tmp_path):
+    """``jammer_power_w = 0`` and ``= 0.0`` build the same cells: one spec, one hash."""
+    floats = TINY.replace("pairs = 2", "pairs = 2\njammer_power_w = 0.0").replace(
+        "[scales.smoke]", "[scales.smoke]\ngrid.detection_accuracy = [0.5, 0.9]"
+    )
+    ints = floats.replace("jammer_power_w = 0.0", "jammer_power_w = 0")
+    a = load_spec(_write(tmp_path, floats, "a.toml"))
+    b = load_spec(_write(tmp_path, ints, "b.toml"))
+    assert [c.cell_id() for c in a.cells("smoke")] == [c.cell_id() for c in b.cells("smoke")]
+    assert a.spec_hash() == b.spec_hash()
+    grid = TINY.replace("detection_accuracy = [0.3, 0.6]", "jammer_power_w = [0.0, 0.15]")
+    c = load_spec(_write(tmp_path, grid, "c.toml"))
+    d = load_spec(_write(tmp_path, grid.replace("[0.0,", "[0,"), "d.toml"))
+    assert c.spec_hash() == d.spec_hash()
+    three = load_spec(_write(tmp_path, floats.replace("pairs = 2", "pairs = 3"), "e.toml"))
+    assert three.spec_hash() != a.spec_hash()  # an integer field stays an integer
+
+
 def test_run_overrides_are_run_config_fields():
     assert set(RUN_OVERRIDES) <= set(RunConfig.model_fields)
 

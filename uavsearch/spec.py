@@ -238,6 +238,7 @@ class SweepSpec(BaseModel):
             content.pop("recipe", None)
         if not content.get("tuned"):  # likewise for untuned specs
             content.pop("tuned", None)
+        _floats_as_floats(content)
         canonical = json.dumps(content, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:16]
 
@@ -379,6 +380,30 @@ def _check_axes(grid: dict[str, list[Any]], key: str, bad: Bad) -> None:
             bad(f"{key}.{axis}", f"values must be finite numbers, got {values}")
         if len({float(v) for v in values}) != len(values):
             bad(f"{key}.{axis}", f"lists a value twice: {values}")
+
+
+def _is_float_field(name: str) -> bool:
+    """Whether scenario field or grid axis ``name`` holds a float (``jammer_power_w = 1`` is 1.0)."""
+    if name in LEARNER_AXES:
+        return LearnerConfig.model_fields[name].annotation is float
+    field = ScenarioConfig.model_fields.get(name)
+    return field is not None and field.annotation is float
+
+
+def _floats_as_floats(content: dict[str, Any]) -> None:
+    """Write the float fields of a dumped spec as floats, in place: ``0`` and ``0.0`` build the
+    same cells, so they must give the same spec hash."""
+
+    def canon(name: str, value: Any) -> Any:
+        if _is_float_field(name) and isinstance(value, int) and not isinstance(value, bool):
+            return float(value)
+        return value
+
+    content["scenario"] = {k: canon(k, v) for k, v in content.get("scenario", {}).items()}
+    grids = [content.get("grid", {})] + [s.get("grid", {}) for s in content["scales"].values()]
+    for grid in grids:
+        for axis, values in grid.items():
+            grid[axis] = [canon(axis, v) for v in values]
 
 
 def _check_scenario_types(scenario: dict[str, Any], bad: Bad) -> None:
