@@ -82,6 +82,7 @@ def test_bad_options_exit_2_naming_the_option_and_write_nothing(
     assert res.exit_code == 2, res.output
     lines = [line for line in res.output.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and lines[0].startswith(f"error: {field}:"), res.output
+    assert res.output.strip().splitlines() == lines  # refused before the run's header line
     assert list(tmp_path.iterdir()) == []  # no results folder, no checkpoint, nothing
 
 

@@ -761,6 +761,29 @@ class _Loop:
         )
 
 
+def make_gym_env(env_id: str) -> Any:
+    """``gymnasium.make(env_id)``, refused with a one-line UserInputError unless it has Box
+    observation and action spaces (the learners act in continuous actions)."""
+    import gymnasium
+    from gymnasium.spaces import Box
+
+    try:
+        env = gymnasium.make(env_id)
+    except (gymnasium.error.Error, ImportError) as exc:  # e.g. a missing mujoco/box2d extra
+        raise UserInputError("task", f"cannot make Gymnasium env {env_id!r}: {exc}") from None
+    for kind, space in (("action", env.action_space), ("observation", env.observation_space)):
+        if not isinstance(space, Box):
+            env.close()
+            raise UserInputError(
+                "task", f"{env_id} has a {type(space).__name__} {kind} space; only Box works"
+            )
+    bounds = (env.action_space.low, env.action_space.high)
+    if not all(np.all(np.isfinite(b)) for b in bounds):
+        env.close()
+        raise UserInputError("task", f"{env_id}'s action space must have finite bounds")
+    return env
+
+
 class _GymLoop(_Loop):
     """A Gymnasium task with a Box action space: K=1 agent, obs_dim = state_dim."""
 
@@ -769,29 +792,12 @@ class _GymLoop(_Loop):
 
     def __init__(self, cfg: RunConfig) -> None:
         super().__init__(cfg)
-        import gymnasium
-        from gymnasium.spaces import Box
-
         env_id = cfg.task[4:]
-        try:
-            self.env = gymnasium.make(env_id)
-            self.eval_env = gymnasium.make(env_id)
-        except (gymnasium.error.Error, ImportError) as exc:  # e.g. a missing mujoco/box2d extra
-            raise UserInputError("task", f"cannot make Gymnasium env {env_id!r}: {exc}") from None
+        self.env = make_gym_env(env_id)
+        self.eval_env = make_gym_env(env_id)
         act_space, obs_space = self.env.action_space, self.env.observation_space
-        if not isinstance(act_space, Box):
-            raise UserInputError(
-                "task", f"{env_id} has a {type(act_space).__name__} action space; only Box works"
-            )
-        if not isinstance(obs_space, Box):
-            raise UserInputError(
-                "task",
-                f"{env_id} has a {type(obs_space).__name__} observation space; only Box works",
-            )
         self.low = np.asarray(act_space.low, dtype=np.float64).reshape(-1)
         self.high = np.asarray(act_space.high, dtype=np.float64).reshape(-1)
-        if not (np.all(np.isfinite(self.low)) and np.all(np.isfinite(self.high))):
-            raise UserInputError("task", f"{env_id}'s action space must have finite bounds")
         self.action_shape = act_space.shape
         obs_dim = int(np.prod(obs_space.shape))
         spec = EnvSpec(n_agents=1, obs_dim=obs_dim, state_dim=obs_dim, action_dim=self.low.size)

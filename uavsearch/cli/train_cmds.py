@@ -168,6 +168,8 @@ def train(
         ran_on = resolve_device(device).type
         if cfg.is_baseline:  # a baseline acts on the CPU whatever the device
             ran_on = "cpu"
+        if cfg.is_gym:  # a task the learners cannot run is refused before the header
+            train.make_gym_env(cfg.task[4:]).close()
         keep_freed_memory()
         torch.set_num_threads(threads)
         if seeds is not None:
