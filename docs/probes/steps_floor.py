@@ -22,9 +22,11 @@ from budget_960 import BASELINES, LEARNERS, fmt, per_seed
 from scipy import stats as sps
 
 from uavsearch import results, stats
+from uavsearch.spec import load_spec
 
 ROOT = Path(__file__).resolve().parents[2]
 BEFORE = ROOT / "benchmarks" / "results" / "reproduce_goal.json"
+SPEC = ROOT / "sweeps" / "steps_floor" / "convergence.toml"
 
 
 def final_per_seed(frame, algorithm: str) -> dict[int, float]:
@@ -35,7 +37,10 @@ def final_per_seed(frame, algorithm: str) -> dict[int, float]:
 
 
 def main() -> None:
+    # the default cell only: results/steps_floor also holds the sweeps' other grid points
+    cells = {c.cell_id() for c in load_spec(SPEC).cells("quick")}
     floor = results.load(ROOT / "results" / "steps_floor")
+    floor = floor[floor.cell_id.isin(cells)]
     short = results.load(ROOT / "results" / "default_cell_seeds_head")
     short = short[short.seed.isin(set(floor.seed))]
     long = results.load(ROOT / "results" / "budget_960")
