@@ -62,6 +62,7 @@ def bench(session: nox.Session) -> None:
     for script in scripts:  # bench_stacks: the dry run's calibration (~13 min on 2 cores)
         session.run("python", f"benchmarks/{script}")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
+    session.run("python", "benchmarks/roofline.py")  # the reproduction's update FLOPs at peak
     # stack size vs update cost, weighted by reproduce_goal.json; torch.compile at S = 10
     session.run("python", "benchmarks/bench_stack_size.py", "--compile", "10")
     session.run("python", "benchmarks/make_report.py")

@@ -233,15 +233,7 @@ def test_bench_gpu_rows_feed_the_gpu_estimate(tmp_path, monkeypatch):
     """benchmarks/bench_gpu.py (run here with --device cpu: the same code path but for the
     synchronisation) writes rows the cost model reads from update_cuda.json; the stack-vs-alone
     deviation is 0 on CPU with one thread and would show a real difference."""
-    import importlib.util
-    import sys
-
-    monkeypatch.setattr(sys, "path", list(sys.path))  # the bench prepends the repo and tests/
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_gpu.py"
-    spec = importlib.util.spec_from_file_location("bench_gpu", path)
-    bench_gpu = importlib.util.module_from_spec(spec)
-    monkeypatch.setitem(sys.modules, "bench_gpu", bench_gpu)
-    spec.loader.exec_module(bench_gpu)
+    bench_gpu = _bench_module("bench_gpu", monkeypatch)
     out = tmp_path / "bench"
     res = bench_gpu.main(["--device", "cpu", "--quick-only", "--algos", "ma_td3", "--seeds", "2",
                           "--repeats", "1", "--deviation-seeds", "2", "--deviation-updates", "2",
@@ -356,3 +348,30 @@ def test_the_calibration_scales_the_parts_clock_not_the_updates_added_past_its_w
         recipe_update_ms={("ma_td3", "quick"): 10.0},
     )
     assert cost.cell_seconds(cfg, m)[0] == pytest.approx(clock * 0.5 + updates)
+
+
+def _bench_module(name: str, monkeypatch):
+    """benchmarks/<name>.py as a module (it prepends the repo, benchmarks/ and tests/)."""
+    import importlib.util
+    import sys
+
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    monkeypatch.setitem(sys.modules, name, module)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3"])
+def test_roofline_counts_the_update_flops_of_the_analytic_formula(monkeypatch, algorithm):
+    """benchmarks/roofline.py counts one real update's matmul FLOPs; at the sizes of
+    bench_update's analytic formula (4 pairs, the paper observation) it finds the same work,
+    less the one-column outputs it leaves out (a lower bound), and no padded columns."""
+    roofline = _bench_module("roofline", monkeypatch)
+    bench_update = _bench_module("bench_update", monkeypatch)
+    cfg = RunConfig.from_scale(algorithm, "quick", 0)
+    counted = roofline.update_gflop(cfg)
+    analytic = bench_update.update_flops(algorithm, cfg.learner, bench_update.SPEC, True)
+    assert 0.9 * analytic / 1e9 < counted <= analytic / 1e9
