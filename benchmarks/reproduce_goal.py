@@ -12,7 +12,8 @@ stacks of a stack's wall time, the last of its parts' ``wall_s``), beside the dr
 estimate for the whole recipe reproduction from an empty folder on this machine. With
 ``--floor-results`` (default ``results/steps_floor``, read if there): the same reproduction under
 a floor of training env steps (``--floor-sweeps``, default ``sweeps/steps_floor``), the runs
-measured so far and their fewest env steps, and its dry-run estimate. Writes
+measured so far and their fewest env steps, the stacks as they ran (by the launch and stack
+seeds each part records) with their summed wall time, and its dry-run estimate. Writes
 ``benchmarks/results/reproduce_goal.{json,md}``.
 
     python benchmarks/reproduce_goal.py [--results results/quick] [--floor-results results/steps_floor]
@@ -27,7 +28,7 @@ from pathlib import Path
 
 from uavsearch import cost, figures, results
 from uavsearch.cli.figure_cmds import reproduce_cells
-from uavsearch.sweep import group_stacks
+from uavsearch.sweep import group_stacks, stack_key
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "benchmarks" / "results"
@@ -127,13 +128,38 @@ def measure_floor(results_dir: Path, sweeps_dir: Path, before: dict[str, float])
         )
     stacks = group_stacks(list(cells.values()))
     est = cost.estimate(stacks, cost.committed_measurements(), workers=CORES)
+    ran = ran_stacks(results_dir, cells, done)
     return {
         "results_dir": figures.checkout_path(results_dir) or str(results_dir),
         "sweeps_dir": figures.checkout_path(sweeps_dir) or str(sweeps_dir),
         "cells": len(cells),
+        "cells_measured": len(done),
         "learners": rows,
+        "min_seeds_per_point": min(len(s) for s in stacks),
+        "stacks_ran": len(ran),
+        "measured_stack_wall_s": sum(ran.values()),
+        "measured_on_2_cores_s": sum(ran.values()) / CORES,
         "dry_run_estimate_s": est.seconds,
     }
+
+
+def ran_stacks(results_dir: Path, cells: dict, done: dict) -> dict[tuple, float]:
+    """The stacks as they ran -> wall s: the cells of one stack key that one launch trained
+    together (``cell_meta``: launch, stack_seeds); its wall is the last of its parts' wall_s."""
+    walls: dict[tuple, float] = {}
+    for part in Path(results_dir).glob("algorithm=*/part-*.parquet"):
+        meta = results.read_metadata(part)
+        cell_id = meta["cell_id"]
+        if cell_id not in cells or cell_id not in done:
+            continue
+        ran = meta.get("cell_meta", {})
+        key = (
+            stack_key(cells[cell_id]),
+            ran.get("launch"),
+            tuple(ran.get("stack_seeds") or [cells[cell_id].seed]),
+        )
+        walls[key] = max(walls.get(key, 0.0), done[cell_id][1])
+    return walls
 
 
 def markdown(info: dict) -> str:
@@ -194,8 +220,18 @@ def markdown(info: dict) -> str:
         measured = [r for r in floor["learners"] if r["min_steps_ratio"] is not None]
         least = min((r["min_steps_ratio"] for r in measured), default=None)
         every = len(measured) == len(floor["learners"])
+        complete = floor.get("cells_measured") == floor["cells"]
+        ran = (
+            f"all {floor['cells']} cells measured, in {floor['stacks_ran']} stacks: their walls "
+            f"/ 2 cores {cost.format_duration(floor['measured_on_2_cores_s'])}"
+            if complete
+            else "not run in full"
+        )
         lines += [
             "",
+            f"- seeds >= {GOAL_SEEDS}: "
+            f"{'met' if floor['min_seeds_per_point'] >= GOAL_SEEDS else 'MISSED'} "
+            f"({floor['min_seeds_per_point']})",
             f"- steps >= {GOAL_STEPS:g}x on every measured run: "
             f"{'met' if every and least is not None and least >= GOAL_STEPS else 'MISSED'} "
             f"(smallest {num(least, '{:.2f}x')}; "
@@ -204,7 +240,7 @@ def markdown(info: dict) -> str:
             f"- <= 60 min on 2 cores: "
             f"{'met' if (floor['dry_run_estimate_s'] or GOAL_S + 1) <= GOAL_S else 'MISSED'} "
             f"(`reproduce all --sweeps {floor['sweeps_dir']} --dry-run` from an empty folder: "
-            f"{cost.format_duration(floor['dry_run_estimate_s'])}; not run in full)",
+            f"{cost.format_duration(floor['dry_run_estimate_s'])}; {ran})",
         ]
     return "\n".join(lines) + "\n"
 
