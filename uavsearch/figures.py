@@ -837,9 +837,12 @@ def caption_for(data: dict[str, Any]) -> str:
             )
     else:
         done = data["train_episodes_done"]
+        after = ", ".join(map(str, done))
+        if len(done) > 3:  # runs under a floor of env steps end at many episodes
+            after = f"{min(done)}-{max(done)} (each run's last evaluation)"
         what = (
             f"Final evaluation ({eval_text} evaluation episodes per seed, deterministic policy, "
-            f"fixed eval seeds, after {', '.join(map(str, done))} training episodes; baselines "
+            f"fixed eval seeds, after {after} training episodes; baselines "
             "evaluate only). Dotted: analytic lower bound (env_model §5, zero delay: one cell "
             "per pair per slot, at most 180 slots) at each x; dash-dot: " + TIGHT_BOUND_TEXT
         )
