@@ -777,8 +777,9 @@ def make_gym_env(env_id: str) -> Any:
             raise UserInputError(
                 "task", f"{env_id} has a {type(space).__name__} {kind} space; only Box works"
             )
-    bounds = (env.action_space.low, env.action_space.high)
-    if not all(np.all(np.isfinite(b)) for b in bounds):
+    actions = env.action_space
+    assert isinstance(actions, Box)  # checked above
+    if not (np.all(np.isfinite(actions.low)) and np.all(np.isfinite(actions.high))):
         env.close()
         raise UserInputError("task", f"{env_id}'s action space must have finite bounds")
     return env
