@@ -913,3 +913,15 @@ def test_only_the_convergence_figure_takes_an_x_axis(tmp_path):
         figures.render("accuracy", tmp_path, tmp_path / "f", x_axis="env-steps")
     with pytest.raises(UserInputError, match="x-axis"):
         figures.render("convergence", tmp_path, tmp_path / "f", x_axis="frames")
+
+
+def test_sweep_caption_gives_many_final_episodes_as_a_range(tmp_path, spec_cells):
+    """Runs under a floor of env steps end at many episodes: the caption says their range."""
+    root = tmp_path / "results"
+    spec_cells["accuracy"] = write_accuracy_dataset(root)
+    inputs = figures.load_inputs(root, _spec_file(tmp_path, "accuracy"), "quick")
+    data = figures.sweep_data(inputs.episodes, "accuracy")
+    assert f"after {FINAL} training episodes" in figures.caption_for(data)
+    data["train_episodes_done"] = [240, 251, 263, 2276]
+    caption = figures.caption_for(data)
+    assert "after 240-2276 (each run's last evaluation) training episodes" in caption
