@@ -139,8 +139,9 @@ def main() -> None:
         f"{a} K={k}": v for (a, k, _), v in sorted(flops.items(), key=lambda kv: kv[0][:2])
     }
     (OUT / "roofline.json").write_text(json.dumps(report, indent=2, sort_keys=True) + "\n")
-    (OUT / "roofline.md").write_text(to_markdown(report))
-    print(to_markdown(report))
+    text = to_markdown(report)
+    (OUT / "roofline.md").write_text(text)
+    print(text)
 
 
 def to_markdown(report: dict) -> str:

@@ -38,16 +38,6 @@ def finals(results_dir: Path, spec: Path) -> dict[tuple[str, float], dict[int, f
     return out
 
 
-def holm(p_values: list[float]) -> list[float]:
-    """Holm-adjusted p values, in the order given."""
-    order = np.argsort(p_values)
-    adjusted, running = [0.0] * len(p_values), 0.0
-    for rank, i in enumerate(order):
-        running = max(running, min(1.0, (len(p_values) - rank) * p_values[i]))
-        adjusted[i] = running
-    return adjusted
-
-
 def main() -> None:
     floor_dir, equal_dir = ROOT / "results" / "steps_floor", ROOT / "results" / "quick"
     train = results.load(floor_dir)
@@ -85,7 +75,7 @@ def main() -> None:
         for budget, rows in duels.items():
             if not rows:
                 continue
-            adjusted = holm([r[3] for r in rows])
+            adjusted = stats.holm([r[3] for r in rows])
             text = "; ".join(
                 f"{v:g}: {x:.3f} vs {y:.3f} ({1 - x / y:+.0%}, Holm p = {p:.2f})"
                 for (v, x, y, _), p in zip(rows, adjusted, strict=True)
