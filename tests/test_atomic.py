@@ -57,3 +57,26 @@ def test_ctrl_c_inside_torch_save_is_a_keyboard_interrupt_not_a_runtime_error():
 def test_an_error_inside_the_block_still_propagates():
     with pytest.raises(ValueError, match="boom"), deferred_sigint():
         raise ValueError("boom")
+
+
+def test_sigterm_handled_as_ctrl_c_is_held_until_the_write_is_done(tmp_path):
+    """The console script turns SIGTERM into a KeyboardInterrupt (a scheduler's stop takes the
+    Ctrl-C path); inside an atomic write it waits, like Ctrl-C, until the file is in place."""
+    from uavsearch import runtime
+    from uavsearch.runtime import Terminated, terminate_as_interrupt
+
+    before = signal.getsignal(signal.SIGTERM)
+    try:
+        terminate_as_interrupt()
+        with pytest.raises(Terminated):
+            os.kill(os.getpid(), signal.SIGTERM)
+        target = tmp_path / "part.bin"
+        with pytest.raises(Terminated), atomic_file(target) as handle:
+            handle.write(b"a")
+            os.kill(os.getpid(), signal.SIGTERM)
+            handle.write(b"b")
+        assert target.read_bytes() == b"ab"
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    finally:
+        signal.signal(signal.SIGTERM, before)
+        runtime._terminate_as_interrupt = False  # what later Ray starts in this process re-read

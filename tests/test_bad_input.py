@@ -33,6 +33,7 @@ CASES = [
     ("jammer power out of range", "simulate --jammer-power-w 1e308"),
     ("negative jammer power", "simulate --jammer-power-w -1"),
     ("negative seed", "simulate --seed -3"),
+    ("seed past the largest", "simulate --seed 2147483647 --episodes 2"),
     ("no episodes", "simulate --episodes 0"),
     ("unknown preset", "simulate --preset huge"),
     ("slot length not positive", "bound --mean-slot-s 0"),
@@ -46,12 +47,20 @@ CASES = [
     ("beta for a non-SD3 learner", "train --algo ma_td3 --beta 2"),
     ("a setting the learner does not use", "train --algo ma_td3 --set softmax_beta=5"),
     ("negative seed", "train --algo ma_sd3 --seed -1"),
+    ("seed above the largest", "train --algo ma_td3 --seeds 2147483646-2147483648"),
+    ("episodes above the largest", "train --algo ma_td3 --episodes 2000000000"),
     ("tuned settings for a baseline", "train --algo greedy --tuned"),
     ("no tuned settings at that scale", "train --algo ma_td3 --scale smoke --recipe v3 --tuned"),
     ("ASHA grace above the budget", "tune --algo ma_td3 --scale smoke --budget 4 --grace 9"),
     ("tuning on reporting seeds", "tune --algo ma_td3 --scale smoke --seeds 0-2"),
     ("ASHA grace without ASHA", "tune --algo ma_td3 --scale smoke --scheduler fifo --grace 1"),
     ("negative search seed", "tune --algo ma_td3 --scale smoke --search-seed -1"),
+    ("tuning seed above the largest", "tune --algo ma_td3 --scale smoke --seeds 4294967296"),
+    (
+        "tuning budget above the largest",
+        "tune --algo ma_td3 --scale smoke --budget 3000000000 --seeds 100 --out t.toml",
+    ),
+    ("ablation seed above the largest", "ablation --algo ma_td3 --seeds 2147483648"),
     ("a learner listed twice", "tune --algo ma_td3,ma_td3 --scale smoke"),
     ("no evaluations", "tune --algo ma_td3 --scale smoke --eval-every 0"),
     ("NaN beta", "train --algo ma_sd3 --beta nan"),
@@ -104,7 +113,13 @@ def run_case(args: str, cwd: Path) -> tuple[int, list[str], list[str]]:
             os.chdir(old_cwd)
         err = stderr.getvalue().decode()
     created = sorted(str(p.relative_to(cwd)) for p in set(cwd.iterdir()) - before)
-    lines = [line.replace(str(REPO), "<repo>") for line in err.splitlines() if line.strip()]
+    lines = [
+        line.replace(str(REPO), "<repo>").replace(
+            os.environ.get("UAVSEARCH_TUNED_DIR", "\0"), "<tuned>"
+        )
+        for line in err.splitlines()
+        if line.strip()
+    ]
     return code, lines, created
 
 
@@ -119,7 +134,8 @@ def render_table(rows: list[tuple[str, str, str]]) -> str:
         "spec file key) and the allowed values, exit status 2, and nothing written. This table",
         "is generated and checked by `tests/test_bad_input.py`, which runs each command through",
         "the console entry point in an empty folder (holding only a plain file `a-file`);",
-        "`<repo>` stands for the checkout. Other errors: exit 1 means the work ran but some of",
+        "`<repo>` stands for the checkout, `<tuned>` for the folder of tuned settings in use",
+        "(`sweeps/tuned/` unless `UAVSEARCH_TUNED_DIR` says otherwise). Other errors: exit 1 means the work ran but some of",
         "it failed (a diverged run, failed cells, a figure that could not be drawn), 130 an",
         "interruption (Ctrl-C; re-run the same command to resume).",
         "",
@@ -130,7 +146,18 @@ def render_table(rows: list[tuple[str, str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def test_every_bad_input_gives_its_documented_line(tmp_path):
+@pytest.fixture
+def committed_tuned_files(tmp_path_factory, monkeypatch):
+    """Only the committed tuned settings (``sweeps/tuned/quick.toml``) in use: a local
+    ``uavsearch tune`` run writes ``sweeps/tuned/<scale>.toml`` beside them, which would change
+    what ``--tuned`` finds."""
+    folder = tmp_path_factory.mktemp("tuned")
+    (folder / "quick.toml").write_bytes((REPO / "sweeps" / "tuned" / "quick.toml").read_bytes())
+    monkeypatch.setenv("UAVSEARCH_TUNED_DIR", str(folder))
+    return folder
+
+
+def test_every_bad_input_gives_its_documented_line(tmp_path, committed_tuned_files):
     rows = []
     problems = []
     for what, args in CASES:

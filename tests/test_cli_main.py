@@ -57,8 +57,11 @@ def test_a_bare_command_prints_its_help_not_an_error(args):
     assert "error" not in res.stdout + res.stderr
 
 
-def _interrupt(args: list[str], ready: str, tmp_path) -> subprocess.CompletedProcess[str]:
-    """Start ``uavsearch ARGS``, wait for ``ready`` on stderr, send SIGINT (Ctrl-C)."""
+def _interrupt(
+    args: list[str], ready: str, tmp_path, sig: int | None = None
+) -> subprocess.CompletedProcess[str]:
+    """Start ``uavsearch ARGS``, wait for ``ready`` on stderr, send ``sig`` (default SIGINT,
+    Ctrl-C)."""
     import signal
     import time
 
@@ -79,7 +82,7 @@ def _interrupt(args: list[str], ready: str, tmp_path) -> subprocess.CompletedPro
         seen += line
     assert ready in seen, seen
     time.sleep(1.0)  # inside the training loop
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGINT if sig is None else sig)
     out, err = proc.communicate(timeout=120)
     return subprocess.CompletedProcess(proc.args, proc.returncode, out, seen + err)
 
@@ -87,6 +90,18 @@ def _interrupt(args: list[str], ready: str, tmp_path) -> subprocess.CompletedPro
 def test_ctrl_c_in_train_exits_130(tmp_path):
     args = ["train", "--algo", "ma_td3", "--scale", "quick", "--results", "res"]
     proc = _interrupt(args, "cell ", tmp_path)
+    assert proc.returncode == 130, proc.stderr
+    assert "interrupted; nothing was written" in proc.stderr
+    assert "Traceback" not in proc.stderr and not (tmp_path / "res").exists()
+
+
+def test_sigterm_in_train_stops_as_ctrl_c_does(tmp_path):
+    """A scheduler's (or ``timeout``'s) SIGTERM takes the Ctrl-C path: one line, exit 130,
+    nothing written; it used to kill the process where it stood."""
+    import signal
+
+    args = ["train", "--algo", "ma_td3", "--scale", "quick", "--results", "res"]
+    proc = _interrupt(args, "cell ", tmp_path, signal.SIGTERM)
     assert proc.returncode == 130, proc.stderr
     assert "interrupted; nothing was written" in proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "res").exists()

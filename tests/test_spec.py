@@ -352,6 +352,18 @@ BAD_SPECS = [
     ),
     ("duplicate seed", TINY.replace("seeds = 2", "seeds = [1, 1]"), "seeds", ["twice"]),
     ("zero seeds", TINY.replace("seeds = 2", "seeds = 0"), "seeds", [">= 1"]),
+    (
+        "seed above the largest",
+        TINY.replace("seeds = 2", "seeds = [0, 99999999999]"),
+        "seeds",
+        ["0..2147483647"],
+    ),
+    (
+        "grid far too large to simulate",
+        TINY.replace("pairs = 2", "pairs = 2\ncells_per_side = 100000"),
+        "scenario.cells_per_side",
+        ["2..100"],
+    ),
     ("bool seeds", TINY.replace("seeds = 2", "seeds = true"), "seeds", ["integer"]),
     ("no seeds", TINY.replace("seeds = 2\n", ""), "scales.smoke.seeds", ["no seeds"]),
     ("unknown scale", TINY + "[scales.huge]\n", "scales.huge", ["smoke", "quick", "paper"]),
@@ -436,6 +448,20 @@ def test_bad_spec_names_file_key_and_allowed_values(tmp_path, what, text, key, w
     assert "\n" not in message.strip() or what == "malformed"
     for word in words:
         assert word in message, (word, message)
+
+
+def test_tuned_without_a_tuned_file_names_the_spec_key(tmp_path, monkeypatch):
+    """No tuned settings at the scale run: the error names the spec's ``tuned`` key, like
+    every other spec error (it used to say only ``tuned``)."""
+    monkeypatch.setenv("UAVSEARCH_TUNED_DIR", str(tmp_path / "none"))
+    path = _write(tmp_path, 'recipe = "v3"\ntuned = true\n' + TINY.replace('"ma_sd3", ', ""))
+    spec = load_spec(path)
+    assert spec.cells("smoke")  # greedy has no learner: nothing to tune
+    path = _write(tmp_path, 'recipe = "v3"\ntuned = true\n' + TINY)
+    with pytest.raises(UserInputError) as info:
+        load_spec(path).cells("smoke")
+    assert info.value.field == f"{path}:tuned"
+    assert "no tuned settings for scale 'smoke'" in info.value.message
 
 
 def test_missing_file_and_unknown_scale(tmp_path):

@@ -209,8 +209,17 @@ def _wait_for(predicate, deadline_s: float, proc: subprocess.Popen) -> None:
         time.sleep(0.05)
 
 
-@pytest.mark.parametrize("backend", ["serial", pytest.param("ray", marks=pytest.mark.ray)])
-def test_first_ctrl_c_stops_with_130_and_the_rerun_resumes_exactly(tmp_path, backend):
+@pytest.mark.parametrize(
+    ("backend", "stop"),
+    [
+        ("serial", "ctrl-c"),
+        pytest.param("ray", "ctrl-c", marks=pytest.mark.ray),
+        # a scheduler's or ``timeout``'s SIGTERM, to the driver alone: it used to abort the
+        # driver (Ray's handler) and leave its workers running
+        pytest.param("ray", "sigterm", marks=pytest.mark.ray),
+    ],
+)
+def test_first_ctrl_c_stops_with_130_and_the_rerun_resumes_exactly(tmp_path, backend, stop):
     text = """
 name = "ctrlc"
 algorithms = ["ma_sd3"]
@@ -238,7 +247,10 @@ run.checkpoint_every = 2
             (p / "checkpoint.pt").exists() for p in (out / "_checkpoints").iterdir()
         ), 150, driver)  # fmt: skip
         assert driver.poll() is None, log.read_text()[-3000:]
-        os.killpg(driver.pid, signal.SIGINT)  # what the terminal sends to the foreground group
+        if stop == "ctrl-c":  # what the terminal sends to the foreground group
+            os.killpg(driver.pid, signal.SIGINT)
+        else:
+            os.kill(driver.pid, signal.SIGTERM)
         code = driver.wait(timeout=60)  # "within seconds"; the bound only keeps CI from hanging
     finally:
         if driver.poll() is None:

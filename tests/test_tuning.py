@@ -227,3 +227,47 @@ def test_tune_refuses_bad_options_and_foreign_out_files_before_any_trial(
     assert result.output.startswith(f"error: {field}: ") and needle in result.output
     assert "tuning ma_td3" not in result.output
     assert notes.read_text() == "my notes: not toml\n" and empty.read_text() == ""
+
+
+def test_a_user_input_error_survives_pickling():
+    """Raised in a Ray worker, it must reach the driver whole (it lost its arguments)."""
+    import pickle
+
+    from uavsearch.errors import ResultsError
+
+    for exc in (UserInputError("seeds", "too large"), ResultsError("results", "empty")):
+        back = pickle.loads(pickle.dumps(exc))
+        assert type(back) is type(exc)
+        assert (back.field, back.message, str(back)) == (exc.field, exc.message, str(exc))
+
+
+@pytest.mark.parametrize(
+    ("options", "field", "words"),
+    [
+        ({"seeds": (2**32,)}, "seeds", "seed 4294967296"),
+        ({"budget": 3 * 10**9}, "budget", "less than or equal to 1000000000"),
+        ({"searcher": "optuna"}, "search", "optuna is not installed"),
+    ],
+)
+def test_tune_learner_refuses_bad_values_before_ray_starts(monkeypatch, options, field, words):
+    import importlib.util
+
+    from uavsearch import sweep
+
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(  # optuna absent, whether or not this machine has it
+        importlib.util,
+        "find_spec",
+        lambda name, *a: None if name == "optuna" else real_find_spec(name, *a),
+    )
+
+    def no_ray(*args, **kwargs):
+        raise AssertionError("Ray started")
+
+    monkeypatch.setattr(sweep, "_init_ray", no_ray)
+    kwargs = {"trials": 1, "budget": 2, "eval_every": 1, **options}
+    with pytest.raises(UserInputError) as info:
+        tuning.tune_learner(
+            "ma_td3", "smoke", recipe_fields=recipe_settings("v3", "smoke"), **kwargs
+        )
+    assert info.value.field == field and words in info.value.message, info.value

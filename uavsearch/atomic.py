@@ -24,25 +24,37 @@ def deferred_sigint() -> Iterator[None]:
     Raised inside ``torch.save``'s Python write callback, a KeyboardInterrupt is replaced by the
     zip writer's cleanup error (``RuntimeError: ... unexpected pos``), so a Ctrl-C landing in a
     checkpoint write used to look like a failed cell (retried, and the sweep did not stop).
-    Writes are short, so the signal waits at most one write. Outside the main thread, or when
-    SIGINT is ignored or left to the OS, a no-op.
+    Writes are short, so the signal waits at most one write. A SIGTERM that the process handles
+    in Python (the console script's, :func:`uavsearch.runtime.terminate_as_interrupt`) is held
+    the same way. Outside the main thread, or for a signal ignored or left to the OS, a no-op.
     """
-    previous = signal.getsignal(signal.SIGINT)
-    if threading.current_thread() is not threading.main_thread() or not callable(previous):
-        yield  # signal handlers belong to the main thread; SIG_IGN / SIG_DFL: nothing to defer
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers belong to the main thread
         return
-    received: list[Any] = []
-    signal.signal(signal.SIGINT, lambda signum, frame: received.append(frame))
+    previous: dict[int, Any] = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    held = [s for s, handler in previous.items() if callable(handler)]  # not SIG_IGN / SIG_DFL
+    received: list[tuple[int, Any]] = []
+    for s in held:
+        signal.signal(s, lambda signum, frame: received.append((signum, frame)))
     try:
         yield
     except BaseException as exc:
         if received:
-            raise KeyboardInterrupt from exc
+            try:
+                _deliver(previous, *received[0])
+            except BaseException as stop:
+                raise stop from exc
         raise
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for s in held:
+            signal.signal(s, previous[s])
     if received:
-        previous(signal.SIGINT, received[0])  # the default handler raises KeyboardInterrupt
+        _deliver(previous, *received[0])  # the default handler raises KeyboardInterrupt
+
+
+def _deliver(handlers: dict[int, Any], signum: int, frame: Any) -> None:
+    """Run the handler that a held signal would have reached."""
+    handlers[signum](signum, frame)
 
 
 @contextlib.contextmanager

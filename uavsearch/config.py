@@ -28,6 +28,13 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 
 from uavsearch.errors import UserInputError, from_pydantic
 
+#: The largest seed of a run or an episode, the same for every command (a signed 32-bit integer:
+#: what the Parquet ``seed`` column holds and every generator accepts).
+SEED_MAX = 2**31 - 1
+#: Largest grid side: 10,000 cells, 100x the paper's, whose uncertainty maps (one float per cell
+#: and episode row) still fit in memory at any batch the framework runs.
+MAX_CELLS_PER_SIDE = 100
+
 PRESETS = ("paper", "extended")
 
 #: Start cells (1-based x, y) for the first K pairs on a 10x10 grid (env_model §1). The first four
@@ -196,9 +203,12 @@ class ScenarioConfig(BaseModel):
 
         if not 0.0 < self.detection_accuracy < 1.0:
             bad("detection_accuracy", f"must be in (0, 1), got {self.detection_accuracy}")
+        if not 2 <= self.cells_per_side <= MAX_CELLS_PER_SIDE:
+            bad(
+                "cells_per_side",
+                f"must be in 2..{MAX_CELLS_PER_SIDE}, got {self.cells_per_side}",
+            )
         n_cells = self.cells_per_side**2
-        if self.cells_per_side < 2:
-            bad("cells_per_side", f"must be >= 2, got {self.cells_per_side}")
         n_start = len(start_cells(self.cells_per_side))
         if not 1 <= self.pairs <= min(n_cells, n_start):
             bad(

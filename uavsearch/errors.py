@@ -18,6 +18,10 @@ class UserInputError(ValueError):
         self.message = message
         super().__init__(f"{field}: {message}")
 
+    def __reduce__(self) -> tuple[type, tuple[str, str]]:
+        # pickled by its fields: raised in a Ray worker, it must reach the driver intact
+        return self.__class__, (self.field, self.message)
+
 
 class DivergenceError(RuntimeError):
     """A learner produced NaN or inf in a loss or a Q value."""

@@ -1,4 +1,4 @@
-"""Process settings for training: keep freed heap memory instead of returning it to the OS.
+"""Process settings: keep freed heap memory instead of returning it to the OS.
 
 A learner update allocates and frees many tensors of a few hundred kB to a few MB. glibc serves
 such blocks with ``mmap`` (its threshold adapts upward only to the largest block freed so far)
@@ -12,6 +12,8 @@ keeps its peak heap until it exits.
 
 Set ``UAVSEARCH_KEEP_FREED_MEMORY=0`` to leave the allocator's defaults alone. Non-glibc
 platforms (no ``mallopt``) are left alone too.
+
+Also here: SIGTERM handled as Ctrl-C (:func:`terminate_as_interrupt`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import ctypes
 import ctypes.util
 import functools
 import os
+import signal
 
 _M_TRIM_THRESHOLD = -1  # glibc malloc.h
 _M_MMAP_THRESHOLD = -3
@@ -42,3 +45,30 @@ def keep_freed_memory() -> bool:
     mallopt.argtypes, mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
     ok = mallopt(_M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES) == 1
     return mallopt(_M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES) == 1 and ok
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's or ``timeout``'s stop), raised where Ctrl-C would be."""
+
+
+_terminate_as_interrupt = False
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+def terminate_as_interrupt(reinstall: bool = False) -> None:
+    """Make SIGTERM raise :class:`Terminated` (a KeyboardInterrupt) in the main thread, so a run
+    stopped by a scheduler takes the Ctrl-C path: Ray shut down, its workers stopped, finished
+    work kept, nothing partial written. The console script calls it at start;
+    ``reinstall=True`` (after ``ray.init``, which puts its own handler in) restores it only in
+    a process that asked for it. Off the main thread it does nothing."""
+    global _terminate_as_interrupt
+    if reinstall and not _terminate_as_interrupt:
+        return
+    try:
+        signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread
+        return
+    _terminate_as_interrupt = True

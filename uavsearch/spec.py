@@ -48,7 +48,7 @@ from pydantic import (
 )
 
 from uavsearch.baselines import BASELINES
-from uavsearch.config import PRESETS, ScenarioConfig
+from uavsearch.config import PRESETS, SEED_MAX, ScenarioConfig
 from uavsearch.errors import UserInputError
 from uavsearch.learner_config import LearnerConfig
 from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, RunConfig
@@ -212,24 +212,29 @@ class SweepSpec(BaseModel):
         section = self._section(scale)
         scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
         learner = _pick(point, LEARNER_AXES)
-        return [
-            RunConfig.from_scale(
-                algorithm,
-                scale,
-                seed,
-                preset=self.preset,
-                recipe=self.recipe,
-                tuned=self.tuned,
-                budget=section.run.get("budget"),
-                min_env_steps=section.run.get("min_env_steps"),
-                eval_every=section.run.get("eval_every"),
-                eval_episodes=section.run.get("eval_episodes"),
-                checkpoint_every=section.run.get("checkpoint_every"),
-                **scenario,
-                **learner,
-            )
-            for seed in self.seeds_for(scale)
-        ]
+        try:
+            return [
+                RunConfig.from_scale(
+                    algorithm,
+                    scale,
+                    seed,
+                    preset=self.preset,
+                    recipe=self.recipe,
+                    tuned=self.tuned,
+                    budget=section.run.get("budget"),
+                    min_env_steps=section.run.get("min_env_steps"),
+                    eval_every=section.run.get("eval_every"),
+                    eval_episodes=section.run.get("eval_episodes"),
+                    checkpoint_every=section.run.get("checkpoint_every"),
+                    **scenario,
+                    **learner,
+                )
+                for seed in self.seeds_for(scale)
+            ]
+        except UserInputError as exc:
+            if exc.field == "tuned":  # the spec's key (no tuned file at this scale, ...)
+                raise UserInputError(f"{self.source}:tuned", exc.message) from None
+            raise
 
     def spec_hash(self) -> str:
         """Stable 16-hex sha256 of the validated content (not of the file's text)."""
@@ -364,8 +369,8 @@ def _check_seeds(seeds: int | list[int] | None, key: str, bad: Bad) -> None:
         return
     if not seeds:
         bad(key, "needs at least one seed")
-    if any(s < 0 for s in seeds):
-        bad(key, f"seeds must be >= 0, got {seeds}")
+    if any(not 0 <= s <= SEED_MAX for s in seeds):
+        bad(key, f"seeds must be in 0..{SEED_MAX}, got {seeds}")
     if len(set(seeds)) != len(seeds):
         bad(key, "lists a seed twice")
 

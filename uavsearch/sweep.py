@@ -46,7 +46,7 @@ try:
 except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
 from uavsearch.errors import UserInputError
-from uavsearch.runtime import keep_freed_memory
+from uavsearch.runtime import keep_freed_memory, terminate_as_interrupt
 from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
@@ -798,9 +798,11 @@ def _init_ray(ray: Any, address: str | None) -> None:
             ray.init(
                 address="local", num_cpus=cost.available_cores(), include_dashboard=False, **options
             )
+        terminate_as_interrupt(reinstall=True)  # ray.init replaced the SIGTERM handler
         return
     try:
         ray.init(address=address, **options)
+        terminate_as_interrupt(reinstall=True)
     except ConnectionError as exc:
         raise UserInputError(
             "address",

@@ -40,7 +40,7 @@ from uavsearch.agents import (
 )
 from uavsearch.atomic import atomic_file
 from uavsearch.baselines import BASELINES
-from uavsearch.config import PRESETS, ScenarioConfig
+from uavsearch.config import PRESETS, SEED_MAX, ScenarioConfig
 from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
 from uavsearch.learner_config import RECIPE_FIELDS
 from uavsearch.schedule import floor_reached
@@ -181,7 +181,7 @@ class RunConfig(BaseModel):
     scenario: ScenarioConfig | None = None
     learner: LearnerConfig | None = None
     scale: Literal["smoke", "quick", "paper"] = "quick"
-    seed: int = Field(0, ge=0, le=2**31 - 1)
+    seed: int = Field(0, ge=0, le=SEED_MAX)
     budget: int = Field(ge=1, le=10**9)
     min_env_steps: int | None = Field(None, ge=1, le=10**9)
     eval_every: int = Field(ge=1, le=10**9)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import datetime as _dt
 import functools
+import importlib.util
 import logging
 import math
 import os
@@ -279,6 +280,32 @@ def _param_space(tune: Any, searched: Mapping[str, tuple[Any, ...]]) -> dict[str
     return space
 
 
+def trial_configs(config: Mapping[str, Any]) -> list[Any]:
+    """The RunConfigs one trial trains (one per tuning seed) for a point of the param space;
+    bad values raise :class:`UserInputError` (seed errors name ``seeds``)."""
+    from uavsearch import train
+
+    learner = {k: config[k] for k in config["searched"]}
+    cfgs = []
+    for s in config["seeds"]:
+        try:
+            cfg = train.RunConfig.from_scale(
+                config["algorithm"],
+                config["scale"],
+                seed=int(s),
+                budget=int(config["budget"]),
+                eval_every=int(config["eval_every"]),
+                **config["scenario"],
+                **{**config["recipe_fields"], **learner},  # the sampled values win
+            )
+        except UserInputError as exc:
+            if exc.field == "seed":
+                raise UserInputError("seeds", f"seed {s}: {exc.message}") from None
+            raise
+        cfgs.append(cfg)
+    return cfgs
+
+
 def _trial(config: dict[str, Any]) -> None:
     """Tune function trainable: train the tuning seeds as one stack, report after evaluations."""
     from ray import tune
@@ -287,19 +314,7 @@ def _trial(config: dict[str, Any]) -> None:
     from uavsearch.sweep import _limit_torch_threads
 
     _limit_torch_threads(int(config["cpus"]))
-    learner = {k: config[k] for k in config["searched"]}
-    cfgs = [
-        train.RunConfig.from_scale(
-            config["algorithm"],
-            config["scale"],
-            seed=int(s),
-            budget=int(config["budget"]),
-            eval_every=int(config["eval_every"]),
-            **config["scenario"],
-            **{**config["recipe_fields"], **learner},  # the sampled values win over the recipe's
-        )
-        for s in config["seeds"]
-    ]
+    cfgs = trial_configs(config)
     last: dict[int, tuple[int, float]] = {}
     reported = [-1]
 
@@ -355,6 +370,45 @@ def read_tuned_file(path: Path, field: str = "out") -> dict[str, Any]:
     return data
 
 
+def trial_space(
+    algorithm: str,
+    scale: str,
+    *,
+    budget: int,
+    eval_every: int,
+    recipe_fields: Mapping[str, Any],
+    scenario: Mapping[str, Any] | None = None,
+    seeds: Sequence[int] = TUNING_SEEDS,
+    searcher: str = "random",
+    cpus_per_trial: int = 1,
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(start point, fixed part of the param space) of a search, checked before Ray starts:
+    the start point's trial configs must build and the searcher must be installed
+    (:class:`UserInputError` otherwise).
+
+    The first trial is the recipe itself (the same start point for every learner), so the
+    search never reports a choice worse than the untuned recipe on its own seeds."""
+    if searcher == "optuna" and importlib.util.find_spec("optuna") is None:
+        # Ray's OptunaSearch imports without optuna and only asserts once constructed
+        raise UserInputError(
+            "search", "optuna is not installed; pip install optuna, or use --search random"
+        )
+    start = recipe_point(recipe_fields, scale)
+    fixed = {
+        "searched": list(start),
+        "algorithm": algorithm,
+        "scale": scale,
+        "budget": budget,
+        "eval_every": eval_every,
+        "seeds": list(seeds),
+        "scenario": dict(scenario or {}),
+        "recipe_fields": dict(recipe_fields),
+        "cpus": cpus_per_trial,
+    }
+    trial_configs({**fixed, **start})
+    return start, fixed
+
+
 def tune_learner(
     algorithm: str,
     scale: str,
@@ -388,9 +442,17 @@ def tune_learner(
         raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
     from uavsearch import sweep
 
-    # the first trial is the recipe itself (the same start point for every learner), so the
-    # search never reports a choice worse than the untuned recipe on its own seeds
-    start = recipe_point(recipe_fields, scale)
+    start, fixed = trial_space(
+        algorithm,
+        scale,
+        budget=budget,
+        eval_every=eval_every,
+        recipe_fields=recipe_fields,
+        scenario=scenario,
+        seeds=seeds,
+        searcher=searcher,
+        cpus_per_trial=cpus_per_trial,
+    )
     searched = {name: SEARCH_SPACE[name] for name in start}
     for key, value in sweep._TUNE_ENV.items():
         os.environ.setdefault(key, value)
@@ -407,12 +469,8 @@ def tune_learner(
         if started_here:
             sweep._init_ray(ray, None)
         if searcher == "optuna":
-            try:
-                from ray.tune.search.optuna import OptunaSearch
-            except ImportError as exc:
-                raise UserInputError(
-                    "search", f"optuna is not installed ({exc}); pip install optuna"
-                ) from None
+            from ray.tune.search.optuna import OptunaSearch
+
             search_alg: Any = OptunaSearch(
                 metric=METRIC, mode="min", seed=search_seed, points_to_evaluate=[start]
             )
@@ -430,18 +488,7 @@ def tune_learner(
                 grace_period=max(eval_every, budget // 4 if grace_period is None else grace_period),
                 reduction_factor=3,
             )
-        space = {
-            **_param_space(tune, searched),
-            "searched": list(searched),
-            "algorithm": algorithm,
-            "scale": scale,
-            "budget": budget,
-            "eval_every": eval_every,
-            "seeds": list(seeds),
-            "scenario": dict(scenario or {}),
-            "recipe_fields": dict(recipe_fields),
-            "cpus": cpus_per_trial,
-        }
+        space = {**_param_space(tune, searched), **fixed}
         name = f"tune-{algorithm}-{_dt.datetime.now().strftime('%Y%m%d-%H%M%S')}"
         tuner = tune.Tuner(
             tune.with_resources(_trial, {"cpu": cpus_per_trial}),

@@ -66,7 +66,11 @@ for _name in _COMMAND_MODULES:
 
 
 def main() -> None:
-    """Console-script entry point: every bad input ends in one ``error: ...`` line and exit 2."""
+    """Console-script entry point: every bad input ends in one ``error: ...`` line and exit 2;
+    SIGTERM stops a command as Ctrl-C does."""
+    from uavsearch.runtime import terminate_as_interrupt
+
+    terminate_as_interrupt()
     try:
         code = app(prog_name="uavsearch", standalone_mode=False)
     except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...

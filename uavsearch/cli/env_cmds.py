@@ -25,15 +25,17 @@ def simulate_cmd(
     """Run baseline episodes and print the final average uncertainty and slot statistics."""
     with user_errors():
         from uavsearch.baselines import BASELINES
-        from uavsearch.config import ScenarioConfig
+        from uavsearch.config import SEED_MAX, ScenarioConfig
         from uavsearch.env import simulate
 
         if policy not in BASELINES:
             raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
         if episodes < 1:
             raise UserInputError("episodes", f"must be >= 1, got {episodes}")
-        if seed < 0:
-            raise UserInputError("seed", f"must be >= 0, got {seed}")
+        if not 0 <= seed <= SEED_MAX - episodes + 1:
+            top = SEED_MAX - episodes + 1
+            uses = f" (episode i uses seed + i, up to {SEED_MAX})" if episodes > 1 else ""
+            raise UserInputError("seed", f"must be in 0..{top}{uses}, got {seed}")
         overrides = {
             name: value
             for name, value in (

@@ -216,6 +216,16 @@ def tune(
                 for a in done:
                     typer.echo(f"{a}: kept from {target} (same search)", err=True)
             chosen.update(kept)
+        for name in names:  # every learner's trials must build before the first search starts
+            tuning.trial_space(
+                name,
+                scale,
+                budget=budget,
+                eval_every=eval_every,
+                recipe_fields=recipe_fields,
+                seeds=seed_list,
+                searcher=search,
+            )
         for name in names:
             typer.echo(
                 f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} seeds",

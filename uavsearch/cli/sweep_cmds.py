@@ -88,23 +88,23 @@ def sweep(
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
         target = results_dir if results_dir is not None else Path("results") / scale
-        # the run's cells and their errors before any output; a dry run only counts them (it
-        # may show a grid above --max-cells)
-        cells = None if dry_run else spec.cells(scale, max_cells=max_cells)
+        # the run's cells and their errors before any output; a dry run may show a grid above
+        # --max-cells, which it only counts
         count = spec.cell_count(scale)
+        cells = None if dry_run and count > max_cells else spec.cells(scale, max_cells=max_cells)
+        from uavsearch import results as results_module
+
+        results_module.check_writable(target, "results")
         typer.echo(
             f"{spec.name} ({spec_file}, spec {spec.spec_hash()}) at scale {scale}: "
             f"{count:,} cells -> {target}",
             err=True,
         )
-        if dry_run:  # the real run's checks first: a dry run that passes, runs
-            from uavsearch import results as results_module
-
-            results_module.check_writable(target, "results")
+        if dry_run:  # the real run's checks came first: a dry run that passes, runs
             split = backend == "ray" and device == "cpu"  # as run_cells forms its trials
             typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes, split))
             return
-        assert cells is not None
+        assert cells is not None  # not a dry run: spec.cells refused a grid above --max-cells
         try:
             summary = sweep_module.run_cells(
                 cells,

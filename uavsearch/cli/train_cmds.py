@@ -219,6 +219,8 @@ MAX_SEEDS = 1000
 
 def parse_seeds(text: str) -> list[int]:
     """``"0-9"`` or ``"0,2,5-7"`` -> sorted distinct seeds; bad text raises UserInputError."""
+    from uavsearch.config import SEED_MAX
+
     seeds: list[int] = []
     for part in text.replace(" ", "").split(","):
         low, dash, high = part.partition("-")
@@ -231,6 +233,8 @@ def parse_seeds(text: str) -> list[int]:
             ) from None
         if last < first:
             raise UserInputError("seeds", f"range {part} is empty; write low-high, e.g. 0-9")
+        if last > SEED_MAX:
+            raise UserInputError("seeds", f"seeds must be in 0..{SEED_MAX}, got {last}")
         if last - first + 1 + len(seeds) > MAX_SEEDS:
             raise UserInputError("seeds", f"at most {MAX_SEEDS} seeds in one stack")
         seeds.extend(range(first, last + 1))
@@ -397,6 +401,7 @@ def _build_config(
 ):
     """Validate every option and build the RunConfig (raises UserInputError, writes nothing)."""
     from uavsearch import train
+    from uavsearch.config import SEED_MAX
 
     gym = task.startswith("gym:")
     if gym and episodes is not None:
@@ -421,8 +426,8 @@ def _build_config(
         raise UserInputError("eval-every", f"must be >= 1, got {eval_every}")
     if eval_episodes is not None and eval_episodes < 1:
         raise UserInputError("eval-episodes", f"must be >= 1, got {eval_episodes}")
-    if seed < 0:
-        raise UserInputError("seed", f"must be >= 0, got {seed}")
+    if not 0 <= seed <= SEED_MAX:
+        raise UserInputError("seed", f"must be in 0..{SEED_MAX}, got {seed}")
     if beta is not None and algo not in train.SD3_FAMILY:
         raise UserInputError(
             "beta", f"applies to the SD3 algorithms only: {', '.join(sorted(train.SD3_FAMILY))}"
@@ -474,6 +479,8 @@ def _build_config(
         name = exc.field.removeprefix("learner:")
         if name in settings:  # name the --set item the value came from
             raise UserInputError("set", f"{name}={settings[name]!r}: {exc.message}") from None
+        if name == "budget":  # the option it came from
+            raise UserInputError("steps" if gym else "episodes", exc.message) from None
         raise
 
 
