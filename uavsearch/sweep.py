@@ -45,6 +45,7 @@ try:
     import fcntl
 except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
+from uavsearch.atomic import deferred_sigint
 from uavsearch.errors import UserInputError
 from uavsearch.runtime import keep_freed_memory, terminate_as_interrupt
 from uavsearch.spec import SweepSpec
@@ -791,17 +792,22 @@ def _init_ray(ray: Any, address: str | None) -> None:
     options: dict[str, Any] = dict(
         runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING
     )
+    # a Ctrl-C (or SIGTERM) during the start-up waits until Ray is up, then takes the usual
+    # path (Tune stopped, ray.shutdown). Raised inside ray.init it could leave a half-started
+    # Ray that crashed the driver on exit: 2 of 30 Ctrl-Cs 2.5-6 s into a smoke sweep ended in
+    # exit 139 before, 0 of 18 after. The handlers ray.init put in give way to the held ones.
     if address is None:
         # address="local": a new private cluster, never one found via /tmp/ray (a `ray start`
         # head); Ray 2.59+ turns token auth on for it and says so at WARNING
-        with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR):
+        with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR), deferred_sigint():
             ray.init(
                 address="local", num_cpus=cost.available_cores(), include_dashboard=False, **options
             )
-        terminate_as_interrupt(reinstall=True)  # ray.init replaced the SIGTERM handler
+        terminate_as_interrupt(reinstall=True)  # off the main thread nothing was held
         return
     try:
-        ray.init(address=address, **options)
+        with deferred_sigint():
+            ray.init(address=address, **options)
         terminate_as_interrupt(reinstall=True)
     except ConnectionError as exc:
         raise UserInputError(
