@@ -211,6 +211,31 @@ def test_checkpoint_and_resume_through_the_cli(tmp_path: Path):
     assert second.drop(columns="wall_s").equals(first.drop(columns="wall_s"))
 
 
+def test_one_seed_and_a_stack_share_the_checkpoint_layout(tmp_path: Path):
+    """``--seed 0`` then ``--seeds 0-1`` on one --checkpoint: seed 0 resumes from its own
+    checkpoint (it used to start afresh: one seed kept <checkpoint>/checkpoint.pt, a stack
+    <checkpoint>/<cell_id>/); a checkpoint.pt of that older one-seed layout is still read."""
+    from uavsearch import train
+
+    out, ckpt = tmp_path / "res", tmp_path / "ckpt"
+    common = ["train", "--algo", "ma_td3", "--scale", "smoke", "--episodes", "3",
+              "--results", str(out), "--checkpoint", str(ckpt), "--quiet"]  # fmt: skip
+    assert invoke(*common, "--seed", "0").exit_code == 0
+    cfg = train.RunConfig.from_scale("ma_td3", "smoke", 0, budget=3)
+    assert (ckpt / cfg.cell_id() / train.CHECKPOINT_NAME).is_file()
+    stack = invoke(*common, "--seeds", "0-1", "--overwrite")
+    assert stack.exit_code == 0, stack.output
+    assert "seed 0: " in stack.output and "resumed after 3 episodes" in stack.output
+    assert stack.output.count("resumed after") == 1  # seed 1 trained afresh
+
+    flat = tmp_path / "flat"
+    train.run(cfg, checkpoint_dir=flat)  # the older layout: the run's own folder
+    args = [*common[:-3], "--checkpoint", str(flat), "--quiet", "--seed", "0", "--overwrite"]
+    again = invoke(*args)
+    assert again.exit_code == 0 and "resumed after 3 episodes" in again.output
+    assert sorted(p.name for p in flat.iterdir()) == [train.CHECKPOINT_NAME]
+
+
 def test_results_summary_with_failures_and_missing(tmp_path: Path):
     out = tmp_path / "res"
     for seed in ("0", "1"):

@@ -7,6 +7,7 @@ imports (torch, the env) happen inside the commands so ``uavsearch --help`` stay
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 from pathlib import Path
@@ -94,8 +95,9 @@ def train(
     checkpoint_dir: Path | None = typer.Option(
         None,
         "--checkpoint",
-        help="Checkpoint folder: saved every few episodes, rerunning resumes from it; kept after "
-        "the run (it holds the trained networks).",
+        help="Checkpoint folder: each seed keeps <checkpoint>/<cell_id>/, saved every few "
+        "episodes; rerunning (with --seed or --seeds) resumes from it; kept after the run (it "
+        "holds the trained networks).",
     ),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
     overwrite: bool = typer.Option(
@@ -107,8 +109,8 @@ def train(
 ) -> None:
     """Train (or evaluate a baseline) for one seed (or a stack of --seeds); write each cell.
 
-    With --seeds and --checkpoint, seed s keeps <checkpoint>/<cell_id>/ and a rerun resumes
-    every seed; finished seeds are written at once, so an interruption loses none of them.
+    With --checkpoint, seed s keeps <checkpoint>/<cell_id>/ and a rerun resumes every seed;
+    finished seeds are written at once, so an interruption loses none of them.
     """
     with user_errors():
         if seed is not None and seeds is not None:
@@ -182,7 +184,8 @@ def train(
         )
         try:
             with _ProgressBar(enabled=not quiet) as bar:
-                result = train.run(cfg, checkpoint_dir=checkpoint_dir, progress=bar.update)
+                folder = checkpoint_folders(checkpoint_dir, [cfg])[0]
+                result = train.run(cfg, checkpoint_dir=folder, progress=bar.update)
         except DivergenceError as exc:
             typer.echo(f"error: {exc}", err=True)
             typer.echo("nothing was written", err=True)
@@ -194,6 +197,28 @@ def train(
         meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
         part = results.write_cell(results_dir, result, meta)
         typer.echo(_run_summary(result, part))
+
+
+def checkpoint_folders(checkpoint_dir: Path | None, cfgs: list[Any]) -> list[Path | None]:
+    """Each seed's folder under ``--checkpoint``: ``<checkpoint>/<cell_id>/``, for one seed as
+    for a stack, so a run started with ``--seed 0`` resumes under ``--seeds 0-4`` (and back).
+
+    A ``checkpoint.pt`` directly in ``<checkpoint>`` (where a one-seed run kept it before)
+    stays the checkpoint of the seed whose run it holds, so its progress is not lost."""
+    from uavsearch import train
+    from uavsearch.errors import UserInputError
+
+    if checkpoint_dir is None:
+        return [None] * len(cfgs)
+    folders: list[Path | None] = [checkpoint_dir / c.cell_id() for c in cfgs]
+    flat = checkpoint_dir / train.CHECKPOINT_NAME
+    if flat.is_file():
+        for i, c in enumerate(cfgs):
+            with contextlib.suppress(UserInputError):  # another run's (or no) checkpoint
+                if train.read_checkpoint(flat, c.cell_id(), mmap=True) is not None:
+                    folders[i] = checkpoint_dir
+                    break
+    return folders
 
 
 def _skip_finished(cfgs: list[Any], results_dir: Path) -> list[Any]:
@@ -288,7 +313,10 @@ def _train_stack(
     try:
         with _ProgressBar(enabled=not quiet) as bar:
             train.run_stack(
-                cfgs, checkpoint_dir=checkpoint_dir, progress=bar.update, on_seed_done=on_seed_done
+                cfgs,
+                checkpoint_dirs=checkpoint_folders(checkpoint_dir, cfgs),
+                progress=bar.update,
+                on_seed_done=on_seed_done,
             )
     except DivergenceError as exc:
         typer.echo(f"error: {exc}", err=True)
