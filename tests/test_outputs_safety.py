@@ -112,6 +112,22 @@ def test_render_refuses_to_replace_a_figure_from_another_dataset(tmp_path, spec_
     assert json.loads((out / "accuracy.json").read_text())["results_dir"] == str(smoke)
 
 
+def test_a_new_figure_is_refused_beside_another_datasets_figures(tmp_path):
+    """``figure diagnostics --results results/smoke --scale smoke`` with the default --out
+    added smoke files beside the committed quick figures: one folder holds one dataset's."""
+    quick, smoke, out = tmp_path / "quick", tmp_path / "smoke", tmp_path / "figs"
+    quick.mkdir(), smoke.mkdir(), out.mkdir()
+    record = {"figure": "accuracy", "results_dir": str(quick), "scale": "quick"}
+    (out / "accuracy.json").write_text(json.dumps(record))
+    (out / "notes.json").write_text("{}")  # not an output record: ignored
+    figures.check_overwrite(out, ["diagnostics"], quick, "quick")  # the same dataset: fine
+    for results_dir, scale in ((smoke, "smoke"), (smoke, "quick"), (quick, "smoke")):
+        with pytest.raises(UserInputError) as info:
+            figures.check_overwrite(out, ["diagnostics"], results_dir, scale)
+        assert info.value.field == "out" and "one folder, one dataset" in info.value.message
+    figures.check_overwrite(out, ["diagnostics"], smoke, "smoke", overwrite=True)  # on purpose
+
+
 def test_render_refuses_a_figure_without_its_manifest(tmp_path, spec_cells):  # noqa: F811
     root = tmp_path / "results"
     spec_cells["accuracy"] = write_accuracy_dataset(root)

@@ -1361,7 +1361,10 @@ def check_overwrite(
     files it is about to be made from ({"": path} for a figure, {sweep: path} for the claims):
     an output recorded from another spec (by folder and file name, so the paper-literal
     ``sweeps/accuracy.toml`` and ``sweeps/recipe_v3_tuned/accuracy.toml`` differ) is refused
-    as well. Raises :class:`UserInputError` ("out").
+    as well. A new output is refused in a folder whose other records come from another
+    dataset or scale (one folder, one dataset: ``figure diagnostics --results results/smoke``
+    with the default ``--out figures/`` added smoke files beside the committed quick figures).
+    Raises :class:`UserInputError` ("out").
     """
     if overwrite:
         return
@@ -1380,6 +1383,7 @@ def check_overwrite(
                     f"{drawn[0]} exists without its record {record_path.name}, so it may come "
                     f"from another dataset; {OVERWRITE_HINT}",
                 )
+            _check_same_dataset_as_the_folder(out, results_dir, scale)
             continue
         try:
             record = json.loads(record_path.read_text())
@@ -1404,6 +1408,32 @@ def check_overwrite(
                     f"{record_path} was made from the spec {recorded_specs[key]}, not "
                     f"{_spec_key(path)}; {OVERWRITE_HINT}",
                 )
+
+
+def _check_same_dataset_as_the_folder(out: Path, results_dir: str | Path, scale: str) -> None:
+    """Refuse a new output in ``out`` when an output record there names another dataset or
+    scale (records without ``results_dir`` / ``scale`` are not outputs of this module)."""
+    if not out.is_dir():
+        return
+    for path in sorted(out.glob("*.json")):
+        try:
+            record = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(record, dict) or "results_dir" not in record or "scale" not in record:
+            continue
+        recorded_dir, recorded_scale = record["results_dir"], record["scale"]
+        same = recorded_scale == scale and (
+            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"), out)
+            or _same_parts(record.get("parquet_parts"), results_dir)
+        )
+        if not same:
+            raise UserInputError(
+                "out",
+                f"{out} holds outputs made from {recorded_dir} at scale {recorded_scale} "
+                f"({path.name}), not {results_dir} at scale {scale}: one folder, one dataset; "
+                "choose another --out, or pass --overwrite to add to it anyway",
+            )
 
 
 # ----------------------------------------------------------------------------- rendering
