@@ -115,3 +115,20 @@ def test_simulate_greedy_local():
     result = runner.invoke(app, ["simulate", "--policy", "greedy_local", "--seed", "0"])
     assert result.exit_code == 0, result.output
     assert "final average uncertainty" in result.output
+
+
+def test_the_scenario_option_helps_state_the_paper_defaults():
+    """The help of --pairs / --detection-accuracy / --jammer-power-w gives the default that an
+    omitted option means (the paper preset's), for simulate and train alike."""
+    import inspect
+
+    from uavsearch.cli.env_cmds import simulate_cmd as simulate
+    from uavsearch.cli.train_cmds import train
+    from uavsearch.config import ScenarioConfig
+
+    paper = ScenarioConfig.from_preset("paper")
+    for command in (simulate, train):
+        params = inspect.signature(command).parameters
+        for name in ("pairs", "detection_accuracy", "jammer_power_w"):
+            text = params[name].default.help
+            assert f"default {getattr(paper, name)})" in text, (command.__name__, name, text)

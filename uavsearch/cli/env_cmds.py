@@ -18,9 +18,13 @@ def simulate_cmd(
     seed: int = typer.Option(0, help="Episode seed (episode i uses seed + i)."),
     episodes: int = typer.Option(1, help="Number of episodes to average."),
     preset: str = typer.Option("paper", help="Scenario preset: paper or extended."),
-    pairs: int | None = typer.Option(None, help="Number of UAV-GV pairs (1..6)."),
-    detection_accuracy: float | None = typer.Option(None, help="Detection accuracy in (0, 1)."),
-    jammer_power_w: float | None = typer.Option(None, help="Jammer power [W], >= 0."),
+    pairs: int | None = typer.Option(None, help="Number of UAV-GV pairs (1..6; default 4)."),
+    detection_accuracy: float | None = typer.Option(
+        None, help="Detection accuracy in (0, 1) (default 0.6)."
+    ),
+    jammer_power_w: float | None = typer.Option(
+        None, help="Jammer power [W], 0..100 (default 0.15)."
+    ),
 ) -> None:
     """Run baseline episodes and print the final average uncertainty and slot statistics."""
     with user_errors():

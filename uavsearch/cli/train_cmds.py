@@ -63,12 +63,12 @@ def train(
     ),
     device: str = typer.Option("cpu", "--device", help="auto, cpu or cuda."),
     preset: str = typer.Option("paper", "--preset", help="Scenario preset: paper or extended."),
-    pairs: int | None = typer.Option(None, "--pairs", help="UAV-GV pairs K (1..6)."),
+    pairs: int | None = typer.Option(None, "--pairs", help="UAV-GV pairs K (1..6; default 4)."),
     detection_accuracy: float | None = typer.Option(
-        None, "--detection-accuracy", help="Detection accuracy rho in (0, 1)."
+        None, "--detection-accuracy", help="Detection accuracy rho in (0, 1) (default 0.6)."
     ),
     jammer_power_w: float | None = typer.Option(
-        None, "--jammer-power-w", help="Jammer transmit power [W], >= 0."
+        None, "--jammer-power-w", help="Jammer transmit power [W], 0..100 (default 0.15)."
     ),
     beta: float | None = typer.Option(
         None, "--beta", help="SD3 softmax inverse temperature (SD3 algorithms only)."
@@ -468,8 +468,7 @@ def _build_config(
     ):
         if value is not None:
             if gym:
-                option = "--" + name.replace("_", "-")
-                raise UserInputError(name, f"{option} applies to task uavsearch only")
+                raise UserInputError(name, "applies to task uavsearch only")
             overrides[name] = value
     if beta is not None:
         overrides["softmax_beta"] = beta
