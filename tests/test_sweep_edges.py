@@ -109,7 +109,8 @@ def test_an_unwritable_results_folder_is_refused_before_any_work(tmp_path):
                               str(target), "--backend", "serial", "--quiet"])  # fmt: skip
     assert res.exit_code == 2, res.output
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 2 and lines[1].startswith("error: --results:"), res.stderr
+    # the error alone: the folder is checked before the sweep's header line
+    assert len(lines) == 1 and lines[0].startswith("error: --results:"), res.stderr
     assert "Traceback" not in res.output
 
 

@@ -62,14 +62,19 @@ def _figure_command(name: str):
         allow_missing: bool = typer.Option(
             False, "--allow-missing", help="Render even if some of the spec's cells are missing."
         ),
+        # options of one figure only are hidden from the others' --help (still refused there)
         seed: int | None = typer.Option(
-            None, "--seed", help="trajectory only: which seed's episode (default: lowest)."
+            None,
+            "--seed",
+            help="trajectory only: which seed's episode (default: lowest).",
+            hidden=name != "trajectory",
         ),
         x_axis: str = typer.Option(
             "episodes",
             "--x-axis",
             help="convergence only: episodes (training episodes, the paper's) or env-steps "
             "(training env steps: for runs under a floor of env steps).",
+            hidden=name != "convergence",
         ),
         overwrite: bool = typer.Option(
             False,
