@@ -324,10 +324,11 @@ def test_cli_missing_spec_file(tmp_path):
 
 
 @pytest.mark.ray
-def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
+def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local, monkeypatch):
     spec, _ = _spec(tmp_path)
     cells = spec.cells("smoke")
     via_ray, via_loop = tmp_path / "ray", tmp_path / "serial"
+    monkeypatch.setenv(sweep.KEEP_TUNE_STATE_ENV, "1")  # Tune's files are looked at below
     summary = sweep.run_sweep(spec, "smoke", via_ray, progress=False)
     assert summary.ok and len(summary.finished) == 4, summary.format()
     assert set(summary.cell_wall_s) == {c.cell_id() for c in cells}
@@ -350,6 +351,14 @@ def test_ray_sweep_writes_the_same_rows_as_serial(tmp_path, ray_local):
     assert not (via_ray / "_checkpoints").exists()
     again = sweep.run_sweep(spec, "smoke", via_ray, progress=False)
     assert again.ok and again.skipped == 4 and again.launch == ""
+
+    # by default a launch that finished every cell removes Tune's state (it grew by a folder a
+    # launch and is never read again): only the ledger, no _tune/, no checkpoints
+    monkeypatch.delenv(sweep.KEEP_TUNE_STATE_ENV)
+    plain = tmp_path / "plain"
+    assert sweep.run_sweep(spec, "smoke", plain, progress=False).ok
+    assert (via_ray / "_tune").is_dir() and not (plain / "_tune").exists()
+    assert not (plain / "_checkpoints").exists()
 
 
 def test_fewer_stacks_than_workers_are_split_into_consecutive_seeds():

@@ -4,7 +4,7 @@ The only module that imports Ray, and only when the ray backend runs (``import r
 and the serial backend does not need it). The Parquet dataset is the ledger: a cell is done when
 ``results.finished_cells`` lists it, so a re-launch after Ctrl-C, a SIGKILLed driver or a crashed
 machine runs only what is missing. Tune's own state under ``<results>/_tune/<launch>/`` is for
-scheduling only and is never restored. A partly-done cell resumes from its checkpoint in
+scheduling only and is never restored (removed once a launch ends with every cell in). A partly-done cell resumes from its checkpoint in
 ``<results>/_checkpoints/<cell_id>/`` (``train.run`` resumes from a checkpoint dir that holds one);
 a checkpoint written on another device than the launch trains on waits in
 ``<results>/_checkpoints_<device>/<cell_id>/`` (:func:`_match_checkpoints_to_device`).
@@ -652,6 +652,11 @@ def _unfinished(
     return [cfg for cfg in job if cfg.cell_id() not in done]
 
 
+#: Set to 1 to keep Ray Tune's state (``<results>/_tune/``) after a launch that finished every
+#: cell (to look at Tune's own files); by default it is removed then.
+KEEP_TUNE_STATE_ENV = "UAVSEARCH_KEEP_TUNE_STATE"
+
+
 def _run_ray(
     pending: list[RunConfig],
     root: Path,
@@ -706,6 +711,11 @@ def _run_ray(
         if started_here:
             ray.shutdown()
     _settle(pending, root, summary, record_failures=True)
+    if summary.ok and os.environ.get(KEEP_TUNE_STATE_ENV, "") in ("", "0"):
+        # Tune's state is scheduling only, never restored, and a launch holds the folder's lock
+        # alone: once every cell is in, the whole _tune/ goes (it grew by a folder a launch); a
+        # launch with failed cells keeps it for the trial logs beside _failed/
+        shutil.rmtree(root / "_tune", ignore_errors=True)
 
 
 def _trial_slots(nodes: Sequence[dict[str, Any]], cpus: int) -> int:
