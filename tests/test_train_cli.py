@@ -397,3 +397,25 @@ def test_train_set_option(tmp_path: Path):
     assert not (tmp_path / "bad").exists()
     base = invoke("train", "--algo", "greedy", "--set", "gamma=0.9", "--results", str(out))
     assert base.exit_code == 2 and "--set" in base.output
+
+
+def test_the_budget_option_helps_give_each_scales_default():
+    """--episodes / --steps / --eval-every / --eval-episodes name the numbers that an omitted
+    option means at each scale (the help must stay fast, so they are written out: checked)."""
+    import inspect
+
+    from uavsearch.cli.train_cmds import train as train_command
+    from uavsearch.train import SCALES
+
+    params = inspect.signature(train_command).parameters
+    fields = {
+        "episodes": ["episodes"],
+        "steps": ["gym_steps"],
+        "eval_every": ["eval_every", "gym_eval_every"],
+        "eval_episodes": ["eval_episodes", "gym_eval_episodes"],
+    }
+    for option, names in fields.items():
+        text = params[option].default.help
+        for name in names:
+            listed = ", ".join(f"{s} {getattr(b, name)}" for s, b in SCALES.items())
+            assert listed in text, (option, listed, text)

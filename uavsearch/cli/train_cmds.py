@@ -41,10 +41,16 @@ def train(
         "cell is written as soon as it finishes (same rows as training it alone).",
     ),
     episodes: int | None = typer.Option(
-        None, "--episodes", help="Training episodes (task uavsearch; default: the scale's)."
+        None,
+        "--episodes",
+        help="Training episodes (task uavsearch; default: the scale's, smoke 2, quick 240, "
+        "paper 2000).",
     ),
     steps: int | None = typer.Option(
-        None, "--steps", help="Training env steps (gym tasks; default: the scale's)."
+        None,
+        "--steps",
+        help="Training env steps (gym tasks; default: the scale's, smoke 300, quick 5000, "
+        "paper 20000).",
     ),
     min_env_steps: int | None = typer.Option(
         None,
@@ -53,10 +59,16 @@ def train(
         "many steps (task uavsearch, learners only; default: none).",
     ),
     eval_every: int | None = typer.Option(
-        None, "--eval-every", help="Episodes (gym: steps) between evaluations."
+        None,
+        "--eval-every",
+        help="Episodes between evaluations (default: the scale's, smoke 1, quick 20, paper 50;"
+        " gym tasks: env steps, smoke 150, quick 1000, paper 1000).",
     ),
     eval_episodes: int | None = typer.Option(
-        None, "--eval-episodes", help="Evaluation episodes per evaluation."
+        None,
+        "--eval-episodes",
+        help="Evaluation episodes per evaluation (default: the scale's, smoke 2, quick 5, paper "
+        "10; gym tasks: smoke 1, quick 5, paper 10).",
     ),
     results_dir: Path = typer.Option(
         Path("results/train"), "--results", help="Results dataset folder the cell is written to."
