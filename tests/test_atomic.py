@@ -61,13 +61,12 @@ def test_an_error_inside_the_block_still_propagates():
 
 def test_sigterm_handled_as_ctrl_c_is_held_until_the_write_is_done(tmp_path):
     """The console script turns SIGTERM into a KeyboardInterrupt (a scheduler's stop takes the
-    Ctrl-C path); inside an atomic write it waits, like Ctrl-C, until the file is in place."""
-    from uavsearch import runtime
+    Ctrl-C path); inside an atomic write it waits, like Ctrl-C, until the file is in place.
+    Afterwards the previous handler is back."""
     from uavsearch.runtime import Terminated, terminate_as_interrupt
 
     before = signal.getsignal(signal.SIGTERM)
-    try:
-        terminate_as_interrupt()
+    with terminate_as_interrupt():
         with pytest.raises(Terminated):
             os.kill(os.getpid(), signal.SIGTERM)
         target = tmp_path / "part.bin"
@@ -77,6 +76,16 @@ def test_sigterm_handled_as_ctrl_c_is_held_until_the_write_is_done(tmp_path):
             handle.write(b"b")
         assert target.read_bytes() == b"ab"
         assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
-    finally:
-        signal.signal(signal.SIGTERM, before)
-        runtime._terminate_as_interrupt = False  # what later Ray starts in this process re-read
+    assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_second_ctrl_c_is_not_held():
+    """Only the first signal waits for the block: a block that hangs (a Ray start-up that never
+    connects) can still be stopped with a second Ctrl-C."""
+    reached = []
+    with pytest.raises(KeyboardInterrupt), deferred_sigint():
+        os.kill(os.getpid(), signal.SIGINT)  # held
+        reached.append("after the first")
+        os.kill(os.getpid(), signal.SIGINT)  # goes through
+        reached.append("after the second")
+    assert reached == ["after the first"]

@@ -117,3 +117,17 @@ def test_ctrl_c_in_reproduce_exits_130(tmp_path):
     assert proc.returncode == 130, proc.stderr
     assert "interrupted; re-run the same command to resume" in proc.stderr
     assert "Traceback" not in proc.stderr and not (tmp_path / "figs").exists()
+
+
+def test_main_leaves_the_sigterm_handler_as_it_found_it(monkeypatch):
+    """main() runs a command with SIGTERM as Ctrl-C, then puts the caller's handler back (an
+    in-process caller, e.g. a test, is not left with it)."""
+    import signal
+
+    from uavsearch.cli import main
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(sys, "argv", ["uavsearch", "simulate", "--pairs", "9"])
+    with pytest.raises(SystemExit):
+        main()
+    assert signal.getsignal(signal.SIGTERM) is before

@@ -65,7 +65,7 @@ def test_bound_prints_table_value():
             "error: --jammer-power-w: must be >= 0 and <= 100 W",
         ),
         (["simulate", "--preset", "huge"], "error: --preset: must be one of paper, extended"),
-        (["simulate", "--episodes", "0"], "error: --episodes: must be >= 1"),
+        (["simulate", "--episodes", "0"], "error: --episodes: must be in 1..1,000,000, got 0"),
         (["simulate", "--jammer-power-w", "1e308"], "error: --jammer-power-w: must be >= 0 and"),
         (["simulate", "--seed", "-3"], "error: --seed: must be in 0..2147483647, got -3"),
         (["bound", "--mean-slot-s", "0"], "error: --mean-slot-s: must be a finite number > 0"),

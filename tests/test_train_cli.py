@@ -235,6 +235,12 @@ def test_one_seed_and_a_stack_share_the_checkpoint_layout(tmp_path: Path):
     assert again.exit_code == 0 and "resumed after 3 episodes" in again.output
     assert sorted(p.name for p in flat.iterdir()) == [train.CHECKPOINT_NAME]
 
+    junk = tmp_path / "junk"  # a damaged file there is refused, not silently passed over
+    junk.mkdir()
+    (junk / train.CHECKPOINT_NAME).write_bytes(b"not a checkpoint")
+    refused = invoke(*common[:-3], "--checkpoint", str(junk), "--seed", "0", "--overwrite")
+    assert refused.exit_code == 2 and "is not a readable checkpoint" in refused.output
+
 
 def test_results_summary_with_failures_and_missing(tmp_path: Path):
     out = tmp_path / "res"

@@ -24,9 +24,12 @@ def deferred_sigint() -> Iterator[None]:
     Raised inside ``torch.save``'s Python write callback, a KeyboardInterrupt is replaced by the
     zip writer's cleanup error (``RuntimeError: ... unexpected pos``), so a Ctrl-C landing in a
     checkpoint write used to look like a failed cell (retried, and the sweep did not stop).
-    Writes are short, so the signal waits at most one write. A SIGTERM that the process handles
-    in Python (the console script's, :func:`uavsearch.runtime.terminate_as_interrupt`) is held
-    the same way. Outside the main thread, or for a signal ignored or left to the OS, a no-op.
+    Writes are short, so the signal waits at most one write. Only the first signal is held: a
+    second one goes through at once (a block that hangs can still be stopped). A SIGTERM that
+    the process handles in Python (the console script's,
+    :func:`uavsearch.runtime.terminate_as_interrupt`) is held the same way, while the block
+    leaves the handler in place. Outside the main thread, or for a signal ignored or left to
+    the OS, a no-op.
     """
     if threading.current_thread() is not threading.main_thread():
         yield  # signal handlers belong to the main thread
@@ -34,8 +37,14 @@ def deferred_sigint() -> Iterator[None]:
     previous: dict[int, Any] = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     held = [s for s, handler in previous.items() if callable(handler)]  # not SIG_IGN / SIG_DFL
     received: list[tuple[int, Any]] = []
+
+    def hold(signum: int, frame: Any) -> None:
+        received.append((signum, frame))
+        for s in held:  # the next one is not held
+            signal.signal(s, previous[s])
+
     for s in held:
-        signal.signal(s, lambda signum, frame: received.append((signum, frame)))
+        signal.signal(s, hold)
     try:
         yield
     except BaseException as exc:

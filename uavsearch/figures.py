@@ -1390,11 +1390,7 @@ def check_overwrite(
         except (OSError, ValueError):
             record = {}
         recorded_dir, recorded_scale = record.get("results_dir"), record.get("scale")
-        same = recorded_scale == scale and (
-            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"), out)
-            or _same_parts(record.get("parquet_parts"), results_dir)
-        )
-        if not same:
+        if not _same_dataset(record, results_dir, scale, out):
             raise UserInputError(
                 "out",
                 f"{record_path} was made from {recorded_dir or 'an unknown dataset'} at scale "
@@ -1410,6 +1406,19 @@ def check_overwrite(
                 )
 
 
+def _same_dataset(
+    record: Mapping[str, Any], results_dir: str | Path, scale: str, out: Path
+) -> bool:
+    """Whether an output record was made from ``results_dir`` at ``scale``: the same scale and
+    the same folder (same path, or every Parquet part the record read is there unchanged)."""
+    return record.get("scale") == scale and (
+        _same_folder(
+            record.get("results_dir"), results_dir, record.get("results_dir_in_checkout"), out
+        )
+        or _same_parts(record.get("parquet_parts"), results_dir)
+    )
+
+
 def _check_same_dataset_as_the_folder(out: Path, results_dir: str | Path, scale: str) -> None:
     """Refuse a new output in ``out`` when an output record there names another dataset or
     scale (records without ``results_dir`` / ``scale`` are not outputs of this module)."""
@@ -1423,11 +1432,7 @@ def _check_same_dataset_as_the_folder(out: Path, results_dir: str | Path, scale:
         if not isinstance(record, dict) or "results_dir" not in record or "scale" not in record:
             continue
         recorded_dir, recorded_scale = record["results_dir"], record["scale"]
-        same = recorded_scale == scale and (
-            _same_folder(recorded_dir, results_dir, record.get("results_dir_in_checkout"), out)
-            or _same_parts(record.get("parquet_parts"), results_dir)
-        )
-        if not same:
+        if not _same_dataset(record, results_dir, scale, out):
             raise UserInputError(
                 "out",
                 f"{out} holds outputs made from {recorded_dir} at scale {recorded_scale} "

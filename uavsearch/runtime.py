@@ -18,11 +18,13 @@ Also here: SIGTERM handled as Ctrl-C (:func:`terminate_as_interrupt`).
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import functools
 import os
 import signal
+from collections.abc import Iterator
 
 _M_TRIM_THRESHOLD = -1  # glibc malloc.h
 _M_MMAP_THRESHOLD = -3
@@ -51,24 +53,22 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM (a scheduler's or ``timeout``'s stop), raised where Ctrl-C would be."""
 
 
-_terminate_as_interrupt = False
-
-
 def _raise_terminated(signum: int, frame: object) -> None:
     raise Terminated
 
 
-def terminate_as_interrupt(reinstall: bool = False) -> None:
-    """Make SIGTERM raise :class:`Terminated` (a KeyboardInterrupt) in the main thread, so a run
-    stopped by a scheduler takes the Ctrl-C path: Ray shut down, its workers stopped, finished
-    work kept, nothing partial written. The console script calls it at start;
-    ``reinstall=True`` (after ``ray.init``, which puts its own handler in) restores it only in
-    a process that asked for it. Off the main thread it does nothing."""
-    global _terminate_as_interrupt
-    if reinstall and not _terminate_as_interrupt:
+@contextlib.contextmanager
+def terminate_as_interrupt() -> Iterator[None]:
+    """Inside the block SIGTERM raises :class:`Terminated` (a KeyboardInterrupt) in the main
+    thread, so a run stopped by a scheduler takes the Ctrl-C path: Ray shut down, its workers
+    stopped, finished work kept, nothing partial written. The console script runs every
+    command in it; the previous handler is back afterwards. Off the main thread a no-op."""
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:  # not the main thread
+        yield
         return
     try:
-        signal.signal(signal.SIGTERM, _raise_terminated)
-    except ValueError:  # not the main thread
-        return
-    _terminate_as_interrupt = True
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)

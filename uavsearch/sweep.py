@@ -47,7 +47,7 @@ except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
 from uavsearch.atomic import deferred_sigint
 from uavsearch.errors import UserInputError
-from uavsearch.runtime import keep_freed_memory, terminate_as_interrupt
+from uavsearch.runtime import keep_freed_memory
 from uavsearch.spec import SweepSpec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
@@ -675,9 +675,9 @@ def _run_ray(
     from ray import tune
 
     started_here = not ray.is_initialized()
-    if started_here:
-        _init_ray(ray, address)
     try:
+        if started_here:  # inside: a Ctrl-C held until Ray is up still shuts it down
+            _init_ray(ray, address)
         cluster = ray.cluster_resources()
         cluster_cpus = int(cluster.get("CPU", 0))
         if cpus > cluster_cpus:
@@ -802,10 +802,12 @@ def _init_ray(ray: Any, address: str | None) -> None:
     options: dict[str, Any] = dict(
         runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING
     )
-    # a Ctrl-C (or SIGTERM) during the start-up waits until Ray is up, then takes the usual
-    # path (Tune stopped, ray.shutdown). Raised inside ray.init it could leave a half-started
-    # Ray that crashed the driver on exit: 2 of 30 Ctrl-Cs 2.5-6 s into a smoke sweep ended in
-    # exit 139 before, 0 of 18 after. The handlers ray.init put in give way to the held ones.
+    # A Ctrl-C during the start-up waits until Ray is up (a second one goes through), then takes
+    # the usual path (Tune stopped, ray.shutdown). Raised inside ray.init it could leave a
+    # half-started Ray that crashed the driver on exit: 2 of 30 Ctrl-Cs 2.5-6 s into a smoke
+    # sweep ended in exit 139 before, 0 of 18 after. ray.init first puts in its own SIGTERM
+    # handler (sys.exit), so a SIGTERM in the start-up still ends the driver at once; when the
+    # block ends, the console script's handler (SIGTERM as Ctrl-C) is back in place.
     if address is None:
         # address="local": a new private cluster, never one found via /tmp/ray (a `ray start`
         # head); Ray 2.59+ turns token auth on for it and says so at WARNING
@@ -813,12 +815,10 @@ def _init_ray(ray: Any, address: str | None) -> None:
             ray.init(
                 address="local", num_cpus=cost.available_cores(), include_dashboard=False, **options
             )
-        terminate_as_interrupt(reinstall=True)  # off the main thread nothing was held
         return
     try:
         with deferred_sigint():
             ray.init(address=address, **options)
-        terminate_as_interrupt(reinstall=True)
     except ConnectionError as exc:
         raise UserInputError(
             "address",

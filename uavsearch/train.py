@@ -975,9 +975,10 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
 
 
 def read_checkpoint(
-    path: Path | None, cell_id: str, *, mmap: bool = False
+    path: Path | None, cell_id: str | None, *, mmap: bool = False
 ) -> dict[str, Any] | None:
-    """The checkpoint at ``path`` of run ``cell_id``; None if there is none.
+    """The checkpoint at ``path`` of run ``cell_id`` (None: of whichever run it holds, its
+    ``cell_id`` key says); None if there is none.
 
     Unreadable files, other formats and other runs' checkpoints are a :class:`UserInputError`.
     ``mmap``: map the file instead of reading it (to look at the header only).
@@ -998,7 +999,7 @@ def read_checkpoint(
             f"{path} has checkpoint format {payload['format']}, this version reads "
             f"{_CHECKPOINT_FORMAT}; delete it to start the run afresh",
         )
-    if payload["cell_id"] != cell_id:
+    if cell_id is not None and payload["cell_id"] != cell_id:
         raise UserInputError(
             "checkpoint_dir",
             f"{path} holds run {payload['cell_id']}, not {cell_id}; use one folder per run",

@@ -383,7 +383,8 @@ def trial_space(
     cpus_per_trial: int = 1,
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """(start point, fixed part of the param space) of a search, checked before Ray starts:
-    the start point's trial configs must build and the searcher must be installed
+    the trial configs of the start point and of every searched field at each end of its range
+    (each value of a choice) must build, and the searcher must be installed
     (:class:`UserInputError` otherwise).
 
     The first trial is the recipe itself (the same start point for every learner), so the
@@ -394,7 +395,7 @@ def trial_space(
             "search", "optuna is not installed; pip install optuna, or use --search random"
         )
     start = recipe_point(recipe_fields, scale)
-    fixed = {
+    fixed: dict[str, Any] = {
         "searched": list(start),
         "algorithm": algorithm,
         "scale": scale,
@@ -406,6 +407,10 @@ def trial_space(
         "cpus": cpus_per_trial,
     }
     trial_configs({**fixed, **start})
+    for name in start:  # the space's corners, one field at a time (the checks are per field)
+        kind, *values = SEARCH_SPACE[name]
+        for value in values[0] if kind == "choice" else values:
+            trial_configs({**fixed, **start, name: value, "seeds": fixed["seeds"][:1]})
     return start, fixed
 
 

@@ -70,7 +70,12 @@ def main() -> None:
     SIGTERM stops a command as Ctrl-C does."""
     from uavsearch.runtime import terminate_as_interrupt
 
-    terminate_as_interrupt()
+    with terminate_as_interrupt():
+        code = _main()
+    sys.exit(code)
+
+
+def _main() -> int:
     try:
         code = app(prog_name="uavsearch", standalone_mode=False)
     except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...
@@ -84,11 +89,11 @@ def main() -> None:
         else:
             hint = f" (see: {ctx.command_path} --help)" if ctx is not None else ""
             typer.echo(f"error: {message}{hint}", err=True)
-        sys.exit(2)
+        return 2
     except typer.Abort:
         typer.echo("aborted", err=True)
-        sys.exit(130)
+        return 130
     except UserInputError as exc:
         typer.echo(f"error: {exc}", err=True)
-        sys.exit(2)
-    sys.exit(code if isinstance(code, int) else 0)
+        return 2
+    return code if isinstance(code, int) else 0

@@ -10,6 +10,9 @@ import typer
 from uavsearch.cli._common import user_errors
 from uavsearch.errors import UserInputError
 
+#: Most episodes one ``simulate`` call runs (about a day of greedy episodes on one core).
+MAX_EPISODES = 1_000_000
+
 
 def simulate_cmd(
     policy: str = typer.Option(
@@ -34,8 +37,8 @@ def simulate_cmd(
 
         if policy not in BASELINES:
             raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
-        if episodes < 1:
-            raise UserInputError("episodes", f"must be >= 1, got {episodes}")
+        if not 1 <= episodes <= MAX_EPISODES:
+            raise UserInputError("episodes", f"must be in 1..{MAX_EPISODES:,}, got {episodes}")
         if not 0 <= seed <= SEED_MAX - episodes + 1:
             top = SEED_MAX - episodes + 1
             uses = f" (episode i uses seed + i, up to {SEED_MAX})" if episodes > 1 else ""

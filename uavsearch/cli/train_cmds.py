@@ -7,7 +7,6 @@ imports (torch, the env) happen inside the commands so ``uavsearch --help`` stay
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 from pathlib import Path
@@ -218,19 +217,13 @@ def checkpoint_folders(checkpoint_dir: Path | None, cfgs: list[Any]) -> list[Pat
     A ``checkpoint.pt`` directly in ``<checkpoint>`` (where a one-seed run kept it before)
     stays the checkpoint of the seed whose run it holds, so its progress is not lost."""
     from uavsearch import train
-    from uavsearch.errors import UserInputError
 
     if checkpoint_dir is None:
         return [None] * len(cfgs)
-    folders: list[Path | None] = [checkpoint_dir / c.cell_id() for c in cfgs]
-    flat = checkpoint_dir / train.CHECKPOINT_NAME
-    if flat.is_file():
-        for i, c in enumerate(cfgs):
-            with contextlib.suppress(UserInputError):  # another run's (or no) checkpoint
-                if train.read_checkpoint(flat, c.cell_id(), mmap=True) is not None:
-                    folders[i] = checkpoint_dir
-                    break
-    return folders
+    # an unreadable file or an old format is refused as before (read_checkpoint's message)
+    flat = train.read_checkpoint(checkpoint_dir / train.CHECKPOINT_NAME, None, mmap=True)
+    held = None if flat is None else flat["cell_id"]
+    return [checkpoint_dir if c.cell_id() == held else checkpoint_dir / c.cell_id() for c in cfgs]
 
 
 def _skip_finished(cfgs: list[Any], results_dir: Path) -> list[Any]:
