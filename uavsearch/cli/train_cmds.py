@@ -163,11 +163,13 @@ def train(
         check_writable(results_dir, "results")
         if checkpoint_dir is not None:
             check_writable(checkpoint_dir, "checkpoint")
+        folders = checkpoint_folders(checkpoint_dir, cfgs)  # a damaged checkpoint: refused here
         if not overwrite:  # as a sweep does: a finished cell is not retrained (nor replaced)
-            cfgs = _skip_finished(cfgs, results_dir)
-            if not cfgs:
+            kept = _skip_finished(cfgs, results_dir)
+            if not kept:
                 return
-            cfg = cfgs[0]
+            folders = [f for c, f in zip(cfgs, folders, strict=True) if c in kept]
+            cfgs, cfg = kept, kept[0]
 
         import torch
 
@@ -186,7 +188,7 @@ def train(
         keep_freed_memory()
         torch.set_num_threads(threads)
         if seeds is not None:
-            _train_stack(cfgs, results_dir, checkpoint_dir, quiet, ran_on)
+            _train_stack(cfgs, results_dir, checkpoint_dir, folders, quiet, ran_on)
             return
         typer.echo(
             f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
@@ -195,8 +197,7 @@ def train(
         )
         try:
             with _ProgressBar(enabled=not quiet) as bar:
-                folder = checkpoint_folders(checkpoint_dir, [cfg])[0]
-                result = train.run(cfg, checkpoint_dir=folder, progress=bar.update)
+                result = train.run(cfg, checkpoint_dir=folders[0], progress=bar.update)
         except DivergenceError as exc:
             typer.echo(f"error: {exc}", err=True)
             typer.echo("nothing was written", err=True)
@@ -284,7 +285,12 @@ def _budget_text(cfg: Any) -> str:
 
 
 def _train_stack(
-    cfgs: list[Any], results_dir: Path, checkpoint_dir: Path | None, quiet: bool, ran_on: str
+    cfgs: list[Any],
+    results_dir: Path,
+    checkpoint_dir: Path | None,
+    folders: list[Path | None],
+    quiet: bool,
+    ran_on: str,
 ):
     """Train one stack of seeds (``train.run_stack``), writing each cell as its seed finishes."""
     import torch
@@ -319,7 +325,7 @@ def _train_stack(
         with _ProgressBar(enabled=not quiet) as bar:
             train.run_stack(
                 cfgs,
-                checkpoint_dirs=checkpoint_folders(checkpoint_dir, cfgs),
+                checkpoint_dirs=folders,
                 progress=bar.update,
                 on_seed_done=on_seed_done,
             )
