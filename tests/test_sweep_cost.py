@@ -94,6 +94,7 @@ def test_missing_numbers_are_unknown_not_invented(tmp_path):
     lines = cost.cost_lines([[sd3]], cores=2, nodes=3, m=m)
     assert any("3-node cluster (6 cores): unknown" in line for line in lines)
     assert cost.format_duration(None) == "unknown" and cost.format_duration(3725) == "1h02m"
+    assert [cost.format_duration(s) for s in (0, 0.2, 0.6, 59.4)] == ["0s", "<1s", "1s", "59s"]
 
 
 def test_the_committed_benchmarks_give_a_quick_estimate():

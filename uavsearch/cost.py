@@ -619,9 +619,12 @@ def recipe_measured(cfg: RunConfig, m: Measurements, device: str = "cpu") -> boo
 
 
 def format_duration(seconds: float | None) -> str:
-    """``3h12m``, ``4m05s``, ``12s``; "unknown" for None."""
+    """``3h12m``, ``4m05s``, ``12s``, ``<1s`` (more than nothing, less than half a second);
+    "unknown" for None."""
     if seconds is None or not math.isfinite(seconds):
         return "unknown"
+    if 0 < seconds < 0.5:  # a smoke-scale baseline cell: "0s" read as "no estimate"
+        return "<1s"
     seconds = int(round(seconds))
     days, rest = divmod(seconds, 86400)
     hours, rest = divmod(rest, 3600)
