@@ -425,3 +425,23 @@ def test_the_budget_option_helps_give_each_scales_default():
         for name in names:
             listed = ", ".join(f"{s} {getattr(b, name)}" for s, b in SCALES.items())
             assert listed in text, (option, listed, text)
+
+
+def test_train_refuses_a_results_folder_a_sweep_is_writing(tmp_path: Path):
+    """``train`` takes the results folder's lock as a sweep does: into a folder another live
+    launch holds, it writes nothing and says who holds it (it used to write beside it)."""
+    import fcntl
+
+    out = tmp_path / "res"
+    out.mkdir()
+    args = ["train", "--algo", "greedy", "--scale", "smoke", "--results", str(out), "--quiet"]
+    with (out / ".sweep.lock").open("a+") as other:  # as a live sweep driver holds it
+        other.write("pid 4242 on elsewhere")
+        other.flush()
+        fcntl.flock(other, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        refused = invoke(*args)
+        assert refused.exit_code == 2, refused.output
+        assert "in use by another sweep or train run (pid 4242 on elsewhere)" in refused.output
+        assert sorted(p.name for p in out.iterdir()) == [".sweep.lock"]
+    assert invoke(*args).exit_code == 0  # released: the run writes its part
+    assert len(results.load(out)) > 0

@@ -215,7 +215,7 @@ def run_cells(
         results_dir=root, backend=backend, requested=len(unique), skipped=len(unique) - len(pending)
     )
     if pending:
-        with _exclusive(root):
+        with exclusive(root):
             # another launch may have just finished some; damaged parts move aside under the lock
             scan = results.scan(root, unique)
             if scan.damaged:
@@ -1098,10 +1098,10 @@ def _launch_name() -> str:
 
 
 @contextlib.contextmanager
-def _exclusive(root: Path) -> Iterator[None]:
-    """One launch at a time per results folder (two would train the same cells twice, on the
-    same checkpoints): an advisory lock on ``<results>/.sweep.lock``, released by the OS when
-    the driver dies. A folder this call created and left holding only the lock is removed, so
+def exclusive(root: Path) -> Iterator[None]:
+    """One launch (a sweep, or ``uavsearch train``) at a time per results folder (two would
+    train the same cells twice, on the same checkpoints): an advisory lock on
+    ``<results>/.sweep.lock``, released by the OS when the driver dies. A folder this call created and left holding only the lock is removed, so
     an error (e.g. too many CPUs per trial for the cluster) leaves nothing behind."""
     created = not root.exists()
     root.mkdir(parents=True, exist_ok=True)
@@ -1115,8 +1115,8 @@ def _exclusive(root: Path) -> Iterator[None]:
                 holder = handle.read().strip() or "unknown"
                 raise UserInputError(
                     "results",
-                    f"{root} is in use by another sweep ({holder}); wait for it to end or give "
-                    "another --results folder",
+                    f"{root} is in use by another sweep or train run ({holder}); wait for it "
+                    "to end or give another --results folder",
                 ) from None
             except OSError:  # a file system without flock (some network mounts): no lock
                 pass

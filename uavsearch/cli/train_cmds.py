@@ -187,28 +187,33 @@ def train(
             train.make_gym_env(cfg.task[4:]).close()
         keep_freed_memory()
         torch.set_num_threads(threads)
-        if seeds is not None:
-            _train_stack(cfgs, results_dir, checkpoint_dir, folders, quiet, ran_on)
-            return
-        typer.echo(
-            f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
-            f"{_budget_text(cfg)}, cell {cfg.cell_id()}",
-            err=True,
-        )
-        try:
-            with _ProgressBar(enabled=not quiet) as bar:
-                result = train.run(cfg, checkpoint_dir=folders[0], progress=bar.update)
-        except DivergenceError as exc:
-            typer.echo(f"error: {exc}", err=True)
-            typer.echo("nothing was written", err=True)
-            raise typer.Exit(code=EXIT_DIVERGED) from None
-        except KeyboardInterrupt:
-            hint = "rerun the same command to resume" if checkpoint_dir else "nothing was written"
-            typer.echo(f"interrupted; {hint}", err=True)
-            raise typer.Exit(code=EXIT_INTERRUPTED) from None
-        meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
-        part = results.write_cell(results_dir, result, meta)
-        typer.echo(_run_summary(result, part))
+        from uavsearch.sweep import exclusive
+
+        with exclusive(results_dir):  # one sweep or train run at a time per results folder
+            if seeds is not None:
+                _train_stack(cfgs, results_dir, checkpoint_dir, folders, quiet, ran_on)
+                return
+            typer.echo(
+                f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
+                f"{_budget_text(cfg)}, cell {cfg.cell_id()}",
+                err=True,
+            )
+            try:
+                with _ProgressBar(enabled=not quiet) as bar:
+                    result = train.run(cfg, checkpoint_dir=folders[0], progress=bar.update)
+            except DivergenceError as exc:
+                typer.echo(f"error: {exc}", err=True)
+                typer.echo("nothing was written", err=True)
+                raise typer.Exit(code=EXIT_DIVERGED) from None
+            except KeyboardInterrupt:
+                hint = (
+                    "rerun the same command to resume" if checkpoint_dir else "nothing was written"
+                )
+                typer.echo(f"interrupted; {hint}", err=True)
+                raise typer.Exit(code=EXIT_INTERRUPTED) from None
+            meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
+            part = results.write_cell(results_dir, result, meta)
+            typer.echo(_run_summary(result, part))
 
 
 def checkpoint_folders(checkpoint_dir: Path | None, cfgs: list[Any]) -> list[Path | None]:
