@@ -804,8 +804,8 @@ def _init_ray(ray: Any, address: str | None) -> None:
     )
     # A Ctrl-C during the start-up waits until Ray is up (a second one goes through), then takes
     # the usual path (Tune stopped, ray.shutdown). Raised inside ray.init it could leave a
-    # half-started Ray that crashed the driver on exit: 2 of 30 Ctrl-Cs 2.5-6 s into a smoke
-    # sweep ended in exit 139 before, 0 of 18 after. ray.init first puts in its own SIGTERM
+    # half-started Ray that crashed the driver on exit: 5 of 60 Ctrl-Cs 2.5-6 s into a smoke
+    # sweep ended in exit 139 before, 0 of 48 after. ray.init first puts in its own SIGTERM
     # handler (sys.exit), so a SIGTERM in the start-up still ends the driver at once; when the
     # block ends, the console script's handler (SIGTERM as Ctrl-C) is back in place.
     if address is None:
