@@ -9,7 +9,7 @@ import signal
 import pytest
 import torch
 
-from uavsearch.atomic import atomic_file, deferred_sigint
+from uavsearch.atomic import atomic_file, deferred_interrupts
 
 
 def test_ctrl_c_during_an_atomic_write_arrives_after_the_file_is_in_place(tmp_path):
@@ -47,7 +47,7 @@ def test_ctrl_c_inside_torch_save_is_a_keyboard_interrupt_not_a_runtime_error():
     with pytest.raises(RuntimeError, match="unexpected pos"):  # the bug, without the deferral
         torch.save(payload, _InterruptingWriter())
     writer = _InterruptingWriter()
-    with pytest.raises(KeyboardInterrupt), deferred_sigint():
+    with pytest.raises(KeyboardInterrupt), deferred_interrupts():
         torch.save(payload, writer)
     loaded = torch.load(io.BytesIO(writer.getvalue()), weights_only=True)
     torch.testing.assert_close(loaded["x"], torch.arange(3.0))
@@ -55,7 +55,7 @@ def test_ctrl_c_inside_torch_save_is_a_keyboard_interrupt_not_a_runtime_error():
 
 
 def test_an_error_inside_the_block_still_propagates():
-    with pytest.raises(ValueError, match="boom"), deferred_sigint():
+    with pytest.raises(ValueError, match="boom"), deferred_interrupts():
         raise ValueError("boom")
 
 
@@ -83,7 +83,7 @@ def test_a_second_ctrl_c_is_not_held():
     """Only the first signal waits for the block: a block that hangs (a Ray start-up that never
     connects) can still be stopped with a second Ctrl-C."""
     reached = []
-    with pytest.raises(KeyboardInterrupt), deferred_sigint():
+    with pytest.raises(KeyboardInterrupt), deferred_interrupts():
         os.kill(os.getpid(), signal.SIGINT)  # held
         reached.append("after the first")
         os.kill(os.getpid(), signal.SIGINT)  # goes through

@@ -18,7 +18,7 @@ from typing import Any
 
 
 @contextlib.contextmanager
-def deferred_sigint() -> Iterator[None]:
+def deferred_interrupts() -> Iterator[None]:
     """Hold a Ctrl-C (SIGINT) that arrives inside the block and deliver it after the block.
 
     Raised inside ``torch.save``'s Python write callback, a KeyboardInterrupt is replaced by the
@@ -69,8 +69,8 @@ def _deliver(handlers: dict[int, Any], signum: int, frame: Any) -> None:
 @contextlib.contextmanager
 def atomic_file(target: Path) -> Iterator[Any]:
     """Open a ``.``-prefixed temp file next to ``target``; fsync + os.replace on success.
-    A Ctrl-C during the write is delivered once the file is in place (``deferred_sigint``)."""
-    with deferred_sigint(), _atomic_file(target) as handle:
+    A Ctrl-C during the write is delivered once the file is in place (``deferred_interrupts``)."""
+    with deferred_interrupts(), _atomic_file(target) as handle:
         yield handle
 
 

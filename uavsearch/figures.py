@@ -1369,6 +1369,8 @@ def check_overwrite(
     if overwrite:
         return
     out = Path(out_dir)
+    if any(not (out / f"{name}.json").exists() for name in names):  # a new output: read once
+        _check_same_dataset_as_the_folder(out, results_dir, scale)
     for name in names:
         record_path = out / f"{name}.json"
         drawn = [
@@ -1383,7 +1385,6 @@ def check_overwrite(
                     f"{drawn[0]} exists without its record {record_path.name}, so it may come "
                     f"from another dataset; {OVERWRITE_HINT}",
                 )
-            _check_same_dataset_as_the_folder(out, results_dir, scale)
             continue
         try:
             record = json.loads(record_path.read_text())

@@ -4,10 +4,11 @@ The only module that imports Ray, and only when the ray backend runs (``import r
 and the serial backend does not need it). The Parquet dataset is the ledger: a cell is done when
 ``results.finished_cells`` lists it, so a re-launch after Ctrl-C, a SIGKILLed driver or a crashed
 machine runs only what is missing. Tune's own state under ``<results>/_tune/<launch>/`` is for
-scheduling only and is never restored (removed once a launch ends with every cell in). A partly-done cell resumes from its checkpoint in
-``<results>/_checkpoints/<cell_id>/`` (``train.run`` resumes from a checkpoint dir that holds one);
-a checkpoint written on another device than the launch trains on waits in
-``<results>/_checkpoints_<device>/<cell_id>/`` (:func:`_match_checkpoints_to_device`).
+scheduling only and is never restored (removed once a launch ends with every cell in). A
+partly-done cell resumes from its checkpoint in ``<results>/_checkpoints/<cell_id>/``
+(``train.run`` resumes from a checkpoint dir that holds one); a checkpoint written on another
+device than the launch trains on waits in ``<results>/_checkpoints_<device>/<cell_id>/``
+(:func:`_match_checkpoints_to_device`).
 
 One trial = one stack (the seeds of one cell, :func:`group_stacks`; on CPUs the costliest
 stacks are split first to fill the cluster's trial slots, :func:`fill_workers`): the
@@ -45,7 +46,7 @@ try:
     import fcntl
 except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
-from uavsearch.atomic import deferred_sigint
+from uavsearch.atomic import deferred_interrupts
 from uavsearch.errors import UserInputError
 from uavsearch.runtime import keep_freed_memory
 from uavsearch.spec import SweepSpec
@@ -811,13 +812,13 @@ def _init_ray(ray: Any, address: str | None) -> None:
     if address is None:
         # address="local": a new private cluster, never one found via /tmp/ray (a `ray start`
         # head); Ray 2.59+ turns token auth on for it and says so at WARNING
-        with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR), deferred_sigint():
+        with _quiet_loggers(_AUTH_LOGGER, level=logging.ERROR), deferred_interrupts():
             ray.init(
                 address="local", num_cpus=cost.available_cores(), include_dashboard=False, **options
             )
         return
     try:
-        with deferred_sigint():
+        with deferred_interrupts():
             ray.init(address=address, **options)
     except ConnectionError as exc:
         raise UserInputError(
@@ -1101,8 +1102,9 @@ def _launch_name() -> str:
 def exclusive(root: Path) -> Iterator[None]:
     """One launch (a sweep, or ``uavsearch train``) at a time per results folder (two would
     train the same cells twice, on the same checkpoints): an advisory lock on
-    ``<results>/.sweep.lock``, released by the OS when the driver dies. A folder this call created and left holding only the lock is removed, so
-    an error (e.g. too many CPUs per trial for the cluster) leaves nothing behind."""
+    ``<results>/.sweep.lock``, released by the OS when the driver dies. A folder this call
+    created and left holding only the lock is removed, so an error (e.g. too many CPUs per
+    trial for the cluster) leaves nothing behind."""
     created = not root.exists()
     root.mkdir(parents=True, exist_ok=True)
     lock_path = root / ".sweep.lock"

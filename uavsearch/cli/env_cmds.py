@@ -39,8 +39,8 @@ def simulate_cmd(
             raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
         if not 1 <= episodes <= MAX_EPISODES:
             raise UserInputError("episodes", f"must be in 1..{MAX_EPISODES:,}, got {episodes}")
-        if not 0 <= seed <= SEED_MAX - episodes + 1:
-            top = SEED_MAX - episodes + 1
+        top = SEED_MAX - episodes + 1  # episode i uses seed + i
+        if not 0 <= seed <= top:
             uses = f" (episode i uses seed + i, up to {SEED_MAX})" if episodes > 1 else ""
             raise UserInputError("seed", f"must be in 0..{top}{uses}, got {seed}")
         overrides = {
