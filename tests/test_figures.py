@@ -743,11 +743,14 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
             "serial",
             "--max-concurrent",
             "2",
+            "--device",
+            "auto",
         ]
     )
     assert result.exit_code == 0, result.output
     assert len(calls) == 1
     cells, options = calls[0]
+    assert options["device"] == "auto" and options["address"] is None  # run_cells resolves
     ids = [c.cell_id() for c in cells]
     # unique scenario points: rho 0.4, K 2, P_J 0 and the shared rho 0.6 / K 4 / 0.15 W point
     # (in all four specs) -> 4 points x 2 algorithms x 2 seeds, + ma_sd3 beta 0.1 x 2 seeds
@@ -764,6 +767,7 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
         *(f"figure:{n}" for n in figures.FIGURES),
     }
     assert timing["ok"] and timing["cells"] == 18
+    assert timing["device"] == "cpu"  # where the sweep says it trained
 
 
 def test_reproduce_dry_run_counts_the_union_once_and_writes_nothing(tmp_path, monkeypatch):
@@ -822,6 +826,11 @@ def test_reproduce_from_another_folder_uses_the_checkouts_results(tmp_path, monk
     assert result.exit_code == 0, result.output
     assert f"in {checkout / 'results' / 'quick'}" in result.output
     assert " 0 to run)" in result.output  # the committed cells
+    # and the committed figures (their records name results/quick of this checkout) accept
+    # these results as theirs from here too: a real run would not be refused
+    figures._check_same_dataset_as_the_folder(
+        checkout / "figures", checkout / "results" / "quick", "quick"
+    )
     (tmp_path / "sweeps").mkdir()  # a project of its own: its own folders
     assert figures.default_project_root() == Path(".")
     assert not any(tmp_path.glob("results*")) and not any(tmp_path.glob("figures*"))

@@ -119,6 +119,31 @@ def test_serial_cuda_sweep_without_a_gpu_is_refused_before_any_work(tmp_path):
     assert not out.exists() or not any(out.iterdir())  # no parts, no failure records
 
 
+def test_auto_device_is_this_machines_gpu_and_refused_with_a_cluster(monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    here = "cuda" if torch.cuda.is_available() else "cpu"
+    assert sweep.resolve_device("auto", "serial") == here
+    assert sweep.resolve_device("auto", "ray") == here  # a private local Ray: this machine
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert sweep.resolve_device("auto", "serial") == "cuda"
+    assert sweep.resolve_device("cpu", "ray", "auto") == "cpu"  # named devices pass through
+    for address, env in (("auto", None), (None, "127.0.0.1:6379")):
+        if env is not None:
+            monkeypatch.setenv("RAY_ADDRESS", env)
+        with pytest.raises(UserInputError, match="name cpu or cuda") as info:
+            sweep.check_options("ray", None, 1, 1, address, device="auto")
+        assert info.value.field == "device"
+
+
+def test_an_auto_device_sweep_says_where_it_trained(tmp_path, monkeypatch):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
+    summary = sweep.run_sweep(spec, "smoke", tmp_path / "res", backend="serial", progress=False,
+                              device="auto")  # fmt: skip
+    assert summary.ok and summary.device == "cpu"
+    assert "[serial, cpu]" in summary.format()
+
+
 def test_serial_sweep_writes_every_cell_once_then_skips(tmp_path):
     spec, _ = _spec(tmp_path)
     cells = spec.cells("smoke")

@@ -55,6 +55,8 @@ from uavsearch.train import SD3_FAMILY, RunConfig
 BACKENDS = ("ray", "serial")
 #: Where a sweep's stacks train (cuda: one GPU per trial, declared to Tune).
 SWEEP_DEVICES = ("cpu", "cuda")
+#: What ``device`` accepts: the devices above, or "auto" (:func:`resolve_device`).
+DEVICE_CHOICES = (*SWEEP_DEVICES, "auto")
 #: Seconds to wait for a TCP answer from ``--address`` before giving up with one line.
 CONNECT_TIMEOUT_S = 5.0
 #: Trials per ``Tuner.fit``: a sweep of many cells runs as several Tune experiments, so Tune's
@@ -102,6 +104,8 @@ class SweepSummary:
     #: cells whose checkpoint was swapped for the launch's device (cell id -> what happened)
     checkpoints_moved: dict[str, str] = field(default_factory=dict)
     interrupted: bool = False
+    #: where the stacks trained ("cpu" or "cuda"; "auto" resolved)
+    device: str = "cpu"
 
     @property
     def ok(self) -> bool:
@@ -111,7 +115,8 @@ class SweepSummary:
     def format(self) -> str:
         """A few lines for the terminal."""
         lines = [
-            f"sweep {self.launch or '(nothing to run)'} [{self.backend}] -> {self.results_dir}",
+            f"sweep {self.launch or '(nothing to run)'} [{self.backend}, {self.device}] -> "
+            f"{self.results_dir}",
             f"cells: {self.requested} requested, {self.skipped} already finished, "
             f"{len(self.finished)} finished now, {len(self.failed)} failed, "
             f"{len(self.incomplete)} unfinished; {self.wall_s:.1f} s",
@@ -177,7 +182,8 @@ def run_cells(
     one trial per stack (on CPUs the costliest stacks are split into stacks of consecutive
     seeds first, to fill the cluster's trial slots and shorten the sweep, :func:`fill_workers`),
     with
-    ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune; each seed's
+    ``cpus_per_trial`` CPUs and, for ``device="cuda"``, one GPU declared to Tune
+    (``device="auto"``: :func:`resolve_device`); each seed's
     parts are written as it finishes. ``backend="ray"`` runs the trials on the cluster at
     ``address`` if given
     (``"auto"`` or ``host:port``; else ``RAY_ADDRESS`` if set), else on an embedded local Ray
@@ -199,6 +205,7 @@ def run_cells(
         device=device,
         connect_timeout_s=connect_timeout_s,
     )
+    device = resolve_device(device, backend, address)
     t0 = time.perf_counter()
     root = Path(results_dir).expanduser().resolve()
     results.check_writable(root, "results")
@@ -213,7 +220,11 @@ def run_cells(
     pending = [cfg for cid, cfg in unique.items() if cid not in done_before]
     _remove_stale_checkpoints(root, unique.keys() & done_before)
     summary = SweepSummary(
-        results_dir=root, backend=backend, requested=len(unique), skipped=len(unique) - len(pending)
+        results_dir=root,
+        backend=backend,
+        requested=len(unique),
+        skipped=len(unique) - len(pending),
+        device=device,
     )
     if pending:
         with exclusive(root):
@@ -974,6 +985,22 @@ def _duration(seconds: float) -> str:
 # ----------------------------------------------------------------------------- helpers
 
 
+def resolve_device(device: str, backend: str = "ray", address: str | None = None) -> str:
+    """The device a sweep trains on: ``"auto"`` is "cuda" where torch sees a GPU on this
+    machine and "cpu" elsewhere, for the serial backend and for a private local Ray (whose
+    workers see this machine's GPUs). A cluster's GPUs are not visible from here, so "auto"
+    with a cluster (``address`` or ``RAY_ADDRESS``) is refused: name cpu or cuda there. Any
+    other value comes back unchanged (:func:`check_options` validates it)."""
+    if device != "auto":
+        return device
+    if backend == "ray" and (address is not None or os.environ.get("RAY_ADDRESS")):
+        raise UserInputError(
+            "device",
+            "auto looks for a GPU on this machine only; with a Ray cluster name cpu or cuda",
+        )
+    return "cuda" if torch.cuda.is_available() else "cpu"
+
+
 def check_options(
     backend: str,
     max_concurrent: int | None,
@@ -988,8 +1015,11 @@ def check_options(
     dry run calls it too, so that a dry run that passes, runs)."""
     if backend not in BACKENDS:
         raise UserInputError("backend", f"must be one of {', '.join(BACKENDS)}, got {backend!r}")
-    if device not in SWEEP_DEVICES:
-        raise UserInputError("device", f"must be one of {', '.join(SWEEP_DEVICES)}, got {device!r}")
+    if device not in DEVICE_CHOICES:
+        raise UserInputError(
+            "device", f"must be one of {', '.join(DEVICE_CHOICES)}, got {device!r}"
+        )
+    device = resolve_device(device, backend, address)
     if device == "cuda" and backend == "serial" and not torch.cuda.is_available():
         raise UserInputError(
             "device", "cuda with --backend serial needs a GPU on this machine; it has none"

@@ -15,6 +15,11 @@ EXIT_BAD_INPUT = 2
 #: Exit status after Ctrl-C (128 + SIGINT), the shell convention.
 EXIT_INTERRUPTED = 130
 
+#: ``--device`` of the commands that run sweeps (sweep.resolve_device says what auto picks).
+DEVICE_HELP = (
+    "cpu, cuda (each trial, a stack of seeds, gets one GPU) or auto (cuda if this machine "
+    "has a GPU, else cpu; not with a cluster)."
+)
 #: Library field names whose command-line option is spelled differently.
 FIELD_ALIASES = {
     "algorithm": "algo",

@@ -17,7 +17,7 @@ from typing import Any
 
 import typer
 
-from uavsearch.cli._common import user_errors
+from uavsearch.cli._common import DEVICE_HELP, user_errors
 from uavsearch.errors import ResultsError, UserInputError
 
 #: Exit status when something ran but cells failed, were missing, or a figure could not render.
@@ -247,8 +247,13 @@ def run_reproduce(
     sweeps_dir: Path | None,
     progress: bool = True,
     overwrite: bool = False,
+    device: str = "cpu",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Run the union of the target's spec cells once, then every figure and the claims table.
+
+    ``device`` and ``address`` are :func:`uavsearch.sweep.run_cells`'s (where the stacks train;
+    the Ray cluster to join).
 
     Before any work: the specs are read, the output folders checked writable, and outputs in
     ``out_dir`` made from another dataset or scale refused (unless ``overwrite``). The code
@@ -287,6 +292,8 @@ def run_reproduce(
             max_concurrent=max_concurrent,
             backend=backend,
             progress=progress,
+            device=device,
+            address=address,
         )
     except KeyboardInterrupt as stop:  # sweep.SweepInterrupted carries what was finished
         done = getattr(stop, "summary", None)
@@ -299,6 +306,7 @@ def run_reproduce(
         "target": target,
         "scale": scale,
         "backend": backend,
+        "device": summary.device,
         "results_dir": str(results_dir),
         "results_dir_in_checkout": figures.checkout_path(results_dir),
         "cells": len(cells),
@@ -408,6 +416,13 @@ def reproduce(
         None, "--max-concurrent", help="At most this many cells at once (default: as CPUs allow)."
     ),
     backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
+    address: str | None = typer.Option(
+        None,
+        "--address",
+        help="Join a Ray cluster ('auto' or head host:port; default RAY_ADDRESS if set, "
+        "else a private local Ray). See docs/cluster.md.",
+    ),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     sweeps_dir: Path | None = typer.Option(None, "--sweeps", help=SWEEPS_HELP),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
     overwrite: bool = typer.Option(
@@ -430,18 +445,19 @@ def reproduce(
     status 1 when cells failed or a figure could not be rendered (the rest is still written).
     """
     with user_errors("re-run the same command to resume"):
-        from uavsearch import figures
+        from uavsearch import figures, sweep
 
+        sweep.check_options(backend, max_concurrent, 1, 1, address, device=device)
         root = figures.default_project_root()
         target_dir = results_dir if results_dir is not None else root / "results" / scale
         out_dir = out_dir if out_dir is not None else root / "figures"
         if dry_run:  # the real run's checks first: a dry run that passes, runs
-            from uavsearch import results, sweep
+            from uavsearch import results
 
-            sweep.check_options(backend, max_concurrent, 1, 1, None)
             results.check_writable(target_dir, "results")
             results.check_writable(out_dir, "out")
-            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes, backend == "ray")
+            split = backend == "ray" and sweep.resolve_device(device, backend, address) == "cpu"
+            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes, split)
             return
         record = run_reproduce(
             target,
@@ -453,6 +469,8 @@ def reproduce(
             sweeps_dir,
             not quiet,
             overwrite,
+            device,
+            address,
         )
     from rich.console import Console
     from rich.table import Table

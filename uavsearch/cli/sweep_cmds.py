@@ -11,7 +11,7 @@ from pathlib import Path
 
 import typer
 
-from uavsearch.cli._common import EXIT_INTERRUPTED, user_errors
+from uavsearch.cli._common import DEVICE_HELP, EXIT_INTERRUPTED, user_errors
 
 #: Exit status when the sweep ran but some cells failed or were left unfinished.
 EXIT_INCOMPLETE = 1
@@ -52,9 +52,7 @@ def sweep(
         help="Refuse a spec with more cells than this (counted before any is built).",
     ),
     backend: str = typer.Option("ray", "--backend", help="ray or serial (in-process, no Ray)."),
-    device: str = typer.Option(
-        "cpu", "--device", help="cpu or cuda (each trial, a stack of seeds, gets one GPU)."
-    ),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     dry_run: bool = typer.Option(
         False,
         "--dry-run",
@@ -82,6 +80,7 @@ def sweep(
             device=device,
             connect_timeout_s=connect_timeout,
         )
+        device = sweep_module.resolve_device(device, backend, address)
         if max_cells < 1:
             raise _bad("max_cells", f"must be >= 1, got {max_cells}")
         if nodes < 1:
