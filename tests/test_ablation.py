@@ -115,19 +115,23 @@ def test_table_refuses_unfinished_variants():
         ab.ablation_table(episodes[episodes.cell_id != drop], by_variant, "ma_td3", "smoke", "v1")
 
 
-def test_ablation_command_end_to_end(tmp_path):
+def test_ablation_command_end_to_end(tmp_path, monkeypatch):
     """`uavsearch ablation` runs every variant x seed (serial) and writes the table."""
     import json
 
+    import torch
     from typer.testing import CliRunner
 
     from uavsearch.cli import app
 
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # --device auto: the CPU
     out, res_dir = tmp_path / "out", tmp_path / "res"
     args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1", "--recipe", "v1",
-            "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet"]  # fmt: skip
+            "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet",
+            "--device", "auto"]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
+    assert "[serial, cpu]" in result.output  # the sweep summary: where it trained
     payload = json.loads((out / "ablation.json").read_text())
     names = [r["variant"] for r in payload["rows"]]
     assert names == [v.name for v in ab.variants("v1")]

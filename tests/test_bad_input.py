@@ -92,6 +92,7 @@ CASES = [
     ("auto device on a cluster", "sweep missing.toml --device auto --address auto --dry-run"),
     ("unknown reproduce device", "reproduce accuracy --device tpu --dry-run"),
     ("reproduce on a cluster, serially", "reproduce accuracy --backend serial --address auto"),
+    ("unknown ablation device", "ablation --algo ma_td3 --device tpu"),
     ("no connect time, dry run", "sweep missing.toml --connect-timeout 0 --dry-run"),
     ("unknown reproduce target", "reproduce everything --results res --out figs"),
     ("unknown scale", "reproduce accuracy --scale huge --results res --out figs"),

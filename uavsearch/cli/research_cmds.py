@@ -10,7 +10,7 @@ from pathlib import Path
 
 import typer
 
-from uavsearch.cli._common import check_writable, user_errors
+from uavsearch.cli._common import DEVICE_HELP, check_writable, user_errors
 from uavsearch.cli.train_cmds import parse_seeds
 
 EXIT_INCOMPLETE = 1
@@ -28,6 +28,13 @@ def ablation(
     ),
     out_dir: Path = typer.Option(Path("figures"), "--out", help="Where ablation.md/.json go."),
     backend: str = typer.Option("ray", "--backend", help="ray or serial."),
+    address: str | None = typer.Option(
+        None,
+        "--address",
+        help="Join a Ray cluster ('auto' or head host:port; default RAY_ADDRESS if set, "
+        "else a private local Ray). See docs/cluster.md.",
+    ),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     cpus_per_trial: int = typer.Option(1, "--cpus-per-trial", help="CPUs per trial."),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
     overwrite: bool = typer.Option(
@@ -47,7 +54,7 @@ def ablation(
         from uavsearch import results
         from uavsearch.sweep import check_options, run_cells
 
-        check_options(backend, None, cpus_per_trial, 1, None)
+        check_options(backend, None, cpus_per_trial, 1, address, device=device)
         seed_list = parse_seeds(seeds)
         variant_cells = ab.cells(algorithm, scale, seed_list, recipe)
         target = results_dir if results_dir is not None else Path("results") / f"ablation-{scale}"
@@ -61,7 +68,13 @@ def ablation(
             err=True,
         )
         summary = run_cells(
-            flat, target, backend=backend, cpus_per_trial=cpus_per_trial, progress=not quiet
+            flat,
+            target,
+            backend=backend,
+            cpus_per_trial=cpus_per_trial,
+            progress=not quiet,
+            device=device,
+            address=address,
         )
         typer.echo(summary.format(), err=True)
         if not summary.ok:
