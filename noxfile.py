@@ -55,6 +55,7 @@ def bench(session: nox.Session) -> None:
     scripts = (
         "bench_env.py",
         "bench_update.py",
+        "bench_update_costs.py",
         "bench_train.py",
         "bench_ray.py",
         "bench_stacks.py",
@@ -63,6 +64,7 @@ def bench(session: nox.Session) -> None:
         session.run("python", f"benchmarks/{script}")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
     session.run("python", "benchmarks/roofline.py")  # the reproduction's update FLOPs at peak
+    session.run("python", "benchmarks/paper_estimate.py")  # the paper scale, by the cost model
     # stack size vs update cost, weighted by reproduce_goal.json; torch.compile at S = 10
     session.run("python", "benchmarks/bench_stack_size.py", "--compile", "10")
     session.run("python", "benchmarks/make_report.py")

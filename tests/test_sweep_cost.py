@@ -50,12 +50,39 @@ def test_the_formula_on_known_numbers(tmp_path):
     t, _ = cost.cell_seconds(quick, m)
     assert t == pytest.approx(30.0 * 480 / 240)  # same scale, same update_every: budget ratio
     paper = RunConfig.from_scale("ma_td3", "paper", 0)
+    p_every, p_warmup = paper.learner.update_every, paper.learner.warmup_steps
+    # another scale: the reference cell's updates and the rest scale apart (_split_reference).
+    # Its 200 env steps never pass its warm-up (256): no updates, and a paper run of the same
+    # episode lengths (200 / 240 steps per episode) never passes the paper warm-up either
+    assert m.reference_steps["ma_td3"] == [200]
     t, _ = cost.cell_seconds(paper, m)
-    ratio = (20.0 / paper.learner.update_every) / (4.0 / every)
+    assert t == pytest.approx(30.0 * paper.budget / 240)
+    m.reference_steps["ma_td3"] = [4096]  # 3840 past warm-up: 1920 updates at 4 ms = 7.68 s
+    t, _ = cost.cell_seconds(paper, m)
+    steps = 4096 / 240 * paper.budget
+    expected = (30.0 - 1920 * 4.0 / 1e3) * paper.budget / 240 + (steps - p_warmup) / p_every * 0.02
+    assert t == pytest.approx(expected)
+    m.reference_steps.clear()  # the reference's steps unknown: the whole cell scales
+    t, _ = cost.cell_seconds(paper, m)
+    ratio = (20.0 / p_every) / (4.0 / every)
     assert t == pytest.approx(30.0 * paper.budget / 240 * ratio)
     greedy = RunConfig.from_scale("greedy", "quick", 0, budget=240, eval_every=40, eval_episodes=10)
     t, _ = cost.cell_seconds(greedy, m)
     assert t == pytest.approx(1.0 * (7 * 10) / (13 * 5))  # evaluation episodes ratio
+
+
+def test_a_baseline_without_a_timed_cell_is_costed_from_its_parts_at_any_scale(tmp_path):
+    """A baseline's episode costs the same at every scale (the scale only sets how many run):
+    without a reproduce.json time, its committed quick parts cost its paper cells too."""
+    m = _bench(tmp_path)
+    del m.cell_s["greedy"]
+    (part,) = m.recipe_cells[("greedy", "quick", "")]
+    paper = RunConfig.from_scale("greedy", "paper", 0)
+    t, why = cost.cell_seconds(paper, m)
+    assert why == "" and t == pytest.approx(part.per_episode * cost._eval_episodes(
+        paper.model_dump()))  # fmt: skip
+    m.recipe_cells.clear()
+    assert cost.cell_seconds(paper, m)[0] is None
 
 
 def test_wall_time_is_the_larger_of_share_and_longest_stack(tmp_path):
@@ -376,3 +403,22 @@ def test_roofline_counts_the_update_flops_of_the_analytic_formula(monkeypatch, a
     counted = roofline.update_gflop(cfg)
     analytic = bench_update.update_flops(algorithm, cfg.learner, bench_update.SPEC, True)
     assert 0.9 * analytic / 1e9 < counted <= analytic / 1e9
+
+
+def test_the_committed_paper_estimate_is_what_the_committed_measurements_give():
+    """benchmarks/paper_estimate.py costs the paper-scale reproduction from the committed
+    benchmarks and results: the committed paper_estimate.json must be what they give."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "paper_estimate", root / "benchmarks" / "paper_estimate.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    committed = json.loads((root / "benchmarks" / "results" / "paper_estimate.json").read_text())
+    nodes = [int(n) for n in committed["cpu_nodes"] if n != "1"]
+    info = module.estimate("all", "paper", committed["cores_per_node"], nodes)
+    assert json.loads(json.dumps(info)) == committed
+    assert all(row["one_cpu_s"] is not None for row in info["learners"])  # every cell costed
+    assert info["cpu_nodes"]["1"]["seconds"] is not None

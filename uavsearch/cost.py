@@ -11,6 +11,9 @@ estimate "unknown", naming what is missing):
   (algorithm, scale); rows with ``"device": "cuda"`` give GPU costs, as do the rows of
   ``update_cuda.json`` (``benchmarks/bench_gpu.py --device cuda``, wall ms with the GPU
   synchronised).
+- ``update_costs.json`` (``benchmarks/bench_update_costs.py``): the same per-update CPU costs
+  (rows and stacked rows as in ``update.json``) for every learner at quick and paper sizes;
+  ``update.json``'s rows take precedence where both have a key.
 - ``update.json`` ``stacked_rows``: ``stacked_seeds_ratio`` r_S, the measured speed-up of S
   seeds stacked over S seeds alone, per (algorithm, scale); a stack of n seeds gains
   r(n) = 1 + (r_S - 1)(n - 1)/(S - 1) below S, r_S from S on (:func:`stack_gain`). Otherwise a
@@ -23,9 +26,17 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
                                             / (u(a, scale_r, cpu) / update_every_r)
     baseline: t = t_r * (evaluation episodes / evaluation episodes_r)
 
-(the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters; the cost
-of a learner cell is taken to scale with its updates: a quick update costs ~10 ms against
-~0.5 ms of env step). Under a ``min_env_steps`` floor, ``budget`` is the training episodes the
+(a baseline without a reference cell: its committed parts' seconds per evaluation episode,
+those of its own scale where committed, else of any scale: a baseline's episode does not
+depend on the scale, which only sets how many run)
+
+(the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters). At
+another scale or device the reference cell's time is split: its updates (its env steps past
+warm-up / update_every, at u(a, scale_r, cpu) each) and the rest (env steps, acting,
+evaluation), which scales with the training episodes only; the cell's own updates (the
+reference's env steps per episode times its episodes, past its own warm-up, over its own
+update_every) cost u(a, scale, device) each (:func:`_split_reference`; without the reference
+cell's env steps the whole cell scales by the update ratio as in the formula). Under a ``min_env_steps`` floor, ``budget`` is the training episodes the
 floor takes, read off the cumulative env steps of committed parts of the same recipe
 (:meth:`PartCost.episodes_for`).
 
@@ -217,6 +228,8 @@ class Measurements:
 
     cell_s: dict[str, float] = field(default_factory=dict)
     reference: dict[str, dict[str, Any]] = field(default_factory=dict)  # algorithm -> config
+    #: algorithm -> env steps of its reference cell's parts (paper recipe, reference scale)
+    reference_steps: dict[str, list[int]] = field(default_factory=dict)
     update_ms: dict[tuple[str, str, str], float] = field(default_factory=dict)
     stacked_seeds_ratio: float | None = None
     #: (algorithm, scale) -> (seeds S, measured speed-up of S stacked seeds over S alone)
@@ -249,7 +262,8 @@ def load_measurements(
             m.cell_s[str(row["algorithm"])] = float(row["mean"])
     if m.cell_s:
         m.sources.append(str(bench_dir / "reproduce.json"))
-    for name in ("update.json", "update_cuda.json"):  # bench_update.py; bench_gpu.py on a GPU
+    # bench_update_costs.py, then bench_update.py (overriding its keys), bench_gpu.py on a GPU
+    for name in ("update_costs.json", "update.json", "update_cuda.json"):
         update = _read_json(bench_dir / name)
         found = False
         for run in (update or {}).get("runs", []):
@@ -375,6 +389,9 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
                 m.recipe_cells.setdefault(key, []).append(PartCost(len(rows), wall / n))
                 continue
             cost = part_cost(rows, wall, gain / n, learner)
+            ref = m.reference.get(algorithm)
+            if ref is not None and _paper_recipe(learner) and scale == str(ref["scale"]):
+                m.reference_steps.setdefault(algorithm, []).append(cost.steps)
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
             stack = RunConfig.model_validate(config).stack_key()
@@ -417,7 +434,7 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     if cfg.learner is None:  # evaluation episodes only, on the CPU whatever the device
         if base is not None and ref is not None:
             return base * _eval_episodes(cfg.model_dump()) / _eval_episodes(ref), ""
-        per_eval = m.recipe_cells.get((a, cfg.scale, ""))
+        per_eval = m.recipe_cells.get((a, cfg.scale, "")) or _any_scale(m, a)
         if per_eval:  # a baseline the reproduction did not time: its committed parts
             episodes = _eval_episodes(cfg.model_dump())
             return _median([p.per_episode for p in per_eval]) * episodes, ""
@@ -446,16 +463,60 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
             return None, f"no committed part of {a}'s recipe to cost min_env_steps from"
         episodes = int(_median([p.episodes_for(cfg.budget, cfg.min_env_steps) for p in parts]))
     ref_scale = str(ref.get("scale", "quick"))
-    ref_every = int((ref.get("learner") or {}).get("update_every", 1))
+    ref_learner = ref.get("learner") or {}
+    ref_every = int(ref_learner.get("update_every", 1))
     ratio = ref_every / cfg.learner.update_every
-    if cfg.scale != ref_scale or device != "cpu":
-        mine = m.update_ms.get((a, cfg.scale, device))
-        theirs = m.update_ms.get((a, ref_scale, "cpu"))
-        if mine is None or theirs is None:
-            missing = (a, cfg.scale, device) if mine is None else (a, ref_scale, "cpu")
-            return None, _MissingUpdate(*missing)
-        ratio *= mine / theirs
-    return base * episodes / int(ref["budget"]) * ratio, ""
+    if cfg.scale == ref_scale and device == "cpu":
+        return base * episodes / int(ref["budget"]) * ratio, ""
+    mine = m.update_ms.get((a, cfg.scale, device))
+    theirs = m.update_ms.get((a, ref_scale, "cpu"))
+    if mine is None or theirs is None:
+        missing = (a, cfg.scale, device) if mine is None else (a, ref_scale, "cpu")
+        return None, _MissingUpdate(*missing)
+    steps = m.reference_steps.get(a)
+    if not steps:  # the reference cell's env steps unknown: the whole cell scales
+        return base * episodes / int(ref["budget"]) * ratio * mine / theirs, ""
+    return _split_reference(cfg, base, ref, _median(steps), mine, theirs), ""
+
+
+def _split_reference(
+    cfg: RunConfig,
+    base: float,
+    ref: dict[str, Any],
+    ref_steps: float,
+    mine_ms: float,
+    theirs_ms: float,
+) -> float:
+    """A learner cell at another scale or device than its reference cell: the reference cell's
+    updates (its env steps past warm-up / update_every, at ``theirs_ms`` each) and the rest of
+    its time (env steps, acting, evaluation) scale apart. The rest scales with the training
+    episodes (the same episodes at every network size, on the CPU whatever the device); the
+    updates are counted for this cell (the reference's env steps per episode times its
+    episodes, past its own warm-up, over its own update_every) at ``mine_ms`` each. Scaling the
+    whole cell by the update-cost ratio instead counted the rest at the update's ratio too
+    (paper-literal MA-SD3 at paper sizes: 5.2 h per cell against 2.0 h split; MA-SD3-TP, whose
+    paper-scale warm-up takes most of its env steps, 3.0 h against 0.3 h)."""
+    assert cfg.learner is not None
+    ref_learner = ref.get("learner") or {}
+    budget_r = int(ref["budget"])
+    past_r = max(0.0, ref_steps - int(ref_learner.get("warmup_steps", 0)))
+    ref_updates_s = min(base, past_r / int(ref_learner.get("update_every", 1)) * theirs_ms / 1e3)
+    episodes = cfg.budget
+    rest = (base - ref_updates_s) * episodes / budget_r
+    steps = ref_steps / budget_r * episodes
+    updates = max(0.0, steps - cfg.learner.warmup_steps) / cfg.learner.update_every
+    return rest + updates * mine_ms / 1e3
+
+
+def _any_scale(m: Measurements, algorithm: str) -> list[PartCost]:
+    """A baseline's committed parts at every scale (its cost per evaluation episode does not
+    depend on the scale)."""
+    return [
+        part
+        for (a, _, signature), parts in sorted(m.recipe_cells.items())
+        if a == algorithm and signature == ""
+        for part in parts
+    ]
 
 
 class _MissingUpdate(str):
