@@ -26,19 +26,18 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
                                             / (u(a, scale_r, cpu) / update_every_r)
     baseline: t = t_r * (evaluation episodes / evaluation episodes_r)
 
-(a baseline without a reference cell: its committed parts' seconds per evaluation episode,
-those of its own scale where committed, else of any scale: a baseline's episode does not
-depend on the scale, which only sets how many run)
-
 (the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters). At
 another scale or device the reference cell's time is split: its updates (its env steps past
 warm-up / update_every, at u(a, scale_r, cpu) each) and the rest (env steps, acting,
 evaluation), which scales with the training episodes only; the cell's own updates (the
 reference's env steps per episode times its episodes, past its own warm-up, over its own
 update_every) cost u(a, scale, device) each (:func:`_split_reference`; without the reference
-cell's env steps the whole cell scales by the update ratio as in the formula). Under a ``min_env_steps`` floor, ``budget`` is the training episodes the
-floor takes, read off the cumulative env steps of committed parts of the same recipe
-(:meth:`PartCost.episodes_for`).
+cell's env steps the whole cell scales by the update ratio as in the formula). Under a
+``min_env_steps`` floor, ``budget`` is the training episodes the floor takes, read off the
+cumulative env steps of committed parts of the same recipe (:meth:`PartCost.episodes_for`). A
+baseline without a reference cell costs its committed parts' seconds per evaluation episode,
+those of its own scale where committed, else of any scale (a baseline's episode does not
+depend on the scale, which only sets how many run).
 
 A learning recipe changes the cost per episode (recipe v3's episodes run ~60-90 slots against
 the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
@@ -463,8 +462,7 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
             return None, f"no committed part of {a}'s recipe to cost min_env_steps from"
         episodes = int(_median([p.episodes_for(cfg.budget, cfg.min_env_steps) for p in parts]))
     ref_scale = str(ref.get("scale", "quick"))
-    ref_learner = ref.get("learner") or {}
-    ref_every = int(ref_learner.get("update_every", 1))
+    ref_every = int((ref.get("learner") or {}).get("update_every", 1))
     ratio = ref_every / cfg.learner.update_every
     if cfg.scale == ref_scale and device == "cpu":
         return base * episodes / int(ref["budget"]) * ratio, ""
@@ -476,18 +474,20 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     steps = m.reference_steps.get(a)
     if not steps:  # the reference cell's env steps unknown: the whole cell scales
         return base * episodes / int(ref["budget"]) * ratio * mine / theirs, ""
-    return _split_reference(cfg, base, ref, _median(steps), mine, theirs), ""
+    return _split_reference(cfg, episodes, base, ref, _median(steps), mine, theirs), ""
 
 
 def _split_reference(
     cfg: RunConfig,
+    episodes: int,
     base: float,
     ref: dict[str, Any],
     ref_steps: float,
     mine_ms: float,
     theirs_ms: float,
 ) -> float:
-    """A learner cell at another scale or device than its reference cell: the reference cell's
+    """A learner cell (``episodes`` training episodes: its budget, or what its floor of env
+    steps takes) at another scale or device than its reference cell: the reference cell's
     updates (its env steps past warm-up / update_every, at ``theirs_ms`` each) and the rest of
     its time (env steps, acting, evaluation) scale apart. The rest scales with the training
     episodes (the same episodes at every network size, on the CPU whatever the device); the
@@ -501,7 +501,6 @@ def _split_reference(
     budget_r = int(ref["budget"])
     past_r = max(0.0, ref_steps - int(ref_learner.get("warmup_steps", 0)))
     ref_updates_s = min(base, past_r / int(ref_learner.get("update_every", 1)) * theirs_ms / 1e3)
-    episodes = cfg.budget
     rest = (base - ref_updates_s) * episodes / budget_r
     steps = ref_steps / budget_r * episodes
     updates = max(0.0, steps - cfg.learner.warmup_steps) / cfg.learner.update_every
