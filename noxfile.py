@@ -59,9 +59,12 @@ def bench(session: nox.Session) -> None:
         "bench_train.py",
         "bench_ray.py",
         "bench_stacks.py",
+        "warmup_lengths.py",
     )
     for script in scripts:  # bench_stacks: the dry run's calibration (~13 min on 2 cores)
         session.run("python", f"benchmarks/{script}")
+    # the reference cells retimed, and the paper-scale check of the cost model (~15 min)
+    session.run("python", "benchmarks/bench_reference.py", "--paper-check")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
     session.run("python", "benchmarks/roofline.py")  # the reproduction's update FLOPs at peak
     session.run("python", "benchmarks/paper_estimate.py")  # the paper scale, by the cost model

@@ -57,6 +57,14 @@ def estimate(target: str, scale: str, cores: int, nodes: list[int]) -> dict:
     for algorithm, group in by_algorithm.items():
         seconds = [cost.stack_seconds(stack, m) for stack in group]
         known = [s for s in seconds if s is not None]
+        untrained, _ = cost.warmup_outlasts_budget(group, m)
+        updates = 0.0
+        for stack in group:
+            cfg = stack[0]
+            steps = cost.predicted_env_steps(cfg, m)
+            if steps is not None and cfg.learner is not None:
+                past = max(0.0, steps - cfg.learner.warmup_steps)
+                updates += past / cfg.learner.update_every * len(stack)
         learners.append(
             {
                 "algorithm": algorithm,
@@ -64,6 +72,8 @@ def estimate(target: str, scale: str, cores: int, nodes: list[int]) -> dict:
                 "stacks": len(group),
                 "one_cpu_s": sum(known) if len(known) == len(seconds) else None,
                 "longest_stack_s": max(known) if known else None,
+                "cells_inside_warmup": untrained if group[0][0].learner is not None else None,
+                "updates": round(updates) if group[0][0].learner is not None else None,
             }
         )
     walls = {}
@@ -101,23 +111,31 @@ def to_markdown(r: dict) -> str:
         f"`uavsearch reproduce {r['target']} --scale {r['scale']}` from an empty results folder "
         f"({', '.join(r['specs'])}): {r['cells']:,} cells in {r['stacks']:,} stacks of 10 seeds, "
         "costed by `uavsearch/cost.py` as its `--dry-run` costs them (nothing run). A learner "
-        "cell: the measured quick cell of `reproduce.json` split into its updates and the rest; "
-        "the rest scales with the training episodes, the updates are counted for the paper run "
-        "(the quick cell's env steps per episode x 2000 episodes, past the paper warm-up of "
-        "10,000 steps, one update per step) at the measured paper-size update cost "
-        "(`update.json`, `update_costs.json`); stacks over their measured stacking gain at "
-        f"paper sizes ({gain_text}). It assumes the paper-literal learners' episode lengths at "
-        f"quick scale (env steps per {', '.join(map(str, budgets))} episodes: {steps}) hold "
-        "over 2000 episodes; "
-        "learners whose episodes lengthen as they learn to search cost more. Baselines: their "
-        "measured cost per evaluation episode.",
+        "cell: the measured quick cell of `reproduce.json` (retimed at the current code: "
+        "`reference_costs.json`) split into its updates and the rest; the rest scales with the "
+        "env steps, the updates are counted for the paper run: its env steps are the paper "
+        "warm-up of 10,000 uniform-action steps at its scenario's steps per uniform-action "
+        "episode (`warmup_lengths.md`: ~2,600 episodes of 3.9 steps at the default cell, longer "
+        "than the 2000-episode budget), then the quick cell's steps per episode after its "
+        "warm-up, one update per step past the warm-up, at the measured paper-size update cost "
+        "(`update.json`, `update_costs.json`, measured with 4 pairs for every K); stacks over "
+        f"their measured stacking gain at paper sizes ({gain_text}). After warm-up it assumes "
+        f"the paper-literal learners' quick-scale episode lengths (all reference cells: env "
+        f"steps per {', '.join(map(str, budgets))} episodes {steps}) hold at paper sizes. "
+        "Baselines: their measured cost per evaluation episode. **Most paper-literal learner "
+        "cells never end their warm-up within 2000 episodes** (column 'inside warm-up': they "
+        "train no update and report an untrained policy); the cost is in the cells that do "
+        "(K <= 2, P_J <= 0.05 W; MA-SD3-TP, whose warm-up episodes run longer, at most cells).",
         "",
-        "| algorithm | cells | stacks | one CPU (sum of stacks) | longest stack |",
-        "|---|---:|---:|---:|---:|",
+        "| algorithm | cells | stacks | inside warm-up | updates (all cells) "
+        "| one CPU (sum of stacks) | longest stack |",
+        "|---|---:|---:|---:|---:|---:|---:|",
     ]
     for row in r["learners"]:
+        inside = "-" if row.get("cells_inside_warmup") is None else f"{row['cells_inside_warmup']}"
+        updates = "-" if row.get("updates") is None else f"{row['updates']:,}"
         lines.append(
-            f"| {row['algorithm']} | {row['cells']} | {row['stacks']} | "
+            f"| {row['algorithm']} | {row['cells']} | {row['stacks']} | {inside} | {updates} | "
             f"{_duration(row['one_cpu_s'])} | {_duration(row['longest_stack_s'])} |"
         )
     lines += ["", "| where | parallel trials | estimated wall |", "|---|---:|---:|"]

@@ -409,6 +409,19 @@ def test_merge_timing_keeps_earlier_computing_runs():
     assert earlier["stages_s"] == {"sweep": 100.0} and len(earlier["rerenders"]) == 1
 
 
+def test_merge_timing_keeps_the_last_rerenders_only():
+    """Re-rendering a committed folder on every fresh clone does not grow the file for ever."""
+    from uavsearch.cli.figure_cmds import RERENDERS_KEPT, merge_timing
+
+    merged = merge_timing(None, {"cells_finished_now": 5, "stages_s": {"sweep": 100.0}})
+    for i in range(RERENDERS_KEPT + 3):
+        merged = merge_timing(merged, {"cells_finished_now": 0, "stages_s": {"figures": i}})
+    assert [r["stages_s"]["figures"] for r in merged["rerenders"]] == list(
+        range(3, RERENDERS_KEPT + 3)
+    )
+    assert merged["stages_s"] == {"sweep": 100.0}  # the computing run's record stays on top
+
+
 # ----------------------------------------------------------------------------- item 7
 
 

@@ -119,6 +119,21 @@ def test_serial_cuda_sweep_without_a_gpu_is_refused_before_any_work(tmp_path):
     assert not out.exists() or not any(out.iterdir())  # no parts, no failure records
 
 
+def test_a_local_ray_cuda_sweep_without_a_gpu_is_refused_before_ray_starts(monkeypatch):
+    """A cuda sweep on the private local Ray of a machine without a GPU: one line before Ray
+    starts (it used to start Ray and say "no GPU in the Ray cluster" 15 s later); with a
+    cluster address the cluster's GPUs decide, in the sweep."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        pytest.skip("a Ray is already up in this process (its resources decide)")
+    with pytest.raises(UserInputError, match="cuda needs a GPU; this machine has none") as info:
+        sweep.check_options("ray", None, 1, 0, None, device="cuda")
+    assert info.value.field == "device"
+    assert "--address" in str(info.value)
+
+
 def test_auto_device_is_this_machines_gpu_and_refused_with_a_cluster(monkeypatch):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
     here = "cuda" if torch.cuda.is_available() else "cpu"

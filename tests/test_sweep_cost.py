@@ -71,6 +71,67 @@ def test_the_formula_on_known_numbers(tmp_path):
     assert t == pytest.approx(1.0 * (7 * 10) / (13 * 5))  # evaluation episodes ratio
 
 
+def _phases_part(warm: int, after: int, warmup: int = 256, episodes: int = 240) -> cost.PartCost:
+    """A reference part whose episodes last ``warm`` steps until ``warmup`` steps are stored,
+    then ``after`` steps."""
+    curve, steps = [], 0
+    for _ in range(episodes):
+        steps += warm if steps < warmup else after
+        curve.append(steps)
+    return cost.PartCost(episodes, 30.0, 0.0, steps, 0.0, warmup, 1, (), tuple(curve))
+
+
+def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp_path):
+    """A paper-scale cell's env steps: the paper warm-up (10,000 uniform-action steps) at the
+    reference cells' steps per warm-up episode, then their steps per episode after warm-up.
+    With 4-slot warm-up episodes, 2000 episodes never end a 10,000-step warm-up: no updates,
+    where the reference's mean steps per episode counted thousands."""
+    m = _bench(tmp_path)
+    paper = RunConfig.from_scale("ma_td3", "paper", 0)
+    warmup, every = paper.learner.warmup_steps, paper.learner.update_every
+    assert (warmup, paper.budget) == (10_000, 2000)
+    m.reference_parts["ma_td3"] = [((4, 0.6, 0.15), _phases_part(4, 20))]
+    assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
+    longer = RunConfig.from_scale("ma_td3", "paper", 0, budget=3000)
+    assert cost.predicted_env_steps(longer, m) == pytest.approx(10_000 + 500 * 20)
+    # the cost: the rest per env step of the reference cell (its updates taken out), the
+    # cell's own updates past its warm-up at the paper-size update cost
+    m.reference_steps["ma_td3"] = [4096]  # 3840 past warm-up: 1920 updates at 4 ms = 7.68 s
+    rest_per_step = (30.0 - 1920 * 4.0 / 1e3) / 4096
+    assert cost.cell_seconds(paper, m)[0] == pytest.approx(rest_per_step * 8000)
+    expected = rest_per_step * 20_000 + 10_000 / every * 0.02
+    assert cost.cell_seconds(longer, m)[0] == pytest.approx(expected)
+    # a reference cell of the same scenario counts before the others: at P_J = 0 the
+    # uniform-action episodes are long, the warm-up ends early and the cell trains
+    m.reference_parts["ma_td3"].append(((4, 0.6, 0.0), _phases_part(40, 60)))
+    quiet = RunConfig.from_scale("ma_td3", "paper", 0, jammer_power_w=0.0)
+    assert cost.predicted_env_steps(quiet, m) == pytest.approx(10_000 + (2000 - 250) * 60)
+    assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
+    # a scenario with no reference cell of its own: the (upper) median over all of them
+    other = RunConfig.from_scale("ma_td3", "paper", 0, pairs=2)
+    assert cost.predicted_env_steps(other, m) == pytest.approx(10_000 + (2000 - 250) * 60)
+    # warmup_lengths.json (benchmarks/warmup_lengths.py) gives the warm-up's episode length
+    # of a scenario; the steps after warm-up stay the reference cells'
+    m.warmup_lengths[((4, 0.6, 0.15), False)] = 8.0  # 1250 warm-up episodes, then 750 of 20 steps
+    assert cost.predicted_env_steps(paper, m) == pytest.approx(10_000 + 750 * 20)
+
+
+def test_the_reference_cells_are_scaled_to_the_current_code(tmp_path):
+    """reference_costs.json (benchmarks/bench_reference.py): the reference cells retimed now;
+    a paper-recipe learner cell costs its reference cell times the factor, at every scale."""
+    m = _bench(tmp_path)
+    quick = RunConfig.from_scale("ma_td3", "quick", 0, budget=480, eval_every=20, eval_episodes=5)
+    before = cost.cell_seconds(quick, m)[0]
+    (tmp_path / "bench" / "reference_costs.json").write_text(
+        json.dumps({"factors": {"ma_td3": 0.25}, "cells": []})
+    )
+    scaled = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    assert scaled.reference_factor == {"ma_td3": 0.25}
+    assert cost.cell_seconds(quick, scaled)[0] == pytest.approx(before * 0.25)
+    raw = cost.load_measurements(tmp_path / "bench", tmp_path / "ref", calibrate=False)
+    assert raw.reference_factor == {} and cost.cell_seconds(quick, raw)[0] == before
+
+
 def test_a_baseline_without_a_timed_cell_is_costed_from_its_parts_at_any_scale(tmp_path):
     """A baseline's episode costs the same at every scale (the scale only sets how many run):
     without a reproduce.json time, its committed quick parts cost its paper cells too."""

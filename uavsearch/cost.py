@@ -26,13 +26,19 @@ Formula, for a cell of algorithm a (reference cell r of the same algorithm):
                                             / (u(a, scale_r, cpu) / update_every_r)
     baseline: t = t_r * (evaluation episodes / evaluation episodes_r)
 
-(the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters). At
-another scale or device the reference cell's time is split: its updates (its env steps past
-warm-up / update_every, at u(a, scale_r, cpu) each) and the rest (env steps, acting,
-evaluation), which scales with the training episodes only; the cell's own updates (the
-reference's env steps per episode times its episodes, past its own warm-up, over its own
-update_every) cost u(a, scale, device) each (:func:`_split_reference`; without the reference
-cell's env steps the whole cell scales by the update ratio as in the formula). Under a
+(the update ratio is 1 at the reference scale on CPU, so only ``update_every`` enters). t_r
+is the reference cell's time at the current code: ``reference_costs.json``
+(``benchmarks/bench_reference.py``: the paper-literal default cells retimed now) scales it by
+the learner's ratio now / committed. At another scale or device the reference cell's time is
+split: its updates (its env steps past warm-up / update_every, at u(a, scale_r, cpu) each) and
+the rest (env steps, acting, storing, evaluation), which scales with the env steps; the cell's
+own updates (its predicted env steps past its own warm-up, over its own update_every) cost
+u(a, scale, device) each (:func:`_split_reference`; without the reference cell's env steps the
+whole cell scales by the update ratio as in the formula). A cell's env steps
+(:func:`predicted_env_steps`): its warm-up of uniform actions at its scenario's steps per
+uniform-action episode (``warmup_lengths.json``, ``benchmarks/warmup_lengths.py``), then the
+reference cells' steps per episode after their warm-up; at paper scale most paper-literal
+cells never end their 10,000-step warm-up within 2000 episodes (the dry run counts them). Under a
 ``min_env_steps`` floor, ``budget`` is the training episodes the floor takes, read off the
 cumulative env steps of committed parts of the same recipe (:meth:`PartCost.episodes_for`). A
 baseline without a reference cell costs its committed parts' seconds per evaluation episode,
@@ -82,6 +88,10 @@ from uavsearch.train import RunConfig
 _ROOT = Path(__file__).resolve().parent.parent
 BENCH_DIR = _ROOT / "benchmarks" / "results"
 REFERENCE_RESULTS = _ROOT / "results" / "quick"
+
+
+#: a scenario as the cost model matches it: (pairs, detection accuracy, jammer power W)
+Scenario = tuple[int, float, float]
 
 
 #: parts with fewer training episodes are extrapolated at their mean cost per episode
@@ -246,6 +256,16 @@ class Measurements:
     recipe_update_ms: dict[tuple[str, str], float] = field(default_factory=dict)
     #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
     calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
+    #: algorithm -> (scenario, part) of its reference cells (paper recipe, reference scale):
+    #: their env steps per episode in warm-up and after it (:func:`predicted_env_steps`)
+    reference_parts: dict[str, list[tuple[Scenario, PartCost]]] = field(default_factory=dict)
+    #: algorithm -> now / committed per env step of its reference cells (``reference_costs.json``)
+    reference_factor: dict[str, float] = field(default_factory=dict)
+    #: algorithm -> ms per env step of all but the updates, of its reference cells retimed now
+    reference_rest_ms: dict[str, float] = field(default_factory=dict)
+    #: (scenario, trajectory-only) -> env steps per uniform-action (warm-up) episode
+    #: (``warmup_lengths.json``; trajectory-only: MA-SD3-TP's warm-up)
+    warmup_lengths: dict[tuple[Scenario, bool], float] = field(default_factory=dict)
     sources: list[str] = field(default_factory=list)
 
 
@@ -295,6 +315,15 @@ def load_measurements(
             m.stacked_seeds_ratio = float(ratio)
             m.sources.append(str(path))
             break
+    lengths = _read_json(bench_dir / "warmup_lengths.json")  # warmup_lengths.py
+    for row in (lengths or {}).get("rows", []) if isinstance(lengths, dict) else []:
+        with contextlib.suppress(KeyError, TypeError, ValueError):
+            m.warmup_lengths[(_scenario(row), False)] = float(row["env_steps_per_episode"])
+            tp = row.get("trajectory_only_env_steps_per_episode")
+            if tp is not None:
+                m.warmup_lengths[(_scenario(row), True)] = float(tp)
+    if m.warmup_lengths:
+        m.sources.append(str(bench_dir / "warmup_lengths.json"))
     sizes = _read_json(bench_dir / "update_stack_size.json")  # bench_stack_size.py
     for run in (sizes or {}).get("runs", []) if isinstance(sizes, dict) else []:
         with contextlib.suppress(KeyError, TypeError, ValueError, StopIteration):
@@ -305,6 +334,17 @@ def load_measurements(
     _scan_parts(m, reference_results)
     if calibrate:
         _calibrate(m, bench_dir / "stack_costs.json")
+        reference = _read_json(bench_dir / "reference_costs.json")  # bench_reference.py
+        for a, f in ((reference or {}).get("factors") or {}).items():
+            with contextlib.suppress(TypeError, ValueError):
+                if float(f) > 0:
+                    m.reference_factor[str(a)] = float(f)
+        for a, ms in ((reference or {}).get("rest_ms_per_step") or {}).items():
+            with contextlib.suppress(TypeError, ValueError):
+                if float(ms) > 0:
+                    m.reference_rest_ms[str(a)] = float(ms)
+        if m.reference_factor:
+            m.sources.append(str(bench_dir / "reference_costs.json"))
     return m
 
 
@@ -391,6 +431,8 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             ref = m.reference.get(algorithm)
             if ref is not None and _paper_recipe(learner) and scale == str(ref["scale"]):
                 m.reference_steps.setdefault(algorithm, []).append(cost.steps)
+                scenario = _scenario(config.get("scenario") or {})
+                m.reference_parts.setdefault(algorithm, []).append((scenario, cost))
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
             stack = RunConfig.model_validate(config).stack_key()
@@ -455,6 +497,7 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
         return _median([calibrated(p, p.update_every / every) for p in own]), ""
     if base is None or ref is None:
         return None, f"no measured cell time for {a} (benchmarks/results/reproduce.json)"
+    base *= m.reference_factor.get(a, 1.0)  # the reference cell at the current code
     episodes = cfg.budget
     if cfg.min_env_steps is not None:  # the episodes the floor takes, from this recipe's parts
         parts = m.recipe_cells.get(_recipe_key(cfg))
@@ -474,37 +517,101 @@ def cell_seconds(cfg: RunConfig, m: Measurements, device: str = "cpu") -> tuple[
     steps = m.reference_steps.get(a)
     if not steps:  # the reference cell's env steps unknown: the whole cell scales
         return base * episodes / int(ref["budget"]) * ratio * mine / theirs, ""
-    return _split_reference(cfg, episodes, base, ref, _median(steps), mine, theirs), ""
+    ref_steps = _median(steps)
+    mine_steps = predicted_env_steps(cfg, m, episodes)
+    assert mine_steps is not None  # the reference's steps are known
+    rest_ms = m.reference_rest_ms.get(a)
+    return _split_reference(cfg, base, ref, ref_steps, mine_steps, mine, theirs, rest_ms), ""
 
 
 def _split_reference(
     cfg: RunConfig,
-    episodes: int,
     base: float,
     ref: dict[str, Any],
     ref_steps: float,
+    steps: float,
     mine_ms: float,
     theirs_ms: float,
+    rest_ms: float | None = None,
 ) -> float:
-    """A learner cell (``episodes`` training episodes: its budget, or what its floor of env
-    steps takes) at another scale or device than its reference cell: the reference cell's
-    updates (its env steps past warm-up / update_every, at ``theirs_ms`` each) and the rest of
-    its time (env steps, acting, evaluation) scale apart. The rest scales with the training
-    episodes (the same episodes at every network size, on the CPU whatever the device); the
-    updates are counted for this cell (the reference's env steps per episode times its
-    episodes, past its own warm-up, over its own update_every) at ``mine_ms`` each. Scaling the
-    whole cell by the update-cost ratio instead counted the rest at the update's ratio too
-    (paper-literal MA-SD3 at paper sizes: 5.2 h per cell against 2.0 h split; MA-SD3-TP, whose
-    paper-scale warm-up takes most of its env steps, 3.0 h against 0.3 h)."""
+    """A learner cell of ``steps`` predicted training env steps (:func:`predicted_env_steps`)
+    at another scale or device than its reference cell: the reference cell's updates (its env
+    steps past warm-up / update_every, at ``theirs_ms`` each) and the rest of its time (env
+    steps, acting, storing, evaluation) scale apart. The rest scales with the env steps (the
+    same per step at every network size, on the CPU whatever the device); the cell's updates
+    are its steps past its own warm-up over its own update_every, at ``mine_ms`` each. Scaling
+    the whole cell by the update-cost ratio instead counted the rest at the update's ratio too;
+    and a cell's steps are not its reference's steps per episode times its episodes: a
+    paper-scale warm-up of 10,000 uniform-action steps lasts ~2,500 episodes of ~4 slots under
+    the greedy jammer, longer than the paper's 2000 episodes (measured:
+    ``benchmarks/results/reference_costs.md``). ``rest_ms``: the rest per env step measured
+    at the current code (the retimed reference cells less their updates at ``theirs_ms``),
+    used instead of the reference cell's when given."""
     assert cfg.learner is not None
+    updates = max(0.0, steps - cfg.learner.warmup_steps) / cfg.learner.update_every
+    if rest_ms is not None:
+        return (rest_ms * steps + updates * mine_ms) / 1e3
     ref_learner = ref.get("learner") or {}
-    budget_r = int(ref["budget"])
     past_r = max(0.0, ref_steps - int(ref_learner.get("warmup_steps", 0)))
     ref_updates_s = min(base, past_r / int(ref_learner.get("update_every", 1)) * theirs_ms / 1e3)
-    rest = (base - ref_updates_s) * episodes / budget_r
-    steps = ref_steps / budget_r * episodes
-    updates = max(0.0, steps - cfg.learner.warmup_steps) / cfg.learner.update_every
+    rest = (base - ref_updates_s) * steps / ref_steps if ref_steps > 0 else 0.0
     return rest + updates * mine_ms / 1e3
+
+
+def _scenario(scenario: dict[str, Any]) -> Scenario:
+    """The scenario fields that set how long uniform-action episodes last (defaults filled)."""
+    from uavsearch.config import ScenarioConfig
+
+    d = ScenarioConfig.model_fields
+    return (
+        int(scenario.get("pairs", d["pairs"].default)),
+        round(float(scenario.get("detection_accuracy", d["detection_accuracy"].default)), 6),
+        round(float(scenario.get("jammer_power_w", d["jammer_power_w"].default)), 6),
+    )
+
+
+def _phase_rates(part: PartCost) -> tuple[float, float] | None:
+    """A reference part's env steps per episode during its warm-up (uniform actions, until its
+    cumulative steps reach ``warmup_steps``) and after it; None without a step curve."""
+    curve = part.step_curve
+    if not curve or curve[-1] <= 0:
+        return None
+    ends = next((i + 1 for i, s in enumerate(curve) if s >= part.warmup_steps), len(curve))
+    warm = curve[ends - 1] / ends
+    after = (curve[-1] - curve[ends - 1]) / (len(curve) - ends) if len(curve) > ends else warm
+    return warm, after
+
+
+def predicted_env_steps(
+    cfg: RunConfig, m: Measurements, episodes: int | None = None
+) -> float | None:
+    """Training env steps of a paper-recipe learner cell of ``episodes`` (default: its budget)
+    episodes: its warm-up (``warmup_steps`` uniform-action steps) at the env steps per
+    uniform-action episode of its scenario (``warmup_lengths.json``: 3.0-44 across the
+    reproduction's scenarios; a scenario not listed: its reference cells' steps per warm-up
+    episode; MA-SD3-TP's own: 4.5-44), the episodes after it at its reference cells' steps per episode after their
+    warm-up. Reference cells of the same scenario (pairs, accuracy, jammer power) where
+    committed, else all of them. Without step curves, the reference cells' steps per episode.
+    None for a baseline or without reference cells."""
+    if cfg.learner is None:
+        return None
+    episodes = cfg.budget if episodes is None else episodes
+    parts = m.reference_parts.get(cfg.algorithm, [])
+    here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else {})
+    rates = [r for s, p in parts if s == here and (r := _phase_rates(p))]
+    rates = rates or [r for _, p in parts if (r := _phase_rates(p))]
+    if not rates:
+        steps, ref = m.reference_steps.get(cfg.algorithm), m.reference.get(cfg.algorithm)
+        if not steps or ref is None:
+            return None
+        return _median(steps) / int(ref["budget"]) * episodes
+    tp = cfg.algorithm == "ma_sd3_tp"  # its warm-up: uniform trajectories, the rest fixed
+    warm = m.warmup_lengths.get((here, tp)) or _median([r[0] for r in rates])
+    after = _median([r[1] for r in rates])
+    warmup_episodes = cfg.learner.warmup_steps / warm if warm > 0 else 0.0
+    if episodes <= warmup_episodes:
+        return episodes * warm
+    return cfg.learner.warmup_steps + (episodes - warmup_episodes) * after
 
 
 def _any_scale(m: Measurements, algorithm: str) -> list[PartCost]:
@@ -713,9 +820,9 @@ def cost_lines(
     cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity, split=split)
     lines = ["estimated wall time (uavsearch/cost.py, from benchmarks/results/):"]
     for label, est in (
-        (f"this machine ({cores} cores, 1 per trial)", here),
+        (f"this machine ({_cores(cores)}, 1 per trial)", here),
         ("one GPU (stacks one after another)", gpu),
-        (f"{nodes}-node cluster ({cores * nodes} cores)", cluster),
+        (f"{nodes}-node cluster ({_cores(cores * nodes)})", cluster),
     ):
         text = format_duration(est.seconds)
         if est.seconds is None:
@@ -740,6 +847,13 @@ def cost_lines(
         )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
+    untrained, learners = warmup_outlasts_budget(stacks, m, multiplicity)
+    if untrained:
+        lines.append(
+            f"  ({untrained:,} of {learners:,} learner cells are expected to end their budget "
+            "inside the warm-up: uniform actions and no update, an untrained policy; "
+            "benchmarks/results/warmup_lengths.md)"
+        )
     keys = {_recipe_key(stack[0]) for stack in stacks} if m.calibration else set()
     scaled = {k[0]: f for k, f in m.calibration.items() if k in keys}
     if scaled:
@@ -748,6 +862,34 @@ def cost_lines(
             f"  (CPU recipe costs scaled to the current code by stack_costs.json: {factors})"
         )
     return lines
+
+
+def warmup_outlasts_budget(
+    stacks: Sequence[Sequence[RunConfig]],
+    m: Measurements,
+    multiplicity: Sequence[int] | None = None,
+) -> tuple[int, int]:
+    """(learner cells whose predicted training env steps stay within their warm-up, learner
+    cells): a paper-recipe learner cell costed from its reference cells
+    (:func:`predicted_env_steps`); other recipes are costed from their own parts and not
+    counted."""
+    untrained = learners = 0
+    for i, stack in enumerate(stacks):
+        cfg = stack[0]
+        if cfg.learner is None or cfg.is_gym:
+            continue
+        copies = len(stack) * (1 if multiplicity is None else multiplicity[i])
+        learners += copies
+        if _own_recipe_cells(cfg, m) is not None or cfg.min_env_steps is not None:
+            continue  # another recipe, or a floor of env steps past the warm-up
+        steps = predicted_env_steps(cfg, m)
+        if steps is not None and steps <= cfg.learner.warmup_steps:
+            untrained += copies
+    return untrained, learners
+
+
+def _cores(n: int) -> str:
+    return f"{n} core" if n == 1 else f"{n} cores"
 
 
 def _median(values: Sequence[float]) -> float:

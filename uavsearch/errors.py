@@ -41,5 +41,10 @@ def from_pydantic(exc: Exception, source: str = "") -> UserInputError:
     field = f"{source}:{loc}" if source else loc
     msg = first.get("msg", str(exc))
     if first.get("type") == "extra_forbidden":
-        msg = "unknown field"
+        return UserInputError(field, "unknown field")
+    value = first.get("input")
+    if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
+        msg = "must be " + msg[len("Input should be ") :]
+    if isinstance(value, int | float | str) and len(str(value)) <= 40:
+        msg += f", got {value!r}" if isinstance(value, str) else f", got {value}"
     return UserInputError(field, msg)

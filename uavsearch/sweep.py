@@ -1041,6 +1041,11 @@ def check_options(
     ray = sys.modules.get("ray")
     private = backend == "ray" and address is None and not os.environ.get("RAY_ADDRESS")
     if private and not (ray is not None and ray.is_initialized()):
+        if device == "cuda" and not torch.cuda.is_available():  # said before Ray starts
+            raise UserInputError(
+                "device",
+                "cuda needs a GPU; this machine has none (for a cluster with GPUs pass --address)",
+            )
         cores = cost.available_cores()  # the private local Ray's CPUs (_init_ray)
         if cpus_per_trial > cores:
             raise UserInputError(

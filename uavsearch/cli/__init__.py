@@ -75,8 +75,24 @@ def main() -> None:
     sys.exit(code)
 
 
+#: the options that take a file or folder: an empty value would mean the working directory
+PATH_OPTIONS = ("--results", "--out", "--checkpoint", "--spec", "--sweeps")
+
+
+def check_empty_paths(args: list[str]) -> None:
+    """Refuse ``--results ''`` (or ``--results=``) before any work: click reads an empty path
+    as the working directory, and a run would write its dataset there."""
+    for i, arg in enumerate(args):
+        name, eq, value = arg.partition("=")
+        if name not in PATH_OPTIONS:
+            continue
+        if (eq and not value.strip()) or (not eq and i + 1 < len(args) and not args[i + 1].strip()):
+            raise UserInputError(name, "empty path; give a file or folder name")
+
+
 def _main() -> int:
     try:
+        check_empty_paths(sys.argv[1:])
         code = app(prog_name="uavsearch", standalone_mode=False)
     except UsageError as exc:  # typer/click parse errors: unknown option, bad type, ...
         ctx = getattr(exc, "ctx", None)

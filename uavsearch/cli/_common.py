@@ -20,6 +20,22 @@ DEVICE_HELP = (
     "cpu, cuda (each trial, a stack of seeds, gets one GPU) or auto (cuda if this machine "
     "has a GPU, else cpu; not with a cluster)."
 )
+#: the width of a table printed into a pipe or a log (a terminal's own width otherwise)
+PIPE_WIDTH = 200
+
+
+def table_console():  # -> rich.console.Console (imported here so --help stays fast)
+    """A rich console on stdout whose tables are not cut to 80 columns in a pipe or a log (rich
+    falls back to 80 there, which truncated the scenario columns); ``COLUMNS`` still wins."""
+    import os
+    import sys
+
+    from rich.console import Console
+
+    piped = not sys.stdout.isatty() and not os.environ.get("COLUMNS")
+    return Console(width=PIPE_WIDTH) if piped else Console()
+
+
 #: Library field names whose command-line option is spelled differently.
 FIELD_ALIASES = {
     "algorithm": "algo",

@@ -17,7 +17,7 @@ from typing import Any
 
 import typer
 
-from uavsearch.cli._common import DEVICE_HELP, user_errors
+from uavsearch.cli._common import DEVICE_HELP, table_console, user_errors
 from uavsearch.errors import ResultsError, UserInputError
 
 #: Exit status when something ran but cells failed, were missing, or a figure could not render.
@@ -198,8 +198,6 @@ def claims(
 ) -> None:
     """MA-SD3's reduction of final average uncertainty vs each baseline, against the paper."""
     with user_errors():
-        from rich.console import Console
-
         from uavsearch import claims as claims_module
         from uavsearch import figures, results
 
@@ -210,7 +208,7 @@ def claims(
         )
         report = claims_module.build_claims(results_dir, scale, spec_files)
         md, _ = claims_module.write_claims(report, out_dir, overwrite=overwrite)
-    Console().print(claims_module.rich_table(report))
+    table_console().print(claims_module.rich_table(report))
     typer.echo(f"wrote {md}")
 
 
@@ -381,17 +379,23 @@ def run_reproduce(
     return record
 
 
+#: re-render records kept in ``reproduce_timing.json`` (the computing runs are all kept)
+RERENDERS_KEPT = 5
+
+
 def merge_timing(previous: dict[str, Any] | None, current: dict[str, Any]) -> dict[str, Any]:
     """The ``reproduce_timing.json`` after ``current``: the computing run's record is kept.
 
     A call that computed no cell (every cell already finished: a re-render) is appended to
-    the ``rerenders`` list of the record that computed them. A call that computed cells
-    becomes the top-level record; the previous computing record moves into ``earlier_runs``.
+    the ``rerenders`` list of the record that computed them, which keeps the last
+    :data:`RERENDERS_KEPT` (a committed folder re-rendered on every fresh clone would grow
+    without end). A call that computed cells becomes the top-level record; the previous
+    computing record moves into ``earlier_runs``.
     """
     if previous is None or not isinstance(previous, dict) or "cells_finished_now" not in previous:
         return {**current, "rerenders": [], "earlier_runs": []}
     if current.get("cells_finished_now", 0) == 0:
-        rerenders = [*previous.get("rerenders", []), current]
+        rerenders = [*previous.get("rerenders", []), current][-RERENDERS_KEPT:]
         return {**previous, "rerenders": rerenders}
     earlier = [*previous.get("earlier_runs", [])]
     earlier.append({k: v for k, v in previous.items() if k not in ("earlier_runs",)})
@@ -472,10 +476,9 @@ def reproduce(
             device,
             address,
         )
-    from rich.console import Console
     from rich.table import Table
 
-    console = Console()
+    console = table_console()
     if "claims_table" in record:
         from uavsearch import claims as claims_module
 
@@ -517,7 +520,9 @@ def _reproduce_dry_run(
     cores = cost.available_cores()
     lines = cells_dry_run_lines(list(cells.values()), results_dir, cores, nodes, split=split)
     typer.echo("\n".join(lines))
-    typer.echo("(figures and claims not counted: seconds, from results already written)")
+    typer.echo(
+        "(rendering the figures and claims once the cells are trained is not counted: seconds)"
+    )
 
 
 def register(app: typer.Typer) -> None:

@@ -14,11 +14,14 @@ from typing import Any, get_origin
 
 import typer
 
-from uavsearch.cli._common import EXIT_INTERRUPTED, check_writable, user_errors
+from uavsearch.cli._common import EXIT_INTERRUPTED, check_writable, table_console, user_errors
 from uavsearch.errors import UserInputError
 
 #: Exit status of a run that diverged (not a user-input error, so not 2).
 EXIT_DIVERGED = 1
+
+#: the most torch threads ``--threads`` takes (99,999 ended in a MemoryError in torch)
+THREADS_MAX = 1024
 
 
 def train(
@@ -102,7 +105,7 @@ def train(
         help="A learner setting FIELD=VALUE on top of the recipe (repeatable), e.g. --set "
         "codec=ranked --set warmup_steps=4000; FIELD is a LearnerConfig field. Learners only.",
     ),
-    threads: int = typer.Option(1, "--threads", help="torch CPU threads (>= 1)."),
+    threads: int = typer.Option(1, "--threads", help="torch CPU threads (1..1024)."),
     checkpoint_dir: Path | None = typer.Option(
         None,
         "--checkpoint",
@@ -148,8 +151,8 @@ def train(
         )
         cfgs = [_build_config(seed=s, **options) for s in seed_list]  # type: ignore[arg-type]
         cfg = cfgs[0]
-        if threads < 1:
-            raise UserInputError("threads", f"must be an integer >= 1, got {threads}")
+        if not 1 <= threads <= THREADS_MAX:  # torch would try to start them all
+            raise UserInputError("threads", f"must be in 1..{THREADS_MAX}, got {threads}")
         from uavsearch.cost import available_cores
 
         cores = available_cores()
@@ -400,9 +403,7 @@ def results_cmd(
         if as_json:
             typer.echo(json.dumps(_strict_json(info), indent=2, sort_keys=True, allow_nan=False))
         else:
-            from rich.console import Console
-
-            Console().print(results.summary_table(info))
+            table_console().print(results.summary_table(info))
             typer.echo(results.format_summary(info, groups=False))
     if info["bad_parts"]:  # damaged parts are not results: say so and fail
         typer.echo(
