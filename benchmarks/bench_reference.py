@@ -36,8 +36,6 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
@@ -52,7 +50,8 @@ PAPER_SEED = 0
 
 def train_one(cfg: RunConfig, scratch: Path) -> dict:
     """``uavsearch train`` for one cell in its own process: its part's wall time (the largest
-    ``wall_s``, as the committed parts record it), the process's, its env steps and updates."""
+    ``wall_s``, as the committed parts record it), the process's, its env steps and its
+    updates (counted from its env steps: one per ``update_every`` past the warm-up)."""
     folder = scratch / f"{cfg.algorithm}-{cfg.scale}-{cfg.seed}"
     command = [
         sys.executable, "-m", "uavsearch", "train", "--algo", cfg.algorithm, "--scale",
@@ -76,10 +75,9 @@ def committed(cfg: RunConfig) -> tuple[float | None, int, str]:
     part = cost.REFERENCE_RESULTS / f"algorithm={cfg.algorithm}" / f"part-{cfg.cell_id()}.parquet"
     if not part.is_file():
         return None, 0, ""
-    rows, _ = cost.part_rows(part, "train")
-    wall = max(pq.read_table(part, columns=["wall_s"]).column("wall_s").to_pylist())
+    rows, wall = cost.part_rows(part, "train")
     revision = (results.read_metadata(part).get("git") or {}).get("revision", "")
-    return float(wall), int(rows[-1][2]) if rows else 0, str(revision)[:7]
+    return (float(wall) or None), int(rows[-1][2]) if rows else 0, str(revision)[:7]
 
 
 def measure(algorithms: list[str], workers: int, paper_check: bool) -> dict:

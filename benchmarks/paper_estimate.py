@@ -57,7 +57,7 @@ def estimate(target: str, scale: str, cores: int, nodes: list[int]) -> dict:
     for algorithm, group in by_algorithm.items():
         seconds = [cost.stack_seconds(stack, m) for stack in group]
         known = [s for s in seconds if s is not None]
-        untrained, _ = cost.warmup_outlasts_budget(group, m)
+        untrained, _, _ = cost.warmup_outlasts_budget(group, m)
         updates = 0.0
         for stack in group:
             cfg = stack[0]

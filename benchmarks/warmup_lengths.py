@@ -7,12 +7,12 @@ proxies send tasks into jammed channels and most episodes end after 2-4 slots, w
 they last ~40. ``uavsearch/cost.py`` counts a cell's warm-up at these lengths
 (:func:`uavsearch.cost.predicted_env_steps`).
 
-Every scenario (pairs, detection accuracy, jammer power) of the reproduction's sweeps at every
-scale, ``--episodes`` episodes each with the ``random`` baseline's uniform proxies (the warm-up's
+Every scenario of the reproduction's sweeps (and of the spec files given) at every scale,
+``--episodes`` episodes each with the ``random`` baseline's uniform proxies (the warm-up's
 action distribution) on the batched core, env seeds 0.. (deterministic). Nothing is timed.
 Writes ``benchmarks/results/warmup_lengths.{json,md}``; under a minute.
 
-    python benchmarks/warmup_lengths.py [--episodes 400]
+    python benchmarks/warmup_lengths.py [SPEC.toml ...] [--episodes 400]
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ from uavsearch.cli.figure_cmds import reproduce_cells  # noqa: E402
 from uavsearch.config import ScenarioConfig  # noqa: E402
 from uavsearch.env import BatchedSearchEnv  # noqa: E402
 from uavsearch.provenance import git_revision  # noqa: E402
+from uavsearch.spec import load_spec  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results"
 PAPER_WARMUP = 10_000
@@ -58,28 +59,37 @@ def steps_per_episode(scenario: ScenarioConfig, episodes: int, trajectory_only: 
     return float(steps.mean())
 
 
-def scenarios() -> dict[cost.Scenario, ScenarioConfig]:
-    found: dict[cost.Scenario, ScenarioConfig] = {}
+def scenarios(specs: list[Path]) -> dict[cost.Scenario, ScenarioConfig]:
+    """Every scenario of the reproduction's sweeps and of ``specs``, at every scale."""
+    configs = []
     for scale in ("smoke", "quick", "paper"):
-        cells, _ = reproduce_cells("all", scale, ROOT / "sweeps")
-        for cfg in cells.values():
-            if cfg.scenario is not None:
-                found.setdefault(cost._scenario(cfg.scenario.model_dump()), cfg.scenario)
+        configs += list(reproduce_cells("all", scale, ROOT / "sweeps")[0].values())
+        for path in specs:
+            spec = load_spec(path)
+            if scale in spec.scales:
+                configs += spec.cells(scale)
+    found: dict[cost.Scenario, ScenarioConfig] = {}
+    for cfg in configs:
+        key = None if cfg.scenario is None else cost._scenario(cfg.scenario.model_dump())
+        if key is not None:
+            found.setdefault(key, cfg.scenario)
     return dict(sorted(found.items()))
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("specs", nargs="*", type=Path, help="further spec files")
     parser.add_argument("--episodes", type=int, default=400)
     args = parser.parse_args()
     rows = []
-    for key, scenario in scenarios().items():
+    defaults = ScenarioConfig().model_dump(mode="json")
+    for scenario in scenarios(args.specs).values():
         uniform, tp = (steps_per_episode(scenario, args.episodes, t) for t in (False, True))
+        full = scenario.model_dump(mode="json")
         rows.append(
             {
-                "pairs": key[0],
-                "detection_accuracy": key[1],
-                "jammer_power_w": key[2],
+                "scenario": full,
+                "differs": {k: v for k, v in full.items() if v != defaults[k]},
                 "env_steps_per_episode": round(uniform, 4),
                 "trajectory_only_env_steps_per_episode": round(tp, 4),
                 "episodes": args.episodes,
@@ -98,15 +108,15 @@ def main() -> None:
         f"{PAPER_WARMUP:,} env steps takes (the paper budget is 2000 episodes: more means a "
         "paper-literal learner at paper scale never updates).",
         "",
-        "| pairs | detection accuracy | jammer W | env steps / episode | paper warm-up "
-        "episodes | MA-SD3-TP: env steps / episode | paper warm-up episodes |",
-        "|---:|---:|---:|---:|---:|---:|---:|",
+        "| scenario (fields off the default) | env steps / episode | paper warm-up episodes "
+        "| MA-SD3-TP: env steps / episode | paper warm-up episodes |",
+        "|---|---:|---:|---:|---:|",
     ]
     for r in rows:
         uniform, tp = r["env_steps_per_episode"], r["trajectory_only_env_steps_per_episode"]
+        differs = ", ".join(f"{k} = {v}" for k, v in r["differs"].items()) or "default"
         lines.append(
-            f"| {r['pairs']} | {r['detection_accuracy']} | {r['jammer_power_w']} | "
-            f"{uniform:.2f} | {PAPER_WARMUP / uniform:,.0f} | {tp:.2f} | "
+            f"| {differs} | {uniform:.2f} | {PAPER_WARMUP / uniform:,.0f} | {tp:.2f} | "
             f"{PAPER_WARMUP / tp:,.0f} |"
         )
     text = "\n".join(lines) + "\n"

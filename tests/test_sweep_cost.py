@@ -81,6 +81,13 @@ def _phases_part(warm: int, after: int, warmup: int = 256, episodes: int = 240) 
     return cost.PartCost(episodes, 30.0, 0.0, steps, 0.0, warmup, 1, (), tuple(curve))
 
 
+def _key(**scenario: object) -> str:
+    """The cost model's key of the paper preset's scenario with ``scenario`` changed."""
+    from uavsearch.config import ScenarioConfig
+
+    return cost._scenario(ScenarioConfig.from_preset("paper", **scenario).model_dump())
+
+
 def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp_path):
     """A paper-scale cell's env steps: the paper warm-up (10,000 uniform-action steps) at the
     reference cells' steps per warm-up episode, then their steps per episode after warm-up.
@@ -90,7 +97,7 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     paper = RunConfig.from_scale("ma_td3", "paper", 0)
     warmup, every = paper.learner.warmup_steps, paper.learner.update_every
     assert (warmup, paper.budget) == (10_000, 2000)
-    m.reference_parts["ma_td3"] = [((4, 0.6, 0.15), _phases_part(4, 20))]
+    m.reference_parts["ma_td3"] = [(_key(), _phases_part(4, 20))]
     assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
     longer = RunConfig.from_scale("ma_td3", "paper", 0, budget=3000)
     assert cost.predicted_env_steps(longer, m) == pytest.approx(10_000 + 500 * 20)
@@ -103,7 +110,7 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     assert cost.cell_seconds(longer, m)[0] == pytest.approx(expected)
     # a reference cell of the same scenario counts before the others: at P_J = 0 the
     # uniform-action episodes are long, the warm-up ends early and the cell trains
-    m.reference_parts["ma_td3"].append(((4, 0.6, 0.0), _phases_part(40, 60)))
+    m.reference_parts["ma_td3"].append((_key(jammer_power_w=0.0), _phases_part(40, 60)))
     quiet = RunConfig.from_scale("ma_td3", "paper", 0, jammer_power_w=0.0)
     assert cost.predicted_env_steps(quiet, m) == pytest.approx(10_000 + (2000 - 250) * 60)
     assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
@@ -112,8 +119,15 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     assert cost.predicted_env_steps(other, m) == pytest.approx(10_000 + (2000 - 250) * 60)
     # warmup_lengths.json (benchmarks/warmup_lengths.py) gives the warm-up's episode length
     # of a scenario; the steps after warm-up stay the reference cells'
-    m.warmup_lengths[((4, 0.6, 0.15), False)] = 8.0  # 1250 warm-up episodes, then 750 of 20 steps
+    m.warmup_lengths[(_key(), False)] = 8.0  # 1250 warm-up episodes, then 750 of 20 steps
     assert cost.predicted_env_steps(paper, m) == pytest.approx(10_000 + 750 * 20)
+    # the key is the whole scenario: a jammer turned off is another scenario (its uniform-action
+    # episodes last ~40 steps, not ~4), and the dry run says its warm-up length is unmeasured
+    off = RunConfig.from_scale("ma_td3", "paper", 0, jammer="off")
+    assert cost.predicted_env_steps(off, m) == pytest.approx(10_000 + (2000 - 250) * 60)
+    assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 1)
+    m.warmup_lengths[(_key(jammer="off"), False)] = 40.0
+    assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 0)
 
 
 def test_the_reference_cells_are_scaled_to_the_current_code(tmp_path):

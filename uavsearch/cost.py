@@ -90,8 +90,14 @@ BENCH_DIR = _ROOT / "benchmarks" / "results"
 REFERENCE_RESULTS = _ROOT / "results" / "quick"
 
 
-#: a scenario as the cost model matches it: (pairs, detection accuracy, jammer power W)
-Scenario = tuple[int, float, float]
+#: a scenario as the cost model matches it: the canonical JSON of its full ScenarioConfig
+Scenario = str
+#: ``warmup_lengths.json`` columns: (trajectory-only, column) (MA-SD3-TP's warm-up: uniform
+#: trajectories, its fixed association and offloading)
+WARMUP_COLUMNS = (
+    (False, "env_steps_per_episode"),
+    (True, "trajectory_only_env_steps_per_episode"),
+)
 
 
 #: parts with fewer training episodes are extrapolated at their mean cost per episode
@@ -316,12 +322,14 @@ def load_measurements(
             m.sources.append(str(path))
             break
     lengths = _read_json(bench_dir / "warmup_lengths.json")  # warmup_lengths.py
-    for row in (lengths or {}).get("rows", []) if isinstance(lengths, dict) else []:
-        with contextlib.suppress(KeyError, TypeError, ValueError):
-            m.warmup_lengths[(_scenario(row), False)] = float(row["env_steps_per_episode"])
-            tp = row.get("trajectory_only_env_steps_per_episode")
-            if tp is not None:
-                m.warmup_lengths[(_scenario(row), True)] = float(tp)
+    rows = lengths.get("rows") if isinstance(lengths, dict) else None
+    for row in rows if isinstance(rows, list) else []:
+        with contextlib.suppress(AttributeError, KeyError, TypeError, ValueError):
+            scenario = _scenario(row["scenario"])
+            for tp, name in WARMUP_COLUMNS:  # a row without the second: the first only
+                value = float(row[name])
+                if scenario is not None and math.isfinite(value) and value > 0:
+                    m.warmup_lengths[(scenario, tp)] = value
     if m.warmup_lengths:
         m.sources.append(str(bench_dir / "warmup_lengths.json"))
     sizes = _read_json(bench_dir / "update_stack_size.json")  # bench_stack_size.py
@@ -335,14 +343,16 @@ def load_measurements(
     if calibrate:
         _calibrate(m, bench_dir / "stack_costs.json")
         reference = _read_json(bench_dir / "reference_costs.json")  # bench_reference.py
-        for a, f in ((reference or {}).get("factors") or {}).items():
-            with contextlib.suppress(TypeError, ValueError):
-                if float(f) > 0:
-                    m.reference_factor[str(a)] = float(f)
-        for a, ms in ((reference or {}).get("rest_ms_per_step") or {}).items():
-            with contextlib.suppress(TypeError, ValueError):
-                if float(ms) > 0:
-                    m.reference_rest_ms[str(a)] = float(ms)
+        reference = reference if isinstance(reference, dict) else {}
+        for name, into in (
+            ("factors", m.reference_factor),
+            ("rest_ms_per_step", m.reference_rest_ms),
+        ):
+            values = reference.get(name)
+            for a, v in values.items() if isinstance(values, dict) else ():
+                with contextlib.suppress(TypeError, ValueError):
+                    if math.isfinite(float(v)) and float(v) > 0:
+                        into[str(a)] = float(v)
         if m.reference_factor:
             m.sources.append(str(bench_dir / "reference_costs.json"))
     return m
@@ -431,7 +441,7 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             ref = m.reference.get(algorithm)
             if ref is not None and _paper_recipe(learner) and scale == str(ref["scale"]):
                 m.reference_steps.setdefault(algorithm, []).append(cost.steps)
-                scenario = _scenario(config.get("scenario") or {})
+                scenario = _scenario(config.get("scenario") or {}) or ""
                 m.reference_parts.setdefault(algorithm, []).append((scenario, cost))
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
@@ -558,16 +568,22 @@ def _split_reference(
     return rest + updates * mine_ms / 1e3
 
 
-def _scenario(scenario: dict[str, Any]) -> Scenario:
-    """The scenario fields that set how long uniform-action episodes last (defaults filled)."""
+def _scenario(scenario: dict[str, Any] | None) -> Scenario | None:
+    """A scenario's key: every field of its ScenarioConfig, defaults filled (the jammer's mode,
+    the slot cap and the mission time set how long an episode lasts, not only K, rho and P_J);
+    None for a dict that is not a valid scenario."""
+    from pydantic import ValidationError
+
     from uavsearch.config import ScenarioConfig
 
-    d = ScenarioConfig.model_fields
-    return (
-        int(scenario.get("pairs", d["pairs"].default)),
-        round(float(scenario.get("detection_accuracy", d["detection_accuracy"].default)), 6),
-        round(float(scenario.get("jammer_power_w", d["jammer_power_w"].default)), 6),
-    )
+    if not isinstance(scenario, dict):
+        return None
+    known = {k: v for k, v in scenario.items() if k in ScenarioConfig.model_fields}
+    try:
+        cfg = ScenarioConfig.model_validate(known)
+    except (ValidationError, ValueError, TypeError):
+        return None
+    return json.dumps(cfg.model_dump(mode="json"), sort_keys=True)
 
 
 def _phase_rates(part: PartCost) -> tuple[float, float] | None:
@@ -597,7 +613,7 @@ def predicted_env_steps(
         return None
     episodes = cfg.budget if episodes is None else episodes
     parts = m.reference_parts.get(cfg.algorithm, [])
-    here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else {})
+    here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else {}) or ""
     rates = [r for s, p in parts if s == here and (r := _phase_rates(p))]
     rates = rates or [r for _, p in parts if (r := _phase_rates(p))]
     if not rates:
@@ -847,12 +863,18 @@ def cost_lines(
         )
     if gpu.seconds is not None:
         lines.append("  (GPU: no stacked-seeds gain assumed, none measured on a GPU)")
-    untrained, learners = warmup_outlasts_budget(stacks, m, multiplicity)
+    untrained, learners, no_length = warmup_outlasts_budget(stacks, m, multiplicity)
     if untrained:
         lines.append(
             f"  ({untrained:,} of {learners:,} learner cells are expected to end their budget "
             "inside the warm-up: uniform actions and no update, an untrained policy; "
             "benchmarks/results/warmup_lengths.md)"
+        )
+    if no_length:
+        lines.append(
+            f"  ({no_length:,} learner cells have a scenario whose warm-up episode length is "
+            "not measured: counted at the reference cells' rate; `python "
+            "benchmarks/warmup_lengths.py <spec.toml>` measures it)"
         )
     keys = {_recipe_key(stack[0]) for stack in stacks} if m.calibration else set()
     scaled = {k[0]: f for k, f in m.calibration.items() if k in keys}
@@ -868,12 +890,13 @@ def warmup_outlasts_budget(
     stacks: Sequence[Sequence[RunConfig]],
     m: Measurements,
     multiplicity: Sequence[int] | None = None,
-) -> tuple[int, int]:
+) -> tuple[int, int, int]:
     """(learner cells whose predicted training env steps stay within their warm-up, learner
-    cells): a paper-recipe learner cell costed from its reference cells
+    cells, cells at another scale than their reference whose scenario has no measured warm-up
+    length): paper-recipe learner cells costed from their reference cells
     (:func:`predicted_env_steps`); other recipes are costed from their own parts and not
     counted."""
-    untrained = learners = 0
+    untrained = learners = unmeasured = 0
     for i, stack in enumerate(stacks):
         cfg = stack[0]
         if cfg.learner is None or cfg.is_gym:
@@ -885,7 +908,12 @@ def warmup_outlasts_budget(
         steps = predicted_env_steps(cfg, m)
         if steps is not None and steps <= cfg.learner.warmup_steps:
             untrained += copies
-    return untrained, learners
+        ref = m.reference.get(cfg.algorithm)
+        if ref is not None and cfg.scale != str(ref.get("scale", "quick")):
+            here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else None)
+            if (here or "", cfg.algorithm == "ma_sd3_tp") not in m.warmup_lengths:
+                unmeasured += copies
+    return untrained, learners, unmeasured
 
 
 def _cores(n: int) -> str:

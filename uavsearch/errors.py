@@ -45,6 +45,6 @@ def from_pydantic(exc: Exception, source: str = "") -> UserInputError:
     value = first.get("input")
     if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
         msg = "must be " + msg[len("Input should be ") :]
-    if isinstance(value, int | float | str) and len(str(value)) <= 40:
+    if isinstance(value, int | float | str) and len(str(value)) <= 40 and ", got " not in msg:
         msg += f", got {value!r}" if isinstance(value, str) else f", got {value}"
     return UserInputError(field, msg)

@@ -82,6 +82,8 @@ PATH_OPTIONS = ("--results", "--out", "--checkpoint", "--spec", "--sweeps")
 def check_empty_paths(args: list[str]) -> None:
     """Refuse ``--results ''`` (or ``--results=``) before any work: click reads an empty path
     as the working directory, and a run would write its dataset there."""
+    if "--help" in args:
+        return  # the help, whatever else is on the line
     for i, arg in enumerate(args):
         name, eq, value = arg.partition("=")
         if name not in PATH_OPTIONS:
