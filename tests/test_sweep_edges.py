@@ -200,6 +200,9 @@ def test_a_huge_grid_is_refused_unless_max_cells_raises_the_limit(tmp_path):
     res = runner.invoke(app, [*base, "--dry-run"])
     assert res.exit_code == 0 and "12,000 cells" in res.output
     assert "above the limit of 10,000" in res.output and not out.exists()
+    # costed from evenly spaced grid points, each standing for its share of the grid
+    assert "costed from 50 of the 100 grid points" in res.output  # every 2nd of 100 (<= 64)
+    assert "this machine" in res.output
 
 
 def _wait_for(predicate, deadline_s: float, proc: subprocess.Popen) -> None:

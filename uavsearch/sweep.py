@@ -391,6 +391,10 @@ def _split_by_cost(
         out, costs = new_out, after
 
 
+#: grid points a dry run above ``--max-cells`` costs (evenly strided), standing for the rest
+DRY_RUN_POINTS = 64
+
+
 def dry_run_text(
     spec: SweepSpec,
     scale: str,
@@ -413,13 +417,21 @@ def dry_run_text(
         )
         seeds = len(spec.seeds_for(scale))
         points = spec.point_count(scale)
-        first = next(spec.iter_points(scale))
+        stride = math.ceil(points / min(points, DRY_RUN_POINTS))
+        chosen = [pt for i, pt in enumerate(spec.iter_points(scale)) if i % stride == 0]
+        # each chosen point stands for its share of the grid (the shares sum to its size): a
+        # cell's cost depends on its scenario (at paper scale most never end their warm-up)
+        share = [points // len(chosen) + (i < points % len(chosen)) for i in range(len(chosen))]
         stacks, multiplicity = [], []
         for algorithm in spec.algorithms_for(scale):
-            sample = spec.cells_at(scale, algorithm, first)
-            stacks.append(sample)
-            multiplicity.append(points)
-        lines.append(f"stacks: {len(stacks) * points:,} of {seeds} seeds")
+            for point, copies in zip(chosen, share, strict=True):
+                stacks.append(spec.cells_at(scale, algorithm, point))
+                multiplicity.append(copies)
+        n_stacks = len(spec.algorithms_for(scale)) * points
+        lines.append(
+            f"stacks: {n_stacks:,} of {seeds} seeds (costed from {len(chosen):,} of the "
+            f"{points:,} grid points, evenly spaced)"
+        )
         lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
         return "\n".join(lines)
     cells = spec.cells(scale, max_cells=None)
