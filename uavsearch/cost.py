@@ -604,9 +604,9 @@ def predicted_env_steps(
     """Training env steps of a paper-recipe learner cell of ``episodes`` (default: its budget)
     episodes: its warm-up (``warmup_steps`` uniform-action steps) at the env steps per
     uniform-action episode of its scenario (``warmup_lengths.json``: 3.0-44 across the
-    reproduction's scenarios; a scenario not listed: its reference cells' steps per warm-up
-    episode; MA-SD3-TP's own: 4.5-44), the episodes after it at its reference cells' steps per episode after their
-    warm-up. Reference cells of the same scenario (pairs, accuracy, jammer power) where
+    reproduction's scenarios, MA-SD3-TP's own 4.1-72; a scenario not listed: its reference
+    cells' steps per warm-up episode), the episodes after it at its reference cells' steps per
+    episode after their warm-up. Reference cells of the same scenario (:func:`_scenario`) where
     committed, else all of them. Without step curves, the reference cells' steps per episode.
     None for a baseline or without reference cells."""
     if cfg.learner is None:
