@@ -64,8 +64,7 @@ def train_one(cfg: RunConfig, scratch: Path) -> dict:
     part = folder / f"algorithm={cfg.algorithm}" / f"part-{cfg.cell_id()}.parquet"
     rows, wall = cost.part_rows(part, "train")
     steps = int(rows[-1][2]) if rows else 0
-    assert cfg.learner is not None
-    updates = max(0, steps - cfg.learner.warmup_steps) // cfg.learner.update_every
+    updates = int(cost.updates_past_warmup(cfg.learner, steps))
     return {"wall_s": wall, "process_s": process_s, "env_steps": steps, "updates": updates}
 
 
@@ -133,7 +132,6 @@ def add_ratios(rows: list[dict]) -> None:
     m = cost.load_measurements(calibrate=False)
     for row in rows:
         cfg = RunConfig.from_scale(row["algorithm"], "quick", row["seed"])
-        assert cfg.learner is not None
         if "committed_env_steps" not in row:  # a file written before the column
             row["committed_wall_s"], row["committed_env_steps"], _ = committed(cfg)
         before, steps = row.get("committed_wall_s"), row.get("committed_env_steps")
@@ -144,7 +142,7 @@ def add_ratios(rows: list[dict]) -> None:
         if u is None or not row["env_steps"]:
             row["rest_ms_per_step"] = None
             continue
-        updates = max(0, row["env_steps"] - cfg.learner.warmup_steps) / cfg.learner.update_every
+        updates = cost.updates_past_warmup(cfg.learner, row["env_steps"])
         row["rest_ms_per_step"] = (
             max(0.0, row["wall_s"] - updates * u / 1e3) / row["env_steps"] * 1e3
         )
@@ -254,11 +252,10 @@ def main() -> None:
     path = OUT / "reference_costs.json"
     if args.report:
         info = json.loads(path.read_text())
+        add_ratios(info["cells"])  # with the current update benchmark
     else:
         algorithms = [a for a in args.algos.split(",") if a]
         info = measure(algorithms, args.workers, args.paper_check)
-    if args.report:
-        add_ratios(info["cells"])
     info["factors"] = factors(info)
     info["rest_ms_per_step"] = _per_learner(info, "rest_ms_per_step")
     OUT.mkdir(parents=True, exist_ok=True)

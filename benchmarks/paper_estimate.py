@@ -63,8 +63,7 @@ def estimate(target: str, scale: str, cores: int, nodes: list[int]) -> dict:
             cfg = stack[0]
             steps = cost.predicted_env_steps(cfg, m)
             if steps is not None and cfg.learner is not None:
-                past = max(0.0, steps - cfg.learner.warmup_steps)
-                updates += past / cfg.learner.update_every * len(stack)
+                updates += cost.updates_past_warmup(cfg.learner, steps) * len(stack)
         learners.append(
             {
                 "algorithm": algorithm,

@@ -21,14 +21,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from uavsearch import results  # noqa: E402
+from uavsearch.figures import final_eval_rows  # noqa: E402
 
 OUT = ROOT / "benchmarks" / "results"
 
 
 def finals(frame):
-    e = frame[frame.phase == "eval"]
-    e = e[e.train_episodes_done == e.groupby("cell_id").train_episodes_done.transform("max")]
-    return e.groupby(["algorithm", "cell_id", "seed"]).avg_uncertainty.mean().reset_index()
+    """Per (cell, seed) the mean final average uncertainty (``figures.final_eval_rows``)."""
+    rows = final_eval_rows(frame)
+    return rows.groupby(["algorithm", "cell_id", "seed"]).avg_uncertainty.mean().reset_index()
 
 
 def main() -> None:
@@ -55,10 +56,9 @@ def main() -> None:
             }
         )
     revision = timing.get("code_revision", {})
+    kept = ("stages_s", "cells", "cells_finished_now", "machine", "backend")
     info = {
-        "timing": {
-            k: timing[k] for k in ("stages_s", "cells", "cells_finished_now", "machine", "backend")
-        },  # fmt: skip
+        "timing": {k: timing[k] for k in kept},
         "code_revision": revision,
         "estimate": args.estimate,
         "algorithms": rows,

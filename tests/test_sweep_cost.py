@@ -97,7 +97,7 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     paper = RunConfig.from_scale("ma_td3", "paper", 0)
     warmup, every = paper.learner.warmup_steps, paper.learner.update_every
     assert (warmup, paper.budget) == (10_000, 2000)
-    m.reference_parts["ma_td3"] = [(_key(), _phases_part(4, 20))]
+    m.reference_rates["ma_td3"] = [(_key(), cost._phase_rates(_phases_part(4, 20)))]
     assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
     longer = RunConfig.from_scale("ma_td3", "paper", 0, budget=3000)
     assert cost.predicted_env_steps(longer, m) == pytest.approx(10_000 + 500 * 20)
@@ -110,7 +110,9 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     assert cost.cell_seconds(longer, m)[0] == pytest.approx(expected)
     # a reference cell of the same scenario counts before the others: at P_J = 0 the
     # uniform-action episodes are long, the warm-up ends early and the cell trains
-    m.reference_parts["ma_td3"].append((_key(jammer_power_w=0.0), _phases_part(40, 60)))
+    m.reference_rates["ma_td3"].append(
+        (_key(jammer_power_w=0.0), cost._phase_rates(_phases_part(40, 60)))
+    )
     quiet = RunConfig.from_scale("ma_td3", "paper", 0, jammer_power_w=0.0)
     assert cost.predicted_env_steps(quiet, m) == pytest.approx(10_000 + (2000 - 250) * 60)
     assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)

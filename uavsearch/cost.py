@@ -82,12 +82,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from uavsearch.config import ScenarioConfig
 from uavsearch.schedule import episodes_to_floor, evaluation_count
 from uavsearch.train import RunConfig
 
 _ROOT = Path(__file__).resolve().parent.parent
 BENCH_DIR = _ROOT / "benchmarks" / "results"
 REFERENCE_RESULTS = _ROOT / "results" / "quick"
+
+
+def updates_past_warmup(learner: Any, steps: float) -> float:
+    """Updates of a run of ``steps`` training env steps: one per ``update_every`` steps past
+    ``warmup_steps`` (``learner``: a LearnerConfig)."""
+    return max(0.0, steps - learner.warmup_steps) / learner.update_every
 
 
 #: a scenario as the cost model matches it: the canonical JSON of its full ScenarioConfig
@@ -262,9 +269,12 @@ class Measurements:
     recipe_update_ms: dict[tuple[str, str], float] = field(default_factory=dict)
     #: (algorithm, scale, recipe signature) -> now / committed, from ``stack_costs.json``
     calibration: dict[tuple[str, str, str], float] = field(default_factory=dict)
-    #: algorithm -> (scenario, part) of its reference cells (paper recipe, reference scale):
-    #: their env steps per episode in warm-up and after it (:func:`predicted_env_steps`)
-    reference_parts: dict[str, list[tuple[Scenario, PartCost]]] = field(default_factory=dict)
+    #: algorithm -> (scenario, (env steps per episode in warm-up, after it)) of each of its
+    #: reference cells with a step curve (paper recipe, reference scale; :func:`_phase_rates`,
+    #: read by :func:`predicted_env_steps`)
+    reference_rates: dict[str, list[tuple[Scenario, tuple[float, float]]]] = field(
+        default_factory=dict
+    )
     #: algorithm -> now / committed per env step of its reference cells (``reference_costs.json``)
     reference_factor: dict[str, float] = field(default_factory=dict)
     #: algorithm -> ms per env step of all but the updates, of its reference cells retimed now
@@ -441,8 +451,10 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             ref = m.reference.get(algorithm)
             if ref is not None and _paper_recipe(learner) and scale == str(ref["scale"]):
                 m.reference_steps.setdefault(algorithm, []).append(cost.steps)
-                scenario = _scenario(config.get("scenario") or {}) or ""
-                m.reference_parts.setdefault(algorithm, []).append((scenario, cost))
+                rates = _phase_rates(cost)
+                if rates is not None:
+                    scenario = _scenario(config.get("scenario") or {}) or ""
+                    m.reference_rates.setdefault(algorithm, []).append((scenario, rates))
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
             stack = RunConfig.model_validate(config).stack_key()
@@ -558,7 +570,7 @@ def _split_reference(
     at the current code (the retimed reference cells less their updates at ``theirs_ms``),
     used instead of the reference cell's when given."""
     assert cfg.learner is not None
-    updates = max(0.0, steps - cfg.learner.warmup_steps) / cfg.learner.update_every
+    updates = updates_past_warmup(cfg.learner, steps)
     if rest_ms is not None:
         return (rest_ms * steps + updates * mine_ms) / 1e3
     ref_learner = ref.get("learner") or {}
@@ -574,16 +586,23 @@ def _scenario(scenario: dict[str, Any] | None) -> Scenario | None:
     None for a dict that is not a valid scenario."""
     from pydantic import ValidationError
 
-    from uavsearch.config import ScenarioConfig
-
     if not isinstance(scenario, dict):
         return None
     known = {k: v for k, v in scenario.items() if k in ScenarioConfig.model_fields}
     try:
-        cfg = ScenarioConfig.model_validate(known)
+        return _scenario_key(ScenarioConfig.model_validate(known))
     except (ValidationError, ValueError, TypeError):
         return None
-    return json.dumps(cfg.model_dump(mode="json"), sort_keys=True)
+
+
+@functools.lru_cache(maxsize=4096)
+def _scenario_key(scenario: ScenarioConfig) -> Scenario:
+    """:func:`_scenario` of a validated scenario (a dry run asks once per cell and split)."""
+    return json.dumps(scenario.model_dump(mode="json"), sort_keys=True)
+
+
+def _cell_scenario(cfg: RunConfig) -> Scenario:
+    return "" if cfg.scenario is None else _scenario_key(cfg.scenario)
 
 
 def _phase_rates(part: PartCost) -> tuple[float, float] | None:
@@ -612,10 +631,9 @@ def predicted_env_steps(
     if cfg.learner is None:
         return None
     episodes = cfg.budget if episodes is None else episodes
-    parts = m.reference_parts.get(cfg.algorithm, [])
-    here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else {}) or ""
-    rates = [r for s, p in parts if s == here and (r := _phase_rates(p))]
-    rates = rates or [r for _, p in parts if (r := _phase_rates(p))]
+    known = m.reference_rates.get(cfg.algorithm, [])
+    here = _cell_scenario(cfg)
+    rates = [r for s, r in known if s == here] or [r for _, r in known]
     if not rates:
         steps, ref = m.reference_steps.get(cfg.algorithm), m.reference.get(cfg.algorithm)
         if not steps or ref is None:
@@ -909,10 +927,11 @@ def warmup_outlasts_budget(
         if steps is not None and steps <= cfg.learner.warmup_steps:
             untrained += copies
         ref = m.reference.get(cfg.algorithm)
-        if ref is not None and cfg.scale != str(ref.get("scale", "quick")):
-            here = _scenario(cfg.scenario.model_dump() if cfg.scenario is not None else None)
-            if (here or "", cfg.algorithm == "ma_sd3_tp") not in m.warmup_lengths:
-                unmeasured += copies
+        other_scale = ref is not None and cfg.scale != str(ref.get("scale", "quick"))
+        if other_scale and (_cell_scenario(cfg), cfg.algorithm == "ma_sd3_tp") not in (
+            m.warmup_lengths
+        ):
+            unmeasured += copies
     return untrained, learners, unmeasured
 
 
