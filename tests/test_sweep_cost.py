@@ -148,6 +148,24 @@ def test_the_reference_cells_are_scaled_to_the_current_code(tmp_path):
     assert raw.reference_factor == {} and cost.cell_seconds(quick, raw)[0] == before
 
 
+def test_another_scale_counts_the_rest_at_the_measured_ms_per_env_step(tmp_path):
+    """reference_costs.json's rest per env step (the retimed cells less their updates): a
+    cell at another scale costs it per predicted env step plus its own updates."""
+    m = _bench(tmp_path)
+    m.reference_steps["ma_td3"] = [4096]
+    m.reference_rates["ma_td3"] = [(_key(), cost._phase_rates(_phases_part(4, 20)))]
+    m.reference_rest_ms["ma_td3"] = 3.0
+    longer = RunConfig.from_scale("ma_td3", "paper", 0, budget=3000)  # 20,000 env steps
+    every = longer.learner.update_every
+    expected = (3.0 * 20_000 + 10_000 / every * 20.0) / 1e3
+    assert cost.cell_seconds(longer, m)[0] == pytest.approx(expected)
+    (tmp_path / "bench" / "reference_costs.json").write_text(
+        json.dumps({"rest_ms_per_step": {"ma_td3": 3.0, "ma_ddpg": "x", "sd3_joint": "inf"}})
+    )
+    loaded = cost.load_measurements(tmp_path / "bench", tmp_path / "ref")
+    assert loaded.reference_rest_ms == {"ma_td3": 3.0}  # bad values leave gaps
+
+
 def test_a_baseline_without_a_timed_cell_is_costed_from_its_parts_at_any_scale(tmp_path):
     """A baseline's episode costs the same at every scale (the scale only sets how many run):
     without a reproduce.json time, its committed quick parts cost its paper cells too."""
