@@ -32,6 +32,20 @@ def test_train_writes_a_cell_and_prints_a_summary(tmp_path: Path):
     assert (df["phase"] == "train").sum() == 2
     assert "written:" in res.output and "final evaluation" in res.output
     assert len(results.finished_cells(out)) == 1
+    assert "ma_td3 on uavsearch" not in res.output  # --quiet: no header, no progress lines
+    assert "ma_td3 seed 2:" not in res.output
+
+
+def test_quiet_stack_prints_only_its_summaries(tmp_path: Path):
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1",
+                 "--episodes", "2", "--results", str(out), "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output
+    seeds = sorted(
+        line.split(":")[0] for line in res.output.splitlines() if line.startswith("seed")
+    )
+    assert seeds == ["seed 0", "seed 1"]  # in the order they finish
+    assert "one stack" not in res.output and "ma_td3 seed" not in res.output
 
 
 def test_train_gym_with_steps(tmp_path: Path):

@@ -113,7 +113,9 @@ def train(
         "episodes; rerunning (with --seed or --seeds) resumes from it; kept after the run (it "
         "holds the trained networks).",
     ),
-    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    quiet: bool = typer.Option(
+        False, "--quiet", help="No header line and no progress bar (summaries and errors print)."
+    ),
     overwrite: bool = typer.Option(
         False,
         "--overwrite",
@@ -196,11 +198,12 @@ def train(
             if seeds is not None:
                 _train_stack(cfgs, results_dir, checkpoint_dir, folders, quiet, ran_on)
                 return
-            typer.echo(
-                f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
-                f"{_budget_text(cfg)}, cell {cfg.cell_id()}",
-                err=True,
-            )
+            if not quiet:
+                typer.echo(
+                    f"{cfg.algorithm} on {cfg.task}, seed {cfg.seed}, scale {cfg.scale}: "
+                    f"{_budget_text(cfg)}, cell {cfg.cell_id()}",
+                    err=True,
+                )
             try:
                 with _ProgressBar(enabled=not quiet) as bar:
                     result = train.run(cfg, checkpoint_dir=folders[0], progress=bar.update)
@@ -307,11 +310,12 @@ def _train_stack(
     from uavsearch.errors import DivergenceError
 
     cfg = cfgs[0]
-    typer.echo(
-        f"{cfg.algorithm} on {cfg.task}, seeds {', '.join(str(c.seed) for c in cfgs)} "
-        f"(one stack), scale {cfg.scale}: {_budget_text(cfg)} each",
-        err=True,
-    )
+    if not quiet:
+        typer.echo(
+            f"{cfg.algorithm} on {cfg.task}, seeds {', '.join(str(c.seed) for c in cfgs)} "
+            f"(one stack), scale {cfg.scale}: {_budget_text(cfg)} each",
+            err=True,
+        )
     written: list[int] = []
     # every seed's part records the stack's elapsed time (wall_s): say which seeds shared it,
     # as a sweep's parts do (the cost model divides by them)
