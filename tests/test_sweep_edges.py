@@ -205,6 +205,23 @@ def test_a_huge_grid_is_refused_unless_max_cells_raises_the_limit(tmp_path):
     assert "this machine" in res.output
 
 
+def test_a_seed_count_beyond_the_seeds_is_refused_and_a_huge_one_dry_runs_at_once(tmp_path):
+    # 99999999999 seeds: a MemoryError traceback (the list of seeds was built before the limit)
+    spec_path = tmp_path / "huge.toml"
+    spec_path.write_text(SMALL.format(seeds=99_999_999_999))
+    res = runner.invoke(app, ["sweep", str(spec_path), "--scale", "smoke", "--dry-run"])
+    assert res.exit_code == 2, res.output
+    assert "seeds: a seed count must be in 1..2147483648, got 99999999999" in res.output
+    # the largest count: counted from the axes, costed from stacks of 1,000 of its seeds
+    spec_path = _spec(tmp_path, SMALL.format(seeds=2**31))[1]
+    out = tmp_path / "res"
+    res = runner.invoke(app, ["sweep", str(spec_path), "--scale", "smoke", "--results",
+                              str(out), "--dry-run"])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "8,589,934,592" in res.output and "each as stacks of 1,000 seeds" in res.output
+    assert not out.exists()
+
+
 def _wait_for(predicate, deadline_s: float, proc: subprocess.Popen) -> None:
     deadline = time.monotonic() + deadline_s
     while time.monotonic() < deadline and proc.poll() is None:

@@ -143,13 +143,24 @@ class SweepSpec(BaseModel):
         """Scales this spec defines, in file order."""
         return list(self.scales)
 
-    def seeds_for(self, scale: str) -> list[int]:
-        """Seeds of ``scale`` (a count n means 0..n-1)."""
+    def seeds_for(self, scale: str, first: int | None = None) -> list[int]:
+        """Seeds of ``scale`` (a count n means 0..n-1), or the ``first`` of them."""
+        seeds = self._seeds(scale)
+        if isinstance(seeds, int):
+            return list(range(seeds if first is None else min(first, seeds)))
+        return list(seeds[:first])
+
+    def seed_count(self, scale: str) -> int:
+        """Number of seeds of ``scale``, without building the list (a count may be huge)."""
+        seeds = self._seeds(scale)
+        return seeds if isinstance(seeds, int) else len(seeds)
+
+    def _seeds(self, scale: str) -> int | list[int]:
         seeds = self._section(scale).seeds
         seeds = self.seeds if seeds is None else seeds
         if seeds is None:  # checked at load; kept for specs built in code
             raise UserInputError(f"{self.source}:scales.{scale}.seeds", "no seeds given")
-        return list(range(seeds)) if isinstance(seeds, int) else list(seeds)
+        return seeds
 
     def algorithms_for(self, scale: str) -> list[str]:
         """Algorithms of ``scale``."""
@@ -178,9 +189,7 @@ class SweepSpec(BaseModel):
     def cell_count(self, scale: str) -> int:
         """Number of cells at ``scale`` (algorithms x grid points x seeds), counted from the
         axes without building any cell; :meth:`cells` returns at most this many."""
-        return (
-            len(self.algorithms_for(scale)) * self.point_count(scale) * len(self.seeds_for(scale))
-        )
+        return len(self.algorithms_for(scale)) * self.point_count(scale) * self.seed_count(scale)
 
     def check_size(self, scale: str, max_cells: int | None = MAX_CELLS) -> int:
         """The cell count at ``scale``; UserInputError above ``max_cells`` (None: no limit)."""
@@ -207,8 +216,15 @@ class SweepSpec(BaseModel):
                     out.setdefault(cfg.cell_id(), cfg)
         return list(out.values())
 
-    def cells_at(self, scale: str, algorithm: str, point: dict[str, Any]) -> list[RunConfig]:
-        """The cells of one (algorithm, grid point) at ``scale``: one per seed (a stack)."""
+    def cells_at(
+        self,
+        scale: str,
+        algorithm: str,
+        point: dict[str, Any],
+        seeds: Sequence[int] | None = None,
+    ) -> list[RunConfig]:
+        """The cells of one (algorithm, grid point) at ``scale``: one per seed (a stack), or
+        one per seed of ``seeds`` (default: all of the scale's seeds)."""
         section = self._section(scale)
         scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
         learner = _pick(point, LEARNER_AXES)
@@ -229,7 +245,7 @@ class SweepSpec(BaseModel):
                     **scenario,
                     **learner,
                 )
-                for seed in self.seeds_for(scale)
+                for seed in (self.seeds_for(scale) if seeds is None else seeds)
             ]
         except UserInputError as exc:
             if exc.field == "tuned":  # the spec's key (no tuned file at this scale, ...)
@@ -364,8 +380,8 @@ def _check_seeds(seeds: int | list[int] | None, key: str, bad: Bad) -> None:
     if seeds is None:
         return
     if isinstance(seeds, int):
-        if seeds < 1:
-            bad(key, f"a seed count must be >= 1, got {seeds}")
+        if not 1 <= seeds <= SEED_MAX + 1:  # seeds 0..n-1 must be valid seeds
+            bad(key, f"a seed count must be in 1..{SEED_MAX + 1}, got {seeds}")
         return
     if not seeds:
         bad(key, "needs at least one seed")

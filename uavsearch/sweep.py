@@ -392,6 +392,7 @@ def _split_by_cost(
 
 
 #: grid points a dry run above ``--max-cells`` costs (evenly strided), standing for the rest
+DRY_RUN_SEEDS = 1_000  # above, the dry run costs stacks of a share of the seeds
 DRY_RUN_POINTS = 64
 
 
@@ -415,22 +416,26 @@ def dry_run_text(
             f"cells: {count:,}, above the limit of {max_cells:,} (a run needs --max-cells "
             f"{count}); none built, results folder not read"
         )
-        seeds = len(spec.seeds_for(scale))
+        seeds = spec.seed_count(scale)
         points = spec.point_count(scale)
         stride = math.ceil(points / min(points, DRY_RUN_POINTS))
         chosen = [pt for i, pt in enumerate(spec.iter_points(scale)) if i % stride == 0]
         # each chosen point stands for its share of the grid (the shares sum to its size): a
         # cell's cost depends on its scenario (at paper scale most never end their warm-up)
         share = [points // len(chosen) + (i < points % len(chosen)) for i in range(len(chosen))]
+        # a huge seed count: a stack of its first ceil(seeds / k) seeds stands for k of them
+        parts = math.ceil(seeds / DRY_RUN_SEEDS)
+        costed = spec.seeds_for(scale, math.ceil(seeds / parts)) if parts > 1 else None
         stacks, multiplicity = [], []
         for algorithm in spec.algorithms_for(scale):
             for point, copies in zip(chosen, share, strict=True):
-                stacks.append(spec.cells_at(scale, algorithm, point))
-                multiplicity.append(copies)
+                stacks.append(spec.cells_at(scale, algorithm, point, costed))
+                multiplicity.append(copies * parts)
         n_stacks = len(spec.algorithms_for(scale)) * points
+        of_seeds = "" if costed is None else f", each as stacks of {len(costed):,} seeds"
         lines.append(
-            f"stacks: {n_stacks:,} of {seeds} seeds (costed from {len(chosen):,} of the "
-            f"{points:,} grid points, evenly spaced)"
+            f"stacks: {n_stacks:,} of {seeds:,} seeds (costed from {len(chosen):,} of the "
+            f"{points:,} grid points, evenly spaced{of_seeds})"
         )
         lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
         return "\n".join(lines)
