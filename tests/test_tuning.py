@@ -158,6 +158,17 @@ def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monke
     assert both["ma_td3"] == written["ma_td3"] and "ma_ddpg" in both
     other = runner.invoke(app, [*args, "--algo", "ma_sd3", "--trials", "2"])
     assert other.exit_code == 2 and "another search" in other.output  # budgets must match
+    assert "its meta trials differs" in other.output and "--overwrite" in other.output
+    # re-tuning every learner of the file with another search replaced it silently (the help
+    # said a new search needs another --out): refused too, unless --overwrite
+    again = [*args[:-4], "--trials", "2", "--algo", "ma_td3,ma_ddpg"]
+    refused = runner.invoke(app, again)
+    assert refused.exit_code == 2 and "another search" in refused.output
+    assert tomllib.loads(target.read_text()) == both
+    replaced = runner.invoke(app, [*again, "--overwrite"])
+    assert replaced.exit_code == 0, replaced.output
+    new = tomllib.loads(target.read_text())
+    assert new["meta"]["trials"] == 2 and set(new) == {"meta", "ma_td3", "ma_ddpg"}
 
 
 def test_infer_recipe_names_the_recipe_of_a_stored_learner_config():

@@ -118,6 +118,12 @@ def tune(
     out: Path | None = typer.Option(
         None, "--out", help="Tuned settings file (default sweeps/tuned/<scale>.toml)."
     ),
+    overwrite: bool = typer.Option(
+        False,
+        "--overwrite",
+        help="Replace a --out file made with another search (otherwise refused before any "
+        "trial runs).",
+    ),
 ) -> None:
     """Tune every learner with the same Ray Tune search, trials and budget; write the choices.
 
@@ -127,7 +133,7 @@ def tune(
     recipe, trials, budget, seeds, searcher, scheduler, search seed, space); else the call is
     refused: every learner must get the same search. The file is written after every learner,
     and a rerun of the same search keeps the learners already in it (an interrupted search
-    resumes); a new search needs another --out or the old file removed.
+    resumes); a new search needs another --out, or --overwrite to replace the old file.
     """
     with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
         from uavsearch import tuning
@@ -199,8 +205,8 @@ def tune(
             raise UserInputError("out", f"{target} is a folder; give a .toml file")
         if target.is_file():
             old = tuning.read_tuned_file(target, "out")
-            same = all(
-                old.get("meta", {}).get(k) == meta.get(k)
+            differ = [
+                k
                 for k in (
                     "scale",
                     "recipe",
@@ -214,14 +220,20 @@ def tune(
                     "grace_episodes",
                     "space",
                 )
-            )
-            kept = {a: v for a, v in old.items() if a in ENV_LEARNERS and a not in names}
-            if kept and not same:
+                if old.get("meta", {}).get(k) != meta.get(k)
+            ]
+            same = not differ
+            if not same and not overwrite:
+                verb = "differs" if len(differ) == 1 else "differ"
                 raise UserInputError(
-                    "algo",
-                    f"{target} holds {', '.join(kept)} tuned with another search or budget; tune "
-                    "all learners together (--algo all) so every learner gets the same budget",
+                    "out",
+                    f"{target} holds the settings of another search (its meta {', '.join(differ)} "
+                    f"{verb}); give another --out, or --overwrite to replace it (specs with "
+                    "tuned = true read this file)",
                 )
+            if not same:  # --overwrite: a new search keeps nothing of the old file
+                old = {}
+            kept = {a: v for a, v in old.items() if a in ENV_LEARNERS and a not in names}
             if same:  # an interrupted search resumes: learners already done are kept
                 done = [a for a in names if a in old and isinstance(old[a], dict)]
                 kept.update({a: old[a] for a in done})
