@@ -302,6 +302,14 @@ def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):
     res = invoke("results", str(out), "--spec", str(spec), "--scale", "smoke")
     assert res.exit_code == 0, res.output
     assert f"expected: {len(cells)}   missing: {len(cells) - 1}" in res.output
+    # a sweep killed before any cell finished leaves only its checkpoints: all are missing
+    # (this was "holds no results", exit 2)
+    started = tmp_path / "started"
+    (started / "_checkpoints").mkdir(parents=True)
+    res = invoke("results", "--results", str(started), "--spec", str(spec), "--scale", "smoke")
+    assert res.exit_code == 0, res.output
+    assert f"expected: {len(cells)}   missing: {len(cells)}" in res.output
+    assert "algorithm" not in res.output.splitlines()[0]  # no empty table
 
 
 @pytest.mark.parametrize(

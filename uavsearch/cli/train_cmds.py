@@ -400,14 +400,16 @@ def results_cmd(
             if exc.field != str(dataset):
                 raise
             raise UserInputError("results", f"{dataset}: {exc.message}") from None
-        if not info["cells"] and not info["failed"] and not info["bad_parts"]:
+        nothing = not info["cells"] and not info["failed"] and not info["bad_parts"]
+        if nothing and expected is None:  # with --spec, all of its cells are missing
             raise UserInputError(
                 "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
             )
         if as_json:
             typer.echo(json.dumps(_strict_json(info), indent=2, sort_keys=True, allow_nan=False))
         else:
-            table_console().print(results.summary_table(info))
+            if info["groups"]:
+                table_console().print(results.summary_table(info))
             typer.echo(results.format_summary(info, groups=False))
     if info["bad_parts"]:  # damaged parts are not results: say so and fail
         typer.echo(
