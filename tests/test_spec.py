@@ -301,6 +301,20 @@ BAD_SPECS = [
         "grid",
         ["altitude", "detection_accuracy", "pairs", "jammer_power_w", "softmax_beta"],
     ),
+    (  # a key written below [grid]: it was "grid.algorithms.0: Input should be a number"
+        "top-level key below [grid]",
+        TINY.replace('algorithms = ["ma_sd3", "greedy"]\n', "").replace(
+            "[scales.smoke]", 'algorithms = ["greedy"]\n[scales.smoke]'
+        ),
+        "grid",
+        ["unknown axis 'algorithms'", "key of the section above", "before [grid]"],
+    ),
+    (
+        "seeds below a scale's [grid]",
+        TINY + "[scales.smoke.grid]\ndetection_accuracy = [0.3]\nseeds = 4\n",
+        "scales.smoke.grid",
+        ["unknown axis 'seeds'", "key of the section above"],
+    ),
     (
         "accuracy out of range",
         TINY.replace("0.6]", "1.5]"),
@@ -351,7 +365,7 @@ BAD_SPECS = [
         ["SD3", "ma_td3"],
     ),
     ("duplicate seed", TINY.replace("seeds = 2", "seeds = [1, 1]"), "seeds", ["twice"]),
-    ("zero seeds", TINY.replace("seeds = 2", "seeds = 0"), "seeds", [">= 1"]),
+    ("zero seeds", TINY.replace("seeds = 2", "seeds = 0"), "seeds", ["1..2147483648", "got 0"]),
     (
         "seed above the largest",
         TINY.replace("seeds = 2", "seeds = [0, 99999999999]"),

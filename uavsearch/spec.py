@@ -99,6 +99,32 @@ class ScaleSection(BaseModel):
         ),
     )
 
+    @field_validator("grid", mode="before")
+    @classmethod
+    def _known_axes(cls, grid: Any) -> Any:
+        return _check_axis_names(grid, set(cls.model_fields))
+
+
+_MISPLACED = "is a key of the section above"
+
+
+def _check_axis_names(grid: Any, section_keys: set[str]) -> Any:
+    """Axis names first, before their values' types: a key of the section written below its
+    ``[grid]`` table (TOML puts it in the table) is named as such, not as a bad axis value."""
+    if not isinstance(grid, dict):
+        return grid  # pydantic's type error
+    for axis in grid:
+        if axis in AXES:
+            continue
+        message = f"unknown axis {axis!r}; allowed axes: {', '.join(AXES)}"
+        if axis in section_keys:
+            message += (
+                f" ({axis!r} {_MISPLACED}: TOML reads every key after a [table] header into "
+                "that table, so write it before [grid])"
+            )
+        raise ValueError(message)
+    return grid
+
 
 class SweepSpec(BaseModel):
     """One figure's sweep: algorithms x grid x seeds, per scale. Build with :func:`load_spec`."""
@@ -125,13 +151,10 @@ class SweepSpec(BaseModel):
 
     _source: str = PrivateAttr(default="<spec>")
 
-    @field_validator("grid")
+    @field_validator("grid", mode="before")
     @classmethod
-    def _known_axes(cls, grid: dict[str, list[Any]]) -> dict[str, list[Any]]:
-        for axis in grid:
-            if axis not in AXES:
-                raise ValueError(f"unknown axis {axis!r}; allowed axes: {', '.join(AXES)}")
-        return grid
+    def _known_axes(cls, grid: Any) -> Any:
+        return _check_axis_names(grid, set(cls.model_fields))
 
     # ------------------------------------------------------------------------- per scale
     @property
@@ -490,8 +513,12 @@ def _check_values(spec: SweepSpec, scale: str, where: str, bad: Bad) -> None:
 def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
     """The first pydantic error as ``<file>:<key>: <message>``, naming the allowed keys."""
     errors = exc.errors()
-    # an unknown key first: a misspelt required key (`algoritms`) is also reported "missing"
-    first = next((e for e in errors if e.get("type") == "extra_forbidden"), errors[0])
+    # an unknown key first: a misspelt required key (`algoritms`) is also reported "missing";
+    # then a key written below [grid] (a required one is also reported "missing")
+    first = next(
+        (e for e in errors if e.get("type") == "extra_forbidden"),
+        next((e for e in errors if _MISPLACED in str(e.get("msg", ""))), errors[0]),
+    )
     loc = _input_path(raw, first.get("loc", ()))
     key = ".".join(loc) or "spec"
     kind = first.get("type", "")
