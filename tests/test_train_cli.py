@@ -418,6 +418,8 @@ def test_train_set_option(tmp_path: Path):
         (["--set", "colour=red"], "unknown learner field 'colour'"),
         (["--set", "codec=fancy"], "--set: codec='fancy'"),
         (["--set", "gamma=0.9", "--set", "gamma=0.8"], "gamma is given twice"),
+        # true/false for a number: it was taken as 1/0 (the same cell as update_every=1)
+        (["--set", "update_every=true"], "update_every='true': must be a valid integer"),
     ):
         bad = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--results",
                      str(tmp_path / "bad"), *args)  # fmt: skip

@@ -553,6 +553,8 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
             raise UserInputError("set", f"{name} is given twice")
         value = _setting_value(text.strip())
         annotation = LearnerConfig.model_fields[name].annotation
+        if isinstance(value, bool) and annotation is not bool:
+            value = text.strip()  # true/false for a number: LearnerConfig refuses the text
         if get_origin(annotation) is tuple and not isinstance(value, tuple):
             value = (value,)  # hidden_sizes=64: one layer
         out[name] = value
