@@ -83,9 +83,18 @@ def test_wrong_action_length_and_missing_agents():
     env.reset(seed=0)
     with pytest.raises(UserInputError, match="actions: pair_0: expected 7 values"):
         env.step({"pair_0": np.zeros(5, np.float32)})
-    # a missing agent acts with the zero proxy; lists are accepted too
-    obs, rew, term, _, _ = env.step({"pair_1": [0.0] * 7})
+    # a missing agent is an error (it acted silently with the zero proxy); lists are accepted
+    with pytest.raises(UserInputError, match="actions: no action for pair_0, pair_2, pair_3"):
+        env.step({"pair_1": [0.0] * 7})
+    obs, rew, term, _, _ = env.step({a: [0.0] * 7 for a in env.agents})
     assert set(obs) == set(rew) == set(term) == set(env.possible_agents)
+
+
+def test_an_unknown_keyword_lists_the_scenario_fields():
+    with pytest.raises(UserInputError, match="colour: unknown field; allowed: pairs, "):
+        parallel_env(colour="red")
+    with pytest.raises(UserInputError, match="did you mean 'pairs'"):
+        parallel_env(pair=3)
 
 
 def test_unseeded_resets_follow_the_last_seed():

@@ -356,4 +356,4 @@ def _scenario_error(exc: ValidationError) -> UserInputError:
         field, _, message = msg.partition(": ")
         if message:
             return UserInputError(field, message)
-    return from_pydantic(exc)
+    return from_pydantic(exc, allowed=ScenarioConfig.model_fields)

@@ -6,6 +6,9 @@ Every layer raises :class:`UserInputError` (or a subclass) for bad input; the CL
 
 from __future__ import annotations
 
+import difflib
+from collections.abc import Iterable
+
 #: how every refusal to replace an output ends (figures, claims, reproduce, ablation)
 OVERWRITE_HINT = "pass --overwrite to replace it, or choose another --out"
 
@@ -31,8 +34,11 @@ class ResultsError(UserInputError):
     """A results folder that is missing, empty, corrupt or from another spec."""
 
 
-def from_pydantic(exc: Exception, source: str = "") -> UserInputError:
-    """Turn a pydantic ``ValidationError`` into a one-line :class:`UserInputError`."""
+def from_pydantic(
+    exc: Exception, source: str = "", allowed: Iterable[str] | None = None
+) -> UserInputError:
+    """Turn a pydantic ``ValidationError`` into a one-line :class:`UserInputError`;
+    ``allowed``: the model's field names, listed for an unknown one."""
     errors = getattr(exc, "errors", None)
     if errors is None:
         return UserInputError(source or "config", str(exc))
@@ -41,7 +47,12 @@ def from_pydantic(exc: Exception, source: str = "") -> UserInputError:
     field = f"{source}:{loc}" if source else loc
     msg = first.get("msg", str(exc))
     if first.get("type") == "extra_forbidden":
-        return UserInputError(field, "unknown field")
+        if allowed is None:
+            return UserInputError(field, "unknown field")
+        names = list(allowed)
+        close = difflib.get_close_matches(str(first.get("loc", ("",))[-1]), names, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        return UserInputError(field, f"unknown field{hint}; allowed: {', '.join(names)}")
     value = first.get("input")
     if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
         msg = "must be " + msg[len("Input should be ") :]

@@ -12,7 +12,8 @@ from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv, StepResult
 def parallel_env(**scenario_overrides: Any):
     """PettingZoo ``ParallelEnv`` (B = 1) for ``ScenarioConfig.from_preset(**overrides)``;
     ``preset=``, ``render_mode=``, ``scenario=`` (a ready ScenarioConfig), ``codec=``
-    ("landed" | "unbiased") and ``observation=`` ("paper" | "egocentric" | "sectors") are also accepted."""
+    (``codec.CODECS``: "landed" | "unbiased" | "ranked") and ``observation=`` ("paper" |
+    "egocentric" | "sectors") are also accepted."""
     from uavsearch.env.parallel import SearchParallelEnv
 
     render_mode = scenario_overrides.pop("render_mode", None)

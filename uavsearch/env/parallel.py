@@ -91,10 +91,10 @@ class SearchParallelEnv(ParallelEnv):
         return self._obs_dict(obs[0]), {a: {} for a in self.agents}
 
     def step(self, actions: dict[str, np.ndarray]) -> tuple[dict, dict, dict, dict, dict]:
-        """One slot for all pairs; a missing agent's action counts as the zero proxy."""
+        """One slot for all pairs: every agent acts (all live until the episode ends)."""
         if not self.agents:
             raise RuntimeError("episode is over: call reset()")
-        rows = [self._zero] * len(self.possible_agents)
+        rows: list[list[float]] = [self._zero] * len(self.possible_agents)
         for agent, action in actions.items():
             index = self._index.get(agent)
             if index is None:
@@ -118,6 +118,13 @@ class SearchParallelEnv(ParallelEnv):
                     f"{agent}: the {self.core.action_dim} values must be {kind}, got {row}",
                 )
             rows[index] = row
+        missing = [a for a in self.agents if a not in actions]
+        if missing:  # a silent default action would hide a policy that skips agents
+            raise UserInputError(
+                "actions",
+                f"no action for {', '.join(missing)}; every agent acts in every step "
+                f"(the agents: {', '.join(self.agents)})",
+            )
         obs, _, rewards, done, info = self.core.advance(rows, with_state=False)
         self._state = None  # built on demand by state()
         agents = self.agents
