@@ -127,11 +127,16 @@ def test_ablation_command_end_to_end(tmp_path, monkeypatch):
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # --device auto: the CPU
     out, res_dir = tmp_path / "out", tmp_path / "res"
     args = ["ablation", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-1", "--recipe", "v1",
-            "--backend", "serial", "--results", str(res_dir), "--out", str(out), "--quiet",
+            "--backend", "serial", "--results", str(res_dir), "--out", str(out),
             "--device", "auto"]  # fmt: skip
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "[serial, cpu]" in result.output  # the sweep summary: where it trained
+    # every progress line names its variant (they read alike but for the cell id)
+    done = [line for line in result.output.splitlines() if "] done   " in line]
+    named = {v.name for v in ab.variants("v1") for line in done if f"variant {v.name} (" in line}
+    assert len(done) == 2 * len(ab.variants("v1")) and named == {v.name for v in ab.variants("v1")}
+    args.append("--quiet")
     payload = json.loads((out / "ablation.json").read_text())
     names = [r["variant"] for r in payload["rows"]]
     assert names == [v.name for v in ab.variants("v1")]

@@ -33,7 +33,7 @@ import sys
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -175,6 +175,7 @@ def run_cells(
     progress: bool = True,
     connect_timeout_s: float = CONNECT_TIMEOUT_S,
     device: str = "cpu",
+    labels: Mapping[str, str] | None = None,
 ) -> SweepSummary:
     """Run the cells not yet in ``results_dir``; returns what happened.
 
@@ -194,7 +195,8 @@ def run_cells(
     ``connect_timeout_s``) are checked before anything is written. A cell is finished when its
     parts read back complete (:func:`results.scan`); parts that do not are moved to
     ``<results>/_damaged/<stamp>/`` (never deleted) and their cells run again. Ctrl-C raises
-    :class:`SweepInterrupted` (a KeyboardInterrupt) carrying the summary so far.
+    :class:`SweepInterrupted` (a KeyboardInterrupt) carrying the summary so far. ``labels``
+    (cell id -> text, e.g. an ablation's variant) are appended to the cells' progress lines.
     """
     check_options(
         backend,
@@ -238,7 +240,7 @@ def run_cells(
             summary.checkpoints_moved = _match_checkpoints_to_device(root, pending, device)
             if pending:
                 summary.launch = _launch_name()
-                tracker = _Progress(len(pending), enabled=progress)
+                tracker = _Progress(len(pending), enabled=progress, labels=labels)
                 try:
                     if backend == "serial":
                         _run_serial(
@@ -935,9 +937,12 @@ def _quiet_loggers(*names: str, level: int = logging.CRITICAL) -> Iterator[None]
 class _Progress:
     """Line log of cells done / running / failed with an ETA, on stderr."""
 
-    def __init__(self, total: int, enabled: bool = True) -> None:
+    def __init__(
+        self, total: int, enabled: bool = True, labels: Mapping[str, str] | None = None
+    ) -> None:
         self.total = total
         self.enabled = enabled
+        self.labels = dict(labels or {})  # cell id -> what the caller calls it (a variant)
         self.done = 0
         self.failures = 0
         self.running: set[str] = set()
@@ -945,20 +950,24 @@ class _Progress:
 
     def started(self, cfg: RunConfig) -> None:
         self.running.add(cfg.cell_id())
-        self._line(f"start  {_label(cfg)}")
+        self._line(f"start  {self._label(cfg)}")
 
     def retrying(self, cfg: RunConfig, error: str) -> None:
-        self._line(f"retry  {_label(cfg)}: {_last_line(error)}")
+        self._line(f"retry  {self._label(cfg)}: {_last_line(error)}")
 
     def finished(self, cfg: RunConfig, wall_s: float) -> None:
         self.running.discard(cfg.cell_id())
         self.done += 1
-        self._line(f"done   {_label(cfg)} ({wall_s:.1f} s)")
+        self._line(f"done   {self._label(cfg)} ({wall_s:.1f} s)")
 
     def failed(self, cfg: RunConfig, error: str) -> None:
         self.running.discard(cfg.cell_id())
         self.failures += 1
-        self._line(f"FAILED {_label(cfg)}: {_last_line(error)}")
+        self._line(f"FAILED {self._label(cfg)}: {_last_line(error)}")
+
+    def _label(self, cfg: RunConfig) -> str:
+        extra = self.labels.get(cfg.cell_id())
+        return _label(cfg) if extra is None else f"{_label(cfg)} {extra}"
 
     def eta_s(self) -> float | None:
         """Remaining cells x mean wall time per completed cell so far (None before the first)."""

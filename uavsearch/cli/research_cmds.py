@@ -64,9 +64,14 @@ def ablation(
         flat = [c for cfgs in variant_cells.values() for c in cfgs]
         typer.echo(
             f"ablation of {algorithm} (recipe {recipe}) at scale {scale}: "
-            f"{len(variant_cells)} variants x {len(seed_list)} seeds = {len(flat)} cells -> {target}",
+            f"{len(variant_cells)} variants x {len(seed_list)} seed{'s' * (len(seed_list) > 1)} = "
+            f"{len(flat)} cells -> {target}",
             err=True,
         )
+        names: dict[str, list[str]] = {}  # a cell's variants, named in its progress lines
+        for name, cfgs in variant_cells.items():
+            for c in cfgs:
+                names.setdefault(c.cell_id(), []).append(name)
         summary = run_cells(
             flat,
             target,
@@ -75,6 +80,7 @@ def ablation(
             progress=not quiet,
             device=device,
             address=address,
+            labels={cell: f"variant {', '.join(n)}" for cell, n in names.items()},
         )
         typer.echo(summary.format(), err=True)
         if not summary.ok:
