@@ -342,13 +342,38 @@ def test_seeds_parse_ranges_and_lists():
 @pytest.mark.parametrize(
     ("value", "needle"),
     [("a-b", "not a seed list"), ("-3", "not a seed list"), ("5-2", "is empty"),
-     ("0-3,2", "given twice"), ("0-5000", "at most 1000 seeds")],
+     ("0-3,2", "given twice"), ("0-5000", "at most 1000 seeds"),
+     ("0--2", "not a seed list"), ("+1-3", "not a seed list")],
 )  # fmt: skip
 def test_bad_seed_lists_exit_2(tmp_path: Path, value: str, needle: str):
     res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seeds", value,
                  "--results", str(tmp_path / "r"))  # fmt: skip
     assert res.exit_code == 2 and res.output.startswith("error: --seeds: "), res.output
     assert needle in res.output and not (tmp_path / "r").exists()
+
+
+def test_an_interrupted_stack_says_which_seeds_were_written(tmp_path: Path, monkeypatch):
+    from uavsearch import train
+
+    real = train.run_stack
+
+    def interrupted(cfgs, checkpoint_dirs=None, progress=None, on_seed_done=None):
+        on_seed_done(real([cfgs[1]])[0])  # seed 1 finishes, then Ctrl-C
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train, "run_stack", interrupted)
+    args = ["train", "--algo", "greedy", "--scale", "smoke", "--quiet", "--results"]
+    res = invoke(*args, str(tmp_path / "r"), "--seeds", "0-2")
+    assert res.exit_code == 130, res.output
+    assert "interrupted; written: seed 1; the others were not" in res.output
+    monkeypatch.setattr(
+        train, "run_stack", lambda *a, **k: (_ for _ in ()).throw(KeyboardInterrupt)
+    )
+    res = invoke(*args, str(tmp_path / "r2"), "--seeds", "0-2")
+    assert (
+        res.exit_code == 130
+        and "interrupted; no seed had finished; nothing was written" in res.output
+    )
 
 
 def test_seed_and_seeds_together_are_refused(tmp_path: Path):

@@ -681,17 +681,20 @@ def trajectory_data(
     absent = [a for a in algorithms if a not in by_algo]
     if absent:
         raise ResultsError(
-            "results", f"the trajectory figure needs cells of {absent} in the spec's cells"
+            "results",
+            f"the trajectory figure needs cells of {', '.join(absent)} in the spec's cells",
         )
     common = sorted(set.intersection(*(set(by_algo[a]) for a in algorithms)))
     if seed is not None:
         if seed not in common:
             raise UserInputError(
-                "seed", f"{seed} has no cell for all of {list(algorithms)}; choose one of {common}"
+                "seed",
+                f"{seed} has no cell for all of {', '.join(algorithms)}; choose one of "
+                + (", ".join(map(str, common)) or "none"),
             )
         common = [seed]
     if not common:
-        raise ResultsError("results", f"no seed has cells for all of {list(algorithms)}")
+        raise ResultsError("results", f"no seed has cells for all of {', '.join(algorithms)}")
     chosen = common[0]
     panels = []
     for algorithm in algorithms:

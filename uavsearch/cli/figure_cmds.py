@@ -207,9 +207,9 @@ def claims(
             out_dir, ["claims"], results_dir, scale, overwrite, specs={"claims": spec_files}
         )
         report = claims_module.build_claims(results_dir, scale, spec_files)
-        md, _ = claims_module.write_claims(report, out_dir, overwrite=overwrite)
+        md, js = claims_module.write_claims(report, out_dir, overwrite=overwrite)
     table_console().print(claims_module.rich_table(report))
-    typer.echo(f"wrote {md}")
+    typer.echo(f"wrote {md}, {js}")
 
 
 def reproduce_cells(

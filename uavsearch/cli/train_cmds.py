@@ -269,6 +269,8 @@ def parse_seeds(text: str) -> list[int]:
         try:
             first = int(low)
             last = int(high) if dash else first
+            if high.startswith(("-", "+")) or low.startswith("+"):  # "0--2": not a range
+                raise ValueError(part)
         except ValueError:
             raise UserInputError(
                 "seeds", f"{text!r} is not a seed list; use e.g. 0-9 or 0,2,5-7 (seeds >= 0)"
@@ -343,12 +345,21 @@ def _train_stack(
             )
     except DivergenceError as exc:
         typer.echo(f"error: {exc}", err=True)
-        typer.echo(f"written: seeds {written or 'none'}; the others were not", err=True)
+        typer.echo(f"{_written_text(written)}; the others were not", err=True)
         raise typer.Exit(code=EXIT_DIVERGED) from None
     except KeyboardInterrupt:
         hint = "rerun the same command to resume" if checkpoint_dir else "the others were not"
-        typer.echo(f"interrupted; written: seeds {written or 'none'}; {hint}", err=True)
+        if not written and not checkpoint_dir:
+            hint = "nothing was written"
+        typer.echo(f"interrupted; {_written_text(written)}; {hint}", err=True)
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
+
+
+def _written_text(seeds: list[int]) -> str:
+    """'written: seeds 0, 3' or 'no seed had finished' (a stack's seeds end one by one)."""
+    if not seeds:
+        return "no seed had finished"
+    return f"written: seed{'s' * (len(seeds) > 1)} {', '.join(map(str, sorted(seeds)))}"
 
 
 #: Exit status of ``results`` when some parts cannot be read.
