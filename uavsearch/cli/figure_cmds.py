@@ -151,7 +151,7 @@ def diagnostics_cmd(
     scale: str | None = typer.Option(
         None, "--scale", help="Scale of --spec's cells (default quick; with --cell, theirs)."
     ),
-    cell: list[str] = typer.Option([], "--cell", help="A cell id (repeatable)."),
+    cell: list[str] = typer.Option([], "--cell", metavar="CELL_ID", help="A cell id (repeatable)."),
     algo: str | None = typer.Option(
         None, "--algo", help="Only this learner (needed when the selection holds several)."
     ),

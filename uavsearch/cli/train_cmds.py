@@ -102,6 +102,7 @@ def train(
     learner_set: list[str] | None = typer.Option(
         None,
         "--set",
+        metavar="FIELD=VALUE",
         help="A learner setting FIELD=VALUE on top of the recipe (repeatable), e.g. --set "
         "codec=ranked --set warmup_steps=4000; FIELD is a LearnerConfig field. Learners only.",
     ),
