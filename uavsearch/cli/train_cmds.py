@@ -290,9 +290,12 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _budget_text(cfg: Any) -> str:
-    """'240 episodes', '20000 steps' (gym) or '240 episodes and >= 16728 env steps'."""
+    """'240 episodes', '20000 steps' (gym) or '240 episodes and >= 16728 env steps'; for a
+    baseline, the schedule it is evaluated on."""
     unit = "step" if cfg.is_gym else "episode"
     text = f"{cfg.budget} {unit}{'' if cfg.budget == 1 else 's'}"
+    if cfg.is_baseline:  # it does not learn: its evaluations follow a learner's schedule
+        return f"a baseline (no training), evaluated on the schedule of {text}"
     if cfg.min_env_steps is not None:
         text += f" and >= {cfg.min_env_steps} env steps"
     return text
@@ -658,11 +661,7 @@ class _ProgressBar:
             self._tasks[p.seed] = self._progress.add_task(
                 f"{p.algorithm} seed {p.seed}", total=p.total, unit=p.unit, metrics=""
             )
-        short = "u" if p.metric == "avg_uncertainty" else "return"
-        metrics = (
-            f"train {short} {_fmt(p.last_train)}  eval {short} {_fmt(p.last_eval)}  "
-            f"{p.steps_per_s:.0f} steps/s"
-        )
+        metrics = "  ".join(_progress_parts(p))
         # a min_env_steps floor moves the total past the episode budget, one episode at a time
         self._progress.update(self._tasks[p.seed], completed=p.done, total=p.total, metrics=metrics)
 
@@ -671,13 +670,23 @@ class _ProgressBar:
         if tenth == self._last_tenth.get(p.seed):
             return
         self._last_tenth[p.seed] = tenth
-        short = "u" if p.metric == "avg_uncertainty" else "return"
         typer.echo(
             f"{p.algorithm} seed {p.seed}: {p.done}/{p.total} {p.unit}, "
-            f"train {short} {_fmt(p.last_train)}, eval {short} {_fmt(p.last_eval)}, "
-            f"{p.steps_per_s:.0f} steps/s",
+            + ", ".join(_progress_parts(p)),
             err=True,
         )
+
+
+def _progress_parts(p: Any) -> list[str]:
+    """'train u 0.812', 'eval u 0.774', '312 steps/s'; a baseline (which never trains, nor
+    steps a training env) shows its evaluation only."""
+    short = "u" if p.metric == "avg_uncertainty" else "return"
+    parts = [f"train {short} {_fmt(p.last_train)}", f"eval {short} {_fmt(p.last_eval)}"]
+    if p.steps_per_s > 0:
+        parts.append(f"{p.steps_per_s:.0f} steps/s")
+    elif math.isnan(p.last_train):
+        parts = parts[1:]
+    return parts
 
 
 def _strict_json(obj: Any) -> Any:
