@@ -494,3 +494,13 @@ def test_train_refuses_a_results_folder_a_sweep_is_writing(tmp_path: Path):
         assert sorted(p.name for p in out.iterdir()) == [".sweep.lock"]
     assert invoke(*args).exit_code == 0  # released: the run writes its part
     assert len(results.load(out)) > 0
+
+
+def test_a_baseline_says_it_does_not_train_and_shows_its_evaluation_only(tmp_path: Path):
+    res = runner.invoke(app, ["train", "--algo", "greedy", "--scale", "smoke", "--episodes", "2",
+                              "--results", str(tmp_path / "r")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "a baseline (no training), evaluated on the schedule of 2 episodes" in res.output
+    lines = [line for line in res.output.splitlines() if line.startswith("greedy seed 0:")]
+    assert len(lines) == 2 and all(", eval u " in line for line in lines)
+    assert not any("steps/s" in line or "train u" in line for line in lines)
