@@ -256,3 +256,15 @@ def test_no_diagnostics_no_search_section(dataset):
     report = _report(dataset)
     assert report.search == {"accuracy": []}
     assert "Every learner searches?" not in claims.claims_markdown(report)
+
+
+def test_a_learner_the_spec_does_not_run_is_named_as_such():
+    """At smoke scale sweeps/accuracy.toml runs MA-SD3 and the baselines only: its MA-TD3
+    verdict said "no seed has both MA-SD3 and MA-TD3", as if cells were missing."""
+    spec = Path(__file__).resolve().parents[1] / "sweeps" / "accuracy.toml"
+    listed = claims._spec_algorithms(spec, "smoke")
+    assert listed is not None and "ma_sd3" in listed and "ma_td3" not in listed
+    why = "accuracy.toml has no MA-TD3 at scale smoke"
+    assert claims.verdict_for([], "accuracy", "ma_td3", why).verdict == f"cannot compare: {why}"
+    assert "no seed has both" in claims.verdict_for([], "accuracy", "ma_td3").verdict
+    assert claims._spec_algorithms(spec.parent / "nosuch.toml", "smoke") is None

@@ -30,6 +30,7 @@ import pandas as pd
 
 from uavsearch import figures, results, stats
 from uavsearch.errors import ResultsError, UserInputError
+from uavsearch.spec import load_spec
 
 TREATMENT = "ma_sd3"
 #: baseline -> the paper's "up to" reduction by MA-SD3 over the accuracy sweep (Sec. IV, Fig. 3)
@@ -209,8 +210,11 @@ def _ci_text(r: stats.Interval) -> str:
     return f"{_pct(r.estimate)} [{_pct(r.low)}, {_pct(r.high)}]"
 
 
-def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVerdict:
-    """One plain sentence: where MA-SD3 is lower/worse, and the best reduction vs the paper."""
+def verdict_for(
+    rows: list[ComparisonRow], sweep: str, baseline: str, why_none: str | None = None
+) -> ClaimVerdict:
+    """One plain sentence: where MA-SD3 is lower/worse, and the best reduction vs the paper.
+    ``why_none``: what to say when there are no rows (default: no seed has both)."""
     paper = PAPER_REDUCTIONS.get(baseline) if sweep == "accuracy" else None
     label_a = figures.LABELS[TREATMENT]
     label_b = figures.LABELS.get(baseline, baseline)
@@ -229,7 +233,7 @@ def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVe
             None,
             None,
             0,
-            f"cannot compare: no seed has both {label_a} and {label_b}",
+            f"cannot compare: {why_none or f'no seed has both {label_a} and {label_b}'}",
         )
     lower = sum(r.reduction.estimate > 0 for r in rows)
     worse = sum(r.reduction.estimate < 0 for r in rows)
@@ -304,6 +308,15 @@ def verdict_for(rows: list[ComparisonRow], sweep: str, baseline: str) -> ClaimVe
     )
 
 
+def _spec_algorithms(spec: Path, scale: str) -> set[str] | None:
+    """The algorithms ``spec`` runs at ``scale``; None for a spec that does not validate (the
+    figures read a spec's grid and cells from the results, not its algorithm list)."""
+    try:
+        return set(load_spec(spec).algorithms_for(scale))
+    except UserInputError:
+        return None
+
+
 def build_claims(
     results_dir: str | Path,
     scale: str = "quick",
@@ -357,10 +370,17 @@ def build_claims(
         except ResultsError:  # the other axes are not fixed in this sweep: no single bound
             bounds[sweep] = []
         finals[sweep] = final
+        listed = _spec_algorithms(spec, scale)
         for baseline in COMPARED:
             mine = [r for r in sweep_rows if r.baseline == baseline]
             if mine or (sweep == "accuracy" and baseline in PAPER_REDUCTIONS):
-                verdicts.append(verdict_for(mine, sweep, baseline))
+                why = None
+                for name in (TREATMENT, baseline):
+                    if listed is not None and name not in listed:  # not "no seed has both"
+                        label = figures.LABELS.get(name, name)
+                        why = f"{spec.name} has no {label} at scale {scale}"
+                        break
+                verdicts.append(verdict_for(mine, sweep, baseline, why))
     # read once the folder is known to hold the sweeps (its errors come from load_inputs)
     diagnostics = results.load_diagnostics(results_dir, strict=False)
     search = {sweep: search_table(f, diagnostics, CLAIM_AXES[sweep]) for sweep, f in finals.items()}
