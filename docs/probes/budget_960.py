@@ -55,7 +55,7 @@ def main() -> None:
         x960 = np.array([at[a][960][s] for s in seeds])
         test = stats.paired_test(x960, x240)
         print(f"{a} | " + " | ".join(fmt(at[a][e]) for e in POINTS)
-              + f" | {1 - x960.mean() / x240.mean():+.1%} lower, paired t on log U "
+              + f" | {_lower(x960.mean(), x240.mean())}, paired t on log U "
               f"p = {test.t_p_value:.3f}, per seed 240 -> 960: "
               + ", ".join(f"{u:.3f}->{v:.3f}" for u, v in zip(x240, x960, strict=True)))
         if a in set(short.algorithm):
@@ -73,7 +73,13 @@ def main() -> None:
                 b = np.array(list(at[other][960].values()))
                 p = sps.mannwhitneyu(a, b).pvalue
                 print(f"at 960: ma_sd3 {a.mean():.3f} vs {other} {b.mean():.3f} "
-                      f"({1 - a.mean() / b.mean():+.1%} lower), Mann-Whitney p = {p:.3f}")
+                      f"({_lower(a.mean(), b.mean())}), Mann-Whitney p = {p:.3f}")
+
+
+def _lower(x: float, ref: float) -> str:
+    """'15.1% lower' or '4.0% higher' (x against ref)."""
+    change = 1 - x / ref
+    return f"{abs(change):.1%} {'lower' if change >= 0 else 'higher'}"
 
 
 if __name__ == "__main__":
