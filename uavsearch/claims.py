@@ -291,7 +291,7 @@ def verdict_for(
             )
         text = f"{head}; {sig_text}"
     if min_seeds < 6:
-        text += f" (with {min_seeds} seeds Wilcoxon cannot reach p<0.05)"
+        text += f" (with {min_seeds} seed{'s' * (min_seeds != 1)} Wilcoxon cannot reach p<0.05)"
     return ClaimVerdict(
         sweep,
         baseline,

@@ -91,7 +91,7 @@ def ablation(
         assert sc is not None
         scenario_text = (
             f"K = {sc.pairs}, rho = {sc.detection_accuracy}, P_J = {sc.jammer_power_w} W, "
-            f"preset paper; {len(seed_list)} seeds ({seeds})"
+            f"preset paper; {len(seed_list)} seed{'s' * (len(seed_list) != 1)} ({seeds})"
         )
         for path in ab.write_table(table, out_dir, scenario_text, results_dir=target):
             typer.echo(str(path))
@@ -259,7 +259,8 @@ def tune(
             )
         for name in names:
             typer.echo(
-                f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} seeds",
+                f"tuning {name}: {trials} trials x {budget} episodes x {len(seed_list)} "
+                f"seed{'s' * (len(seed_list) != 1)}",
                 err=True,
             )
             outcome = tuning.tune_learner(
