@@ -90,11 +90,15 @@ def test_wrong_action_length_and_missing_agents():
     assert set(obs) == set(rew) == set(term) == set(env.possible_agents)
 
 
-def test_an_unknown_keyword_lists_the_scenario_fields():
-    with pytest.raises(UserInputError, match="colour: unknown field; allowed: pairs, "):
+def test_an_unknown_keyword_names_the_allowed_ones():
+    with pytest.raises(UserInputError, match="colour: unknown keyword; allowed: preset, "):
         parallel_env(colour="red")
     with pytest.raises(UserInputError, match="did you mean 'pairs'"):
         parallel_env(pair=3)
+    with pytest.raises(UserInputError, match="did you mean 'observation'"):
+        parallel_env(observaton="sectors")  # the env's own keywords are matched too
+    with pytest.raises(UserInputError, match="colour: unknown field; allowed: pairs, "):
+        ScenarioConfig.from_preset(colour="red")  # ScenarioConfig's own error lists its fields
 
 
 def test_unseeded_resets_follow_the_last_seed():

@@ -218,8 +218,15 @@ def test_a_seed_count_beyond_the_seeds_is_refused_and_a_huge_one_dry_runs_at_onc
     res = runner.invoke(app, ["sweep", str(spec_path), "--scale", "smoke", "--results",
                               str(out), "--dry-run"])  # fmt: skip
     assert res.exit_code == 0, res.output
-    assert "8,589,934,592" in res.output and "each as stacks of 1,000 seeds" in res.output
+    assert "8,589,934,592" in res.output and "stacks of 999-1,000 seeds" in res.output
     assert not out.exists()
+    # the shares add up to the seeds exactly: 1,500 = 2 x 750, 2,001 = 667 + 667 + 667
+    for seeds, words in ((1_500, "2 stacks of 750 seeds"), (2_001, "3 stacks of 667 seeds")):
+        spec_path = _spec(tmp_path, SMALL.format(seeds=seeds))[1]
+        res = runner.invoke(app, ["sweep", str(spec_path), "--scale", "smoke", "--dry-run",
+                                  "--max-cells", "100"])  # fmt: skip
+        assert res.exit_code == 0 and words in res.output, res.output
+        assert f"the {2 * seeds:,} of {4 * seeds:,} cells with known costs" in res.output
 
 
 def _wait_for(predicate, deadline_s: float, proc: subprocess.Popen) -> None:

@@ -310,6 +310,9 @@ def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):
     assert res.exit_code == 0, res.output
     assert f"expected: {len(cells)}   missing: {len(cells)}" in res.output
     assert "algorithm" not in res.output.splitlines()[0]  # no empty table
+    (started / "notes.txt").write_text("x")  # any other folder is a wrong path
+    res = invoke("results", "--results", str(started), "--spec", str(spec), "--scale", "smoke")
+    assert res.exit_code == 2 and "holds no results" in res.output
 
 
 @pytest.mark.parametrize(

@@ -158,7 +158,7 @@ def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monke
     assert both["ma_td3"] == written["ma_td3"] and "ma_ddpg" in both
     other = runner.invoke(app, [*args, "--algo", "ma_sd3", "--trials", "2"])
     assert other.exit_code == 2 and "another search" in other.output  # budgets must match
-    assert "its meta trials differs" in other.output and "--overwrite" in other.output
+    assert "trials 1 in the file, 2 here" in other.output and "--overwrite" in other.output
     # re-tuning every learner of the file with another search replaced it silently (the help
     # said a new search needs another --out): refused too, unless --overwrite
     again = [*args[:-4], "--trials", "2", "--algo", "ma_td3,ma_ddpg"]

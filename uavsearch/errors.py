@@ -34,6 +34,12 @@ class ResultsError(UserInputError):
     """A results folder that is missing, empty, corrupt or from another spec."""
 
 
+def did_you_mean(name: str, allowed: Iterable[str]) -> str:
+    """``"did you mean 'pairs'? "`` for the closest allowed name, or ``""``."""
+    close = difflib.get_close_matches(name, list(allowed), n=1)
+    return f"did you mean {close[0]!r}? " if close else ""
+
+
 def from_pydantic(
     exc: Exception, source: str = "", allowed: Iterable[str] | None = None
 ) -> UserInputError:
@@ -50,9 +56,8 @@ def from_pydantic(
         if allowed is None:
             return UserInputError(field, "unknown field")
         names = list(allowed)
-        close = difflib.get_close_matches(str(first.get("loc", ("",))[-1]), names, n=1)
-        hint = f"; did you mean {close[0]!r}?" if close else ""
-        return UserInputError(field, f"unknown field{hint}; allowed: {', '.join(names)}")
+        hint = did_you_mean(str(first.get("loc", ("",))[-1]), names)
+        return UserInputError(field, f"unknown field; {hint}allowed: {', '.join(names)}")
     value = first.get("input")
     if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
         msg = "must be " + msg[len("Input should be ") :]

@@ -25,7 +25,6 @@ cell_id and is computed once. Every problem in a file raises
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import itertools
 import json
@@ -49,7 +48,7 @@ from pydantic import (
 
 from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, SEED_MAX, ScenarioConfig
-from uavsearch.errors import UserInputError
+from uavsearch.errors import UserInputError, did_you_mean
 from uavsearch.learner_config import LearnerConfig
 from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, RunConfig
 
@@ -101,16 +100,18 @@ class ScaleSection(BaseModel):
 
     @field_validator("grid", mode="before")
     @classmethod
-    def _known_axes(cls, grid: Any) -> Any:
-        return _check_axis_names(grid, set(cls.model_fields))
+    def _misplaced_keys(cls, grid: Any) -> Any:
+        # other names are checked against the spec's own axes (_check_semantics)
+        return _check_axis_names(grid, set(cls.model_fields), unknown=False)
 
 
 _MISPLACED = "is a key of the section above"
 
 
-def _check_axis_names(grid: Any, section_keys: set[str]) -> Any:
+def _check_axis_names(grid: Any, section_keys: set[str], unknown: bool = True) -> Any:
     """Axis names first, before their values' types: a key of the section written below its
-    ``[grid]`` table (TOML puts it in the table) is named as such, not as a bad axis value."""
+    ``[grid]`` table (TOML puts it in the table) is named as such, not as a bad axis value;
+    ``unknown``: any other name that is not an axis is refused too."""
     if not isinstance(grid, dict):
         return grid  # pydantic's type error
     for axis in grid:
@@ -122,6 +123,8 @@ def _check_axis_names(grid: Any, section_keys: set[str]) -> Any:
                 f" ({axis!r} {_MISPLACED}: TOML reads every key after a [table] header into "
                 "that table, so write it before [grid])"
             )
+        elif not unknown:
+            continue
         raise ValueError(message)
     return grid
 
@@ -527,8 +530,7 @@ def _spec_error(exc: ValidationError, raw: Any, source: str) -> UserInputError:
             ScaleSection if loc[:1] == ["scales"] and len(loc) >= 3 else SweepSpec
         )
         allowed = list(model.model_fields)
-        close = difflib.get_close_matches(str(loc[-1]) if loc else "", allowed, n=1)
-        hint = f"did you mean {close[0]!r}? " if close else ""
+        hint = did_you_mean(str(loc[-1]) if loc else "", allowed)
         return UserInputError(
             f"{source}:{key}", f"unknown key; {hint}allowed keys: {', '.join(allowed)}"
         )

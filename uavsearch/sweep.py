@@ -394,8 +394,9 @@ def _split_by_cost(
 
 
 #: grid points a dry run above ``--max-cells`` costs (evenly strided), standing for the rest
-DRY_RUN_SEEDS = 1_000  # above, the dry run costs stacks of a share of the seeds
 DRY_RUN_POINTS = 64
+#: seeds per costed stack in that dry run: a larger seed count is costed as shares of its seeds
+DRY_RUN_SEEDS = 1_000
 
 
 def dry_run_text(
@@ -425,16 +426,22 @@ def dry_run_text(
         # each chosen point stands for its share of the grid (the shares sum to its size): a
         # cell's cost depends on its scenario (at paper scale most never end their warm-up)
         share = [points // len(chosen) + (i < points % len(chosen)) for i in range(len(chosen))]
-        # a huge seed count: a stack of its first ceil(seeds / k) seeds stands for k of them
+        # a huge seed count: its seeds as `parts` stacks of q + 1 (r of them) and q seeds,
+        # each costed from the first seeds (the counts add up to the seeds exactly)
         parts = math.ceil(seeds / DRY_RUN_SEEDS)
-        costed = spec.seeds_for(scale, math.ceil(seeds / parts)) if parts > 1 else None
+        q, r = divmod(seeds, parts)
+        sizes = [(None, 1)] if parts == 1 else [(q + 1, r), (q, parts - r)]
         stacks, multiplicity = [], []
         for algorithm in spec.algorithms_for(scale):
             for point, copies in zip(chosen, share, strict=True):
-                stacks.append(spec.cells_at(scale, algorithm, point, costed))
-                multiplicity.append(copies * parts)
+                for size, times in sizes:
+                    if times:
+                        first = None if size is None else spec.seeds_for(scale, size)
+                        stacks.append(spec.cells_at(scale, algorithm, point, first))
+                        multiplicity.append(copies * times)
         n_stacks = len(spec.algorithms_for(scale)) * points
-        of_seeds = "" if costed is None else f", each as stacks of {len(costed):,} seeds"
+        size_text = f"{q:,}" if r == 0 else f"{q:,}-{q + 1:,}"
+        of_seeds = "" if parts == 1 else f", each as {parts:,} stacks of {size_text} seeds"
         lines.append(
             f"stacks: {n_stacks:,} of {seeds:,} seeds (costed from {len(chosen):,} of the "
             f"{points:,} grid points, evenly spaced{of_seeds})"

@@ -64,7 +64,7 @@ def ablation(
         flat = [c for cfgs in variant_cells.values() for c in cfgs]
         typer.echo(
             f"ablation of {algorithm} (recipe {recipe}) at scale {scale}: "
-            f"{len(variant_cells)} variants x {len(seed_list)} seed{'s' * (len(seed_list) > 1)} = "
+            f"{len(variant_cells)} variants x {len(seed_list)} seed{'s' * (len(seed_list) != 1)} = "
             f"{len(flat)} cells -> {target}",
             err=True,
         )
@@ -128,7 +128,7 @@ def tune(
         False,
         "--overwrite",
         help="Replace a --out file made with another search (otherwise refused before any "
-        "trial runs).",
+        "trial runs); a file of the same search is resumed, not replaced.",
     ),
 ) -> None:
     """Tune every learner with the same Ray Tune search, trials and budget; write the choices.
@@ -141,7 +141,9 @@ def tune(
     and a rerun of the same search keeps the learners already in it (an interrupted search
     resumes); a new search needs another --out, or --overwrite to replace the old file.
     """
-    with user_errors(interrupt_hint="nothing was written; re-run to start the search again"):
+    with user_errors(
+        interrupt_hint="re-run the same command to resume (learners already written are kept)"
+    ):
         from uavsearch import tuning
         from uavsearch.errors import UserInputError
         from uavsearch.learner_config import RECIPES, recipe_settings
@@ -211,6 +213,7 @@ def tune(
             raise UserInputError("out", f"{target} is a folder; give a .toml file")
         if target.is_file():
             old = tuning.read_tuned_file(target, "out")
+            before = old.get("meta", {})
             differ = [
                 k
                 for k in (
@@ -226,16 +229,18 @@ def tune(
                     "grace_episodes",
                     "space",
                 )
-                if old.get("meta", {}).get(k) != meta.get(k)
+                if before.get(k) != meta.get(k)
             ]
             same = not differ
             if not same and not overwrite:
-                verb = "differs" if len(differ) == 1 else "differ"
+                changes = "; ".join(
+                    f"{k} {_short(before.get(k))} in the file, {_short(meta.get(k))} here"
+                    for k in differ
+                )
                 raise UserInputError(
                     "out",
-                    f"{target} holds the settings of another search (its meta {', '.join(differ)} "
-                    f"{verb}); give another --out, or --overwrite to replace it (specs with "
-                    "tuned = true read this file)",
+                    f"{target} holds the settings of another search ({changes}); give another "
+                    "--out, or --overwrite to replace it (specs with tuned = true read this file)",
                 )
             if not same:  # --overwrite: a new search keeps nothing of the old file
                 old = {}
@@ -290,6 +295,12 @@ def tune(
         if not names:
             tuning.write_tuned(target, meta, chosen)
         typer.echo(str(target))
+
+
+def _short(value: object) -> str:
+    """A meta value as the refusal shows it (the search space is long)."""
+    text = "none" if value is None else str(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def register(app: typer.Typer) -> None:

@@ -15,7 +15,7 @@ from typing import Any, get_origin
 import typer
 
 from uavsearch.cli._common import EXIT_INTERRUPTED, check_writable, table_console, user_errors
-from uavsearch.errors import UserInputError
+from uavsearch.errors import UserInputError, did_you_mean
 
 #: Exit status of a run that diverged (not a user-input error, so not 2).
 EXIT_DIVERGED = 1
@@ -349,7 +349,8 @@ def _train_stack(
             )
     except DivergenceError as exc:
         typer.echo(f"error: {exc}", err=True)
-        typer.echo(f"{_written_text(written)}; the others were not", err=True)
+        others = "the others were not" if written else "nothing was written"
+        typer.echo(f"{_written_text(written)}; {others}", err=True)
         raise typer.Exit(code=EXIT_DIVERGED) from None
     except KeyboardInterrupt:
         hint = "rerun the same command to resume" if checkpoint_dir else "the others were not"
@@ -416,7 +417,9 @@ def results_cmd(
                 raise
             raise UserInputError("results", f"{dataset}: {exc.message}") from None
         nothing = not info["cells"] and not info["failed"] and not info["bad_parts"]
-        if nothing and expected is None:  # with --spec, all of its cells are missing
+        # with --spec, a sweep's folder before its first cell finished (empty, or only its
+        # lock and _checkpoints) lists every cell missing; any other folder is a wrong path
+        if nothing and (expected is None or not _started_folder(dataset)):
             raise UserInputError(
                 "dataset", f"{dataset} holds no results (no algorithm=<name>/part-*.parquet)"
             )
@@ -433,6 +436,12 @@ def results_cmd(
             err=True,
         )
         raise typer.Exit(code=EXIT_DAMAGED)
+
+
+def _started_folder(folder: Path) -> bool:
+    """Empty, or holding only what a sweep or train run writes first (``.sweep.lock``,
+    ``_checkpoints``, ``_tune``, ...): a results folder whose cells have not finished yet."""
+    return all(p.name == ".sweep.lock" or p.name.startswith("_") for p in folder.iterdir())
 
 
 def register(app: typer.Typer) -> None:
@@ -562,8 +571,9 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
         if not sep or not name or not text.strip():
             raise UserInputError("set", f"expected FIELD=VALUE, got {item!r}")
         if name not in LearnerConfig.model_fields:
+            hint = did_you_mean(name, LearnerConfig.model_fields)
             allowed = ", ".join(LearnerConfig.model_fields)
-            raise UserInputError("set", f"unknown learner field {name!r}; allowed: {allowed}")
+            raise UserInputError("set", f"unknown learner field {name!r}; {hint}allowed: {allowed}")
         if name in out:
             raise UserInputError("set", f"{name} is given twice")
         value = _setting_value(text.strip())
@@ -680,13 +690,13 @@ class _ProgressBar:
 def _progress_parts(p: Any) -> list[str]:
     """'train u 0.812', 'eval u 0.774', '312 steps/s'; a baseline (which never trains, nor
     steps a training env) shows its evaluation only."""
+    from uavsearch.train import BASELINES
+
     short = "u" if p.metric == "avg_uncertainty" else "return"
-    parts = [f"train {short} {_fmt(p.last_train)}", f"eval {short} {_fmt(p.last_eval)}"]
-    if p.steps_per_s > 0:
-        parts.append(f"{p.steps_per_s:.0f} steps/s")
-    elif math.isnan(p.last_train):
-        parts = parts[1:]
-    return parts
+    evaluation = f"eval {short} {_fmt(p.last_eval)}"
+    if p.algorithm in BASELINES:
+        return [evaluation]
+    return [f"train {short} {_fmt(p.last_train)}", evaluation, f"{p.steps_per_s:.0f} steps/s"]
 
 
 def _strict_json(obj: Any) -> Any:

@@ -8,6 +8,9 @@ from typing import Any
 from uavsearch.config import ScenarioConfig
 from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv, StepResult
 
+#: parallel_env's own keywords (the others are ScenarioConfig fields)
+_ENV_KEYWORDS = ("preset", "render_mode", "scenario", "codec", "observation")
+
 
 def parallel_env(**scenario_overrides: Any):
     """PettingZoo ``ParallelEnv`` (B = 1) for ``ScenarioConfig.from_preset(**overrides)``;
@@ -16,6 +19,17 @@ def parallel_env(**scenario_overrides: Any):
     "egocentric" | "sectors") are also accepted."""
     from uavsearch.env.parallel import SearchParallelEnv
 
+    allowed = [*_ENV_KEYWORDS, *ScenarioConfig.model_fields]
+    for name in scenario_overrides:
+        if name not in allowed:  # before ScenarioConfig's error, which lists its fields only
+            from uavsearch.errors import UserInputError, did_you_mean
+
+            raise UserInputError(
+                name,
+                f"unknown keyword; {did_you_mean(name, allowed)}allowed: "
+                f"{', '.join(_ENV_KEYWORDS)} or a ScenarioConfig field "
+                "(uavsearch.config.ScenarioConfig.model_fields)",
+            )
     render_mode = scenario_overrides.pop("render_mode", None)
     scenario = scenario_overrides.pop("scenario", None)
     codec = scenario_overrides.pop("codec", "landed")
