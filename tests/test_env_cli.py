@@ -109,6 +109,11 @@ def test_bound_honours_the_mission_time():
     )
     assert result.exit_code == 0, result.output
     assert "4.0960e-02" in result.output  # 90 straight slots: (40 * 0.4^3 + 60 * 0.4^4) / 100
+    # the header names the slots the bound used (it printed slots=180 for any T)
+    assert "slots=90" in result.output and "cap binds" not in result.output
+    result = runner.invoke(app, ["bound", "--pairs", "1", "--detection-accuracy", "0.5",
+                                 "--mission-time-s", "0.3", "--mean-slot-s", "0.1"])  # fmt: skip
+    assert "slots=3" in result.output and "9.8500e-01" in result.output  # 0.3 / 0.1 = 2.999...
 
 
 def test_simulate_greedy_local():

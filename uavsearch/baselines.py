@@ -311,6 +311,19 @@ def _check_int(name: str, value: object, low: int, high: int | None = None) -> i
     return int(value)
 
 
+def bound_slots(
+    mean_slot_s: float | None = None, mission_time_s: float = 240.0, max_slots: int = 180
+) -> int:
+    """N = min(max_slots, floor(T / t)) of :func:`uncertainty_lower_bound` (t = ``mean_slot_s``,
+    ``None``: one straight move, ``STRAIGHT_MOVE_S``)."""
+    mission = _check_number("mission_time_s", mission_time_s, 0.0, math.inf, closed=False)
+    max_slots = _check_int("max_slots", max_slots, 1)
+    slot = STRAIGHT_MOVE_S
+    if mean_slot_s is not None:
+        slot = _check_number("mean_slot_s", mean_slot_s, 0.0, math.inf, closed=False)
+    return min(max_slots, math.floor(mission / slot + 1e-9))
+
+
 def uncertainty_lower_bound(
     pairs: int,
     detection_accuracy: float,
@@ -334,10 +347,7 @@ def uncertainty_lower_bound(
     mission = _check_number("mission_time_s", mission_time_s, 0.0, math.inf, closed=False)
     cells = _check_int("cells", cells, 1)
     max_slots = _check_int("max_slots", max_slots, 1)
-    slot = STRAIGHT_MOVE_S
-    if mean_slot_s is not None:
-        slot = _check_number("mean_slot_s", mean_slot_s, 0.0, math.inf, closed=False)
-    slots = min(max_slots, math.floor(mission / slot + 1e-9))
+    slots = bound_slots(mean_slot_s, mission, max_slots)
     q = 1.0 - rho
     if not joint_detection:
         q = q * q

@@ -84,7 +84,7 @@ def bound_cmd(
 ) -> None:
     """Print the analytic lower bound on the final average uncertainty (env_model §5)."""
     with user_errors():
-        from uavsearch.baselines import tight_lower_bound, uncertainty_lower_bound
+        from uavsearch.baselines import bound_slots, tight_lower_bound, uncertainty_lower_bound
         from uavsearch.config import ScenarioConfig
 
         # the same ranges as every other command (pairs 1..6, accuracy in (0, 1), ...)
@@ -104,14 +104,14 @@ def bound_cmd(
         slot_text = (
             f"{mean_slot_s:g}"
             if mean_slot_s is not None
-            else "none (one straight move per slot, zero delay: the 180-slot cap binds)"
+            else "none (one straight move of 4/3 s per slot, zero delay)"
         )
         cap = scenario.max_slots
-        slots = cap if mean_slot_s is None else min(cap, math.floor(mission_time_s / mean_slot_s))
+        slots = bound_slots(mean_slot_s, mission_time_s, cap)  # the bound's own count
         typer.echo(
             f"pairs={pairs} detection_accuracy={detection_accuracy} "
             f"mission_time_s={mission_time_s:g} mean_slot_s={slot_text} slots={slots}"
-            + (f" (the {cap}-slot cap binds)" if mean_slot_s is not None and slots == cap else "")
+            + (f" (the {cap}-slot cap binds)" if slots == cap else "")
         )
         typer.echo(f"lower bound on average uncertainty (A, joint detection): {joint:.4e}")
         typer.echo(f"lower bound, two independent detections (B): {two:.4e}")
