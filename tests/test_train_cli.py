@@ -379,6 +379,24 @@ def test_an_interrupted_stack_says_which_seeds_were_written(tmp_path: Path, monk
     )
 
 
+@pytest.mark.parametrize("inside", ["", "ck", "ck/deeper"])
+def test_a_checkpoint_folder_inside_the_results_is_refused(tmp_path: Path, inside: str):
+    """Its checkpoint.pt files broke pd.read_parquet(results) (README's loading line)."""
+    res = tmp_path / "res"
+    out = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--results", str(res),
+                 "--checkpoint", str(res / inside))  # fmt: skip
+    assert out.exit_code == 2 and "error: --checkpoint: " in out.output, out.output
+    assert "inside the results folder" in out.output and not res.exists()
+
+
+def test_a_checkpoint_folder_under_an_underscore_name_in_the_results_is_fine(tmp_path: Path):
+    res = tmp_path / "res"
+    out = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--episodes", "1", "--quiet",
+                 "--results", str(res), "--checkpoint", str(res / "_checkpoints"))  # fmt: skip
+    assert out.exit_code == 0, out.output
+    assert len(pd.read_parquet(res)) > 0  # Parquet readers skip _checkpoints
+
+
 def test_seed_and_seeds_together_are_refused(tmp_path: Path):
     res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seed", "1", "--seeds", "0-2",
                  "--results", str(tmp_path / "r"))  # fmt: skip

@@ -169,6 +169,7 @@ def train(
         check_writable(results_dir, "results")
         if checkpoint_dir is not None:
             check_writable(checkpoint_dir, "checkpoint")
+            _check_checkpoint_outside(checkpoint_dir, results_dir)
         folders = checkpoint_folders(checkpoint_dir, cfgs)  # a damaged checkpoint: refused here
         if not overwrite:  # as a sweep does: a finished cell is not retrained (nor replaced)
             kept = _skip_finished(cfgs, results_dir)
@@ -221,6 +222,23 @@ def train(
             meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
             part = results.write_cell(results_dir, result, meta)
             typer.echo(_run_summary(result, part))
+
+
+def _check_checkpoint_outside(checkpoint_dir: Path, results_dir: Path) -> None:
+    """A checkpoint folder inside the dataset would put checkpoint.pt files where
+    ``pd.read_parquet(results)`` reads every file; a folder whose name starts with ``_`` (as a
+    sweep's ``_checkpoints``) is skipped by Parquet readers, so it may."""
+    ck, res = checkpoint_dir.expanduser().resolve(), results_dir.expanduser().resolve()
+    if ck != res and res not in ck.parents:
+        return
+    inside = ck.relative_to(res).parts
+    if not inside or not inside[0].startswith("_"):
+        raise UserInputError(
+            "checkpoint",
+            f"{checkpoint_dir} is inside the results folder {results_dir}, where Parquet "
+            f"readers would read its checkpoint files; use e.g. {results_dir / '_checkpoints'}"
+            " (a name starting with _ is skipped) or a folder elsewhere",
+        )
 
 
 def checkpoint_folders(checkpoint_dir: Path | None, cfgs: list[Any]) -> list[Path | None]:
