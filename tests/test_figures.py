@@ -813,6 +813,14 @@ def test_reproduce_dry_run_checks_what_the_run_checks(tmp_path):
     assert not (tmp_path / "r").exists() and a_file.read_text() == ""
 
 
+def test_reproduce_dry_run_refuses_outputs_of_another_dataset_as_the_run_does():
+    """`reproduce accuracy --scale smoke --dry-run` passed although the run is refused: the
+    checkout's figures/ were made from results/quick at scale quick."""
+    result = _cli(["reproduce", "accuracy", "--scale", "smoke", "--dry-run"])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("error: --out: ") and "at scale quick" in result.output
+
+
 def test_reproduce_from_another_folder_uses_the_checkouts_results(tmp_path, monkeypatch):
     """Run from a folder without sweeps/, reproduce finds the checkout's specs and, with them,
     its results folder (a relative results/<scale> there would retrain everything)."""

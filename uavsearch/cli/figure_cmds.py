@@ -271,14 +271,7 @@ def run_reproduce(
     _, figure_names, with_claims = _PLAN[target]
     results.check_writable(results_dir, "results")
     results.check_writable(out_dir, "out")
-    outputs = [*figure_names, *(["claims"] if with_claims else []), "reproduce_timing"]
-    planned: dict[str, dict[str, str | Path]] = {
-        name: {"": spec_files["convergence" if name == "trajectory" else name]}
-        for name in figure_names
-    }
-    if with_claims:
-        planned["claims"] = dict(spec_files)
-    figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite, specs=planned)
+    _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
     revision = figures.code_revision([out_dir, results_dir])  # before this call writes anything
     from uavsearch.sweep import run_cells
 
@@ -461,7 +454,9 @@ def reproduce(
             results.check_writable(target_dir, "results")
             results.check_writable(out_dir, "out")
             split = backend == "ray" and sweep.resolve_device(device, backend, address) == "cpu"
-            _reproduce_dry_run(target, scale, target_dir, sweeps_dir, nodes, split)
+            _reproduce_dry_run(
+                target, scale, target_dir, sweeps_dir, nodes, split, out_dir, overwrite
+            )
             return
         record = run_reproduce(
             target,
@@ -501,6 +496,29 @@ def reproduce(
         raise typer.Exit(code=EXIT_INCOMPLETE)
 
 
+def _check_outputs(
+    target: str,
+    scale: str,
+    results_dir: Path,
+    out_dir: Path,
+    spec_files: dict[str, Path],
+    overwrite: bool,
+) -> None:
+    """Refuse outputs in ``out_dir`` made from another dataset, scale or spec (before any
+    work, in a dry run too: a dry run that passes, runs)."""
+    from uavsearch import figures
+
+    _, figure_names, with_claims = _PLAN[target]
+    outputs = [*figure_names, *(["claims"] if with_claims else []), "reproduce_timing"]
+    planned: dict[str, dict[str, str | Path]] = {
+        name: {"": spec_files["convergence" if name == "trajectory" else name]}
+        for name in figure_names
+    }
+    if with_claims:
+        planned["claims"] = dict(spec_files)
+    figures.check_overwrite(out_dir, outputs, results_dir, scale, overwrite, specs=planned)
+
+
 def _reproduce_dry_run(
     target: str,
     scale: str,
@@ -508,6 +526,8 @@ def _reproduce_dry_run(
     sweeps_dir: Path | None,
     nodes: int,
     split: bool = True,
+    out_dir: Path | None = None,
+    overwrite: bool = False,
 ) -> None:
     from uavsearch import cost
     from uavsearch.sweep import cells_dry_run_lines
@@ -515,6 +535,8 @@ def _reproduce_dry_run(
     if nodes < 1:
         raise UserInputError("nodes", f"must be >= 1, got {nodes}")
     cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
+    if out_dir is not None:
+        _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
     specs = ", ".join(str(path) for path in spec_files.values())
     typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
     cores = cost.available_cores()
