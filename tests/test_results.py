@@ -170,6 +170,8 @@ def test_include_selects_cells(tmp_path: Path):
     results.write_cell(tmp_path, b)
     df = results.load(tmp_path, include=[b.config.cell_id()])
     assert set(df["seed"]) == {1}
+    # one id as a string (it was read character by character: "none of the included cells")
+    assert results.load(tmp_path, include=b.config.cell_id()).equals(df)
     with pytest.raises(ResultsError, match="none of the included"):
         results.load(tmp_path, include=["0" * 16])
 

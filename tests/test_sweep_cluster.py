@@ -5,6 +5,7 @@ fill the cluster's two trial slots and places the halves on both nodes."""
 from __future__ import annotations
 
 import secrets
+import socket
 import subprocess
 import sys
 import time
@@ -105,6 +106,7 @@ def test_stacks_are_placed_on_both_nodes_of_a_two_node_cluster(tmp_path):
     metas = [results.read_metadata(p)["cell_meta"] for p in parts]
     assert len(parts) == 4
     assert len({m["ray_node_id"] for m in metas}) == 2, metas  # trials ran on both nodes
+    assert {m["host"] for m in metas} == {socket.gethostname()}  # both nodes on this machine
     stacks = {tuple(m["stack_seeds"]): set() for m in metas}
     for m in metas:
         stacks[tuple(m["stack_seeds"])].add(m["ray_node_id"])

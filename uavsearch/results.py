@@ -475,7 +475,7 @@ def load(
     """Load and validate every episode part of a results folder into one table.
 
     Columns are ``EPISODE_SCHEMA`` in order (``algorithm`` a plain string). ``include``: only
-    these cell ids. A path that is not a folder, holds no parts, or holds a corrupt, foreign or
+    these cell ids (one id may be given as a string). A path that is not a folder, holds no parts, or holds a corrupt, foreign or
     other-schema-version part raises :class:`ResultsError` naming the file; with
     ``strict=False`` bad parts are skipped with a warning (an empty selection still raises).
     """
@@ -485,7 +485,7 @@ def load(
         raise ResultsError(
             str(root), "no episode parts (algorithm=<name>/part-<cell_id>.parquet) found"
         )
-    wanted = None if include is None else set(include)
+    wanted = None if include is None else {include} if isinstance(include, str) else set(include)
     frames = []
     for cell_id, part in parts:
         if wanted is not None and cell_id not in wanted:

@@ -611,7 +611,8 @@ def _tune_trainable(config: dict[str, Any], jobs: dict[str, list[str]], settings
         settings["results_dir"],
         int(settings["cpus"]),
         report=tune.report,
-        cell_meta={"launch": settings["launch"], "ray_node_id": node},
+        # the node id means nothing once the cluster is gone: the host name does
+        cell_meta={"launch": settings["launch"], "ray_node_id": node, "host": socket.gethostname()},
     )
     tune.report({"stack_wall_s": out["stack_wall_s"], "cells_written": len(out["cells"])})
 
