@@ -218,8 +218,11 @@ def test_checkpoint_and_resume_through_the_cli(tmp_path: Path):
             "--results", str(out), "--checkpoint", str(ckpt), "--quiet"]  # fmt: skip
     assert invoke(*args).exit_code == 0
     first = results.load(out)
+    (part,) = out.glob("algorithm=*/part-*.parquet")
+    assert results.read_metadata(part)["cell_meta"]["resumed_from"] is None
     again = invoke(*args, "--overwrite")  # the finished checkpoint: same rows, no recompute
     assert again.exit_code == 0 and "resumed after 3 episodes" in again.output
+    assert results.read_metadata(part)["cell_meta"]["resumed_from"] == 3  # as a sweep records
     second = results.load(out)
     assert len(second) == len(first)
     assert second.drop(columns="wall_s").equals(first.drop(columns="wall_s"))

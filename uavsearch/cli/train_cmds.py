@@ -220,6 +220,7 @@ def train(
                 typer.echo(f"interrupted; {hint}", err=True)
                 raise typer.Exit(code=EXIT_INTERRUPTED) from None
             meta = {"command": "uavsearch train", "device": ran_on, "torch_threads": threads}
+            meta["resumed_from"] = result.resumed_from  # as a sweep's parts record it
             part = results.write_cell(results_dir, result, meta)
             typer.echo(_run_summary(result, part))
 
@@ -351,7 +352,9 @@ def _train_stack(
     }
 
     def on_seed_done(result: Any) -> None:
-        part = results.write_cell(results_dir, result, meta)
+        part = results.write_cell(
+            results_dir, result, {**meta, "resumed_from": result.resumed_from}
+        )
         written.append(result.config.seed)
         typer.echo(
             f"seed {result.config.seed}: " + _run_summary(result, part).replace("\n", "\n  ")
