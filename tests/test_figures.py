@@ -942,3 +942,8 @@ def test_sweep_caption_gives_many_final_episodes_as_a_range(tmp_path, spec_cells
     data["train_episodes_done"] = [240, 251, 263, 2276]
     caption = figures.caption_for(data)
     assert "after 240-2276 (each run's last evaluation) training episodes" in caption
+
+
+def test_env_step_ticks_read_as_numbers_below_a_thousand():
+    labels = [figures._steps_label(v) for v in (0, 2, 500, 1000, 2500, 12500)]
+    assert labels == ["0", "2", "500", "1k", "2.5k", "12.5k"]  # smoke runs showed "0.002k"

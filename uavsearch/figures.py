@@ -1059,11 +1059,18 @@ def draw_convergence(data: dict[str, Any], caption: str) -> Figure:
     steps = data.get("x_axis") == "train_env_steps"
     ax.set_xlabel("training env steps" if steps else "training episodes completed")
     if steps:  # 17500 and 20000 side by side overlap
-        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if v else "0"))
+        ax.xaxis.set_major_formatter(FuncFormatter(_steps_label))
     ax.set_ylabel("average uncertainty (eval)")
     ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, fontsize=6.5)
     ax.set_title("convergence: average uncertainty during training (Fig. 2)", fontsize=9)
     return fig
+
+
+def _steps_label(value: float, _position: Any = None) -> str:
+    """Env-step ticks: 0, 500, 2k, 12.5k (below 1,000 as they are: '0.001k' read badly)."""
+    if not value:
+        return "0"
+    return f"{value:g}" if abs(value) < 1000 else f"{value / 1000:g}k"
 
 
 def draw_trajectory(data: dict[str, Any], caption: str) -> Figure:
