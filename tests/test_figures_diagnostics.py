@@ -65,6 +65,11 @@ def test_diagnostics_needs_a_selection_and_one_learner(smoke, tmp_path):
     greedy = figures.render_diagnostics(root, tmp_path / "d", cell_ids=cells["greedy"])
     assert greedy.data["algorithms"] == ["greedy"]  # baselines have diagnostics too (no Q)
     assert all(v != v for v in greedy.data["columns"]["q_t0"])  # NaN: no critic
+    drawn = figures.draw_diagnostics(greedy.data, "c")  # panels (a) and (e) say why they are empty
+    notes = [t.get_text() for ax in drawn.axes for t in ax.texts]
+    assert notes.count("not defined here\n(no learned policy or critic)") == 2
+    learned = figures.draw_diagnostics(fig.data, "c")
+    assert not [t for ax in learned.axes for t in ax.texts]
     with pytest.raises(ResultsError, match="holds no finished cell 0123456789abcdef"):
         figures.render_diagnostics(root, tmp_path / "f", cell_ids=["0123456789abcdef"])
     res = CliRunner().invoke(app, ["figure", "diagnostics", "--results", str(root), "--out",

@@ -1655,6 +1655,16 @@ def draw_diagnostics(data: dict[str, Any], caption: str) -> Figure:
         a.tick_params(labelsize=6)
         if a is not axes[1]:
             a.set_xlabel("training episodes completed", fontsize=7)
+    # a baseline has no actor (saturation) nor critic (Q): say so instead of an empty panel
+    for a, names in ((axes[0], [f"saturated_share_d{d}" for d in range(7)]),
+                     (axes[4], ["q_t0"])):  # fmt: skip
+        if not any(np.isfinite(col[name]).any() for name in names):
+            legend = a.get_legend()
+            if legend is not None:
+                legend.remove()
+            a.text(0.5, 0.5, "not defined here\n(no learned policy or critic)", ha="center",
+                   va="center", fontsize=7, color="gray", transform=a.transAxes)  # fmt: skip
+            a.set_xlim(axes[2].get_xlim())  # the episodes of the other panels
     return fig
 
 
@@ -1733,7 +1743,8 @@ def render_diagnostics(
         data = diagnostics_data(diagnostics)
         caption = (
             f"{DIAGNOSTICS_TEXT} Algorithm {', '.join(data['algorithms'])}; "
-            f"{len(data['cells'])} cells, seeds {data['seeds']}; {results_dir}, scale {scale}."
+            f"{len(data['cells'])} cell{'s' * (len(data['cells']) != 1)}, seeds {data['seeds']}; "
+            f"{results_dir}, scale {scale}."
         )
         fig = draw_diagnostics(data, caption)
         blobs = _to_bytes(fig)
