@@ -813,12 +813,15 @@ def test_reproduce_dry_run_checks_what_the_run_checks(tmp_path):
     assert not (tmp_path / "r").exists() and a_file.read_text() == ""
 
 
-def test_reproduce_dry_run_refuses_outputs_of_another_dataset_as_the_run_does():
-    """`reproduce accuracy --scale smoke --dry-run` passed although the run is refused: the
-    checkout's figures/ were made from results/quick at scale quick."""
+def test_reproduce_dry_run_warns_that_the_run_would_refuse_its_outputs():
+    """`reproduce accuracy --scale smoke --dry-run` said nothing although the run is refused:
+    the checkout's figures/ were made from results/quick at scale quick. The estimate is still
+    printed (what a dry run is asked for), then the warning."""
     result = _cli(["reproduce", "accuracy", "--scale", "smoke", "--dry-run"])
-    assert result.exit_code == 2, result.output
-    assert result.output.startswith("error: --out: ") and "at scale quick" in result.output
+    assert result.exit_code == 0, result.output
+    assert "estimated wall time" in result.output
+    assert "warning: the run itself would be refused: --out: " in result.output
+    assert "at scale quick" in result.output
 
 
 def test_reproduce_from_another_folder_uses_the_checkouts_results(tmp_path, monkeypatch):

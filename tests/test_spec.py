@@ -309,6 +309,12 @@ BAD_SPECS = [
         "grid",
         ["unknown axis 'algorithms'", "key of the section above", "before [grid]"],
     ),
+    (  # a scalar under a scale's grid: it was "Input should be a valid list, got 0.3"
+        "misspelt axis with a scalar in a scale's grid",
+        TINY + "[scales.smoke.grid]\ndetection_acuracy = 0.3\n",
+        "scales.smoke.grid",
+        ["unknown axis 'detection_acuracy'", "did you mean 'detection_accuracy'"],
+    ),
     (
         "seeds below a scale's [grid]",
         TINY + "[scales.smoke.grid]\ndetection_accuracy = [0.3]\nseeds = 4\n",

@@ -313,6 +313,13 @@ def test_results_against_a_spec_lists_missing_cells(tmp_path: Path):
     assert res.exit_code == 0, res.output
     assert f"expected: {len(cells)}   missing: {len(cells)}" in res.output
     assert "algorithm" not in res.output.splitlines()[0]  # no empty table
+    # parts moved to _damaged/ leave an empty algorithm= folder; a part being written is a
+    # hidden .tmp file there
+    (started / "_damaged").mkdir()
+    (started / "algorithm=greedy").mkdir()
+    (started / "algorithm=greedy" / ".part-x.parquet.tmp").write_text("")
+    res = invoke("results", "--results", str(started), "--spec", str(spec), "--scale", "smoke")
+    assert res.exit_code == 0 and f"missing: {len(cells)}" in res.output, res.output
     (started / "notes.txt").write_text("x")  # any other folder is a wrong path
     res = invoke("results", "--results", str(started), "--spec", str(spec), "--scale", "smoke")
     assert res.exit_code == 2 and "holds no results" in res.output

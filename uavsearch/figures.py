@@ -1657,7 +1657,7 @@ def draw_diagnostics(data: dict[str, Any], caption: str) -> Figure:
             a.set_xlabel("training episodes completed", fontsize=7)
     # a baseline has no actor (saturation) nor critic (Q): say so instead of an empty panel
     for a, names in ((axes[0], [f"saturated_share_d{d}" for d in range(7)]),
-                     (axes[4], ["q_t0"])):  # fmt: skip
+                     (axes[4], ["q_t0", "mc_return_t0"])):  # fmt: skip
         if not any(np.isfinite(col[name]).any() for name in names):
             legend = a.get_legend()
             if legend is not None:

@@ -475,8 +475,9 @@ def load(
     """Load and validate every episode part of a results folder into one table.
 
     Columns are ``EPISODE_SCHEMA`` in order (``algorithm`` a plain string). ``include``: only
-    these cell ids (one id may be given as a string). A path that is not a folder, holds no parts, or holds a corrupt, foreign or
-    other-schema-version part raises :class:`ResultsError` naming the file; with
+    these cell ids (one id may be given as a string). A path that is not a folder, holds no
+    parts, or holds a corrupt, foreign or other-schema-version part raises
+    :class:`ResultsError` naming the file; with
     ``strict=False`` bad parts are skipped with a warning (an empty selection still raises).
     """
     root = _dataset_root(path)

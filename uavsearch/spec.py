@@ -108,6 +108,13 @@ class ScaleSection(BaseModel):
 _MISPLACED = "is a key of the section above"
 
 
+def _numbers(value: Any) -> bool:
+    """A list of (non-bool) numbers: what an axis holds."""
+    return isinstance(value, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in value
+    )
+
+
 def _check_axis_names(grid: Any, section_keys: set[str], unknown: bool = True) -> Any:
     """Axis names first, before their values' types: a key of the section written below its
     ``[grid]`` table (TOML puts it in the table) is named as such, not as a bad axis value;
@@ -117,14 +124,14 @@ def _check_axis_names(grid: Any, section_keys: set[str], unknown: bool = True) -
     for axis in grid:
         if axis in AXES:
             continue
-        message = f"unknown axis {axis!r}; allowed axes: {', '.join(AXES)}"
+        message = f"unknown axis {axis!r}; {did_you_mean(axis, [*AXES, *section_keys])}allowed axes: {', '.join(AXES)}"
         if axis in section_keys:
             message += (
                 f" ({axis!r} {_MISPLACED}: TOML reads every key after a [table] header into "
                 "that table, so write it before [grid])"
             )
-        elif not unknown:
-            continue
+        elif not unknown and _numbers(grid[axis]):
+            continue  # a list of numbers: named against the spec's own axes later
         raise ValueError(message)
     return grid
 

@@ -77,8 +77,8 @@ def bound_cmd(
     pairs: int = typer.Option(4, help="Number of UAV-GV pairs (1..6)."),
     mean_slot_s: float | None = typer.Option(
         None,
-        help="Mean slot length [s]; default: none, one straight move per slot and zero delay "
-        "(the 180-slot cap binds), plus the tight bound.",
+        help="Mean slot length [s]; default: none, one straight move (4/3 s) per slot and zero "
+        "delay (at the paper's 240 s the 180-slot cap binds), plus the tight bound.",
     ),
     mission_time_s: float = typer.Option(240.0, help="Mission time [s], finite and > 0."),
 ) -> None:
@@ -97,16 +97,23 @@ def bound_cmd(
         if mean_slot_s is not None and not (mean_slot_s > 0 and math.isfinite(mean_slot_s)):
             raise UserInputError("mean_slot_s", f"must be a finite number > 0, got {mean_slot_s}")
 
-        joint = uncertainty_lower_bound(pairs, detection_accuracy, mean_slot_s, mission_time_s)
+        cap = scenario.max_slots
+        joint = uncertainty_lower_bound(
+            pairs, detection_accuracy, mean_slot_s, mission_time_s, max_slots=cap
+        )
         two = uncertainty_lower_bound(
-            pairs, detection_accuracy, mean_slot_s, mission_time_s, joint_detection=False
+            pairs,
+            detection_accuracy,
+            mean_slot_s,
+            mission_time_s,
+            joint_detection=False,
+            max_slots=cap,
         )
         slot_text = (
             f"{mean_slot_s:g}"
             if mean_slot_s is not None
             else "none (one straight move of 4/3 s per slot, zero delay)"
         )
-        cap = scenario.max_slots
         slots = bound_slots(mean_slot_s, mission_time_s, cap)  # the bound's own count
         typer.echo(
             f"pairs={pairs} detection_accuracy={detection_accuracy} "

@@ -505,7 +505,7 @@ def _check_outputs(
     overwrite: bool,
 ) -> None:
     """Refuse outputs in ``out_dir`` made from another dataset, scale or spec (before any
-    work, in a dry run too: a dry run that passes, runs)."""
+    work; a dry run prints the estimate, then warns that the run would be refused)."""
     from uavsearch import figures
 
     _, figure_names, with_claims = _PLAN[target]
@@ -535,8 +535,12 @@ def _reproduce_dry_run(
     if nodes < 1:
         raise UserInputError("nodes", f"must be >= 1, got {nodes}")
     cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
+    refusal = None  # the run would refuse --out: said after the estimate, which is still asked
     if out_dir is not None:
-        _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
+        try:
+            _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
+        except UserInputError as exc:
+            refusal = exc
     specs = ", ".join(str(path) for path in spec_files.values())
     typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
     cores = cost.available_cores()
@@ -545,6 +549,11 @@ def _reproduce_dry_run(
     typer.echo(
         "(rendering the figures and claims once the cells are trained is not counted: seconds)"
     )
+    if refusal is not None:
+        typer.echo(
+            f"warning: the run itself would be refused: --{refusal.field}: {refusal.message}",
+            err=True,
+        )
 
 
 def register(app: typer.Typer) -> None:

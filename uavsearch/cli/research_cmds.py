@@ -233,10 +233,7 @@ def tune(
             ]
             same = not differ
             if not same and not overwrite:
-                changes = "; ".join(
-                    f"{k} {_short(before.get(k))} in the file, {_short(meta.get(k))} here"
-                    for k in differ
-                )
+                changes = "; ".join(_change(k, before.get(k), meta.get(k)) for k in differ)
                 raise UserInputError(
                     "out",
                     f"{target} holds the settings of another search ({changes}); give another "
@@ -297,10 +294,18 @@ def tune(
         typer.echo(str(target))
 
 
-def _short(value: object) -> str:
-    """A meta value as the refusal shows it (the search space is long)."""
-    text = "none" if value is None else str(value)
-    return text if len(text) <= 40 else text[:37] + "..."
+def _change(key: str, old: object, new: object) -> str:
+    """``trials 1 in the file, 2 here``; for the search space, the settings whose ranges
+    differ (the whole space is long)."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        keys = sorted(k for k in {*old, *new} if old.get(k) != new.get(k))
+        return f"{key}: the ranges of {', '.join(keys)} differ"
+
+    def short(value: object) -> str:
+        text = "none" if value is None else str(value)
+        return text if len(text) <= 40 else text[:37] + "..."
+
+    return f"{key} {short(old)} in the file, {short(new)} here"
 
 
 def register(app: typer.Typer) -> None:

@@ -228,12 +228,12 @@ def train(
 def _check_checkpoint_outside(checkpoint_dir: Path, results_dir: Path) -> None:
     """A checkpoint folder inside the dataset would put checkpoint.pt files where
     ``pd.read_parquet(results)`` reads every file; a folder whose name starts with ``_`` (as a
-    sweep's ``_checkpoints``) is skipped by Parquet readers, so it may."""
+    sweep's ``_checkpoints``) or ``.`` is skipped by Parquet readers, so it may."""
     ck, res = checkpoint_dir.expanduser().resolve(), results_dir.expanduser().resolve()
     if ck != res and res not in ck.parents:
         return
     inside = ck.relative_to(res).parts
-    if not inside or not inside[0].startswith("_"):
+    if not inside or not inside[0].startswith(("_", ".")):
         raise UserInputError(
             "checkpoint",
             f"{checkpoint_dir} is inside the results folder {results_dir}, where Parquet "
@@ -460,9 +460,16 @@ def results_cmd(
 
 
 def _started_folder(folder: Path) -> bool:
-    """Empty, or holding only what a sweep or train run writes first (``.sweep.lock``,
-    ``_checkpoints``, ``_tune``, ...): a results folder whose cells have not finished yet."""
-    return all(p.name == ".sweep.lock" or p.name.startswith("_") for p in folder.iterdir())
+    """Empty, or holding only what a sweep or train run writes before a cell is finished
+    (``.sweep.lock``, ``_checkpoints``, ``_tune``, ``_damaged``, hidden files, ``algorithm=``
+    folders without a part, e.g. a part being written): its cells have not finished yet."""
+
+    def unfinished(p: Path) -> bool:
+        if p.name.startswith((".", "_")):
+            return True
+        return p.is_dir() and p.name.startswith("algorithm=") and not any(p.glob("part-*"))
+
+    return all(unfinished(p) for p in folder.iterdir())
 
 
 def register(app: typer.Typer) -> None:

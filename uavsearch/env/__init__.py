@@ -28,7 +28,7 @@ def parallel_env(**scenario_overrides: Any):
                 name,
                 f"unknown keyword; {did_you_mean(name, allowed)}allowed: "
                 f"{', '.join(_ENV_KEYWORDS)} or a ScenarioConfig field "
-                "(uavsearch.config.ScenarioConfig.model_fields)",
+                f"({', '.join(ScenarioConfig.model_fields)})",
             )
     render_mode = scenario_overrides.pop("render_mode", None)
     scenario = scenario_overrides.pop("scenario", None)
