@@ -97,6 +97,8 @@ CASES = [
     ("reproduce on a cluster, serially", "reproduce accuracy --backend serial --address auto"),
     ("unknown ablation device", "ablation --algo ma_td3 --device tpu"),
     ("no connect time, dry run", "sweep missing.toml --connect-timeout 0 --dry-run"),
+    ("cluster size without a dry run", "sweep missing.toml --nodes 8"),
+    ("cluster size without a dry run", "reproduce accuracy --nodes 8 --results res --out figs"),
     ("unknown reproduce target", "reproduce everything --results res --out figs"),
     ("unknown scale", "reproduce accuracy --scale huge --results res --out figs"),
 ]

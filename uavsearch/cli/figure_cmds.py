@@ -18,6 +18,7 @@ from typing import Any
 import typer
 
 from uavsearch.cli._common import DEVICE_HELP, table_console, user_errors
+from uavsearch.cli.sweep_cmds import DRY_RUN_NODES
 from uavsearch.errors import ResultsError, UserInputError
 
 #: Exit status when something ran but cells failed, were missing, or a figure could not render.
@@ -434,7 +435,9 @@ def reproduce(
         help="Print the cells of all the target's sweeps (shared cells once), the stacks and "
         "the estimated wall time; run and write nothing.",
     ),
-    nodes: int = typer.Option(4, "--nodes", help="Cluster size for the dry run's N-node estimate."),
+    nodes: int | None = typer.Option(
+        None, "--nodes", help="Cluster size for the dry run's N-node estimate (default 4)."
+    ),
 ) -> None:
     """Run the sweeps of TARGET once (resumable, shared cells once), then every figure + claims.
 
@@ -448,6 +451,8 @@ def reproduce(
         root = figures.default_project_root()
         target_dir = results_dir if results_dir is not None else root / "results" / scale
         out_dir = out_dir if out_dir is not None else root / "figures"
+        if nodes is not None and not dry_run:  # it would be silently ignored
+            raise UserInputError("nodes", "applies to --dry-run only (the estimate's cluster size)")
         if dry_run:  # the real run's checks first: a dry run that passes, runs
             from uavsearch import results
 
@@ -455,7 +460,14 @@ def reproduce(
             results.check_writable(out_dir, "out")
             split = backend == "ray" and sweep.resolve_device(device, backend, address) == "cpu"
             _reproduce_dry_run(
-                target, scale, target_dir, sweeps_dir, nodes, split, out_dir, overwrite
+                target,
+                scale,
+                target_dir,
+                sweeps_dir,
+                DRY_RUN_NODES if nodes is None else nodes,
+                split,
+                out_dir,
+                overwrite,
             )
             return
         record = run_reproduce(

@@ -58,7 +58,9 @@ def sweep(
         "--dry-run",
         help="Print the cells, the stacks and the estimated wall time; run and write nothing.",
     ),
-    nodes: int = typer.Option(4, "--nodes", help="Cluster size for the dry run's N-node estimate."),
+    nodes: int | None = typer.Option(
+        None, "--nodes", help="Cluster size for the dry run's N-node estimate (default 4)."
+    ),
     quiet: bool = typer.Option(False, "--quiet", help="No per-cell progress lines."),
 ) -> None:
     """Run every cell of SPEC_FILE at --scale that the results folder does not hold yet.
@@ -83,6 +85,9 @@ def sweep(
         device = sweep_module.resolve_device(device, backend, address)
         if max_cells < 1:
             raise _bad("max_cells", f"must be >= 1, got {max_cells}")
+        if nodes is not None and not dry_run:  # it would be silently ignored
+            raise _bad("nodes", "applies to --dry-run only (the estimate's cluster size)")
+        nodes = DRY_RUN_NODES if nodes is None else nodes
         if nodes < 1:
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
@@ -123,6 +128,10 @@ def sweep(
     typer.echo(summary.format())
     if not summary.ok:
         raise typer.Exit(code=EXIT_INCOMPLETE)
+
+
+#: the dry run's N-node estimate without --nodes
+DRY_RUN_NODES = 4
 
 
 def _bad(field: str, message: str) -> Exception:
