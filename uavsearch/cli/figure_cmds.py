@@ -439,7 +439,8 @@ def reproduce(
         None, "--nodes", help="Cluster size for the dry run's N-node estimate (default 4)."
     ),
 ) -> None:
-    """Run the sweeps of TARGET once (resumable, shared cells once), then every figure + claims.
+    """Run the sweeps of TARGET once (resumable, shared cells once), then its figures; the
+    claims too for all and accuracy (the paper states its reductions over the accuracy sweep).
 
     Prints a per-stage wall-time breakdown and writes it to <out>/reproduce_timing.json. Exit
     status 1 when cells failed or a figure could not be rendered (the rest is still written).
