@@ -29,15 +29,15 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
-import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+
+from bench_stacks import time_train  # noqa: E402
 
 from uavsearch import cost, results  # noqa: E402
 from uavsearch.provenance import git_revision  # noqa: E402
@@ -53,14 +53,10 @@ def train_one(cfg: RunConfig, scratch: Path) -> dict:
     ``wall_s``, as the committed parts record it), the process's, its env steps and its
     updates (counted from its env steps: one per ``update_every`` past the warm-up)."""
     folder = scratch / f"{cfg.algorithm}-{cfg.scale}-{cfg.seed}"
-    command = [
-        sys.executable, "-m", "uavsearch", "train", "--algo", cfg.algorithm, "--scale",
-        cfg.scale, "--seed", str(cfg.seed), "--threads", "1", "--quiet", "--results", str(folder),
-    ]  # fmt: skip
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    t0 = time.perf_counter()
-    subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL, cwd=ROOT)
-    process_s = time.perf_counter() - t0
+    process_s = time_train([
+        "--algo", cfg.algorithm, "--scale", cfg.scale, "--seed", str(cfg.seed),
+        "--results", str(folder),
+    ])  # fmt: skip
     part = folder / f"algorithm={cfg.algorithm}" / f"part-{cfg.cell_id()}.parquet"
     rows, wall = cost.part_rows(part, "train")
     steps = int(rows[-1][2]) if rows else 0

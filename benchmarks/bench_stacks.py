@@ -64,18 +64,24 @@ def committed_wall(configs: list[RunConfig], reference: Path) -> tuple[float | N
     return max(walls), ",".join(sorted(revisions))
 
 
-def train_stack(algorithm: str, scratch: Path, scenario: dict[str, float] | None = None) -> float:
-    """Wall seconds of ``uavsearch train`` for the 5-seed stack (a process per stack)."""
-    options = [f"--{k.replace('_', '-')}={v}" for k, v in (scenario or {}).items()]
-    command = [
-        sys.executable, "-m", "uavsearch", "train", "--algo", algorithm, "--scale", "quick",
-        "--seeds", f"{SEEDS[0]}-{SEEDS[-1]}", "--recipe", RECIPE, "--tuned", "--threads", "1",
-        "--results", str(scratch / f"{algorithm}-{len(options)}"), "--quiet", *options,
-    ]  # fmt: skip
+def time_train(options: list[str]) -> float:
+    """Wall seconds of ``uavsearch train OPTIONS --threads 1 --quiet`` in its own process (one
+    torch and OpenMP thread, as a sweep trial of one CPU trains)."""
+    command = [sys.executable, "-m", "uavsearch", "train", *options, "--threads", "1", "--quiet"]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     t0 = time.perf_counter()
     subprocess.run(command, check=True, env=env, stdout=subprocess.DEVNULL, cwd=ROOT)
     return time.perf_counter() - t0
+
+
+def train_stack(algorithm: str, scratch: Path, scenario: dict[str, float] | None = None) -> float:
+    """Wall seconds of ``uavsearch train`` for the 5-seed stack (a process per stack)."""
+    options = [f"--{k.replace('_', '-')}={v}" for k, v in (scenario or {}).items()]
+    return time_train([
+        "--algo", algorithm, "--scale", "quick", "--seeds", f"{SEEDS[0]}-{SEEDS[-1]}",
+        "--recipe", RECIPE, "--tuned", "--results", str(scratch / f"{algorithm}-{len(options)}"),
+        *options,
+    ])  # fmt: skip
 
 
 def measure(algorithms: list[str], workers: int) -> dict:

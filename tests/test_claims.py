@@ -262,9 +262,10 @@ def test_a_learner_the_spec_does_not_run_is_named_as_such():
     """At smoke scale sweeps/accuracy.toml runs MA-SD3 and the baselines only: its MA-TD3
     verdict said "no seed has both MA-SD3 and MA-TD3", as if cells were missing."""
     spec = Path(__file__).resolve().parents[1] / "sweeps" / "accuracy.toml"
-    listed = claims._spec_algorithms(spec, "smoke")
-    assert listed is not None and "ma_sd3" in listed and "ma_td3" not in listed
+    expected = [figures._describe_cell(c) for c in figures.load_spec_cells(spec, "smoke")]
+    inputs = figures.FigureInputs(Path("r"), "smoke", spec, None, expected[:1], expected[1:])
+    listed = claims._expected_algorithms(inputs)  # found or missing: the spec's cells
+    assert "ma_sd3" in listed and "ma_td3" not in listed
     why = "accuracy.toml has no MA-TD3 at scale smoke"
     assert claims.verdict_for([], "accuracy", "ma_td3", why).verdict == f"cannot compare: {why}"
     assert "no seed has both" in claims.verdict_for([], "accuracy", "ma_td3").verdict
-    assert claims._spec_algorithms(spec.parent / "nosuch.toml", "smoke") is None

@@ -30,7 +30,6 @@ import pandas as pd
 
 from uavsearch import figures, results, stats
 from uavsearch.errors import ResultsError, UserInputError
-from uavsearch.spec import load_spec
 
 TREATMENT = "ma_sd3"
 #: baseline -> the paper's "up to" reduction by MA-SD3 over the accuracy sweep (Sec. IV, Fig. 3)
@@ -308,13 +307,10 @@ def verdict_for(
     )
 
 
-def _spec_algorithms(spec: Path, scale: str) -> set[str] | None:
-    """The algorithms ``spec`` runs at ``scale``; None for a spec that does not validate (the
-    figures read a spec's grid and cells from the results, not its algorithm list)."""
-    try:
-        return set(load_spec(spec).algorithms_for(scale))
-    except UserInputError:
-        return None
+def _expected_algorithms(inputs: figures.FigureInputs) -> set[str]:
+    """The algorithms of a spec's cells at its scale, found or missing (``load_inputs`` has
+    read the spec: no second read)."""
+    return {c["algorithm"] for c in [*inputs.cells, *inputs.missing]}
 
 
 def build_claims(
@@ -370,13 +366,13 @@ def build_claims(
         except ResultsError:  # the other axes are not fixed in this sweep: no single bound
             bounds[sweep] = []
         finals[sweep] = final
-        listed = _spec_algorithms(spec, scale)
+        listed = _expected_algorithms(inputs)
         for baseline in COMPARED:
             mine = [r for r in sweep_rows if r.baseline == baseline]
             if mine or (sweep == "accuracy" and baseline in PAPER_REDUCTIONS):
                 why = None
                 for name in (TREATMENT, baseline):
-                    if listed is not None and name not in listed:  # not "no seed has both"
+                    if name not in listed:  # not "no seed has both": the spec never ran it
                         label = figures.LABELS.get(name, name)
                         why = f"{spec.name} has no {label} at scale {scale}"
                         break

@@ -124,7 +124,8 @@ def _check_axis_names(grid: Any, section_keys: set[str], unknown: bool = True) -
     for axis in grid:
         if axis in AXES:
             continue
-        message = f"unknown axis {axis!r}; {did_you_mean(axis, [*AXES, *section_keys])}allowed axes: {', '.join(AXES)}"
+        hint = did_you_mean(axis, [*AXES, *section_keys])
+        message = f"unknown axis {axis!r}; {hint}allowed axes: {', '.join(AXES)}"
         if axis in section_keys:
             message += (
                 f" ({axis!r} {_MISPLACED}: TOML reads every key after a [table] header into "

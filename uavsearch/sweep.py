@@ -612,7 +612,11 @@ def _tune_trainable(config: dict[str, Any], jobs: dict[str, list[str]], settings
         int(settings["cpus"]),
         report=tune.report,
         # the node id means nothing once the cluster is gone: the host name does
-        cell_meta={"launch": settings["launch"], "ray_node_id": node, "host": socket.gethostname()},
+        cell_meta={
+            "launch": settings["launch"],
+            "ray_node_id": node,
+            "host": socket.gethostname(),
+        },
     )
     tune.report({"stack_wall_s": out["stack_wall_s"], "cells_written": len(out["cells"])})
 
