@@ -538,9 +538,9 @@ def _reproduce_dry_run(
     results_dir: Path,
     sweeps_dir: Path | None,
     nodes: int,
-    split: bool = True,
-    out_dir: Path | None = None,
-    overwrite: bool = False,
+    split: bool,
+    out_dir: Path,
+    overwrite: bool,
 ) -> None:
     from uavsearch import cost
     from uavsearch.sweep import cells_dry_run_lines
@@ -549,11 +549,10 @@ def _reproduce_dry_run(
         raise UserInputError("nodes", f"must be >= 1, got {nodes}")
     cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
     refusal = None  # the run would refuse --out: said after the estimate, which is still asked
-    if out_dir is not None:
-        try:
-            _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
-        except UserInputError as exc:
-            refusal = exc
+    try:
+        _check_outputs(target, scale, results_dir, out_dir, spec_files, overwrite)
+    except UserInputError as exc:
+        refusal = exc
     specs = ", ".join(str(path) for path in spec_files.values())
     typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
     cores = cost.available_cores()
