@@ -321,3 +321,49 @@ def test_a_failing_seed_fails_only_its_own_cell_of_the_stack(tmp_path):
     assert list(summary.failed) == [bad.cell_id()]
     assert "IsADirectoryError" in results.failed_cells(out)[bad.cell_id()]["error"]
     assert results.finished_cells(out) == {good.cell_id()}
+
+
+def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path, monkeypatch):
+    """Seed 0's update diverges in a stack of seeds 0 and 1: seed 1 trains to its end in that
+    same stack (its part written once), the retry runs seed 0 alone, and only seed 0 is
+    recorded as failed, with its DivergenceError."""
+    from uavsearch import stacked
+    from uavsearch.errors import DivergenceError
+
+    text = SMALL.format(seeds=2).replace(', "greedy"', "").replace("[0.3, 0.6]", "[0.3]")
+    spec, _ = _spec(tmp_path, text)
+    bad, good = sorted(spec.cells("smoke"), key=lambda c: c.seed)
+    stacks: list[list[int]] = []
+    real = stacked.make_stacked_learner
+
+    class Diverging:
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str):
+            return getattr(self.inner, name)
+
+        def update(self, seed_mask=None):
+            out = self.inner.update(seed_mask=seed_mask)
+            slot = list(self.inner.seeds).index(bad.seed) if bad.seed in self.inner.seeds else -1
+            if slot >= 0 and seed_mask[slot]:  # its first step (smoke runs end in warm-up)
+                exc = DivergenceError(f"seed {bad.seed}: critic_loss is nan")
+                exc.seed_index, exc.stats = slot, out
+                exc.diverged = {slot: str(exc)}
+                raise exc
+            return out
+
+    def make(algorithm, spec_, cfg, seeds, device="cpu"):
+        stacks.append(list(seeds))
+        return Diverging(real(algorithm, spec_, cfg, seeds, device))
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", make)
+    out = tmp_path / "res"
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", max_failures=1, progress=False)
+    assert summary.finished == [good.cell_id()]
+    assert list(summary.failed) == [bad.cell_id()]
+    assert "DivergenceError" in results.failed_cells(out)[bad.cell_id()]["error"]
+    assert results.finished_cells(out) == {good.cell_id()}
+    assert stacks[0] == [bad.seed, good.seed]  # then compacted to seed 1 and retried alone
+    assert [bad.seed, good.seed] not in stacks[1:] and [good.seed] in stacks
+    assert stacks[-1] == [bad.seed]

@@ -235,7 +235,8 @@ def _wrap_learner(monkeypatch, **hooks) -> None:
 @pytest.mark.parametrize("seed_index", [None, 1])
 def test_divergence_from_update_is_reraised(monkeypatch, seed_index):
     def boom(stats):
-        if any(stats):  # the first learning update (env step 6 of the first seed to learn)
+        # the first learning update (env step 6 of the first seed to learn); named: seed 4's
+        if (seed_index is None and any(stats)) or (len(stats) > 1 and stats[1]):
             exc = DivergenceError("critic_loss is nan")
             if seed_index is not None:
                 exc.seed_index = seed_index
@@ -248,10 +249,12 @@ def test_divergence_from_update_is_reraised(monkeypatch, seed_index):
             run(learning_cfg("ma_sd3"))
         return
     cfgs = [learning_cfg("ma_sd3").model_copy(update={"seed": s}) for s in (3, 4)]
+    done: list[int] = []
     with pytest.raises(DivergenceError) as info:
-        train.run_stack(cfgs)
+        train.run_stack(cfgs, on_seed_done=lambda r: done.append(r.config.seed))
     msg = str(info.value)
     assert "seed 4 " in msg and cfgs[1].cell_id() in msg and cfgs[0].cell_id() not in msg
+    assert done == [3]  # the seed it did not name trained to its end
 
 
 def test_trajectory_only_learner_stores_three_values_and_env_gets_seven(monkeypatch):

@@ -190,6 +190,32 @@ def test_divergence_exits_1_and_writes_nothing(tmp_path: Path, monkeypatch):
     assert not out.exists()
 
 
+def test_a_diverged_seed_of_a_stack_fails_alone(tmp_path: Path, monkeypatch):
+    """--seeds 0-2 where seed 1's losses turn NaN: seeds 0 and 2 are written, exit 1 names
+    seed 1 (one bad seed does not cost the others their runs)."""
+    import numpy as np
+
+    from uavsearch.env import BatchedSearchEnv
+
+    real_step = BatchedSearchEnv.step
+
+    def step(self, actions):
+        out = real_step(self, actions)
+        if self.batch_size == 3:  # the stack's training env
+            out.rewards[1] = np.nan
+        return out
+
+    monkeypatch.setattr(BatchedSearchEnv, "step", step)
+    out = tmp_path / "res"
+    res = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--seeds", "0-2",
+                 "--episodes", "3", "--set", "warmup_steps=4", "--results", str(out),
+                 "--quiet")  # fmt: skip
+    assert res.exit_code == 1, res.output
+    assert "ma_td3 seed 1 (cell" in res.output and "is nan" in res.output
+    assert "written: seeds 0, 2; the others were not" in res.output
+    assert set(results.load(out)["seed"]) == {0, 2}
+
+
 def test_a_finished_cell_is_skipped_unless_overwrite(tmp_path: Path):
     """As in a sweep, a cell --results already holds finished is not trained (nor replaced)
     again; a stack trains only its missing seeds; --overwrite retrains."""

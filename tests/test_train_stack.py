@@ -15,7 +15,7 @@ import pytest
 
 from uavsearch import stacked, train
 from uavsearch.env import BatchedSearchEnv
-from uavsearch.errors import UserInputError
+from uavsearch.errors import DivergenceError, UserInputError
 from uavsearch.train import RunConfig, run, run_stack
 
 STACK_ALGOS = ("ma_sd3", "ma_td3", "ma_ddpg", "sd3_joint", "ma_sd3_tp", "random")
@@ -148,6 +148,88 @@ def test_on_seed_done_is_called_as_soon_as_that_seed_finishes():
     )
     for seed in (0, 1, 2):  # right after the seed's last progress report
         assert events[events.index(f"p{seed}:2") + 1] == f"done{seed}"
+
+
+def _nan_rewards_for_row(monkeypatch, row: int, batch: int, from_step: int) -> None:
+    """The training env (``batch`` rows) returns NaN rewards for ``row`` from ``from_step`` on."""
+    real_step = BatchedSearchEnv.step
+    calls = {"n": 0}
+
+    def step(self, actions):
+        out = real_step(self, actions)
+        if self.batch_size == batch:
+            calls["n"] += 1
+            if calls["n"] >= from_step:
+                out.rewards[row] = np.nan
+        return out
+
+    monkeypatch.setattr(BatchedSearchEnv, "step", step)
+
+
+@pytest.mark.parametrize("algorithm", ["ma_sd3", "ma_td3"])
+def test_a_diverged_seed_leaves_the_stack_and_the_others_finish_as_alone(
+    alone, monkeypatch, algorithm: str
+):
+    """Seed 1's losses turn NaN mid-run: it stops there and nothing of it is handed on; seeds 0
+    and 2 train on as they do alone, are handed to on_seed_done, then run_stack raises naming
+    seed 1 only (DESIGN.md decision 9: a seed's outcome does not depend on its stack)."""
+    _nan_rewards_for_row(monkeypatch, row=1, batch=len(SEEDS), from_step=9)
+    cfgs = [cfg_for(algorithm, s) for s in SEEDS]
+    done: dict[int, train.RunResult] = {}
+    with pytest.raises(DivergenceError) as info:
+        run_stack(cfgs, on_seed_done=lambda r: done.setdefault(r.config.seed, r))
+    msg = str(info.value)
+    assert f"{algorithm} seed 1 (cell {cfgs[1].cell_id()}" in msg and "is nan" in msg
+    assert cfgs[0].cell_id() not in msg and cfgs[2].cell_id() not in msg
+    assert sorted(done) == [0, 2]
+    for seed in (0, 2):
+        assert_same_result(alone[(algorithm, seed)], done[seed])
+
+
+def test_a_policy_with_a_non_finite_action_diverges_and_is_not_written(
+    alone, monkeypatch, tmp_path: Path
+):
+    """NaN weights after a seed's last update would show only in its actions: an evaluation
+    action of seed 1 that is not finite stops seed 1 (never written, its checkpoint kept at
+    the last good episode); the others are as alone."""
+    real = stacked.make_stacked_learner
+
+    class NanActions:
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str):
+            return getattr(self.inner, name)
+
+        def act(self, obs, state, explore=False, seed_mask=None):
+            out = np.array(self.inner.act(obs, state, explore=explore, seed_mask=seed_mask))
+            for j, seed in enumerate(self.inner.seeds):
+                if seed == 1 and not explore and self.inner.learn_steps[j] > 0:
+                    out[j] = np.nan
+            return out
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: NanActions(real(*a, **k)))
+    cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
+    done: dict[int, train.RunResult] = {}
+    with pytest.raises(DivergenceError, match="seed 1 .* evaluation action is not finite"):
+        run_stack(
+            cfgs, checkpoint_dir=tmp_path, on_seed_done=lambda r: done.setdefault(r.config.seed, r)
+        )
+    assert sorted(done) == [0, 2]
+    for seed in (0, 2):
+        assert_same_result(alone[("ma_td3", seed)], done[seed])
+    kept = train.read_checkpoint(tmp_path / cfgs[1].cell_id() / train.CHECKPOINT_NAME, None)
+    assert kept is not None and not kept["counters"]["finished"]
+    assert kept["counters"]["train_episodes_done"] < cfgs[1].budget
+
+
+def test_the_env_refuses_non_finite_actions():
+    env = BatchedSearchEnv(cfg_for("random", 0).scenario, 3)
+    env.reset([0, 1, 2])
+    actions = np.zeros((3, env.n_agents, env.action_dim))
+    actions[2, 0, 4] = np.inf
+    with pytest.raises(UserInputError, match=r"actions: must be finite .* batch row 2$"):
+        env.step(actions)
 
 
 def test_mixed_duplicate_or_empty_stacks_are_refused():

@@ -81,6 +81,7 @@ class _Seed(_train._Loop):
         self.loss_counts = {"critic": 0, "actor": 0}
         self.policy: Any = None  # baselines: the seed's policy on its eval env
         self.resumed_from: int | None = None
+        self.diverged: str | None = None  # why it stopped (NaN or inf): it leaves the stack
 
     @property
     def budget_spent(self) -> bool:
@@ -91,8 +92,9 @@ class _Seed(_train._Loop):
 
     @property
     def training(self) -> bool:
-        """Until :meth:`_Stack._episodes_ended` finds its budget spent (or its checkpoint did)."""
-        return not self.finished
+        """Until :meth:`_Stack._episodes_ended` finds its budget spent (or its checkpoint did),
+        or it diverged."""
+        return not self.finished and self.diverged is None
 
     def add_losses(self, stats: dict[str, float]) -> None:
         for kind, pattern in (("critic", _CRITIC_KEY), ("actor", _ACTOR_KEY)):
@@ -216,6 +218,9 @@ class _Stack:
             self._run_baseline(progress, on_seed_done)
         else:
             self._run_learner(progress, on_seed_done)
+        diverged = [seed.diverged for seed in self.seeds if seed.diverged is not None]
+        if diverged:  # the other seeds finished and were handed to on_seed_done
+            raise DivergenceError("; ".join(diverged))
         return [seed.result() for seed in self.seeds]
 
     def _run_baseline(self, progress, on_seed_done) -> None:
@@ -244,7 +249,9 @@ class _Stack:
             warm = np.zeros(self.n_seeds, dtype=bool)
             warm[live] = np.asarray(learner.in_warmup, dtype=bool)
             warm &= training
+            diverged = self._diverged_count()
             stored = self._act_train(obs, state, training, warm)
+            training &= self._not_diverged()  # a policy that output NaN or inf
             executed = env.trajectory_only_actions(stored) if self.trajectory_only else stored
             step = env.step(executed)
             terminal = step.done & ~np.asarray(step.info["truncated"], dtype=bool)
@@ -258,16 +265,19 @@ class _Stack:
                 terminal[live, None],
                 training[live, None],
             )
-            for i in rows:
+            for i in np.flatnonzero(training):
                 self.seeds[i].env_steps += 1
             try:
                 stats = learner.update(seed_mask=self._live_mask(training))
             except DivergenceError as exc:
-                raise self._divergence(exc, training) from exc
+                stats = self._drop_diverged(exc, training)
+                training &= self._not_diverged()
             for j, index in enumerate(live):
                 if stats[j]:
                     self.seeds[index].add_losses(stats[j])
             obs, state = step.obs, step.state
+            if self._diverged_count() > diverged and training.any():
+                self._compact()  # seeds that diverged in this step leave the learner
             ended_rows = np.flatnonzero(step.done & training)
             if ended_rows.size == 0:
                 continue
@@ -294,6 +304,8 @@ class _Stack:
         due = [s for s in ended if s.train_episodes_done % s.cfg.eval_every == 0 or s.budget_spent]
         self._evaluate(due)
         for seed in ended:
+            if seed.diverged is not None:  # in its evaluation: nothing of it is written
+                continue
             done, cfg = seed.train_episodes_done, seed.cfg
             last = seed.budget_spent
             seed.finished = last
@@ -321,7 +333,9 @@ class _Stack:
             out = self.learner.act(
                 obs[live, None], state[live, None], explore=True, seed_mask=mask[live]
             )
-            actions[live] = np.asarray(out, dtype=np.float32)[:, 0]
+            out = np.asarray(out, dtype=np.float32)[:, 0]
+            out[self._check_actions(out, mask[live], "training")] = 0.0
+            actions[live] = out
         if self.warmup == "local_offload" and not self.trajectory_only:
             for i in np.flatnonzero(warm):
                 force = self.seeds[i].warmup_rng.random((n, len(_OFFLOAD_DIMS)))
@@ -339,19 +353,57 @@ class _Stack:
                 actions[i] = np.clip(proxies[i] + noise, -1.0, 1.0)
         return actions
 
-    def _divergence(self, exc: DivergenceError, training: np.ndarray) -> DivergenceError:
-        index = getattr(exc, "seed_index", None)  # a learner slot
-        named = [self.seeds[self.live[int(index)]]] if index is not None else None
-        if named is None:
-            named = [s for s, t in zip(self.seeds, training, strict=True) if t]
+    # ------------------------------------------------------------------ divergence
+    # A seed whose loss, Q value or action is NaN or inf stops there and leaves the stack; the
+    # others go on as they would alone (DESIGN.md decision 9), are written as they finish, and
+    # ``run`` then raises a DivergenceError naming the diverged seeds. Nothing of a diverged
+    # seed is written; its last checkpoint stays.
+    @staticmethod
+    def _divergence_text(named: list[_Seed], reason: object) -> str:
         cfg = named[0].cfg
         seeds = ", ".join(str(s.cfg.seed) for s in named)
         cells = ", ".join(s.cell_id for s in named)
         steps = ", ".join(str(s.env_steps) for s in named)
-        return DivergenceError(
+        return (
             f"run {cfg.algorithm} seed {seeds} (cell {cells}, task {cfg.task}) "
-            f"diverged at env step {steps}: {exc}"
+            f"diverged at env step {steps}: {reason}"
         )
+
+    def _diverge(self, seed: _Seed, reason: object) -> None:
+        seed.diverged = self._divergence_text([seed], reason)
+
+    def _diverged_count(self) -> int:
+        return sum(seed.diverged is not None for seed in self.seeds)
+
+    def _not_diverged(self) -> np.ndarray:
+        return np.array([seed.diverged is None for seed in self.seeds])
+
+    def _drop_diverged(self, exc: DivergenceError, training: np.ndarray) -> list[dict[str, float]]:
+        """The seeds an update's DivergenceError names diverge; the stats of all learner slots
+        (``{}`` for the diverged ones). An error that names no seed stops the whole stack."""
+        diverged = getattr(exc, "diverged", None)
+        if diverged is None:
+            index = getattr(exc, "seed_index", None)  # a learner slot
+            if index is None:
+                named = [s for s, t in zip(self.seeds, training, strict=True) if t]
+                raise DivergenceError(self._divergence_text(named, exc)) from exc
+            diverged = {int(index): str(exc)}
+        stats = getattr(exc, "stats", None)
+        out = [{} for _ in self.live] if stats is None else list(stats)
+        for slot, reason in diverged.items():
+            self._diverge(self.seeds[self.live[slot]], reason)
+            out[slot] = {}
+        return out
+
+    def _check_actions(self, actions: np.ndarray, slots: np.ndarray, when: str) -> np.ndarray:
+        """actions [S_live, ...] of the learner; a seed in ``slots`` [S_live] bool with a
+        non-finite action diverges. Returns [S_live] bool: the slots that diverged."""
+        bad = slots & ~np.isfinite(actions).reshape(len(actions), -1).all(axis=1)
+        for slot in np.flatnonzero(bad):
+            seed = self.seeds[self.live[slot]]
+            if seed.diverged is None:  # an evaluation goes on to its end: named once
+                self._diverge(seed, f"its policy's {when} action is not finite")
+        return bad
 
     # ------------------------------------------------------------------ evaluation
     def _evaluate(self, due: list[_Seed]) -> None:
@@ -441,7 +493,9 @@ class _Stack:
         out = self.learner.act(
             self._full(obs, group), self._full(state, group), explore=False, seed_mask=seed_mask
         )
-        return self._rows_of(np.asarray(out, dtype=np.float32), group)
+        out = np.asarray(out, dtype=np.float32)
+        out[self._check_actions(out, seed_mask, "evaluation")] = 0.0
+        return self._rows_of(out, group)
 
     def _q_values(
         self, obs: np.ndarray, state: np.ndarray, actions: np.ndarray, group: list[_Seed]

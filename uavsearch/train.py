@@ -482,8 +482,8 @@ def run(
 
     ``checkpoint_dir`` is this run's own folder (it holds ``checkpoint.pt``). For task
     ``uavsearch`` this is ``run_stack([cfg])[0]`` (one code path); Gymnasium tasks run
-    their own loop. A learner's :class:`DivergenceError` is re-raised naming the run and the
-    env step. ``torch.set_num_threads`` is the caller's job.
+    their own loop. A learner's :class:`DivergenceError` (or a non-finite action) is raised
+    naming the run and the env step. ``torch.set_num_threads`` is the caller's job.
     """
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if cfg.is_gym:
@@ -513,6 +513,10 @@ def run_stack(
     seeds resumes. ``progress`` gets every seed's :class:`Progress` (``Progress.seed`` says
     which); ``on_seed_done(result)`` is called as soon as a seed has finished (also for seeds
     already finished in their checkpoint), so a caller can write its part at once.
+
+    A seed that diverges (a NaN or inf loss, Q value or action) stops and leaves the stack; the
+    others train on as alone, and then one :class:`DivergenceError` names every diverged seed
+    (nothing of those reaches ``on_seed_done``; their last checkpoints stay).
 
     Configs that differ in more than ``seed`` / ``device`` / ``checkpoint_every`` (see
     :meth:`RunConfig.stack_key`), repeated seeds, or an empty list raise

@@ -537,7 +537,8 @@ class StackedLearner:
 
     def _finish(self, stats: Stats, learning: np.ndarray) -> list[dict[str, float]]:
         """Per-seed dicts of floats (one sync); DivergenceError naming the first non-finite
-        quantity of the first diverged seed."""
+        quantity of the first diverged seed (``seed_index``), with ``diverged`` {slot: message}
+        of every diverged seed and ``stats``, the dicts of all seeds."""
         self.learn_steps = self.learn_steps + learning
         names = list(stats)
         values = torch.stack([stats[k][0].detach().reshape(self.n_seeds) for k in names]).tolist()
@@ -549,16 +550,23 @@ class StackedLearner:
                     if stats[name][1][i]:
                         row[name] = values[j][i]
             out.append(row)
-        for i, row in enumerate(out):
-            for name, value in row.items():
-                if not math.isfinite(value):
-                    error = DivergenceError(
-                        f"{self.algorithm} seed {self.seeds[i]}: {name} is {value} "
-                        f"at learner step {int(self.learn_steps[i])}"
-                    )
-                    error.seed_index = i  # type: ignore[attr-defined]
-                    error.seed = self.seeds[i]  # type: ignore[attr-defined]
-                    raise error
+        messages = {
+            i: f"{self.algorithm} seed {self.seeds[i]}: {name} is {value} "
+            f"at learner step {int(self.learn_steps[i])}"
+            for i, row in enumerate(out)
+            for name, value in reversed(row.items())  # the first non-finite name wins
+            if not math.isfinite(value)
+        }
+        if messages:
+            first = min(messages)
+            error = DivergenceError(messages[first])
+            error.seed_index = first  # type: ignore[attr-defined]
+            error.seed = self.seeds[first]  # type: ignore[attr-defined]
+            # every diverged slot with its message, and the stats of all slots: the update
+            # was applied to every seed, so a caller may drop the diverged seeds and go on
+            error.diverged = dict(sorted(messages.items()))  # type: ignore[attr-defined]
+            error.stats = out  # type: ignore[attr-defined]
+            raise error
         return out
 
     def _as_tensor(self, x: Any, name: str, shape: tuple[int | None, ...]) -> torch.Tensor:

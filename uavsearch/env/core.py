@@ -146,6 +146,16 @@ def _check_seed(seed: object) -> int:
     return int(seed)
 
 
+def _check_finite(actions: np.ndarray) -> None:
+    """Refuse NaN or inf proxies (a diverged policy would otherwise step silently: clipping and
+    the codec keep a NaN, and the episode runs on with plausible rewards)."""
+    finite = np.isfinite(actions).all(axis=(1, 2))
+    if not finite.all():
+        rows = np.flatnonzero(~finite)
+        shown = ", ".join(map(str, rows[:5])) + (", ..." if rows.size > 5 else "")
+        raise UserInputError("actions", f"must be finite (no NaN or inf); not in batch row {shown}")
+
+
 @dataclass
 class StepResult:
     """Output of one ``BatchedSearchEnv.step``."""
@@ -396,6 +406,7 @@ class BatchedSearchEnv:
             raise UserInputError(
                 "actions", f"expected shape {(b, k, self.action_dim)}, got {actions.shape}"
             )
+        _check_finite(actions)
         slot_idx = np.minimum(self.slots, self.cfg.max_slots - 1)
         first = int(slot_idx[0])
         if (slot_idx == first).all():  # episodes in lockstep (the usual case): views, no gather
@@ -906,6 +917,7 @@ class FastSingleEnv:
             raise UserInputError(
                 "actions", f"expected shape {(1, self.n_agents, self.action_dim)}, got {a.shape}"
             )
+        _check_finite(a)
         obs, state, rewards, done, info = self.advance(a[0].tolist())
         assert state is not None
         return StepResult(
