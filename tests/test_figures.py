@@ -950,3 +950,46 @@ def test_sweep_caption_gives_many_final_episodes_as_a_range(tmp_path, spec_cells
 def test_env_step_ticks_read_as_numbers_below_a_thousand():
     labels = [figures._steps_label(v) for v in (0, 2, 500, 1000, 2500, 12500)]
     assert labels == ["0", "2", "500", "1k", "2.5k", "12.5k"]  # smoke runs showed "0.002k"
+
+
+def test_a_spec_that_fixes_other_scenario_fields_gets_its_own_tight_bound(tmp_path):
+    """[scenario] mission_time_s = 120 (preset column 'custom'): the figure and the claims'
+    bound table draw the tight bound of the cells' scenario, not of the preset (the figure
+    was refused with "preset: must be one of paper, extended, got 'custom'")."""
+    from uavsearch import results, sweep
+    from uavsearch.baselines import tight_lower_bound
+    from uavsearch.config import ScenarioConfig
+    from uavsearch.spec import load_spec
+
+    spec_path = tmp_path / "mt.toml"
+    spec_path.write_text(
+        'name = "mt"\nalgorithms = ["greedy", "random"]\nseeds = 1\n'
+        "[scenario]\npairs = 2\nmission_time_s = 120.0\n"
+        "[grid]\ndetection_accuracy = [0.4, 0.8]\n[scales.smoke]\n"
+    )
+    root = tmp_path / "res"
+    sweep.run_sweep(load_spec(spec_path), "smoke", root, backend="serial", progress=False)
+    assert set(results.load(root)["preset"]) == {"custom"}
+    out = tmp_path / "figs"
+    args = ["--results", str(root), "--spec", str(spec_path), "--scale", "smoke", "--out"]
+    done = _cli(["figure", "accuracy", *args, str(out)])
+    assert done.exit_code == 0, done.output
+    tight = json.loads((out / "accuracy.json").read_text())["data"]["tight_bound"]["value"]
+    want = [
+        tight_lower_bound(
+            ScenarioConfig.from_preset("paper", pairs=2, detection_accuracy=x, mission_time_s=120.0)
+        )
+        for x in (0.4, 0.8)
+    ]
+    preset = [
+        tight_lower_bound(ScenarioConfig.from_preset("paper", pairs=2, detection_accuracy=x))
+        for x in (0.4, 0.8)
+    ]
+    assert tight == pytest.approx(want) and want != pytest.approx(preset)
+    from uavsearch import claims, stats
+
+    inputs = figures.load_inputs(root, spec_path, "smoke")
+    final = figures.final_eval_rows(inputs.episodes)
+    per_seed = stats.seed_means(final, by=["algorithm", "detection_accuracy"])
+    table = claims.bound_table(final, per_seed, "accuracy", inputs.scenarios)
+    assert [row["tight_bound"] for row in table] == pytest.approx(want)

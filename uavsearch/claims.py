@@ -362,7 +362,7 @@ def build_claims(
         sweep_rows = compare_sweep(per_seed, sweep)
         rows += sweep_rows
         try:
-            bounds[sweep] = bound_table(final, per_seed, sweep)
+            bounds[sweep] = bound_table(final, per_seed, sweep, inputs.scenarios)
         except ResultsError:  # the other axes are not fixed in this sweep: no single bound
             bounds[sweep] = []
         finals[sweep] = final
@@ -431,8 +431,14 @@ def search_table(final: pd.DataFrame, diagnostics: pd.DataFrame, axis: str) -> l
     return out
 
 
-def bound_table(final: pd.DataFrame, per_seed: pd.DataFrame, sweep: str) -> list[dict[str, Any]]:
-    """At each x: the mean over seeds of every algorithm, the zero-delay and the tight bound."""
+def bound_table(
+    final: pd.DataFrame,
+    per_seed: pd.DataFrame,
+    sweep: str,
+    scenarios: dict[tuple[int, float, float], Any] | None = None,
+) -> list[dict[str, Any]]:
+    """At each x: the mean over seeds of every algorithm, the zero-delay and the tight bound
+    (of the cells' scenario there, ``scenarios`` as in ``figures.FigureInputs``)."""
     axis = CLAIM_AXES[sweep]
     fixed = {c: figures._single_value(final, c, sweep) for c in figures.SCENARIO_AXES if c != axis}
     preset = figures._preset(final)
@@ -449,7 +455,7 @@ def bound_table(final: pd.DataFrame, per_seed: pd.DataFrame, sweep: str) -> list
                     if (a, x) in means.index
                 },
                 "bound": figures._bound(point["pairs"], point["detection_accuracy"]),
-                "tight_bound": figures._tight_bound(point, preset),
+                "tight_bound": figures._tight_bound(point, preset, scenarios),
             }
         )
     return out

@@ -130,6 +130,8 @@ class FigureInputs:
     episodes: pd.DataFrame
     cells: list[dict[str, Any]]
     missing: list[dict[str, Any]] = field(default_factory=list)
+    #: the spec cells' scenarios by sweep point (:func:`scenarios_by_point`): the bounds' model
+    scenarios: dict[tuple[int, float, float], Any] = field(default_factory=dict)
 
 
 @dataclass
@@ -292,7 +294,29 @@ def load_inputs(
         else:
             raise
     rows, missing = select_cells(episodes, cells, where, allow_missing, len(finished))
-    return FigureInputs(root, scale, Path(spec_path), rows, _cell_table(rows), missing)
+    return FigureInputs(
+        root, scale, Path(spec_path), rows, _cell_table(rows), missing, scenarios_by_point(cells)
+    )
+
+
+def scenarios_by_point(cells: Sequence[Any]) -> dict[tuple[int, float, float], Any]:
+    """(pairs, detection_accuracy, jammer_power_w) -> the ScenarioConfig of the spec's cells
+    there (one per point: a spec fixes every other field), so a bound is computed for the
+    scenario the cells ran, also one with fields outside the sweep axes (preset ``custom``)."""
+    from uavsearch.config import ScenarioConfig
+
+    out: dict[tuple[int, float, float], Any] = {}
+    for cell in cells:
+        sc = cell.scenario
+        if isinstance(sc, ScenarioConfig):  # gym tasks have none
+            out.setdefault(_point_key(sc.pairs, sc.detection_accuracy, sc.jammer_power_w), sc)
+    return out
+
+
+def _point_key(
+    pairs: Any, detection_accuracy: Any, jammer_power_w: Any
+) -> tuple[int, float, float]:
+    return int(pairs), float(detection_accuracy), float(jammer_power_w)
 
 
 def _check_spec_axis(figure: str, cells: Sequence[Any], spec_path: Path, scale: str) -> None:
@@ -432,21 +456,29 @@ TIGHT_BOUND_TEXT = (
     "tight bound (baselines.tight_lower_bound): every slot lasts at least the shortest slot the "
     "model allows (one straight cell move plus the least device delay, with unjammed ideal "
     "channels and the best offloading split), so at most T / t_min slots fit in the mission; "
-    "assumes the paper's search model (A1-A5) and the preset's other parameters"
+    "assumes the paper's search model (A1-A5) and the cells' other scenario parameters"
 )
 
 
-def _tight_bound(point: dict[str, Any], preset: str) -> float:
-    """``baselines.tight_lower_bound`` of the preset's scenario at one sweep point."""
+def _tight_bound(
+    point: dict[str, Any],
+    preset: str,
+    scenarios: dict[tuple[int, float, float], Any] | None = None,
+) -> float:
+    """``baselines.tight_lower_bound`` at one sweep point: of the cells' own scenario there
+    (``scenarios``, from the spec), else of ``preset`` with the point's axes; NaN (not drawn)
+    for a ``custom`` scenario that ``scenarios`` does not hold."""
     from uavsearch.baselines import tight_lower_bound
-    from uavsearch.config import ScenarioConfig
+    from uavsearch.config import PRESETS, ScenarioConfig
 
-    scenario = ScenarioConfig.from_preset(
-        preset,
-        pairs=int(point["pairs"]),
-        detection_accuracy=float(point["detection_accuracy"]),
-        jammer_power_w=float(point["jammer_power_w"]),
-    )
+    key = _point_key(point["pairs"], point["detection_accuracy"], point["jammer_power_w"])
+    scenario = (scenarios or {}).get(key)
+    if scenario is None:
+        if preset not in PRESETS:
+            return math.nan
+        scenario = ScenarioConfig.from_preset(
+            preset, pairs=key[0], detection_accuracy=key[1], jammer_power_w=key[2]
+        )
     return float(tight_lower_bound(scenario))
 
 
@@ -475,8 +507,13 @@ def _plain(v: Any) -> float | int:
     return int(v) if isinstance(v, (int, np.integer)) else float(v)
 
 
-def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
-    """Plotted numbers of a sweep figure: one series per algorithm, the bound at each x."""
+def sweep_data(
+    episodes: pd.DataFrame,
+    figure: str,
+    scenarios: dict[tuple[int, float, float], Any] | None = None,
+) -> dict[str, Any]:
+    """Plotted numbers of a sweep figure: one series per algorithm, the bound at each x
+    (the tight bound of ``scenarios``' scenario there, :func:`_tight_bound`)."""
     axis = SWEEP_AXES[figure]
     final = final_eval_rows(episodes)
     per_seed = stats.seed_means(final, by=["algorithm", axis])
@@ -488,7 +525,7 @@ def sweep_data(episodes: pd.DataFrame, figure: str) -> dict[str, Any]:
     for x in xs:
         point = {**fixed, axis: x}
         bound.append(_bound(point["pairs"], point["detection_accuracy"]))
-        tight.append(_tight_bound(point, preset))
+        tight.append(_tight_bound(point, preset, scenarios))
     algorithms = _ordered(final["algorithm"].unique())
     eval_episodes = per_seed.groupby("algorithm")["episodes"].max().to_dict()
     return {
@@ -587,8 +624,13 @@ def env_step_grid(evals: pd.DataFrame) -> tuple[pd.DataFrame, int]:
     return grid_rows.merge(evals, on=on, how="left"), step
 
 
-def convergence_data(episodes: pd.DataFrame, x_axis: str = "episodes") -> dict[str, Any]:
-    """Eval avg_uncertainty per evaluation point for learners; final values for baselines.
+def convergence_data(
+    episodes: pd.DataFrame,
+    x_axis: str = "episodes",
+    scenarios: dict[tuple[int, float, float], Any] | None = None,
+) -> dict[str, Any]:
+    """Eval avg_uncertainty per evaluation point for learners; final values for baselines
+    (``scenarios``: the cells' scenarios for the tight bound, :func:`_tight_bound`).
 
     ``x_axis``: ``episodes`` (training episodes completed, the paper's axis) or ``env-steps``
     (training env steps, :func:`env_step_grid`: for runs under a floor of env steps, whose
@@ -648,7 +690,7 @@ def convergence_data(episodes: pd.DataFrame, x_axis: str = "episodes") -> dict[s
         "baselines": baseline_refs,
         "bound": {"value": _bound(int(fixed["pairs"]), float(fixed["detection_accuracy"]))},
         "tight_bound": {
-            "value": _tight_bound(fixed, _preset(episodes)),
+            "value": _tight_bound(fixed, _preset(episodes), scenarios),
             "assumes": TIGHT_BOUND_TEXT,
         },
         "eval_episodes_per_seed": {a: int(n) for a, n in sorted(eval_episodes.items())},
@@ -1486,10 +1528,11 @@ def _data_for(
 ) -> tuple[dict[str, Any], list[str]]:
     """The plotted data of figure ``name`` and the cell ids it used."""
     if name == "convergence":
-        data = convergence_data(inputs.episodes, x_axis)
+        data = convergence_data(inputs.episodes, x_axis, inputs.scenarios)
         return data, [c["cell_id"] for c in inputs.cells]
     if name in SWEEP_FIGURES:
-        return sweep_data(inputs.episodes, name), [c["cell_id"] for c in inputs.cells]
+        data = sweep_data(inputs.episodes, name, inputs.scenarios)
+        return data, [c["cell_id"] for c in inputs.cells]
     trajectories = results.load_trajectories(inputs.results_dir)
     maps = results.load_maps(inputs.results_dir)
     present = {c["algorithm"] for c in inputs.cells}
