@@ -101,6 +101,27 @@ def test_an_unknown_keyword_names_the_allowed_ones():
         ScenarioConfig.from_preset(colour="red")  # ScenarioConfig's own error lists its fields
 
 
+@pytest.mark.parametrize(
+    ("update", "message"),
+    [
+        ({"detection_accuracy": 1.5}, r"detection_accuracy: must be in \(0, 1\), got 1.5"),
+        ({"pairs": 9}, "pairs: must be in 1..6"),
+        ({"jammer_power_w": -1.0}, "jammer_power_w: must be >= 0"),
+        ({"pairs": "x"}, "pairs: must be a valid integer"),
+    ],
+)
+def test_a_scenario_is_checked_again_by_the_env(update, message):
+    """``model_copy(update=...)`` (what the keyword error suggests) skips pydantic's checks: the
+    env validates the scenario it is given (1.5 was simulated silently, 9 pairs failed in numpy)."""
+    scenario = ScenarioConfig.from_preset("paper").model_copy(update=update)
+    with pytest.raises(UserInputError, match=message):
+        parallel_env(scenario=scenario)
+    with pytest.raises(UserInputError, match=message):
+        BatchedSearchEnv(scenario, 2)
+    with pytest.raises(UserInputError, match="scenario: must be a ScenarioConfig"):
+        BatchedSearchEnv({"pairs": 3}, 1)  # type: ignore[arg-type]
+
+
 def test_unseeded_resets_follow_the_last_seed():
     def first_obs_after(seed):
         env = parallel_env()

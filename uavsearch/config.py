@@ -347,6 +347,14 @@ class ScenarioConfig(BaseModel):
         except ValidationError as exc:
             raise _scenario_error(exc) from None
 
+    def revalidated(self) -> ScenarioConfig:
+        """This scenario checked again, as a new one: ``model_copy(update=...)`` and
+        ``model_construct`` skip pydantic's checks. Errors name the field as ``from_preset``'s."""
+        try:
+            return type(self).model_validate(self.model_dump(warnings=False))
+        except ValidationError as exc:
+            raise _scenario_error(exc) from None
+
 
 def _scenario_error(exc: ValidationError) -> UserInputError:
     """Our range checks carry ``field: message``; pydantic's own errors go via from_pydantic."""

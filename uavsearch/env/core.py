@@ -146,6 +146,19 @@ def _check_seed(seed: object) -> int:
     return int(seed)
 
 
+def _checked_scenario(scenario: object) -> ScenarioConfig:
+    """A ScenarioConfig, validated again (:meth:`ScenarioConfig.revalidated`): an out-of-range
+    value of a ``model_copy(update=...)`` would be simulated silently (an accuracy of 1.5) or
+    fail deep in numpy (9 pairs)."""
+    if not isinstance(scenario, ScenarioConfig):
+        raise UserInputError(
+            "scenario",
+            f"must be a ScenarioConfig (ScenarioConfig.from_preset(...)), "
+            f"got {type(scenario).__name__}",
+        )
+    return scenario.revalidated()
+
+
 def _check_finite(actions: np.ndarray) -> None:
     """Refuse NaN or inf proxies (a diverged policy would otherwise step silently: clipping and
     the codec keep a NaN, and the episode runs on with plausible rewards)."""
@@ -218,7 +231,7 @@ class BatchedSearchEnv:
             raise UserInputError(
                 "observation", f"must be one of {', '.join(OBSERVATIONS)}, got {observation!r}"
             )
-        self.cfg = cfg = scenario
+        self.cfg = cfg = _checked_scenario(scenario)
         self.batch_size = batch_size
         self.codec = _codec.get_codec(codec)
         self.observation = observation
@@ -789,8 +802,8 @@ class FastSingleEnv:
     def __init__(
         self, scenario: ScenarioConfig, *, codec: str = "landed", observation: str = "paper"
     ) -> None:
-        self.cfg = cfg = scenario
         self._ref = ref = BatchedSearchEnv(scenario, 1, codec=codec, observation=observation)
+        self.cfg = cfg = scenario = ref.cfg  # checked there
         self.n_agents, self.obs_dim, self.state_dim = ref.n_agents, ref.obs_dim, ref.state_dim
         self.codec, self.observation = ref.codec, ref.observation
         self._unbiased = ref.codec.unbiased
