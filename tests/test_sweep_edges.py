@@ -367,3 +367,23 @@ def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path
     assert stacks[0] == [bad.seed, good.seed]  # then compacted to seed 1 and retried alone
     assert [bad.seed, good.seed] not in stacks[1:] and [good.seed] in stacks
     assert stacks[-1] == [bad.seed]
+
+
+def test_python_entry_points_take_a_spec_file_or_a_loaded_spec_and_a_run_config(tmp_path):
+    """run_sweep takes the spec's path too, final_evaluation a loaded SweepSpec too, and
+    expected_episode_rows a RunConfig too (each raised an AttributeError or TypeError)."""
+    from uavsearch import figures
+    from uavsearch.spec import load_spec
+
+    text = SMALL.format(seeds=1).replace('"ma_sd3", ', "")
+    spec, path = _spec(tmp_path, text)
+    out = tmp_path / "res"
+    summary = sweep.run_sweep(str(path), "smoke", out, backend="serial", progress=False)
+    assert len(summary.finished) == 2
+    by_path = figures.final_evaluation(out, path, "smoke")
+    pd.testing.assert_frame_equal(figures.final_evaluation(out, load_spec(path), "smoke"), by_path)
+    cell = spec.cells("smoke")[0]
+    assert results.expected_episode_rows(cell) == results.expected_episode_rows(
+        json.loads(cell.model_dump_json())
+    )
+    assert results.expected_episode_rows(cell) is not None

@@ -299,6 +299,22 @@ def load_inputs(
     )
 
 
+def _spec_file(spec: Any) -> Path:
+    """A spec argument as its file: a path, a figure name, or a loaded ``SweepSpec`` (its
+    ``source``; the manifest traces the file, so a spec built in memory is refused)."""
+    from uavsearch.spec import SweepSpec
+
+    if not isinstance(spec, SweepSpec):
+        return Path(spec)
+    if not Path(spec.source).is_file():
+        raise UserInputError(
+            "spec",
+            f"a SweepSpec not loaded from a file ({spec.source}); give its .toml path "
+            "(results are traced to the spec file's hash)",
+        )
+    return Path(spec.source)
+
+
 def scenarios_by_point(cells: Sequence[Any]) -> dict[tuple[int, float, float], Any]:
     """(pairs, detection_accuracy, jammer_power_w) -> the ScenarioConfig of the spec's cells
     there (one per point: a spec fixes every other field), so a bound is computed for the
@@ -386,7 +402,7 @@ FINAL_EVALUATION_COLUMNS = (
 
 def final_evaluation(
     results_dir: str | Path,
-    spec: str | Path,
+    spec: str | Path | Any,
     scale: str = "quick",
     allow_missing: bool = False,
 ) -> pd.DataFrame:
@@ -399,7 +415,7 @@ def final_evaluation(
     every figure and the claims plot), ``episodes`` how many were averaged. Columns:
     :data:`FINAL_EVALUATION_COLUMNS`. Bad input raises :class:`UserInputError`.
     """
-    spec_path = Path(spec)
+    spec_path = _spec_file(spec)
     if spec_path.suffix != ".toml" and str(spec) in FIGURES:
         spec_path = default_spec_path(str(spec))
     inputs = load_inputs(results_dir, spec_path, scale, allow_missing)

@@ -369,9 +369,10 @@ def check_cell(dataset_dir: str | os.PathLike[str], cell_id: str, part: Path) ->
 
 
 def expected_episode_rows(
-    config: Mapping[str, Any], train_env_steps: Sequence[int] | None = None
+    config: Mapping[str, Any] | Any, train_env_steps: Sequence[int] | None = None
 ) -> tuple[int, int] | None:
-    """(train rows, eval rows) a uavsearch RunConfig (as JSON) implies, None if not knowable.
+    """(train rows, eval rows) a uavsearch RunConfig (or its JSON dict) implies, None if not
+    knowable.
 
     The schedule of ``train.run``: one evaluation before training, one every ``eval_every``
     training episodes and one at the end (the last episode not a multiple of ``eval_every``),
@@ -382,6 +383,8 @@ def expected_episode_rows(
     reach implies one episode more than they hold). Gymnasium tasks count env steps, so their
     episode count is not knowable.
     """
+    if not isinstance(config, Mapping) and hasattr(config, "model_dump"):  # a RunConfig
+        config = config.model_dump(mode="json")
     try:
         if config.get("task", "uavsearch") != "uavsearch":
             return None

@@ -49,7 +49,7 @@ except ImportError:  # not POSIX: sweeps of one results folder are not locked
 from uavsearch.atomic import deferred_interrupts
 from uavsearch.errors import UserInputError
 from uavsearch.runtime import keep_freed_memory
-from uavsearch.spec import SweepSpec
+from uavsearch.spec import SweepSpec, load_spec
 from uavsearch.train import SD3_FAMILY, RunConfig
 
 BACKENDS = ("ray", "serial")
@@ -157,9 +157,15 @@ class SweepInterrupted(KeyboardInterrupt):
 
 
 def run_sweep(
-    spec: SweepSpec, scale: str, results_dir: str | os.PathLike[str], **options: Any
+    spec: SweepSpec | str | os.PathLike[str],
+    scale: str,
+    results_dir: str | os.PathLike[str],
+    **options: Any,
 ) -> SweepSummary:
-    """Run every cell of ``spec`` at ``scale`` (see :func:`run_cells` for the options)."""
+    """Run every cell of ``spec`` (a loaded spec or its file) at ``scale`` (see
+    :func:`run_cells` for the options)."""
+    if not isinstance(spec, SweepSpec):
+        spec = load_spec(Path(spec))
     return run_cells(spec.cells(scale), results_dir, **options)
 
 
