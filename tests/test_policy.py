@@ -1,0 +1,65 @@
+"""``policy.load_policy``: a run's checkpoint back as a policy on the env it was trained on."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from uavsearch import train
+from uavsearch.errors import UserInputError
+from uavsearch.policy import load_policy
+from uavsearch.train import RunConfig
+
+
+def _rollout(policy, seeds: list[int]) -> np.ndarray:
+    env = policy.env(batch_size=len(seeds))
+    obs, state = env.reset(seeds)
+    while not env.done.all():
+        step = env.step(policy.act(env, obs, state))
+        obs, state = step.obs, step.state
+    return env.episode_metrics()["avg_uncertainty"]
+
+
+@pytest.mark.parametrize(
+    ("algorithm", "recipe"), [("ma_td3", "paper"), ("ma_sd3_tp", "paper"), ("sd3_joint", "v3")]
+)
+def test_a_loaded_policy_replays_the_runs_final_evaluation(tmp_path: Path, algorithm, recipe):
+    cfg = RunConfig.from_scale(
+        algorithm, "smoke", 4, recipe=recipe, budget=3, warmup_steps=6, batch_size=4
+    )
+    result = train.run(cfg, checkpoint_dir=tmp_path)
+    policy = load_policy(tmp_path)  # the folder, or the file itself
+    assert policy.finished and policy.train_episodes_done == 3 and policy.config == cfg
+    final = [r for r in result.episodes if r["phase"] == "eval"][-cfg.eval_episodes :]
+    replayed = _rollout(policy, [r["eval_seed"] for r in final])
+    assert replayed.tolist() == [r["avg_uncertainty"] for r in final]
+    env = policy.parallel_env()  # the PettingZoo env of the run's codec and observation
+    obs, _ = env.reset(seed=0)
+    assert obs["pair_0"].shape == (policy.learner.stack.spec.obs_dim,)
+
+
+def test_what_has_no_policy_is_refused(tmp_path: Path):
+    with pytest.raises(UserInputError, match="does not exist"):
+        load_policy(tmp_path / "nothing.pt")
+    train.run(RunConfig.from_scale("greedy", "smoke", 0, budget=1), checkpoint_dir=tmp_path)
+    with pytest.raises(UserInputError, match="greedy, which has no learned policy"):
+        load_policy(tmp_path / train.CHECKPOINT_NAME)
+
+
+def test_a_train_checkpoint_folder_of_a_stack_needs_the_cell(tmp_path: Path):
+    """``train --checkpoint DIR --seeds 0-1`` keeps DIR/<cell_id>/checkpoint.pt per seed."""
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    done = CliRunner().invoke(app, ["train", "--algo", "ma_ddpg", "--scale", "smoke", "--seeds",
+                                    "0-1", "--episodes", "1", "--results", str(tmp_path / "r"),
+                                    "--checkpoint", str(tmp_path / "ck"), "--quiet"])  # fmt: skip
+    assert done.exit_code == 0, done.output
+    cells = sorted(p.name for p in (tmp_path / "ck").iterdir())
+    with pytest.raises(UserInputError, match="holds the checkpoints of 2 cells"):
+        load_policy(tmp_path / "ck")
+    policy = load_policy(tmp_path / "ck", cell_id=cells[1])
+    assert policy.config.cell_id() == cells[1] and policy.finished
