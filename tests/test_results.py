@@ -372,3 +372,42 @@ def test_round_trip_of_arbitrary_metric_values(tmp_path_factory, values):
     np.testing.assert_array_equal(df["avg_uncertainty"].to_numpy(), [v[0] for v in values])
     np.testing.assert_array_equal(df["episode_return"].to_numpy(), [v[1] for v in values])
     assert df["slots"].tolist() == [v[2] for v in values]
+
+
+def test_cells_lists_each_cells_settings_to_join_on_cell_id(tmp_path: Path):
+    """results.cells: one row per finished cell with its recipe and every setting, so cells of
+    two recipes at the same scenario (one config_hash each in the episode rows) can be told
+    apart by name; a damaged part raises, or is skipped with a warning."""
+    from uavsearch import train
+    from uavsearch.train import RunConfig
+
+    cfgs = [
+        RunConfig.from_scale("ma_td3", "smoke", 0, budget=1),
+        RunConfig.from_scale("ma_td3", "smoke", 0, recipe="v3", budget=1),
+        RunConfig.from_scale("greedy", "smoke", 1, budget=1),
+    ]
+    for cfg in cfgs:
+        results.write_cell(tmp_path, train.run(cfg))
+    table = results.cells(tmp_path)
+    assert len(table) == 3 and set(table["cell_id"]) == {c.cell_id() for c in cfgs}
+    by_id = table.set_index("cell_id")
+    assert by_id.loc[cfgs[0].cell_id(), "recipe"] == "paper"
+    assert by_id.loc[cfgs[1].cell_id(), "recipe"] == "v3"
+    assert by_id.loc[cfgs[2].cell_id(), "recipe"] == "-"
+    assert by_id.loc[cfgs[1].cell_id(), "learner.observation"] == cfgs[1].learner.observation
+    assert by_id.loc[cfgs[0].cell_id(), "scenario.pairs"] == cfgs[0].scenario.pairs
+    assert json.loads(by_id.loc[cfgs[0].cell_id(), "learner.hidden_sizes"]) == list(
+        cfgs[0].learner.hidden_sizes
+    )
+    assert {"budget", "eval_every", "code_revision"} <= set(table.columns)
+    episodes = results.load(tmp_path)
+    joined = episodes.merge(table, on=["cell_id", "algorithm", "seed"])
+    assert len(joined) == len(episodes)
+    assert set(joined.loc[joined["recipe"] == "v3", "cell_id"]) == {cfgs[1].cell_id()}
+
+    part = next((tmp_path / "algorithm=greedy").glob("part-*.parquet"))
+    part.write_bytes(b"")
+    with pytest.raises(ResultsError, match="empty file"):
+        results.cells(tmp_path)
+    with pytest.warns(UserWarning, match="skipped"):
+        assert len(results.cells(tmp_path, strict=False)) == 2

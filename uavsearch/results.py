@@ -534,6 +534,60 @@ def read_metadata(part: str | os.PathLike[str]) -> dict[str, Any]:
         return _part_metadata(path, handle)
 
 
+def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame:
+    """One row per finished cell: what its episode rows do not say, to join on ``cell_id``.
+
+    Columns: ``cell_id``, ``algorithm``, ``seed``, ``task``, ``scale``, ``recipe`` (as the
+    ``results`` summary names it: ``paper``, ``v3``, ``v3 tuned``, ``v3 +1`` ...; ``-`` for a
+    baseline), the run's settings (``budget``, ``eval_every``, ...), then every scenario and
+    learner setting as ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON
+    text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3 cells of one
+    recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])`` then
+    ``.query("recipe == 'v3 tuned'")``. Unreadable parts raise (``strict``) or are skipped
+    with a warning.
+    """
+    root = _dataset_root(dataset_dir)
+    rows = []
+    for cell_id, part in _episode_parts(root):
+        try:
+            meta = read_metadata(part)
+        except ResultsError as exc:
+            if strict:
+                raise
+            warnings.warn(f"skipped {part}: {exc.message}", stacklevel=2)
+            continue
+        config = meta.get("config") or {}
+        algorithm = str(meta.get("algorithm", part.parent.name.split("=", 1)[-1]))
+        row: dict[str, Any] = {
+            "cell_id": cell_id,
+            "algorithm": algorithm,
+            "seed": int(config.get("seed", -1)),
+            "task": config.get("task", "uavsearch"),
+            "scale": config.get("scale", ""),
+            "recipe": infer_recipe(algorithm, str(config.get("scale", "")), config.get("learner")),
+        }
+        nested = {"scenario": config.get("scenario") or {}, "learner": config.get("learner") or {}}
+        for key, value in config.items():
+            if key not in row and key not in nested:
+                row[key] = _cell_value(value)
+        for section, values in nested.items():
+            for key, value in values.items():
+                row[f"{section}.{key}"] = _cell_value(value)
+        git = meta.get("git") or {}
+        row["code_revision"] = git.get("revision")
+        row["code_dirty"] = git.get("dirty")
+        rows.append(row)
+    frame = pd.DataFrame(rows)
+    if frame.empty:
+        return pd.DataFrame(columns=["cell_id", "algorithm", "seed", "task", "scale", "recipe"])
+    return frame.sort_values(["algorithm", "seed", "cell_id"]).reset_index(drop=True)
+
+
+def _cell_value(value: Any) -> Any:
+    """A config value as a column cell: lists, tuples and dicts as JSON text."""
+    return json.dumps(value) if isinstance(value, list | tuple | dict) else value
+
+
 # ----------------------------------------------------------------------------- summary
 
 
