@@ -619,3 +619,66 @@ def test_the_recipe_folder_convergence_cells_are_the_tuned_comparison():
     comparison = load_spec(SWEEPS / "recipe_v3_tuned.toml").cells("quick")
     assert _ids(comparison) <= _ids(folder)
     assert {c.algorithm for c in folder if c.cell_id() not in _ids(comparison)} == {"random"}
+
+
+LEARNER_SPEC = """
+name = "ls"
+algorithms = ["ma_sd3", "ma_td3", "greedy"]
+seeds = 1
+[learner]
+{learner}
+[grid]
+detection_accuracy = [0.4, 0.8]
+[scales.smoke]
+"""
+
+
+def test_a_learner_section_sets_each_learner_that_uses_it(tmp_path):
+    from uavsearch.train import RunConfig
+
+    path = tmp_path / "ls.toml"
+    path.write_text(LEARNER_SPEC.format(learner="batch_size = 8\nsoftmax_samples = 5"))
+    spec = load_spec(path)
+    by_algorithm = {c.algorithm: c for c in spec.cells("smoke")}
+    assert by_algorithm["ma_sd3"].learner.batch_size == 8
+    assert by_algorithm["ma_sd3"].learner.softmax_samples == 5
+    td3 = by_algorithm["ma_td3"]  # TD3 reads no softmax_samples: its cell is as with batch only
+    accuracy = td3.scenario.detection_accuracy
+    assert td3 == RunConfig.from_scale(
+        "ma_td3", "smoke", 0, batch_size=8, detection_accuracy=accuracy
+    )
+    assert by_algorithm["greedy"].learner is None
+    plain = tmp_path / "plain.toml"  # without the section: the hash of a spec written before it
+    plain.write_text(LEARNER_SPEC.replace("[learner]\n{learner}\n", ""))
+    empty = tmp_path / "empty.toml"
+    empty.write_text(LEARNER_SPEC.format(learner=""))
+    assert load_spec(plain).spec_hash() == load_spec(empty).spec_hash() != spec.spec_hash()
+
+
+@pytest.mark.parametrize(
+    ("learner", "message"),
+    [
+        ("batch_sise = 8", r"learner.batch_sise: unknown learner setting; did you mean 'batch_size'"),
+        ("batch_size = -1", r"learner.batch_size: must be greater than or equal to 1, got -1"),
+        ("codec = 'bogus'", r"learner.codec: must be 'landed', 'unbiased' or 'ranked'"),
+        ("detection_accuracy = 0.5", r"learner.detection_accuracy: unknown learner setting"),
+    ],
+)
+def test_bad_learner_settings_name_the_key(tmp_path, learner, message):
+    path = tmp_path / "ls.toml"
+    path.write_text(LEARNER_SPEC.format(learner=learner))
+    with pytest.raises(UserInputError, match=message):
+        load_spec(path)
+
+
+def test_a_learner_setting_no_listed_learner_uses_is_refused(tmp_path):
+    path = tmp_path / "ls.toml"
+    text = LEARNER_SPEC.format(learner="softmax_samples = 5").replace('"ma_sd3", ', "")
+    path.write_text(text)
+    with pytest.raises(UserInputError, match=r"learner.softmax_samples: no learner of this spec"):
+        load_spec(path)
+    path.write_text(LEARNER_SPEC.format(learner="softmax_beta = 2.0").replace(
+        "detection_accuracy = [0.4, 0.8]", "softmax_beta = [1.0, 5.0]").replace(
+        '"ma_td3", "greedy"', ""))  # fmt: skip
+    with pytest.raises(UserInputError, match=r"learner.softmax_beta: is also a grid axis"):
+        load_spec(path)

@@ -6,8 +6,11 @@ A spec names the algorithms, the fixed scenario values, the grid axes and one se
     preset = "paper"
     algorithms = ["ma_sd3", "ma_td3", "greedy"]
     seeds = 10                       # a count (0..9) or an explicit list [0, 3, 7]
+    recipe = "v3"                    # optional: the learners' recipe (tuned = true: its tune)
     [scenario]                       # fixed ScenarioConfig fields
     pairs = 4
+    [learner]                        # optional: LearnerConfig settings over the recipe, for
+    batch_size = 128                 #   every learner that uses them (as `train --set`)
     [grid]                           # axes: detection_accuracy, pairs, jammer_power_w, softmax_beta
     detection_accuracy = [0.3, 0.6, 0.9]
     [scales.smoke]                   # may override seeds, algorithms, grid values, run budget
@@ -50,7 +53,7 @@ from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, SEED_MAX, ScenarioConfig
 from uavsearch.errors import UserInputError, did_you_mean
 from uavsearch.learner_config import LearnerConfig
-from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, RunConfig
+from uavsearch.train import ENV_ALGORITHMS, SCALES, SD3_FAMILY, UNUSED_SETTINGS, RunConfig
 
 #: Algorithms a uavsearch sweep may list: the env learners and the non-learning baselines.
 ALGORITHMS: tuple[str, ...] = ENV_ALGORITHMS
@@ -157,6 +160,13 @@ class SweepSpec(BaseModel):
     scenario: dict[str, Any] = Field(
         default_factory=dict, description="fixed ScenarioConfig fields"
     )
+    learner: dict[str, Any] = Field(
+        default_factory=dict,
+        description=(
+            "fixed LearnerConfig settings over the recipe (as `train --set`): every learner "
+            "that uses a setting gets it (softmax_samples: the SD3 learners); baselines none"
+        ),
+    )
     grid: dict[str, list[Number]] = Field(default_factory=dict)
     scales: dict[str, ScaleSection]
 
@@ -261,7 +271,9 @@ class SweepSpec(BaseModel):
         one per seed of ``seeds`` (default: all of the scale's seeds)."""
         section = self._section(scale)
         scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
-        learner = _pick(point, LEARNER_AXES)
+        unused = UNUSED_SETTINGS.get(algorithm, ())
+        fixed = {k: v for k, v in self.learner.items() if k not in unused}
+        learner = {**fixed, **_pick(point, LEARNER_AXES)}
         try:
             return [
                 RunConfig.from_scale(
@@ -284,6 +296,9 @@ class SweepSpec(BaseModel):
         except UserInputError as exc:
             if exc.field == "tuned":  # the spec's key (no tuned file at this scale, ...)
                 raise UserInputError(f"{self.source}:tuned", exc.message) from None
+            name = exc.field.removeprefix("learner:")
+            if name in self.learner:  # the spec's [learner] key
+                raise UserInputError(f"{self.source}:learner.{name}", exc.message) from None
             raise
 
     def spec_hash(self) -> str:
@@ -293,6 +308,8 @@ class SweepSpec(BaseModel):
             content.pop("recipe", None)
         if not content.get("tuned"):  # likewise for untuned specs
             content.pop("tuned", None)
+        if not content.get("learner"):  # and for specs without a [learner] section
+            content.pop("learner", None)
         _floats_as_floats(content)
         canonical = json.dumps(content, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(canonical.encode()).hexdigest()[:16]
@@ -368,6 +385,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
         ScenarioConfig.from_preset(spec.preset, **spec.scenario)
     except UserInputError as exc:
         bad(f"scenario.{exc.field}", exc.message)
+    _check_learner_settings(spec, bad)
 
     for scale, section in spec.scales.items():
         where = f"scales.{scale}"
@@ -398,6 +416,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
                     f"got {', '.join(others)}",
                 )
         _check_values(spec, scale, where, bad)
+        _check_learner_values(spec, scale, bad)
 
 
 def _check_algorithms(names: list[str], key: str, bad: Bad) -> None:
@@ -476,6 +495,45 @@ def _check_scenario_types(scenario: dict[str, Any], bad: Bad) -> None:
             continue
         if not ok:
             bad(f"scenario.{name}", f"must be {what}, got {json.dumps(value)}")
+
+
+def _check_learner_settings(spec: SweepSpec, bad: Bad) -> None:
+    """[learner]: LearnerConfig fields, not a grid axis, each used by some listed learner;
+    values are checked when the cells are built (their messages name the spec's key)."""
+    fields = LearnerConfig.model_fields
+    for name in spec.learner:
+        if name not in fields:
+            bad(
+                f"learner.{name}",
+                f"unknown learner setting; {did_you_mean(name, fields)}"
+                f"allowed: {', '.join(fields)}",
+            )
+        if name in spec.grid or any(name in sec.grid for sec in spec.scales.values()):
+            bad(f"learner.{name}", "is also a grid axis; give it in one place only")
+        learners = {
+            a for scale in spec.scales for a in spec.algorithms_for(scale) if a not in BASELINES
+        }
+        if not any(name not in UNUSED_SETTINGS.get(a, ()) for a in learners):
+            listed = ", ".join(sorted(learners)) or "none (baselines only)"
+            bad(f"learner.{name}", f"no learner of this spec uses it (learners: {listed})")
+
+
+def _check_learner_values(spec: SweepSpec, scale: str, bad: Bad) -> None:
+    """[learner]'s values over the scale's preset and the recipe, for each listed learner."""
+    if not spec.learner:
+        return
+    recipe = {} if spec.recipe is None else {"recipe": spec.recipe}
+    for algorithm in spec.algorithms_for(scale):
+        if algorithm in BASELINES:
+            continue
+        unused = UNUSED_SETTINGS.get(algorithm, ())
+        fixed = {k: v for k, v in spec.learner.items() if k not in unused}
+        try:
+            LearnerConfig.from_scale(scale, **recipe, **fixed)
+        except UserInputError as exc:
+            name = exc.field.removeprefix("learner:")
+            key = f"learner.{name}" if name in spec.learner else "learner"
+            bad(key, f"{exc.message} (scale {scale})")
 
 
 def _check_run_overrides(run: dict[str, int], key: str, bad: Bad) -> None:
