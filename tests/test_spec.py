@@ -658,7 +658,10 @@ def test_a_learner_section_sets_each_learner_that_uses_it(tmp_path):
 @pytest.mark.parametrize(
     ("learner", "message"),
     [
-        ("batch_sise = 8", r"learner.batch_sise: unknown learner setting; did you mean 'batch_size'"),
+        (
+            "batch_sise = 8",
+            r"learner.batch_sise: unknown learner setting; did you mean 'batch_size'",
+        ),
         ("batch_size = -1", r"learner.batch_size: must be greater than or equal to 1, got -1"),
         ("codec = 'bogus'", r"learner.codec: must be 'landed', 'unbiased' or 'ranked'"),
         ("detection_accuracy = 0.5", r"learner.detection_accuracy: unknown learner setting"),
