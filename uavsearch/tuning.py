@@ -196,7 +196,7 @@ def tuned_settings(scale: str, algorithm: str, recipe: str = "paper") -> dict[st
         raise UserInputError(
             "tuned",
             f"{path} was tuned on recipe {tuned_on!r}, this run uses recipe {recipe!r}; "
-            f"use --recipe {tuned_on} or tune recipe {recipe}",
+            f"use recipe {tuned_on!r} (--recipe {tuned_on}) or tune recipe {recipe}",
         )
     if not isinstance(data.get(algorithm), dict):
         held = sorted(k for k, v in data.items() if k != "meta" and isinstance(v, dict))

@@ -3,20 +3,31 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from uavsearch.config import ScenarioConfig
 from uavsearch.env.core import BatchedSearchEnv, FastSingleEnv, StepResult
+
+if TYPE_CHECKING:
+    from uavsearch.env.parallel import SearchParallelEnv
 
 #: parallel_env's own keywords (the others are ScenarioConfig fields)
 _ENV_KEYWORDS = ("preset", "render_mode", "scenario", "codec", "observation")
 
 
-def parallel_env(**scenario_overrides: Any):
-    """PettingZoo ``ParallelEnv`` (B = 1) for ``ScenarioConfig.from_preset(**overrides)``;
-    ``preset=``, ``render_mode=``, ``scenario=`` (a ready ScenarioConfig), ``codec=``
-    (``codec.CODECS``: "landed" | "unbiased" | "ranked") and ``observation=`` ("paper" |
-    "egocentric" | "sectors") are also accepted."""
+def parallel_env(
+    *,
+    preset: str | None = None,
+    scenario: ScenarioConfig | None = None,
+    codec: str = "landed",
+    observation: str = "paper",
+    render_mode: str | None = None,
+    **scenario_overrides: Any,
+) -> SearchParallelEnv:
+    """PettingZoo ``ParallelEnv`` (B = 1) of ``ScenarioConfig.from_preset(preset, **overrides)``
+    (``preset`` default "paper"; keywords: ScenarioConfig fields, e.g. ``pairs=3``), or of a
+    ready ``scenario`` (then neither); ``codec`` (``codec.CODECS``: "landed" | "unbiased" | "ranked"), ``observation``
+    ("paper" | "egocentric" | "sectors"), ``render_mode`` (None | "rgb_array")."""
     from uavsearch.env.parallel import SearchParallelEnv
 
     allowed = [*_ENV_KEYWORDS, *ScenarioConfig.model_fields]
@@ -30,10 +41,8 @@ def parallel_env(**scenario_overrides: Any):
                 f"{', '.join(_ENV_KEYWORDS)} or a ScenarioConfig field "
                 f"({', '.join(ScenarioConfig.model_fields)})",
             )
-    render_mode = scenario_overrides.pop("render_mode", None)
-    scenario = scenario_overrides.pop("scenario", None)
-    codec = scenario_overrides.pop("codec", "landed")
-    observation = scenario_overrides.pop("observation", "paper")
+    if preset is not None:
+        scenario_overrides["preset"] = preset
     if scenario is None:
         scenario = ScenarioConfig.from_preset(**scenario_overrides)
     elif scenario_overrides:  # before: silently ignored in favour of the scenario's values
@@ -42,7 +51,7 @@ def parallel_env(**scenario_overrides: Any):
         raise UserInputError(
             next(iter(scenario_overrides)),
             "give scenario settings either in scenario= or as keywords, not both "
-            "(e.g. scenario.model_copy(update={...}))",
+            "(e.g. scenario.model_copy(update={...}), which the env checks again)",
         )
     return SearchParallelEnv(
         scenario, render_mode=render_mode, codec=codec, observation=observation
