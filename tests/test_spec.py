@@ -665,6 +665,9 @@ def test_a_learner_section_sets_each_learner_that_uses_it(tmp_path):
         ("batch_size = -1", r"learner.batch_size: must be greater than or equal to 1, got -1"),
         ("codec = 'bogus'", r"learner.codec: must be 'landed', 'unbiased' or 'ranked'"),
         ("detection_accuracy = 0.5", r"learner.detection_accuracy: unknown learner setting"),
+        ("batch_size = true", r"learner.batch_size: must be an integer, got true"),
+        ("batch_size = 8.0", r"learner.batch_size: must be an integer, got 8.0"),
+        ("importance_sampling = 1", r"learner.importance_sampling: must be true or false"),
     ],
 )
 def test_bad_learner_settings_name_the_key(tmp_path, learner, message):
@@ -685,3 +688,14 @@ def test_a_learner_setting_no_listed_learner_uses_is_refused(tmp_path):
         '"ma_td3", "greedy"', ""))  # fmt: skip
     with pytest.raises(UserInputError, match=r"learner.softmax_beta: is also a grid axis"):
         load_spec(path)
+
+
+def test_a_learner_float_written_as_an_integer_keeps_the_spec_hash(tmp_path):
+    """``gamma = 1`` and ``gamma = 1.0`` build the same cells: one spec hash."""
+    hashes = []
+    for text in ("gamma = 1", "gamma = 1.0"):
+        path = tmp_path / f"{len(hashes)}.toml"
+        path.write_text(LEARNER_SPEC.format(learner=text))
+        spec = load_spec(path)
+        hashes.append((spec.spec_hash(), [c.cell_id() for c in spec.cells("smoke")]))
+    assert hashes[0] == hashes[1]

@@ -325,8 +325,8 @@ def test_a_failing_seed_fails_only_its_own_cell_of_the_stack(tmp_path):
 
 def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path, monkeypatch):
     """Seed 0's update diverges in a stack of seeds 0 and 1: seed 1 trains to its end in that
-    same stack (its part written once), the retry runs seed 0 alone, and only seed 0 is
-    recorded as failed, with its DivergenceError."""
+    same stack (its part written once), seed 0 is recorded as failed with its DivergenceError
+    at once (a retry would diverge again: none is run)."""
     from uavsearch import stacked
     from uavsearch.errors import DivergenceError
 
@@ -364,9 +364,7 @@ def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path
     assert list(summary.failed) == [bad.cell_id()]
     assert "DivergenceError" in results.failed_cells(out)[bad.cell_id()]["error"]
     assert results.finished_cells(out) == {good.cell_id()}
-    assert stacks[0] == [bad.seed, good.seed]  # then compacted to seed 1 and retried alone
-    assert [bad.seed, good.seed] not in stacks[1:] and [good.seed] in stacks
-    assert stacks[-1] == [bad.seed]
+    assert stacks == [[bad.seed, good.seed], [good.seed]]  # compacted to seed 1; no retry
 
 
 def test_python_entry_points_take_a_spec_file_or_a_loaded_spec_and_a_run_config(tmp_path):

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from uavsearch import stacked, train
 from uavsearch.env import BatchedSearchEnv
@@ -223,6 +224,111 @@ def test_a_policy_with_a_non_finite_action_diverges_and_is_not_written(
     assert kept["counters"]["train_episodes_done"] < cfgs[1].budget
 
 
+def _nan_actions(monkeypatch, when) -> None:
+    """The stack's learner outputs NaN actions for a seed where ``when(seed, explore,
+    learn_steps)`` holds (a diverged policy, seen only in its actions)."""
+    real = stacked.make_stacked_learner
+
+    class NanActions:
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str):
+            return getattr(self.inner, name)
+
+        def act(self, obs, state, explore=False, seed_mask=None):
+            out = np.array(self.inner.act(obs, state, explore=explore, seed_mask=seed_mask))
+            for j, seed in enumerate(self.inner.seeds):
+                if when(seed, explore, int(self.inner.learn_steps[j])):
+                    out[j] = np.nan
+            return out
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: NanActions(real(*a, **k)))
+
+
+@pytest.mark.parametrize("algorithm", ["ma_td3", "sd3_joint", "ma_sd3_tp"])
+def test_a_training_action_divergence_resumes_from_the_last_good_checkpoint(
+    alone, monkeypatch, tmp_path: Path, algorithm: str
+):
+    """Seed 1's training action turns NaN: the others finish as alone; rerun without the fault,
+    seed 1 resumes from its checkpoint and ends as it does alone."""
+    _nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and explore and steps > 3)
+    cfgs = [cfg_for(algorithm, s) for s in SEEDS]
+    done: dict[int, train.RunResult] = {}
+    with pytest.raises(DivergenceError, match="seed 1 .*training action is not finite") as info:
+        run_stack(
+            cfgs, checkpoint_dir=tmp_path, on_seed_done=lambda r: done.setdefault(r.config.seed, r)
+        )
+    assert info.value.seeds == [1] and [r.config.seed for r in info.value.results] == [0, 2]
+    for seed in (0, 2):
+        assert_same_result(alone[(algorithm, seed)], done[seed])
+    monkeypatch.undo()
+    for seed, res in zip(SEEDS, run_stack(cfgs, checkpoint_dir=tmp_path), strict=True):
+        assert_same_result(alone[(algorithm, seed)], res)
+
+
+def test_every_seed_diverging_names_them_all_and_hands_on_nothing(monkeypatch):
+    _nan_actions(monkeypatch, lambda seed, explore, steps: explore and steps > 2)
+    cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
+    done: list[int] = []
+    with pytest.raises(DivergenceError) as info:
+        run_stack(cfgs, on_seed_done=lambda r: done.append(r.config.seed))
+    assert all(
+        f"seed {s} (cell {c.cell_id()}" in str(info.value) for s, c in zip(SEEDS, cfgs, strict=True)
+    )
+    assert done == [] and info.value.seeds == list(SEEDS) and info.value.results == []
+
+
+def test_a_divergence_at_the_first_evaluation_and_stop_on_divergence(alone, monkeypatch):
+    """A NaN action in the evaluation before training: seed 1 stops there, the others are as
+    alone; with ``stop_on_divergence`` (a tuning trial) the stack raises at once instead."""
+    _nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and not explore)
+    cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
+    done: dict[int, train.RunResult] = {}
+    with pytest.raises(DivergenceError, match="seed 1 .*evaluation action is not finite"):
+        run_stack(cfgs, on_seed_done=lambda r: done.setdefault(r.config.seed, r))
+    for seed in (0, 2):
+        assert_same_result(alone[("ma_td3", seed)], done[seed])
+    progress: list[int] = []
+    with pytest.raises(DivergenceError) as info:
+        run_stack(cfgs, progress=lambda p: progress.append(p.seed), stop_on_divergence=True)
+    assert progress == [] and info.value.seeds == [1]  # before any training episode
+
+
+def test_nan_weights_of_one_seed_stop_only_that_seed(alone, monkeypatch):
+    """Real NaN actor weights (not a wrapped output), put in after seed 1's third update."""
+    real = stacked.make_stacked_learner
+    state = {"updates": 0}
+
+    class Poisoning:
+        def __init__(self, inner) -> None:
+            self.inner = inner
+
+        def __getattr__(self, name: str):
+            return getattr(self.inner, name)
+
+        def update(self, seed_mask=None):
+            out = self.inner.update(seed_mask=seed_mask)
+            seeds = list(self.inner.seeds)
+            if 1 in seeds and out[seeds.index(1)]:
+                state["updates"] += 1
+                if state["updates"] == 3:
+                    with torch.no_grad():
+                        n = self.inner.n_agents  # members (role, seed, agent)
+                        for w in self.inner.actor.weights:
+                            w.view(-1, len(seeds), n, *w.shape[1:])[:, seeds.index(1)] = math.nan
+            return out
+
+    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: Poisoning(real(*a, **k)))
+    cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
+    done: dict[int, train.RunResult] = {}
+    with pytest.raises(DivergenceError, match="seed 1 "):
+        run_stack(cfgs, on_seed_done=lambda r: done.setdefault(r.config.seed, r))
+    assert state["updates"] >= 3 and sorted(done) == [0, 2]
+    for seed in (0, 2):
+        assert_same_result(alone[("ma_td3", seed)], done[seed])
+
+
 def test_the_env_refuses_non_finite_actions():
     env = BatchedSearchEnv(cfg_for("random", 0).scenario, 3)
     env.reset([0, 1, 2])
@@ -230,6 +336,12 @@ def test_the_env_refuses_non_finite_actions():
     actions[2, 0, 4] = np.inf
     with pytest.raises(UserInputError, match=r"actions: must be finite .* batch row 2$"):
         env.step(actions)
+    from uavsearch.env import FastSingleEnv
+
+    single = FastSingleEnv(env.cfg)
+    single.reset([0])
+    with pytest.raises(UserInputError, match=r"actions: must be finite .* batch row 0$"):
+        single.step(actions[2:])
 
 
 def test_mixed_duplicate_or_empty_stacks_are_refused():

@@ -27,7 +27,11 @@ class UserInputError(ValueError):
 
 
 class DivergenceError(RuntimeError):
-    """A learner produced NaN or inf in a loss or a Q value."""
+    """A run produced NaN or inf: a loss, Q value or target of an update, or a policy's action.
+
+    From ``train.run_stack`` it names every seed that diverged (``.seeds``) and holds the
+    results of those that finished (``.results``); from a learner's update, ``.seed_index``,
+    ``.diverged`` and ``.stats`` (see ``docs/ARCHITECTURE.md``)."""
 
 
 class ResultsError(UserInputError):

@@ -301,7 +301,8 @@ def load_inputs(
 
 def _spec_file(spec: Any) -> Path:
     """A spec argument as its file: a path, a figure name, or a loaded ``SweepSpec`` (its
-    ``source``; the manifest traces the file, so a spec built in memory is refused)."""
+    ``source`` file is read again: the results are traced to the file, so a spec built or
+    changed in memory is not what is used; one not loaded from a file is refused)."""
     from uavsearch.spec import SweepSpec
 
     if not isinstance(spec, SweepSpec):

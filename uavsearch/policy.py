@@ -91,9 +91,13 @@ def _checkpoint_file(path: Path, cell_id: str | None) -> Path:
     return path / (cells[0] if cells else "") / train.CHECKPOINT_NAME
 
 
-def load_policy(checkpoint: str | os.PathLike[str], cell_id: str | None = None) -> TrainedPolicy:
+def load_policy(
+    checkpoint: str | os.PathLike[str], cell_id: str | None = None, device: str | None = None
+) -> TrainedPolicy:
     """The learner of a run checkpoint: a ``checkpoint.pt``, or a ``train --checkpoint`` folder
     (``<folder>/<cell_id>/checkpoint.pt``; ``cell_id`` picks one where it holds several).
+    ``device``: where the learner lives, by default the device type it trained on (a CUDA
+    run's generators resume on CUDA only; its deterministic actions load on either).
 
     A checkpoint is written at the run's episode boundaries, so a run stopped early gives the
     policy of its last checkpoint (``finished`` False). Baselines have no networks: refused.
@@ -109,7 +113,12 @@ def load_policy(checkpoint: str | os.PathLike[str], cell_id: str | None = None) 
             "checkpoint", f"{path} is a run of {cfg.algorithm}, which has no learned policy"
         )
     state = train._decode(state)
-    learner = make_learner(cfg.algorithm, EnvSpec(**state["spec"]), cfg.learner, cfg.seed)
+    trained_on = str(state.get("device", "cpu"))
+    where = trained_on if device is None else device
+    learner = make_learner(cfg.algorithm, EnvSpec(**state["spec"]), cfg.learner, cfg.seed, where)
+    if where != trained_on:  # tensors move; generator states exist per device type: fresh ones
+        fresh = learner.state_dict()
+        state = {**state, "device": fresh["device"], "generators": fresh["generators"]}
     learner.load_state_dict(state)
     counters = payload["counters"]
     return TrainedPolicy(

@@ -535,7 +535,8 @@ def read_metadata(part: str | os.PathLike[str]) -> dict[str, Any]:
 
 
 def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFrame:
-    """One row per finished cell: what its episode rows do not say, to join on ``cell_id``.
+    """One row per episode part (a finished cell): what its rows do not say, to join on
+    ``cell_id``. Read from the parts' metadata only (fast; :func:`load` checks the rows).
 
     Columns: ``cell_id``, ``algorithm``, ``seed``, ``task``, ``scale``, ``recipe`` (as the
     ``results`` summary names it: ``paper``, ``v3``, ``v3 tuned``, ``v3 +1`` ...; ``-`` for a

@@ -456,10 +456,12 @@ def _check_axes(grid: dict[str, list[Any]], key: str, bad: Bad) -> None:
             bad(f"{key}.{axis}", f"lists a value twice: {values}")
 
 
-def _is_float_field(name: str) -> bool:
-    """Whether scenario field or grid axis ``name`` holds a float (``jammer_power_w = 1`` is 1.0)."""
-    if name in LEARNER_AXES:
-        return LearnerConfig.model_fields[name].annotation is float
+def _is_float_field(name: str, learner: bool = False) -> bool:
+    """Whether scenario field or grid axis ``name`` (``learner``: [learner] setting) holds a
+    float (``jammer_power_w = 1`` is 1.0)."""
+    if learner or name in LEARNER_AXES:
+        setting = LearnerConfig.model_fields.get(name)
+        return setting is not None and setting.annotation is float
     field = ScenarioConfig.model_fields.get(name)
     return field is not None and field.annotation is float
 
@@ -468,23 +470,30 @@ def _floats_as_floats(content: dict[str, Any]) -> None:
     """Write the float fields of a dumped spec as floats, in place: ``0`` and ``0.0`` build the
     same cells, so they must give the same spec hash."""
 
-    def canon(name: str, value: Any) -> Any:
-        if _is_float_field(name) and isinstance(value, int) and not isinstance(value, bool):
-            return float(value)
-        return value
+    def canon(name: str, value: Any, learner: bool = False) -> Any:
+        is_int = isinstance(value, int) and not isinstance(value, bool)
+        return float(value) if is_int and _is_float_field(name, learner) else value
 
     content["scenario"] = {k: canon(k, v) for k, v in content.get("scenario", {}).items()}
+    if "learner" in content:
+        content["learner"] = {k: canon(k, v, True) for k, v in content["learner"].items()}
     grids = [content.get("grid", {})] + [s.get("grid", {}) for s in content["scales"].values()]
     for grid in grids:
         for axis, values in grid.items():
             grid[axis] = [canon(axis, v) for v in values]
 
 
-def _check_scenario_types(scenario: dict[str, Any], bad: Bad) -> None:
+def _check_scenario_types(
+    scenario: dict[str, Any],
+    bad: Bad,
+    model: type[BaseModel] = ScenarioConfig,
+    section: str = "scenario",
+) -> None:
     """Numbers and switches exactly as typed: ``pairs = true`` (pydantic: 1), ``pairs = "4"``
-    or ``pairs = 4.0`` would build a cell the spec did not say, or a second spec hash for one."""
+    or ``pairs = 4.0`` would build a cell the spec did not say, or a second spec hash for one
+    (also for [learner]: ``model=LearnerConfig``)."""
     for name, value in scenario.items():
-        kind = ScenarioConfig.model_fields[name].annotation
+        kind = model.model_fields[name].annotation
         if kind is int:
             ok, what = isinstance(value, int) and not isinstance(value, bool), "an integer"
         elif kind is float:
@@ -494,7 +503,7 @@ def _check_scenario_types(scenario: dict[str, Any], bad: Bad) -> None:
         else:  # choices and coordinates: ScenarioConfig's own validation
             continue
         if not ok:
-            bad(f"scenario.{name}", f"must be {what}, got {json.dumps(value)}")
+            bad(f"{section}.{name}", f"must be {what}, got {json.dumps(value)}")
 
 
 def _check_learner_settings(spec: SweepSpec, bad: Bad) -> None:
@@ -516,6 +525,7 @@ def _check_learner_settings(spec: SweepSpec, bad: Bad) -> None:
         if not any(name not in UNUSED_SETTINGS.get(a, ()) for a in learners):
             listed = ", ".join(sorted(learners)) or "none (baselines only)"
             bad(f"learner.{name}", f"no learner of this spec uses it (learners: {listed})")
+    _check_scenario_types(spec.learner, bad, LearnerConfig, "learner")
 
 
 def _check_learner_values(spec: SweepSpec, scale: str, bad: Bad) -> None:

@@ -60,9 +60,12 @@ def run_stack(
     checkpoint_dirs: Sequence[Path | None],
     progress: _train.ProgressCallback | None,
     on_seed_done: Callable[[_train.RunResult], None] | None,
+    stop_on_divergence: bool = False,
 ) -> list[_train.RunResult]:
     """Train the uavsearch runs ``cfgs`` (same stack key) together; see ``train.run_stack``."""
-    return _Stack(cfgs, checkpoint_dirs).run(progress, on_seed_done)
+    stack = _Stack(cfgs, checkpoint_dirs)
+    stack.stop_on_divergence = stop_on_divergence
+    return stack.run(progress, on_seed_done)
 
 
 # ----------------------------------------------------------------------------- one seed
@@ -142,6 +145,7 @@ class _Stack:
         self.gamma = math.nan if lc is None else float(lc.gamma)
         self.reward_scale = 1.0 if lc is None else float(lc.reward_scale)
         self._eval_envs: dict[int, BatchedSearchEnv] = {}
+        self.stop_on_divergence = False  # raise at the first diverged seed (run_stack's flag)
         probe = self._env(1)
         self.n_agents, self.obs_dim, self.state_dim = probe.n_agents, probe.obs_dim, probe.state_dim
         self.action_dim = TRAJECTORY_ACTION_DIM if self.trajectory_only else probe.action_dim
@@ -218,10 +222,20 @@ class _Stack:
             self._run_baseline(progress, on_seed_done)
         else:
             self._run_learner(progress, on_seed_done)
-        diverged = [seed.diverged for seed in self.seeds if seed.diverged is not None]
-        if diverged:  # the other seeds finished and were handed to on_seed_done
-            raise DivergenceError("; ".join(diverged))
+        if any(seed.diverged is not None for seed in self.seeds):
+            raise self._divergence_error()  # the others finished, handed to on_seed_done
         return [seed.result() for seed in self.seeds]
+
+    def _divergence_error(self) -> DivergenceError:
+        """One error naming every diverged seed, with ``.seeds`` and ``.results`` (the
+        RunResults of the seeds that finished)."""
+        diverged = [seed for seed in self.seeds if seed.diverged is not None]
+        error = DivergenceError("; ".join(str(seed.diverged) for seed in diverged))
+        error.seeds = [seed.cfg.seed for seed in diverged]  # type: ignore[attr-defined]
+        error.results = [  # type: ignore[attr-defined]
+            seed.result() for seed in self.seeds if seed.finished
+        ]
+        return error
 
     def _run_baseline(self, progress, on_seed_done) -> None:
         """No training: the schedule's episode counter advances, evaluations run on time."""
@@ -371,6 +385,8 @@ class _Stack:
 
     def _diverge(self, seed: _Seed, reason: object) -> None:
         seed.diverged = self._divergence_text([seed], reason)
+        if self.stop_on_divergence:
+            raise self._divergence_error()
 
     def _diverged_count(self) -> int:
         return sum(seed.diverged is not None for seed in self.seeds)
@@ -398,6 +414,8 @@ class _Stack:
     def _check_actions(self, actions: np.ndarray, slots: np.ndarray, when: str) -> np.ndarray:
         """actions [S_live, ...] of the learner; a seed in ``slots`` [S_live] bool with a
         non-finite action diverges. Returns [S_live] bool: the slots that diverged."""
+        if np.isfinite(actions).all():  # the usual case
+            return np.zeros(len(actions), dtype=bool)
         bad = slots & ~np.isfinite(actions).reshape(len(actions), -1).all(axis=1)
         for slot in np.flatnonzero(bad):
             seed = self.seeds[self.live[slot]]

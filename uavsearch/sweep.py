@@ -17,7 +17,10 @@ thread count to the trial's CPUs, calls ``train.run_stack`` with the checkpoint 
 callback that calls ``tune.report`` with a few scalars every ``REPORT_EVERY`` episodes, writes
 each seed's cell with ``results.write_cell`` as it finishes and removes its checkpoint dir. A
 trial that raises is retried ``max_failures`` times (resuming from the checkpoints), then split
-into single seeds once, then recorded with ``results.record_failure``; the sweep goes on.
+into single seeds once, then recorded with ``results.record_failure``; the sweep goes on. A
+seed that diverges leaves its stack and the others are written as they finish
+(``train.run_stack``), so only diverged seeds are left to fail; the serial backend records a
+``DivergenceError`` at once (deterministic: a retry would diverge again), Tune retries it.
 """
 
 from __future__ import annotations
@@ -47,7 +50,7 @@ try:
 except ImportError:  # not POSIX: sweeps of one results folder are not locked
     fcntl = None  # type: ignore[assignment]
 from uavsearch.atomic import deferred_interrupts
-from uavsearch.errors import UserInputError
+from uavsearch.errors import DivergenceError, UserInputError
 from uavsearch.runtime import keep_freed_memory
 from uavsearch.spec import SweepSpec, load_spec
 from uavsearch.train import SD3_FAMILY, RunConfig
@@ -655,21 +658,25 @@ def _run_serial(
             for cfg in job:
                 tracker.started(cfg)
             jsons = [c.model_dump_json() for c in job]
-            error = ""
+            error, diverged = "", False
             for attempt in range(max_failures + 1):
                 try:
                     out = run_one_stack(
                         jsons, str(root), cpus, cell_meta={"launch": summary.launch}
                     )
+                except DivergenceError:  # deterministic: a retry would diverge again
+                    error, diverged = traceback.format_exc(), True
                 except Exception:  # noqa: BLE001 - any trial error is recorded, the sweep goes on
                     error = traceback.format_exc()
                     if attempt < max_failures:
-                        for cfg in job:
+                        for cfg in _unfinished(root, job, summary, tracker):
                             tracker.retrying(cfg, error)
                         continue
                 else:
                     error = ""
                     for cfg in job:
+                        if cfg.cell_id() in summary.finished:  # written before a retry
+                            continue
                         wall = out["cell_wall_s"].get(cfg.cell_id(), 0.0)
                         summary.finished.append(cfg.cell_id())
                         summary.cell_wall_s[cfg.cell_id()] = wall
@@ -678,7 +685,7 @@ def _run_serial(
             if not error:
                 continue
             left = _unfinished(root, job, summary, tracker)
-            if may_split and len(left) > 1:
+            if may_split and len(left) > 1 and not diverged:  # diverged: only those seeds are left
                 queue[:0] = [([cfg], False) for cfg in left]
                 continue
             for cfg in left:

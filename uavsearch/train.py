@@ -482,8 +482,8 @@ def run(
 
     ``checkpoint_dir`` is this run's own folder (it holds ``checkpoint.pt``). For task
     ``uavsearch`` this is ``run_stack([cfg])[0]`` (one code path); Gymnasium tasks run
-    their own loop. A learner's :class:`DivergenceError` (or a non-finite action) is raised
-    naming the run and the env step. ``torch.set_num_threads`` is the caller's job.
+    their own loop. A learner's :class:`DivergenceError` (task ``uavsearch``: also a
+    non-finite action) is raised naming the run and the env step. ``torch.set_num_threads`` is the caller's job.
     """
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if cfg.is_gym:
@@ -498,6 +498,7 @@ def run_stack(
     on_seed_done: Callable[[RunResult], None] | None = None,
     *,
     checkpoint_dirs: Sequence[str | os.PathLike[str] | None] | None = None,
+    stop_on_divergence: bool = False,
 ) -> list[RunResult]:
     """Train S runs that differ only in ``seed`` together; one :class:`RunResult` per config.
 
@@ -516,7 +517,10 @@ def run_stack(
 
     A seed that diverges (a NaN or inf loss, Q value or action) stops and leaves the stack; the
     others train on as alone, and then one :class:`DivergenceError` names every diverged seed
-    (nothing of those reaches ``on_seed_done``; their last checkpoints stay).
+    (nothing of those reaches ``on_seed_done``; their last checkpoints stay). The error carries
+    ``.seeds`` (the diverged seeds) and ``.results`` (the RunResults of the seeds that finished).
+    ``stop_on_divergence``: raise at the first divergence instead (a caller that needs every
+    seed, e.g. a tuning trial; Gymnasium runs always do).
 
     Configs that differ in more than ``seed`` / ``device`` / ``checkpoint_every`` (see
     :meth:`RunConfig.stack_key`), repeated seeds, or an empty list raise
@@ -557,7 +561,7 @@ def run_stack(
         return out
     from uavsearch import stacked
 
-    return stacked.run_stack(cfgs, folders, progress, on_seed_done)
+    return stacked.run_stack(cfgs, folders, progress, on_seed_done, stop_on_divergence)
 
 
 # ----------------------------------------------------------------------------- the loops

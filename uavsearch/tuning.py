@@ -330,7 +330,8 @@ def _trial(config: dict[str, Any]) -> None:
             mean = sum(v[1] for v in last.values()) / len(last)
             tune.report({METRIC: mean, "train_episodes": done})
 
-    results = train.run_stack(cfgs, progress=progress)
+    # a diverged seed fails the trial at once (its metric needs every seed)
+    results = train.run_stack(cfgs, progress=progress, stop_on_divergence=True)
     finals = []
     for result in results:
         rows = [r for r in result.episodes if r["phase"] == "eval"]

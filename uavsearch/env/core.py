@@ -162,6 +162,8 @@ def _checked_scenario(scenario: object) -> ScenarioConfig:
 def _check_finite(actions: np.ndarray) -> None:
     """Refuse NaN or inf proxies (a diverged policy would otherwise step silently: clipping and
     the codec keep a NaN, and the episode runs on with plausible rewards)."""
+    if np.isfinite(actions).all():  # the usual case: one pass, no per-row work
+        return
     finite = np.isfinite(actions).all(axis=(1, 2))
     if not finite.all():
         rows = np.flatnonzero(~finite)
