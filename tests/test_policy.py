@@ -63,3 +63,36 @@ def test_a_train_checkpoint_folder_of_a_stack_needs_the_cell(tmp_path: Path):
         load_policy(tmp_path / "ck")
     policy = load_policy(tmp_path / "ck", cell_id=cells[1])
     assert policy.config.cell_id() == cells[1] and policy.finished
+
+
+def test_simulate_a_checkpoint_replays_the_final_evaluation_and_refuses_mixups(tmp_path: Path):
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    cfg = RunConfig.from_scale("ma_td3", "smoke", 0, budget=3, warmup_steps=6, batch_size=4)
+    result = train.run(cfg, checkpoint_dir=tmp_path)
+    final = [r for r in result.episodes if r["phase"] == "eval"][-cfg.eval_episodes :]
+    runner = CliRunner()
+    args = ["simulate", "--checkpoint", str(tmp_path), "--seed", str(final[0]["eval_seed"])]
+    done = runner.invoke(app, [*args, "--episodes", str(len(final))])
+    assert done.exit_code == 0, done.output
+    mean = np.mean([r["avg_uncertainty"] for r in final])
+    assert f"final average uncertainty: {mean:.4f}" in done.output
+    assert (
+        f"policy=ma_td3 (cell {cfg.cell_id()}, after 3 training episodes, finished)" in done.output
+    )
+    other = runner.invoke(app, [*args, "--detection-accuracy", "0.9"])
+    assert other.exit_code == 0 and "detection_accuracy=0.9" in other.output
+    for extra, message in (
+        (["--pairs", "3"], "--pairs: the policy was trained with 4 pairs"),
+        (["--policy", "greedy"], "--policy: give --policy or --checkpoint, not both"),
+        (["--preset", "extended"], "--preset: a --checkpoint policy runs in its run's scenario"),
+        (["--detection-accuracy", "1.5"], "--detection-accuracy: must be in (0, 1)"),
+    ):
+        bad = runner.invoke(app, [*args, *extra])
+        assert bad.exit_code == 2 and message in bad.output, (extra, bad.output)
+    alone = runner.invoke(app, ["simulate", "--cell", "x"])
+    assert (
+        alone.exit_code == 2 and "--cell: picks the cell of a --checkpoint folder" in alone.output
+    )

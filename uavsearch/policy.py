@@ -22,6 +22,7 @@ Acting is deterministic (``explore=False``, the evaluation policy). For the Pett
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,10 +31,14 @@ import numpy as np
 
 from uavsearch import train
 from uavsearch.agents import EnvSpec, Learner, make_learner
+from uavsearch.config import ScenarioConfig
 from uavsearch.env import BatchedSearchEnv, parallel_env
 from uavsearch.errors import UserInputError
 
 __all__ = ["TrainedPolicy", "load_policy"]
+
+#: Episodes :meth:`TrainedPolicy.evaluate` steps together (one batched env).
+EVAL_BATCH = 256
 
 
 @dataclass
@@ -54,11 +59,36 @@ class TrainedPolicy:
             )
         return {"codec": lc.codec, "observation": lc.observation}
 
-    def env(self, batch_size: int = 1) -> BatchedSearchEnv:
-        """The batched env of the run's scenario, codec and observation (``batch_size`` rows)."""
+    def env(self, batch_size: int = 1, scenario: ScenarioConfig | None = None) -> BatchedSearchEnv:
+        """The batched env of the run's scenario (or ``scenario``: e.g. another detection
+        accuracy or jammer power; the same pair count), codec and observation."""
         settings = self._env_settings()
-        assert self.config.scenario is not None
-        return BatchedSearchEnv(self.config.scenario, batch_size, **settings)
+        trained = self.config.scenario
+        assert trained is not None
+        if scenario is not None and scenario.pairs != trained.pairs:
+            raise UserInputError(
+                "pairs",
+                f"the policy was trained with {trained.pairs} pairs (its networks' sizes); "
+                f"got {scenario.pairs}",
+            )
+        return BatchedSearchEnv(scenario or trained, batch_size, **settings)
+
+    def evaluate(
+        self, seeds: Sequence[int], scenario: ScenarioConfig | None = None
+    ) -> list[dict[str, float]]:
+        """One deterministic episode per env seed (``env.episode_metrics()`` of each, as
+        ``env.simulate`` gives a baseline's), in batches of at most ``EVAL_BATCH`` episodes."""
+        out: list[dict[str, float]] = []
+        for start in range(0, len(seeds), EVAL_BATCH):
+            chunk = [int(s) for s in seeds[start : start + EVAL_BATCH]]
+            env = self.env(len(chunk), scenario)
+            obs, state = env.reset(chunk)
+            while not env.done.all():
+                step = env.step(self.act(env, obs, state))
+                obs, state = step.obs, step.state
+            metrics = env.episode_metrics()
+            out += [{k: float(v[i]) for k, v in metrics.items()} for i in range(len(chunk))]
+        return out
 
     def parallel_env(self, **keywords: Any) -> Any:
         """The PettingZoo parallel env of the run's scenario, codec and observation."""

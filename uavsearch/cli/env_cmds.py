@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import typer
@@ -15,28 +16,46 @@ MAX_EPISODES = 1_000_000
 
 
 def simulate_cmd(
-    policy: str = typer.Option(
-        "greedy", help="Baseline policy: random, lawnmower, greedy or greedy_local."
+    policy: str | None = typer.Option(
+        None, help="Baseline policy: random, lawnmower, greedy or greedy_local (default greedy)."
+    ),
+    checkpoint: Path | None = typer.Option(
+        None,
+        "--checkpoint",
+        help="A trained policy instead: a `train --checkpoint` folder or its checkpoint.pt; "
+        "deterministic actions in the run's scenario, codec and observation.",
+    ),
+    cell: str | None = typer.Option(
+        None, "--cell", metavar="CELL_ID", help="The cell of a --checkpoint folder of several."
     ),
     seed: int = typer.Option(0, help="Episode seed (episode i uses seed + i)."),
     episodes: int = typer.Option(1, help="Number of episodes to average."),
-    preset: str = typer.Option("paper", help="Scenario preset: paper or extended."),
+    preset: str | None = typer.Option(
+        None, help="Scenario preset: paper or extended (not with --checkpoint; default paper)."
+    ),
     pairs: int | None = typer.Option(None, help="Number of UAV-GV pairs (1..6; default 4)."),
     detection_accuracy: float | None = typer.Option(
-        None, help="Detection accuracy in (0, 1) (default 0.6)."
+        None, help="Detection accuracy in (0, 1) (with --checkpoint: the run's; default 0.6)."
     ),
     jammer_power_w: float | None = typer.Option(
-        None, help="Jammer power [W], 0..100 (default 0.15)."
+        None, help="Jammer power [W], 0..100 (with --checkpoint: the run's; default 0.15)."
     ),
 ) -> None:
-    """Run baseline episodes and print the final average uncertainty and slot statistics."""
+    """Run baseline (or trained-policy) episodes and print the final average uncertainty and
+    slot statistics."""
     with user_errors():
         from uavsearch.baselines import BASELINES
         from uavsearch.config import SEED_MAX, ScenarioConfig
         from uavsearch.env import simulate
 
-        if policy not in BASELINES:
+        if policy is not None and policy not in BASELINES:
             raise UserInputError("policy", f"must be one of {', '.join(BASELINES)}, got {policy!r}")
+        if checkpoint is not None and policy is not None:
+            raise UserInputError("policy", "give --policy or --checkpoint, not both")
+        if checkpoint is None and cell is not None:
+            raise UserInputError("cell", "picks the cell of a --checkpoint folder; give one")
+        if checkpoint is not None and preset is not None:
+            raise UserInputError("preset", "a --checkpoint policy runs in its run's scenario")
         if not 1 <= episodes <= MAX_EPISODES:
             raise UserInputError("episodes", f"must be in 1..{MAX_EPISODES:,}, got {episodes}")
         top = SEED_MAX - episodes + 1  # episode i uses seed + i
@@ -52,12 +71,28 @@ def simulate_cmd(
             )
             if value is not None
         }
-        scenario = ScenarioConfig.from_preset(preset, **overrides)
-        rows = [simulate(policy, scenario, seed + i) for i in range(episodes)]
+        seeds = [seed + i for i in range(episodes)]
+        if checkpoint is None:
+            policy = policy or "greedy"
+            scenario = ScenarioConfig.from_preset(preset or "paper", **overrides)
+            rows = [simulate(policy, scenario, s) for s in seeds]
+            label = f"policy={policy} preset={preset or 'paper'}"
+        else:
+            from uavsearch.policy import load_policy
+
+            trained = load_policy(checkpoint, cell)
+            assert trained.config.scenario is not None
+            scenario = trained.config.scenario.model_copy(update=overrides).revalidated()
+            rows = trained.evaluate(seeds, scenario)
+            done = "finished" if trained.finished else "not finished"
+            label = (
+                f"policy={trained.config.algorithm} (cell {trained.config.cell_id()}, after "
+                f"{trained.train_episodes_done} training episodes, {done})"
+            )
         mean = {key: float(np.mean([r[key] for r in rows])) for key in rows[0]}
         slot_s = mean_slot_duration(rows)
         typer.echo(
-            f"policy={policy} preset={preset} pairs={scenario.pairs} "
+            f"{label} pairs={scenario.pairs} "
             f"detection_accuracy={scenario.detection_accuracy} "
             f"jammer_power_w={scenario.jammer_power_w} episodes={episodes} seed={seed}"
         )
