@@ -8,6 +8,7 @@ subprocess and a ``ray start`` head where the test needs its own).
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import secrets
 import signal
@@ -572,6 +573,59 @@ def test_ray_failure_is_retried_then_recorded(tmp_path, ray_local, capsys):
     assert "IsADirectoryError" in results.failed_cells(out)[bad.cell_id()]["error"]
     err = capsys.readouterr().err
     assert err.count("retry  greedy") == 1 and err.count("FAILED greedy") == 1
+
+
+def _plant_diverged_checkpoint(root: Path, cfg) -> None:
+    """A part-done checkpoint of ``cfg`` in ``root/_checkpoints`` whose networks are NaN: the
+    sweep resumes it and its first action is not finite (a real divergence, in any process)."""
+    import torch
+
+    from uavsearch import train
+
+    folder = root / "_checkpoints" / cfg.cell_id()
+
+    def stop(p) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train.run(cfg, checkpoint_dir=folder, progress=stop)
+    path = folder / train.CHECKPOINT_NAME
+    payload = torch.load(path, weights_only=True)
+    state = train._decode(payload["learner"])
+
+    def nan(x):
+        if isinstance(x, dict):
+            return {k: nan(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return type(x)(nan(v) for v in x)
+        return torch.full_like(x, math.nan) if torch.is_tensor(x) and x.is_floating_point() else x
+
+    state["networks"] = nan(state["networks"])
+    payload["learner"] = train._encode(state)
+    train.atomic_torch_save(payload, path)
+
+
+@pytest.mark.parametrize("backend", ["serial", pytest.param("ray", marks=pytest.mark.ray)])
+def test_a_diverging_seed_is_recorded_at_once_and_its_stack_mate_written(
+    tmp_path, request, capsys, backend
+):
+    """Seed 0 resumes from NaN networks in a stack with seed 1: seed 1 is written, seed 0 is
+    recorded as failed with its DivergenceError, and nothing is retried (on Ray the trial
+    reports the error and ends instead of raising into Tune's retries)."""
+    if backend == "ray":
+        request.getfixturevalue("ray_local")
+    text = SMALL.format(seeds=2).replace(', "greedy"', "").replace("[0.3, 0.6]", "[0.3]")
+    spec, _ = _spec(tmp_path, text)
+    bad, good = sorted(spec.cells("smoke"), key=lambda c: c.seed)
+    out = tmp_path / "res"
+    _plant_diverged_checkpoint(out, bad)
+    summary = sweep.run_sweep(spec, "smoke", out, backend=backend, max_failures=1)
+    assert summary.finished == [good.cell_id()] and list(summary.failed) == [bad.cell_id()]
+    error = results.failed_cells(out)[bad.cell_id()]["error"]
+    assert "DivergenceError" in error and "action is not finite" in error
+    assert results.finished_cells(out) == {good.cell_id()}
+    err = capsys.readouterr().err
+    assert "retry" not in err and err.count("FAILED ma_sd3") == 1
 
 
 @pytest.mark.ray

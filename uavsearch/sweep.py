@@ -20,7 +20,9 @@ trial that raises is retried ``max_failures`` times (resuming from the checkpoin
 into single seeds once, then recorded with ``results.record_failure``; the sweep goes on. A
 seed that diverges leaves its stack and the others are written as they finish
 (``train.run_stack``), so only diverged seeds are left to fail; the serial backend records a
-``DivergenceError`` at once (deterministic: a retry would diverge again), Tune retries it.
+``DivergenceError`` at once (deterministic: a retry would diverge again), and so does a Ray
+trial (it reports the error under ``DIVERGED_KEY`` and ends instead of raising into Tune's
+retries).
 """
 
 from __future__ import annotations
@@ -607,6 +609,10 @@ def _progress_callback(report: Callable[[dict[str, Any]], None]) -> Callable[[An
     return callback
 
 
+#: A trial's result key holding the traceback of a DivergenceError (the trial then ends).
+DIVERGED_KEY = "diverged"
+
+
 def _tune_trainable(config: dict[str, Any], jobs: dict[str, list[str]], settings: dict[str, Any]):
     """The Tune function trainable: one stack. The trial's config holds only the stack's id
     (Tune keeps every trial's config in its experiment state); the cell JSONs and the shared
@@ -615,18 +621,24 @@ def _tune_trainable(config: dict[str, Any], jobs: dict[str, list[str]], settings
     from ray import tune
 
     node = ray.get_runtime_context().get_node_id()
-    out = run_one_stack(
-        jobs[config["stack"]],
-        settings["results_dir"],
-        int(settings["cpus"]),
-        report=tune.report,
-        # the node id means nothing once the cluster is gone: the host name does
-        cell_meta={
-            "launch": settings["launch"],
-            "ray_node_id": node,
-            "host": socket.gethostname(),
-        },
-    )
+    try:
+        out = run_one_stack(
+            jobs[config["stack"]],
+            settings["results_dir"],
+            int(settings["cpus"]),
+            report=tune.report,
+            # the node id means nothing once the cluster is gone: the host name does
+            cell_meta={
+                "launch": settings["launch"],
+                "ray_node_id": node,
+                "host": socket.gethostname(),
+            },
+        )
+    except DivergenceError:
+        # deterministic: a retry by Tune would diverge again. The other seeds are written;
+        # the driver records the diverged ones as failed (the callback's on_trial_result)
+        tune.report({DIVERGED_KEY: traceback.format_exc()})
+        return
     tune.report({"stack_wall_s": out["stack_wall_s"], "cells_written": len(out["cells"])})
 
 
@@ -899,6 +911,12 @@ def _tune_callback(
                 tracker.started(cfg)
 
         def on_trial_result(self, iteration, trials, trial, result, **info):
+            if result.get(DIVERGED_KEY):  # cells not written yet failed for good, no retry
+                for cfg in by_stack[trial.config["stack"]]:
+                    if cfg.cell_id() not in summary.cell_wall_s:
+                        summary.failed[cfg.cell_id()] = str(result[DIVERGED_KEY])
+                        tracker.failed(cfg, str(result[DIVERGED_KEY]))
+                return
             cell_id = result.get("cell_done")
             if not cell_id:
                 return
