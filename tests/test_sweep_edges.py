@@ -327,37 +327,25 @@ def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path
     """Seed 0's update diverges in a stack of seeds 0 and 1: seed 1 trains to its end in that
     same stack (its part written once), seed 0 is recorded as failed with its DivergenceError
     at once (a retry would diverge again: none is run)."""
-    from uavsearch import stacked
+    from learner_hooks import hook_learner
+
     from uavsearch.errors import DivergenceError
 
     text = SMALL.format(seeds=2).replace(', "greedy"', "").replace("[0.3, 0.6]", "[0.3]")
     spec, _ = _spec(tmp_path, text)
     bad, good = sorted(spec.cells("smoke"), key=lambda c: c.seed)
-    stacks: list[list[int]] = []
-    real = stacked.make_stacked_learner
 
-    class Diverging:
-        def __init__(self, inner) -> None:
-            self.inner = inner
+    def diverge(learner, out, seed_mask):
+        seeds = list(learner.seeds)
+        if bad.seed in seeds and seed_mask[seeds.index(bad.seed)]:  # its first step
+            slot = seeds.index(bad.seed)
+            exc = DivergenceError(f"seed {bad.seed}: critic_loss is nan")
+            exc.seed_index, exc.stats = slot, out
+            exc.diverged = {slot: str(exc)}
+            raise exc
+        return out
 
-        def __getattr__(self, name: str):
-            return getattr(self.inner, name)
-
-        def update(self, seed_mask=None):
-            out = self.inner.update(seed_mask=seed_mask)
-            slot = list(self.inner.seeds).index(bad.seed) if bad.seed in self.inner.seeds else -1
-            if slot >= 0 and seed_mask[slot]:  # its first step (smoke runs end in warm-up)
-                exc = DivergenceError(f"seed {bad.seed}: critic_loss is nan")
-                exc.seed_index, exc.stats = slot, out
-                exc.diverged = {slot: str(exc)}
-                raise exc
-            return out
-
-    def make(algorithm, spec_, cfg, seeds, device="cpu"):
-        stacks.append(list(seeds))
-        return Diverging(real(algorithm, spec_, cfg, seeds, device))
-
-    monkeypatch.setattr(stacked, "make_stacked_learner", make)
+    stacks = hook_learner(monkeypatch, update=diverge)
     out = tmp_path / "res"
     summary = sweep.run_sweep(spec, "smoke", out, backend="serial", max_failures=1, progress=False)
     assert summary.finished == [good.cell_id()]

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from learner_hooks import hook_learner, nan_actions
 
 from uavsearch import stacked, train
 from uavsearch.env import BatchedSearchEnv
@@ -193,23 +194,7 @@ def test_a_policy_with_a_non_finite_action_diverges_and_is_not_written(
     """NaN weights after a seed's last update would show only in its actions: an evaluation
     action of seed 1 that is not finite stops seed 1 (never written, its checkpoint kept at
     the last good episode); the others are as alone."""
-    real = stacked.make_stacked_learner
-
-    class NanActions:
-        def __init__(self, inner) -> None:
-            self.inner = inner
-
-        def __getattr__(self, name: str):
-            return getattr(self.inner, name)
-
-        def act(self, obs, state, explore=False, seed_mask=None):
-            out = np.array(self.inner.act(obs, state, explore=explore, seed_mask=seed_mask))
-            for j, seed in enumerate(self.inner.seeds):
-                if seed == 1 and not explore and self.inner.learn_steps[j] > 0:
-                    out[j] = np.nan
-            return out
-
-    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: NanActions(real(*a, **k)))
+    nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and not explore and steps > 0)
     cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
     done: dict[int, train.RunResult] = {}
     with pytest.raises(DivergenceError, match="seed 1 .* evaluation action is not finite"):
@@ -224,35 +209,13 @@ def test_a_policy_with_a_non_finite_action_diverges_and_is_not_written(
     assert kept["counters"]["train_episodes_done"] < cfgs[1].budget
 
 
-def _nan_actions(monkeypatch, when) -> None:
-    """The stack's learner outputs NaN actions for a seed where ``when(seed, explore,
-    learn_steps)`` holds (a diverged policy, seen only in its actions)."""
-    real = stacked.make_stacked_learner
-
-    class NanActions:
-        def __init__(self, inner) -> None:
-            self.inner = inner
-
-        def __getattr__(self, name: str):
-            return getattr(self.inner, name)
-
-        def act(self, obs, state, explore=False, seed_mask=None):
-            out = np.array(self.inner.act(obs, state, explore=explore, seed_mask=seed_mask))
-            for j, seed in enumerate(self.inner.seeds):
-                if when(seed, explore, int(self.inner.learn_steps[j])):
-                    out[j] = np.nan
-            return out
-
-    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: NanActions(real(*a, **k)))
-
-
 @pytest.mark.parametrize("algorithm", ["ma_td3", "sd3_joint", "ma_sd3_tp"])
 def test_a_training_action_divergence_resumes_from_the_last_good_checkpoint(
     alone, monkeypatch, tmp_path: Path, algorithm: str
 ):
     """Seed 1's training action turns NaN: the others finish as alone; rerun without the fault,
     seed 1 resumes from its checkpoint and ends as it does alone."""
-    _nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and explore and steps > 3)
+    nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and explore and steps > 3)
     cfgs = [cfg_for(algorithm, s) for s in SEEDS]
     done: dict[int, train.RunResult] = {}
     with pytest.raises(DivergenceError, match="seed 1 .*training action is not finite") as info:
@@ -268,7 +231,7 @@ def test_a_training_action_divergence_resumes_from_the_last_good_checkpoint(
 
 
 def test_every_seed_diverging_names_them_all_and_hands_on_nothing(monkeypatch):
-    _nan_actions(monkeypatch, lambda seed, explore, steps: explore and steps > 2)
+    nan_actions(monkeypatch, lambda seed, explore, steps: explore and steps > 2)
     cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
     done: list[int] = []
     with pytest.raises(DivergenceError) as info:
@@ -282,7 +245,7 @@ def test_every_seed_diverging_names_them_all_and_hands_on_nothing(monkeypatch):
 def test_a_divergence_at_the_first_evaluation_and_stop_on_divergence(alone, monkeypatch):
     """A NaN action in the evaluation before training: seed 1 stops there, the others are as
     alone; with ``stop_on_divergence`` (a tuning trial) the stack raises at once instead."""
-    _nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and not explore)
+    nan_actions(monkeypatch, lambda seed, explore, steps: seed == 1 and not explore)
     cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
     done: dict[int, train.RunResult] = {}
     with pytest.raises(DivergenceError, match="seed 1 .*evaluation action is not finite"):
@@ -297,29 +260,20 @@ def test_a_divergence_at_the_first_evaluation_and_stop_on_divergence(alone, monk
 
 def test_nan_weights_of_one_seed_stop_only_that_seed(alone, monkeypatch):
     """Real NaN actor weights (not a wrapped output), put in after seed 1's third update."""
-    real = stacked.make_stacked_learner
     state = {"updates": 0}
 
-    class Poisoning:
-        def __init__(self, inner) -> None:
-            self.inner = inner
+    def poison(learner, out, seed_mask):
+        seeds = list(learner.seeds)
+        if 1 in seeds and out[seeds.index(1)]:
+            state["updates"] += 1
+            if state["updates"] == 3:
+                with torch.no_grad():
+                    n = learner.n_agents  # members (role, seed, agent)
+                    for w in learner.actor.weights:
+                        w.view(-1, len(seeds), n, *w.shape[1:])[:, seeds.index(1)] = math.nan
+        return out
 
-        def __getattr__(self, name: str):
-            return getattr(self.inner, name)
-
-        def update(self, seed_mask=None):
-            out = self.inner.update(seed_mask=seed_mask)
-            seeds = list(self.inner.seeds)
-            if 1 in seeds and out[seeds.index(1)]:
-                state["updates"] += 1
-                if state["updates"] == 3:
-                    with torch.no_grad():
-                        n = self.inner.n_agents  # members (role, seed, agent)
-                        for w in self.inner.actor.weights:
-                            w.view(-1, len(seeds), n, *w.shape[1:])[:, seeds.index(1)] = math.nan
-            return out
-
-    monkeypatch.setattr(stacked, "make_stacked_learner", lambda *a, **k: Poisoning(real(*a, **k)))
+    hook_learner(monkeypatch, update=poison)
     cfgs = [cfg_for("ma_td3", s) for s in SEEDS]
     done: dict[int, train.RunResult] = {}
     with pytest.raises(DivergenceError, match="seed 1 "):
