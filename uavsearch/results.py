@@ -542,9 +542,9 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
     ``results`` summary names it: ``paper``, ``v3``, ``v3 tuned``, ``v3 +1`` ...; ``-`` for a
     baseline), the run's settings (``budget``, ``eval_every``, ...), then every scenario and
     learner setting as ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON
-    text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3 cells of one
-    recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])`` then
-    ``.query("recipe == 'v3 tuned'")``. Unreadable parts raise (``strict``) or are skipped
+    text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3
+    cells of one recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])``
+    then ``.query("recipe == 'v3 tuned'")``. Unreadable parts raise (``strict``) or are skipped
     with a warning.
     """
     root = _dataset_root(dataset_dir)

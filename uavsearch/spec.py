@@ -271,9 +271,7 @@ class SweepSpec(BaseModel):
         one per seed of ``seeds`` (default: all of the scale's seeds)."""
         section = self._section(scale)
         scenario = {**self.scenario, **_pick(point, SCENARIO_AXES)}
-        unused = UNUSED_SETTINGS.get(algorithm, ())
-        fixed = {k: v for k, v in self.learner.items() if k not in unused}
-        learner = {**fixed, **_pick(point, LEARNER_AXES)}
+        learner = {**self.learner_settings(algorithm), **_pick(point, LEARNER_AXES)}
         try:
             return [
                 RunConfig.from_scale(
@@ -300,6 +298,12 @@ class SweepSpec(BaseModel):
             if name in self.learner:  # the spec's [learner] key
                 raise UserInputError(f"{self.source}:learner.{name}", exc.message) from None
             raise
+
+    def learner_settings(self, algorithm: str) -> dict[str, Any]:
+        """The [learner] settings ``algorithm`` uses (``train.UNUSED_SETTINGS``; a baseline's
+        are ignored by ``RunConfig.from_scale``)."""
+        unused = UNUSED_SETTINGS.get(algorithm, ())
+        return {k: v for k, v in self.learner.items() if k not in unused}
 
     def spec_hash(self) -> str:
         """Stable 16-hex sha256 of the validated content (not of the file's text)."""
@@ -380,7 +384,7 @@ def _check_semantics(spec: SweepSpec, source: str) -> None:
                 f"scenario.{name}",
                 f"unknown scenario field; allowed: {', '.join(ScenarioConfig.model_fields)}",
             )
-    _check_scenario_types(spec.scenario, bad)
+    _check_field_types(spec.scenario, bad)
     try:
         ScenarioConfig.from_preset(spec.preset, **spec.scenario)
     except UserInputError as exc:
@@ -483,7 +487,7 @@ def _floats_as_floats(content: dict[str, Any]) -> None:
             grid[axis] = [canon(axis, v) for v in values]
 
 
-def _check_scenario_types(
+def _check_field_types(
     scenario: dict[str, Any],
     bad: Bad,
     model: type[BaseModel] = ScenarioConfig,
@@ -510,6 +514,9 @@ def _check_learner_settings(spec: SweepSpec, bad: Bad) -> None:
     """[learner]: LearnerConfig fields, not a grid axis, each used by some listed learner;
     values are checked when the cells are built (their messages name the spec's key)."""
     fields = LearnerConfig.model_fields
+    learners = {
+        a for scale in spec.scales for a in spec.algorithms_for(scale) if a not in BASELINES
+    }
     for name in spec.learner:
         if name not in fields:
             bad(
@@ -519,13 +526,10 @@ def _check_learner_settings(spec: SweepSpec, bad: Bad) -> None:
             )
         if name in spec.grid or any(name in sec.grid for sec in spec.scales.values()):
             bad(f"learner.{name}", "is also a grid axis; give it in one place only")
-        learners = {
-            a for scale in spec.scales for a in spec.algorithms_for(scale) if a not in BASELINES
-        }
         if not any(name not in UNUSED_SETTINGS.get(a, ()) for a in learners):
             listed = ", ".join(sorted(learners)) or "none (baselines only)"
             bad(f"learner.{name}", f"no learner of this spec uses it (learners: {listed})")
-    _check_scenario_types(spec.learner, bad, LearnerConfig, "learner")
+    _check_field_types(spec.learner, bad, LearnerConfig, "learner")
 
 
 def _check_learner_values(spec: SweepSpec, scale: str, bad: Bad) -> None:
@@ -536,10 +540,8 @@ def _check_learner_values(spec: SweepSpec, scale: str, bad: Bad) -> None:
     for algorithm in spec.algorithms_for(scale):
         if algorithm in BASELINES:
             continue
-        unused = UNUSED_SETTINGS.get(algorithm, ())
-        fixed = {k: v for k, v in spec.learner.items() if k not in unused}
         try:
-            LearnerConfig.from_scale(scale, **recipe, **fixed)
+            LearnerConfig.from_scale(scale, **recipe, **spec.learner_settings(algorithm))
         except UserInputError as exc:
             name = exc.field.removeprefix("learner:")
             key = f"learner.{name}" if name in spec.learner else "learner"

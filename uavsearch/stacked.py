@@ -263,7 +263,6 @@ class _Stack:
             warm = np.zeros(self.n_seeds, dtype=bool)
             warm[live] = np.asarray(learner.in_warmup, dtype=bool)
             warm &= training
-            diverged = self._diverged_count()
             stored = self._act_train(obs, state, training, warm)
             training &= self._not_diverged()  # a policy that output NaN or inf
             executed = env.trajectory_only_actions(stored) if self.trajectory_only else stored
@@ -290,8 +289,10 @@ class _Stack:
                 if stats[j]:
                     self.seeds[index].add_losses(stats[j])
             obs, state = step.obs, step.state
-            if self._diverged_count() > diverged and training.any():
-                self._compact()  # seeds that diverged in this step leave the learner
+            # every seed in the learner trains at the top of an iteration (_compact), so one
+            # that does not now diverged in this step: it leaves the learner
+            if not training[live].all() and training.any():
+                self._compact()
             ended_rows = np.flatnonzero(step.done & training)
             if ended_rows.size == 0:
                 continue
@@ -387,9 +388,6 @@ class _Stack:
         seed.diverged = self._divergence_text([seed], reason)
         if self.stop_on_divergence:
             raise self._divergence_error()
-
-    def _diverged_count(self) -> int:
-        return sum(seed.diverged is not None for seed in self.seeds)
 
     def _not_diverged(self) -> np.ndarray:
         return np.array([seed.diverged is None for seed in self.seeds])

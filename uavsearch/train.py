@@ -483,7 +483,8 @@ def run(
     ``checkpoint_dir`` is this run's own folder (it holds ``checkpoint.pt``). For task
     ``uavsearch`` this is ``run_stack([cfg])[0]`` (one code path); Gymnasium tasks run
     their own loop. A learner's :class:`DivergenceError` (task ``uavsearch``: also a
-    non-finite action) is raised naming the run and the env step. ``torch.set_num_threads`` is the caller's job.
+    non-finite action) is raised naming the run and the env step. ``torch.set_num_threads`` is
+    the caller's job.
     """
     folder = None if checkpoint_dir is None else Path(checkpoint_dir)
     if cfg.is_gym:

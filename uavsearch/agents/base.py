@@ -550,21 +550,22 @@ class StackedLearner:
                     if stats[name][1][i]:
                         row[name] = values[j][i]
             out.append(row)
-        messages = {
-            i: f"{self.algorithm} seed {self.seeds[i]}: {name} is {value} "
-            f"at learner step {int(self.learn_steps[i])}"
-            for i, row in enumerate(out)
-            for name, value in reversed(row.items())  # the first non-finite name wins
-            if not math.isfinite(value)
-        }
+        messages: dict[int, str] = {}  # slot -> its first non-finite quantity, in slot order
+        for i, row in enumerate(out):
+            bad = next(((k, v) for k, v in row.items() if not math.isfinite(v)), None)
+            if bad is not None:
+                messages[i] = (
+                    f"{self.algorithm} seed {self.seeds[i]}: {bad[0]} is {bad[1]} "
+                    f"at learner step {int(self.learn_steps[i])}"
+                )
         if messages:
-            first = min(messages)
+            first = next(iter(messages))
             error = DivergenceError(messages[first])
             error.seed_index = first  # type: ignore[attr-defined]
             error.seed = self.seeds[first]  # type: ignore[attr-defined]
             # every diverged slot with its message, and the stats of all slots: the update
             # was applied to every seed, so a caller may drop the diverged seeds and go on
-            error.diverged = dict(sorted(messages.items()))  # type: ignore[attr-defined]
+            error.diverged = messages  # type: ignore[attr-defined]
             error.stats = out  # type: ignore[attr-defined]
             raise error
         return out

@@ -82,7 +82,7 @@ def simulate_cmd(
 
             trained = load_policy(checkpoint, cell)
             assert trained.config.scenario is not None
-            scenario = trained.config.scenario.model_copy(update=overrides).revalidated()
+            scenario = trained.config.scenario.model_copy(update=overrides)  # the env checks it
             rows = trained.evaluate(seeds, scenario)
             done = "finished" if trained.finished else "not finished"
             label = (

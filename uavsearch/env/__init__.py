@@ -26,8 +26,9 @@ def parallel_env(
 ) -> SearchParallelEnv:
     """PettingZoo ``ParallelEnv`` (B = 1) of ``ScenarioConfig.from_preset(preset, **overrides)``
     (``preset`` default "paper"; keywords: ScenarioConfig fields, e.g. ``pairs=3``), or of a
-    ready ``scenario`` (then neither); ``codec`` (``codec.CODECS``: "landed" | "unbiased" | "ranked"), ``observation``
-    ("paper" | "egocentric" | "sectors"), ``render_mode`` (None | "rgb_array")."""
+    ready ``scenario`` (then neither); ``codec`` (``codec.CODECS``: "landed" | "unbiased" |
+    "ranked"), ``observation`` ("paper" | "egocentric" | "sectors"), ``render_mode`` (None |
+    "rgb_array")."""
     from uavsearch.env.parallel import SearchParallelEnv
 
     allowed = [*_ENV_KEYWORDS, *ScenarioConfig.model_fields]

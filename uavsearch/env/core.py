@@ -164,11 +164,9 @@ def _check_finite(actions: np.ndarray) -> None:
     the codec keep a NaN, and the episode runs on with plausible rewards)."""
     if np.isfinite(actions).all():  # the usual case: one pass, no per-row work
         return
-    finite = np.isfinite(actions).all(axis=(1, 2))
-    if not finite.all():
-        rows = np.flatnonzero(~finite)
-        shown = ", ".join(map(str, rows[:5])) + (", ..." if rows.size > 5 else "")
-        raise UserInputError("actions", f"must be finite (no NaN or inf); not in batch row {shown}")
+    rows = np.flatnonzero(~np.isfinite(actions).all(axis=(1, 2)))
+    shown = ", ".join(map(str, rows[:5])) + (", ..." if rows.size > 5 else "")
+    raise UserInputError("actions", f"must be finite (no NaN or inf); not in batch row {shown}")
 
 
 @dataclass
