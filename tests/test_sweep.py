@@ -490,6 +490,8 @@ def test_cli_dry_run_splits_only_where_the_run_would(tmp_path, monkeypatch, args
     from uavsearch import cost
 
     monkeypatch.setattr(cost, "available_cores", lambda: 2)
+    if "cuda" in args:  # a GPU machine (else refused before a private Ray starts)
+        monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
     _, path = _spec(tmp_path, SMALL.format(seeds=4).replace(', "greedy"', ""))
     cmd = ["sweep", str(path), "--scale", "smoke", "--results", str(tmp_path / "r"), "--dry-run"]
     res = runner.invoke(app, [*cmd, *args])

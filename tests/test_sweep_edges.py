@@ -349,6 +349,7 @@ def test_a_diverging_seed_fails_alone_and_its_stack_mates_are_not_rerun(tmp_path
     out = tmp_path / "res"
     summary = sweep.run_sweep(spec, "smoke", out, backend="serial", max_failures=1, progress=False)
     assert summary.finished == [good.cell_id()]
+    assert summary.cell_wall_s[good.cell_id()] > 0  # reported as its part was written
     assert list(summary.failed) == [bad.cell_id()]
     assert "DivergenceError" in results.failed_cells(out)[bad.cell_id()]["error"]
     assert results.finished_cells(out) == {good.cell_id()}

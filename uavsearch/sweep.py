@@ -670,11 +670,12 @@ def _run_serial(
             for cfg in job:
                 tracker.started(cfg)
             jsons = [c.model_dump_json() for c in job]
+            written = _written_reporter(job, summary, tracker)
             error, diverged = "", False
             for attempt in range(max_failures + 1):
                 try:
                     out = run_one_stack(
-                        jsons, str(root), cpus, cell_meta={"launch": summary.launch}
+                        jsons, str(root), cpus, written, cell_meta={"launch": summary.launch}
                     )
                 except DivergenceError:  # deterministic: a retry would diverge again
                     error, diverged = traceback.format_exc(), True
@@ -706,6 +707,25 @@ def _run_serial(
                 tracker.failed(cfg, error)
     finally:
         torch.set_num_threads(saved_threads)
+
+
+def _written_reporter(
+    job: Sequence[RunConfig], summary: SweepSummary, tracker: _Progress
+) -> Callable[[dict[str, Any]], None]:
+    """A serial stack's ``report``: each cell is done, with its wall time, the moment its part
+    is written (as a Tune trial reports it), so the stack-mates of a seed that fails later are
+    not left without one. Progress reports are ignored."""
+    by_id = {cfg.cell_id(): cfg for cfg in job}
+
+    def report(result: dict[str, Any]) -> None:
+        cell_id = result.get("cell_done")
+        if cell_id in by_id and cell_id not in summary.finished:
+            wall = float(result["cell_wall_s"])
+            summary.finished.append(cell_id)
+            summary.cell_wall_s[cell_id] = wall
+            tracker.finished(by_id[cell_id], wall)
+
+    return report
 
 
 def _unfinished(
