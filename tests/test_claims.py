@@ -269,3 +269,25 @@ def test_a_learner_the_spec_does_not_run_is_named_as_such():
     why = "accuracy.toml has no MA-TD3 at scale smoke"
     assert claims.verdict_for([], "accuracy", "ma_td3", why).verdict == f"cannot compare: {why}"
     assert "no seed has both" in claims.verdict_for([], "accuracy", "ma_td3").verdict
+
+
+def test_claims_refuse_cells_that_differ_on_a_second_axis(tmp_path, monkeypatch):
+    """An accuracy spec that also crosses pairs: the claims pooled K = 2 and K = 8 into one
+    per-seed value (a verdict for a configuration that never ran); the figure refused it."""
+    root = tmp_path / "results"
+    cells = [
+        FakeCell(a, s, FakeScenario(detection_accuracy=x, pairs=k), "claims")
+        for a in ("ma_sd3", "ma_td3")
+        for x in (0.4, 0.8)
+        for k in (2, 8)
+        for s in range(5)
+    ]
+    for c in cells:
+        write_sweep_cell(
+            root, c, 0.1 * (1 + c.seed) * (c.scenario.pairs if c.algorithm == "ma_sd3" else 4)
+        )
+    monkeypatch.setattr(figures, "load_spec_cells", lambda path, scale: cells)
+    spec = tmp_path / "accuracy.toml"
+    spec.write_text('name = "accuracy"\n')
+    with pytest.raises(ResultsError, match="2 cells would be averaged as one seed"):
+        _report((root, spec))

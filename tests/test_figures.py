@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 import pytest
 from scipy import stats as sps
 
-from uavsearch import figures, stats
+from uavsearch import figures, results, stats
 from uavsearch.errors import ResultsError, UserInputError
 
 EPISODE_SCHEMA = pa.schema(
@@ -138,7 +138,9 @@ def _row(cell: FakeCell, phase: str, episode: int, done: int, u: float) -> dict:
         "jammer_power_w": sc.jammer_power_w,
         "preset": "paper",
         "scale": "quick",
-        "softmax_beta": 1.0 if "sd3" in cell.algorithm else math.nan,
+        "softmax_beta": getattr(getattr(cell, "learner", None), "softmax_beta", 1.0)
+        if "sd3" in cell.algorithm
+        else math.nan,
         "episode": episode,
         "phase": phase,
         "eval_seed": 1_000_000 + episode if phase == "eval" else -1,
@@ -532,6 +534,30 @@ def test_missing_cells_fail_with_a_message_and_write_nothing(tmp_path, spec_cell
         "accuracy", root, out, _spec_file(tmp_path, "accuracy"), allow_missing=True
     )
     assert json.loads(fig.manifest.read_text())["missing_cells"][0]["seed"] == 9
+
+
+def test_a_damaged_part_is_a_missing_cell_with_its_reason(tmp_path, spec_cells):
+    """A part that does not check complete (here: its metadata says 999 episode rows were
+    written) is what the sweep recomputes; figures leave it out and name it (it was drawn)."""
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "results"
+    cells = spec_cells["accuracy"] = write_accuracy_dataset(root)
+    victim = cells[0]
+    part = root / f"algorithm={victim.algorithm}" / f"part-{victim.cell_id()}.parquet"
+    table = pq.read_table(part)
+    meta = json.loads(table.schema.metadata[b"uavsearch"])
+    meta["rows"] = {"episodes": 999}
+    pq.write_table(table.replace_schema_metadata({b"uavsearch": json.dumps(meta)}), part)
+    assert victim.cell_id() in results.scan(root).damaged
+    spec, out = _spec_file(tmp_path, "accuracy"), tmp_path / "figs"
+    with pytest.raises(ResultsError, match=r"1 of \d+ cells have no results .* damaged part"):
+        figures.render("accuracy", root, out, spec)
+    assert not out.exists()
+    inputs = figures.load_inputs(root, spec, "quick", allow_missing=True)
+    assert victim.cell_id() not in set(inputs.episodes["cell_id"])
+    assert [m["cell_id"] for m in inputs.missing] == [victim.cell_id()]
+    assert "999 were written" in inputs.missing[0]["damaged"]
 
 
 def test_other_spec_and_empty_folder_fail(tmp_path, spec_cells):

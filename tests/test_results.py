@@ -334,6 +334,36 @@ def test_summary_counts(tmp_path: Path):
     assert "another spec or --scale?" in results.format_summary(other)  # none of them
 
 
+def test_summary_keeps_runs_of_another_budget_apart(tmp_path: Path):
+    """One seed at budget 2 and at 4 (same scenario and learner, so one config_hash) was one
+    group "seeds 2 (0, 0)"; they are two runs of one seed each, told apart by their budget."""
+    from uavsearch import train
+    from uavsearch.schedule import evaluation_count
+
+    class Cell:
+        def __init__(self, cfg):
+            self.cfg, self.scenario_tag = cfg, "paper"
+
+        def cell_id(self):
+            return self.cfg.cell_id()
+
+        def __getattr__(self, name):
+            return getattr(self.cfg, name)
+
+    for budget in (2, 4):
+        cfg = train.RunConfig.from_scale("ma_sd3", "smoke", 0, budget=budget)
+        n_eval = evaluation_count(budget, cfg.eval_every) * cfg.eval_episodes
+        rows = [
+            episode_row(Cell(cfg), i, phase, config_hash=cfg.config_hash(), scale="smoke")
+            for phase, n in (("train", budget), ("eval", n_eval))
+            for i in range(n)
+        ]
+        results.write_cell(tmp_path, FakeResult(cfg, rows))
+    info = results.summary(tmp_path)
+    assert [(g["seeds"], g["run"]["budget"]) for g in info["groups"]] == [([0], 2), ([0], 4)]
+    assert "budget 2, eval" in results.format_summary(info)
+
+
 def test_summary_lists_unreadable_parts(tmp_path: Path):
     part = results.write_cell(tmp_path, make_result())
     results.write_cell(tmp_path, make_result(seed=1))

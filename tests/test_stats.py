@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from uavsearch import stats
-from uavsearch.errors import UserInputError
+from uavsearch.errors import ResultsError, UserInputError
 
 # --- mean_ci -------------------------------------------------------------------------------
 
@@ -109,10 +109,22 @@ def test_relative_reduction_is_scale_invariant(pairs, scale):
     r1 = stats.relative_reduction(a, b, n_resamples=200)
     r2 = stats.relative_reduction(a * scale, b * scale, n_resamples=200)
     assert r1.estimate == pytest.approx(r2.estimate, rel=1e-9, abs=1e-12)
-    assert r1.low == pytest.approx(r2.low, rel=1e-9, abs=1e-12)
+    assert r1.low == pytest.approx(r2.low, rel=1e-9, abs=1e-12, nan_ok=True)
 
 
 # --- paired_test ---------------------------------------------------------------------------
+
+
+def test_two_deterministic_arms_are_one_comparison_not_five():
+    """Both arms one value over 5 seeds (deterministic policies): t = -inf and p = 0 were
+    reported, and a zero-width interval labelled 5 seeds, while summarize gives each n = 1."""
+    test = stats.paired_test([0.010] * 5, [0.012] * 5)
+    assert test.n_pairs == 1 and math.isnan(test.t_p_value) and math.isnan(test.wilcoxon_p_value)
+    assert test.geometric_ratio == pytest.approx(0.010 / 0.012)
+    red = stats.relative_reduction([0.010] * 5, [0.012] * 5)
+    assert red.n_seeds == 1 and math.isnan(red.low) and red.estimate == pytest.approx(1 / 6)
+    varied = stats.paired_test([0.010, 0.011, 0.009, 0.010, 0.012], [0.012] * 5)
+    assert varied.n_pairs == 5 and varied.t_p_value < 0.05  # one deterministic arm: S pairs
 
 
 def test_paired_test_hand_computed_t_on_logs():
@@ -218,6 +230,25 @@ def test_identical_seeds_are_flagged_few_only_when_few_were_run():
     assert bool(five.loc[0, "identical_seeds"]) and five.loc[0, "n_seeds"] == 1
     assert not bool(five.loc[0, "few_seeds"])
     assert bool(three.loc[0, "identical_seeds"]) and bool(three.loc[0, "few_seeds"])
+
+
+def test_seed_means_refuse_two_cells_of_one_seed_and_keep_nan():
+    """Two cells of seed 0 that differ in something ``by`` does not name (here: pairs) were
+    averaged into one "seed"; a NaN episode was skipped while ``episodes`` still counted it."""
+    rows = pd.DataFrame(
+        {
+            "algorithm": ["a"] * 4,
+            "seed": [0, 0, 1, 1],
+            "cell_id": ["c0", "c1", "c2", "c2"],
+            "avg_uncertainty": [1.0, 3.0, 10.0, np.nan],
+        }
+    )
+    with pytest.raises(ResultsError, match=r"2 cells would be averaged as one seed \(algorithm=a"):
+        stats.seed_means(rows, by=["algorithm"])
+    per_seed = stats.seed_means(rows[rows["cell_id"] != "c1"], by=["algorithm"])
+    assert per_seed["avg_uncertainty"].iloc[0] == 1.0
+    assert math.isnan(per_seed["avg_uncertainty"].iloc[1])
+    assert per_seed["episodes"].tolist() == [1, 2]
 
 
 def test_seed_means_names_missing_columns():

@@ -218,28 +218,42 @@ def select_cells(
     where: str,
     allow_missing: bool = False,
     folder_cells: int | None = None,
+    damaged: Mapping[str, str] | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
     """Rows of the expected cells; raise if none match, or (unless allowed) some are missing.
 
     ``expected``: RunConfig-like objects with ``cell_id()``; ``where`` names the results folder,
     spec and scale in messages; ``folder_cells``: how many cells the folder holds in all (for
-    the message when none match). Returns the rows and the descriptions of missing cells.
+    the message when none match); ``damaged``: cell id -> why its part is damaged (its rows
+    must not be in ``episodes``: such a cell is missing, with the reason). Returns the rows and
+    the descriptions of missing cells.
     """
+    damaged = damaged or {}
     if not expected:
         raise UserInputError("spec", f"{where}: the spec defines no cells at this scale")
     wanted = {cell.cell_id(): cell for cell in expected}
     present = set(episodes["cell_id"].unique()) if len(episodes) else set()
     matched = present & set(wanted)
+    broken = [c for c in wanted if c in damaged]
+    why = (
+        f"; {len(broken)} of them have a damaged part ({damaged[broken[0]]}), which the sweep "
+        "moves aside and recomputes"
+        if broken
+        else ""
+    )
     if not matched:
+        held = len(present) if folder_cells is None else folder_cells
         raise ResultsError(
             "results",
             f"{where}: none of the spec's {len(wanted)} cells are in this folder "
-            f"(it holds {len(present) if folder_cells is None else folder_cells} other cells: "
-            "another spec or scale?); "
+            f"(it holds {held} other cells: another spec or scale?){why}; "
             "run `uavsearch sweep` for this spec first",
         )
     missing = sorted(
-        (_describe_cell(wanted[c]) for c in set(wanted) - matched),
+        (
+            {**_describe_cell(wanted[c]), **({"damaged": damaged[c]} if c in damaged else {})}
+            for c in set(wanted) - matched
+        ),
         key=lambda m: (
             m["algorithm"],
             *(m.get(k, 0) for k in SCENARIO_AXES),
@@ -256,7 +270,7 @@ def select_cells(
         more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
         raise ResultsError(
             "results",
-            f"{where}: {len(missing)} of {len(wanted)} cells have no results ({shown}{more}); "
+            f"{where}: {len(missing)} of {len(wanted)} cells have no results ({shown}{more}){why}; "
             "finish the sweep (it resumes) or pass --allow-missing",
         )
     rows = episodes[episodes["cell_id"].isin(matched)].reset_index(drop=True)
@@ -277,15 +291,16 @@ def load_inputs(
     cells = load_spec_cells(Path(spec_path), scale)
     if figure in SWEEP_AXES:
         _check_spec_axis(figure, cells, Path(spec_path), scale)
-    finished = results.finished_cells(root)
-    if not finished:
+    scan = results.scan(root)
+    if not scan.finished and not scan.damaged:
         raise ResultsError(
             "results",
             f"{root} is empty: no algorithm=<name>/part-<cell_id>.parquet parts; "
             "run `uavsearch sweep` or `uavsearch reproduce` first",
         )
     where = f"{root} (spec {Path(spec_path).name}, scale {scale})"
-    wanted_ids = [c.cell_id() for c in cells]
+    # only cells whose parts check complete (a damaged part is missing, as the sweep sees it)
+    wanted_ids = [c.cell_id() for c in cells if c.cell_id() in scan.finished]
     try:
         episodes = results.load(root, include=wanted_ids)
     except ResultsError as exc:
@@ -293,7 +308,9 @@ def load_inputs(
             episodes = pd.DataFrame({"cell_id": pd.Series([], dtype=str)})
         else:
             raise
-    rows, missing = select_cells(episodes, cells, where, allow_missing, len(finished))
+    rows, missing = select_cells(
+        episodes, cells, where, allow_missing, len(scan.finished), scan.damaged
+    )
     return FigureInputs(
         root, scale, Path(spec_path), rows, _cell_table(rows), missing, scenarios_by_point(cells)
     )
@@ -533,10 +550,10 @@ def sweep_data(
     (the tight bound of ``scenarios``' scenario there, :func:`_tight_bound`)."""
     axis = SWEEP_AXES[figure]
     final = final_eval_rows(episodes)
+    fixed = {c: _single_value(final, c, figure) for c in SCENARIO_AXES if c != axis}
     per_seed = stats.seed_means(final, by=["algorithm", axis])
     table = stats.summarize(per_seed, by=["algorithm", axis])
     xs = sorted(final[axis].unique())
-    fixed = {c: _single_value(final, c, figure) for c in SCENARIO_AXES if c != axis}
     bound, tight = [], []
     preset = _preset(final)
     for x in xs:

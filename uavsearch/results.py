@@ -621,11 +621,15 @@ def summary(
                 "train_episodes": int(phases.get("train", 0)),
                 "eval_episodes": int(phases.get("eval", 0)),
                 "learner": (meta.get("config") or {}).get("learner"),
+                "run": {k: (meta.get("config") or {}).get(k) for k in _RUN_SETTINGS},
             }
         )
     groups: dict[tuple, dict[str, Any]] = {}
     for row in rows:
-        key = (row["algorithm"], row["task"], row["scale"], row["config_hash"])
+        # config_hash covers the scenario and learner; the run settings tell a cell of
+        # another budget or schedule apart (its seed is another run, not one more seed)
+        run = tuple(row["run"].values())
+        key = (row["algorithm"], row["task"], row["scale"], row["config_hash"], run)
         group = groups.setdefault(
             key,
             {
@@ -639,6 +643,7 @@ def summary(
                 "softmax_beta": float(row["softmax_beta"]),
                 "config_hash": row["config_hash"],
                 "recipe": infer_recipe(row["algorithm"], row["scale"], row["learner"]),
+                "run": row["run"],
                 "seeds": [],
                 "train_episodes": 0,
                 "eval_episodes": 0,
@@ -677,6 +682,20 @@ def summary(
     return out
 
 
+#: RunConfig fields outside the scenario and learner that make a cell another run
+_RUN_SETTINGS = ("budget", "min_env_steps", "eval_every", "eval_episodes")
+
+
+def _run_text(group: Mapping[str, Any]) -> str:
+    """A group's run settings: ``budget 240, eval 5 every 20``, with ``>= N steps`` if a floor."""
+    run = group.get("run") or {}
+    floor = f" >= {run['min_env_steps']} steps" if run.get("min_env_steps") else ""
+    return (
+        f"budget {run.get('budget')}{floor}, eval {run.get('eval_episodes')} every "
+        f"{run.get('eval_every')}"
+    )
+
+
 def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
     """A rich table of the per-group counts of :func:`summary`."""
     from rich.table import Table
@@ -689,8 +708,11 @@ def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
     shown = [(g["algorithm"], g["task"], _scenario_text(g), g["scale"], g["softmax_beta"],
               g.get("recipe", "")) for g in groups]  # fmt: skip
     configs = len(set(map(str, shown))) < len(shown)
+    with_config = [(*row, g["config_hash"]) for row, g in zip(shown, groups, strict=True)]
+    runs = len(set(map(str, with_config))) < len(shown)  # only the run settings tell them apart
     names = ["algorithm", *(["task"] if tasks else []), "scenario", "scale", "recipe", "beta",
-             *(["config"] if configs else []), "seeds", "train ep", "eval ep"]  # fmt: skip
+             *(["config"] if configs else []), *(["run"] if runs else []), "seeds", "train ep",
+             "eval ep"]  # fmt: skip
     for name in names:
         table.add_column(name, justify="right" if name.endswith(("ep", "seeds")) else "left")
     for group in groups:
@@ -702,6 +724,7 @@ def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
             group.get("recipe", ""),
             _num(group["softmax_beta"]),
             *([group["config_hash"][:8]] if configs else []),
+            *([_run_text(group)] if runs else []),
             f"{len(group['seeds'])} ({_ranges(group['seeds'])})",
             str(group["train_episodes"]),
             str(group["eval_episodes"]),
@@ -721,7 +744,7 @@ def format_summary(info: Mapping[str, Any], groups: bool = True) -> str:
         lines.append(
             f"  {group['algorithm']:<10} {group['task']:<16} {_scenario_text(group):<28} "
             f"{group['scale']:<6} {group.get('recipe', ''):<10} {group['config_hash'][:8]} "
-            f"seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
+            f"{_run_text(group)}  seeds {len(group['seeds'])} ({_ranges(group['seeds'])})"
         )
     lines.append(f"failed: {len(info['failed'])}")
     for cid, err in sorted(info["failed"].items()):
@@ -950,6 +973,7 @@ def _group_sort_key(group: Mapping[str, Any]) -> tuple:
         _nan_last(group["jammer_power_w"]),
         _nan_last(group["softmax_beta"]),
         group["config_hash"],
+        json.dumps(group.get("run"), sort_keys=True),
     )
 
 

@@ -37,7 +37,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats as sps
 
-from uavsearch.errors import UserInputError
+from uavsearch.errors import ResultsError, UserInputError
 
 FEW_SEEDS = 5
 CONFIDENCE = 0.95
@@ -167,7 +167,7 @@ def relative_reduction(
     if b.mean() <= 0.0:
         raise UserInputError("baseline", "mean must be > 0 for a relative reduction")
     estimate = float(1.0 - a.mean() / b.mean())
-    if a.size < 2:
+    if a.size < 2 or (identical_seeds(a) and identical_seeds(b)):  # one comparison, not S
         return Interval(estimate, math.nan, math.nan, 1)
 
     def statistic(sa: np.ndarray, sb: np.ndarray, axis: int) -> np.ndarray:
@@ -189,8 +189,9 @@ def paired_test(
 ) -> PairedTest:
     """Paired t-test on log uncertainty, plus exact Wilcoxon signed-rank; both two-sided.
 
-    ``treatment``, ``baseline`` [S] > 0, matched by seed. With fewer than 2 pairs every test
-    statistic is NaN. All-zero differences give p = 1 (no evidence of any difference).
+    ``treatment``, ``baseline`` [S] > 0, matched by seed. With fewer than 2 pairs, or both arms
+    one value repeated over the seeds (deterministic policies: one comparison, n = 1), every
+    test statistic is NaN. All-zero differences give p = 1 (no evidence of any difference).
     """
     a = _as_1d(treatment, "treatment")
     b = _as_1d(baseline, "baseline")
@@ -202,6 +203,8 @@ def paired_test(
     n = int(d.size)
     mean_d = float(d.mean()) if n else math.nan
     nan = math.nan
+    if n >= 2 and identical_seeds(a) and identical_seeds(b) and mean_d != 0.0:
+        n = 1  # the same pair S times
     if n < 2:
         return PairedTest(n, mean_d, math.exp(mean_d) if n else nan, nan, nan, nan, nan, nan, nan)
     sd = float(d.std(ddof=1))
@@ -262,14 +265,33 @@ def probability_of_improvement(
 def seed_means(
     episodes: pd.DataFrame, by: Sequence[str], value: str = "avg_uncertainty"
 ) -> pd.DataFrame:
-    """Average the episodes of each (``by``..., seed) group: one row per seed and group."""
+    """Average the episodes of each (``by``..., seed) group: one row per seed and group.
+
+    With a ``cell_id`` column, a group must hold one cell: two cells of one seed that differ in
+    something ``by`` does not name (a second grid axis, β, the budget, the recipe) are refused,
+    not averaged into one "seed". A NaN episode makes its seed's mean NaN (not skipped).
+    """
     missing = [c for c in (*by, "seed", value) if c not in episodes.columns]
     if missing:
         raise UserInputError("results", f"episode rows lack column(s) {missing}")
     keys = [*by, "seed"]
-    grouped = episodes.groupby(keys, sort=True, dropna=False)[value]
-    out = grouped.agg(["mean", "size"]).reset_index()
-    return out.rename(columns={"mean": value, "size": "episodes"})
+    grouped = episodes.groupby(keys, sort=True, dropna=False)
+    if "cell_id" in episodes.columns:
+        cells = grouped["cell_id"].nunique()
+        pooled = cells[cells > 1]
+        if len(pooled):
+            where = ", ".join(f"{k}={v}" for k, v in zip(keys, pooled.index[0], strict=True))
+            raise ResultsError(
+                "spec",
+                f"{int(pooled.iloc[0])} cells would be averaged as one seed ({where}"
+                f"{f' and {len(pooled) - 1} more groups' if len(pooled) > 1 else ''}): they "
+                f"differ in a setting other than {', '.join(by) or 'the seed'} (a second grid "
+                "axis, softmax_beta, the budget or the recipe); select the cells of one "
+                "setting (a spec that fixes it)",
+            )
+    out = grouped[value].agg(["mean", "size", "count"]).reset_index()
+    out.loc[out["count"] < out["size"], "mean"] = np.nan  # pandas' mean skips NaN
+    return out.drop(columns="count").rename(columns={"mean": value, "size": "episodes"})
 
 
 def identical_seeds(per_seed: Sequence[float] | np.ndarray) -> bool:
