@@ -560,6 +560,24 @@ def test_a_damaged_part_is_a_missing_cell_with_its_reason(tmp_path, spec_cells):
     assert "999 were written" in inputs.missing[0]["damaged"]
 
 
+def test_the_manifest_names_the_revisions_that_trained_the_cells(tmp_path, spec_cells):
+    """code_revision is the rendering checkout; the cells may come from other commits."""
+    import pyarrow.parquet as pq
+
+    root = tmp_path / "results"
+    cells = spec_cells["accuracy"] = write_accuracy_dataset(root)
+    for cell in cells[:3]:
+        part = root / f"algorithm={cell.algorithm}" / f"part-{cell.cell_id()}.parquet"
+        table = pq.read_table(part)
+        meta = json.loads(table.schema.metadata[b"uavsearch"])
+        meta["git"] = {"revision": "0ldrev", "dirty": True}
+        pq.write_table(table.replace_schema_metadata({b"uavsearch": json.dumps(meta)}), part)
+    fig = figures.render("accuracy", root, tmp_path / "figs", _spec_file(tmp_path, "accuracy"))
+    revisions = json.loads(fig.manifest.read_text())["training_revisions"]
+    assert {"revision": "0ldrev", "dirty": True, "cells": 3} in revisions
+    assert sum(r["cells"] for r in revisions) == len(cells)
+
+
 def test_other_spec_and_empty_folder_fail(tmp_path, spec_cells):
     root = tmp_path / "results"
     write_accuracy_dataset(root, accuracy_cells(tag="other"))

@@ -259,8 +259,8 @@ def _reproduce_setup(tmp_path: Path, monkeypatch):
 
     sweeps_dir = tmp_path / "sweeps"
     _real_spec(sweeps_dir, "accuracy")
-    for name in ("pairs", "jammer"):  # absent from the results: claims skip them
-        (sweeps_dir / f"{name}.toml").write_text((sweeps_dir / "accuracy.toml").read_text())
+    for name in ("pairs", "jammer"):  # other cells, absent from the results: claims skip them
+        _real_spec(sweeps_dir, name, jammer=0.3)
     calls = []
 
     def fake_run_cells(cells, results_dir, **options):

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -157,6 +159,36 @@ def test_resume_after_interrupt_equals_uninterrupted(tmp_path: Path, algorithm: 
     assert resumed.resumed_from == 2  # the checkpoint after episode 2
     assert same_rows(full.episodes, resumed.episodes)
     assert full.trajectories == resumed.trajectories and full.maps == resumed.maps
+
+
+def test_a_resumed_run_records_the_code_that_trained_each_part(tmp_path: Path):
+    """A checkpoint carries the revisions that trained it; a run resumed by other code records
+    both (the part's ``git`` is only the writer's), a run under the same code one."""
+    from uavsearch import provenance
+
+    cfg = learning_cfg("ma_td3", checkpoint_every=2)
+    here = dict(zip(("revision", "dirty"), provenance.git_revision_cached(), strict=True))
+    assert run(cfg).trained_by == [{**here, "from_train_episode": 0}]
+
+    def stop_after_three(p: train.Progress) -> None:
+        if p.done == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, checkpoint_dir=tmp_path, progress=stop_after_three)
+    path = tmp_path / train.CHECKPOINT_NAME
+    payload = torch.load(path, weights_only=False)
+    assert payload["trained_by"] == [{**here, "from_train_episode": 0}]
+    payload["trained_by"] = [{"revision": "0ld", "dirty": False, "from_train_episode": 0}]
+    torch.save(payload, path)
+    resumed = run(cfg, checkpoint_dir=tmp_path)
+    assert resumed.trained_by == [
+        {"revision": "0ld", "dirty": False, "from_train_episode": 0},
+        {**here, "from_train_episode": 2},
+    ]
+    part = results.write_cell(tmp_path / "res", resumed)
+    assert results.read_metadata(part)["trained_by"] == resumed.trained_by
+    assert json.loads(results.cells(tmp_path / "res")["trained_by"][0]) == resumed.trained_by
 
 
 def test_finished_checkpoint_returns_without_recomputing(tmp_path: Path, monkeypatch):

@@ -133,6 +133,8 @@ class ClaimsReport:
     search: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     #: sweep -> algorithms of the sweep with no stored diagnostics (parts written before them)
     search_missing: dict[str, list[str]] = field(default_factory=dict)
+    #: sweep -> the code revisions that trained its cells (figures.training_revisions)
+    training_revisions: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -151,6 +153,7 @@ class ClaimsReport:
             "search_share": SEARCH_SHARE,
             "search": self.search,
             "search_missing": self.search_missing,
+            "training_revisions": self.training_revisions,
             "verdicts": [v.to_dict() for v in self.verdicts],
             "rows": [r.to_dict() for r in self.rows],
         }
@@ -335,6 +338,7 @@ def build_claims(
     missing: dict[str, int] = {}
     absent: list[str] = []
     bounds: dict[str, list[dict[str, Any]]] = {}
+    revisions: dict[str, list[dict[str, Any]]] = {}
     finals: dict[str, pd.DataFrame] = {}
     accuracy = Path(paths["accuracy"])
     if not accuracy.is_file():
@@ -356,6 +360,7 @@ def build_claims(
                 continue
             raise
         specs[sweep] = {"path": str(spec), "sha256": figures.sha256_file(spec)}
+        revisions[sweep] = figures.training_revisions(Path(results_dir), inputs.cells)
         missing[sweep] = len(inputs.missing)
         final = figures.final_eval_rows(inputs.episodes)
         per_seed = stats.seed_means(final, by=["algorithm", CLAIM_AXES[sweep]])
@@ -396,6 +401,7 @@ def build_claims(
         bounds,
         search,
         search_missing,
+        revisions,
     )
 
 

@@ -1288,6 +1288,27 @@ def parquet_parts(
     ]
 
 
+def training_revisions(results_dir: Path, cells: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The code revisions that trained ``cells``: one entry per (revision, dirty) with the
+    number of cells it trained (all or part of), most cells first. From each episode part's
+    ``trained_by`` (several revisions where a run resumed another's checkpoint), else its
+    writer's ``git``. The manifest's ``code_revision`` is the checkout that rendered; a figure
+    may draw cells of several."""
+    counts: dict[tuple[Any, Any], int] = {}
+    for cell in cells:
+        part = (
+            results_dir
+            / f"{results.PARTITION_COLUMN}={cell['algorithm']}"
+            / f"part-{cell['cell_id']}.parquet"
+        )
+        meta = results.read_metadata(part)
+        entries = meta.get("trained_by") or [meta.get("git") or {}]
+        for key in {(e.get("revision"), e.get("dirty")) for e in entries}:
+            counts[key] = counts.get(key, 0) + 1
+    ranked = sorted(counts.items(), key=lambda kv: (-kv[1], str(kv[0])))
+    return [{"revision": rev, "dirty": dirty, "cells": n} for (rev, dirty), n in ranked]
+
+
 def build_manifest(
     name: str,
     inputs: FigureInputs,
@@ -1319,6 +1340,7 @@ def build_manifest(
         },
         "command": command,
         "code_revision": revision if revision is not None else code_revision([inputs.results_dir]),
+        "training_revisions": training_revisions(inputs.results_dir, cells),
         "spec": spec,
         "scale": inputs.scale,
         "results_dir": str(inputs.results_dir),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 from collections.abc import Iterable
@@ -54,6 +55,16 @@ def git_revision(
     changed = _porcelain_paths(status.stdout)
     dirty = any(not _inside(root / path, skip) for path in changed)
     return rev.stdout.strip(), dirty
+
+
+@functools.cache
+def git_revision_cached() -> tuple[str | None, bool | None]:
+    """:func:`git_revision` of this package's checkout, once per process: the code a process
+    runs is the code it imported (checkpoints stamp it at every save)."""
+    return _git_revision_now()
+
+
+_git_revision_now = git_revision  # (a test that fakes git_revision leaves this one alone)
 
 
 def _git(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:

@@ -225,6 +225,9 @@ def write_cell(
 
     root = Path(dataset_dir)
     meta = _metadata(config, cell_meta)
+    trained_by = getattr(result, "trained_by", None)
+    if trained_by:  # the code that trained it (several if it resumed other code's checkpoint)
+        meta["trained_by"] = list(trained_by)
     meta["rows"] = {"episodes": len(episodes), **{k: len(t) for k, t in sides.items()}}
     json.dumps(meta)  # cell_meta must be JSON-able: fail before anything is written
     name = f"part-{cell_id}.parquet"
@@ -577,6 +580,7 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
         git = meta.get("git") or {}
         row["code_revision"] = git.get("revision")
         row["code_dirty"] = git.get("dirty")
+        row["trained_by"] = _cell_value(meta.get("trained_by") or [])
         rows.append(row)
     frame = pd.DataFrame(rows)
     if frame.empty:

@@ -581,6 +581,7 @@ class _Stack:
             "format": _train._CHECKPOINT_FORMAT,
             "cell_id": seed.cell_id,
             "config": seed.cfg.model_dump_json(),
+            "trained_by": seed.trained_by(),
             "learner": learner,
             "rows": seed.rows,
             "trajectories": seed.trajectories,

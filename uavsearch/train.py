@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from uavsearch import provenance
 from uavsearch.agents import (
     DEVICES,
     MULTI_AGENT_LEARNERS,
@@ -451,6 +452,9 @@ class RunResult:
     wall_s: float = 0.0
     resumed_from: int | None = None  # training episodes already done in the checkpoint used
     diagnostics: list[dict[str, Any]] = field(default_factory=list)  # DIAGNOSTIC_COLUMNS rows
+    #: the code revisions that trained it, oldest first: {"revision", "dirty",
+    #: "from_train_episode"} (one entry unless it resumed a checkpoint of other code)
+    trained_by: list[dict[str, Any]] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -598,6 +602,8 @@ class _Loop:
         self.finished = False
         self.wall_offset = 0.0
         self.t0 = time.perf_counter()
+        self.trained_before: list[dict[str, Any]] = []  # from a resumed checkpoint
+        self.trained_from = 0  # training episodes done when this process took over
         self.learner: Any = None
         self.last_train = math.nan
         self.last_eval = math.nan
@@ -670,6 +676,7 @@ class _Loop:
             "format": _CHECKPOINT_FORMAT,
             "cell_id": self.cell_id,
             "config": self.cfg.model_dump_json(),
+            "trained_by": self.trained_by(),
             "learner": None if self.learner is None else _encode(self.learner.state_dict()),
             "rows": self.rows,
             "trajectories": self.trajectories,
@@ -767,7 +774,20 @@ class _Loop:
             maps=self.maps,
             wall_s=self.wall_s(),
             resumed_from=resumed_from,
+            trained_by=self.trained_by(),
         )
+
+    def trained_by(self) -> list[dict[str, Any]]:
+        """The code revisions that trained this run so far (:attr:`RunResult.trained_by`)."""
+        revision, dirty = provenance.git_revision_cached()
+        here = {"revision": revision, "dirty": dirty}
+        history = [dict(entry) for entry in self.trained_before]
+        if history and (
+            {k: history[-1].get(k) for k in here} == here
+            or self.train_episodes_done == self.trained_from
+        ):
+            return history  # resumed under the same code, or nothing trained since
+        return [*history, {**here, "from_train_episode": self.trained_from}]
 
 
 def make_gym_env(env_id: str) -> Any:
@@ -981,6 +1001,10 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
     target.finished = bool(counters["finished"])
     target.wall_offset = float(counters["wall_s"])
     target.t0 = time.perf_counter()
+    # checkpoints from before the record: which code trained their episodes is not known
+    unknown = [{"revision": None, "dirty": None, "from_train_episode": 0}]
+    target.trained_before = list(payload.get("trained_by") or unknown)
+    target.trained_from = target.train_episodes_done
 
 
 def read_checkpoint(
