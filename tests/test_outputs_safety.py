@@ -251,6 +251,11 @@ def test_git_revision_ignores_the_output_folders(tmp_path):
     assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, False)
     (repo / "code.py").write_text("x = 2\n")
     assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, True)
+    _git(repo, "checkout", "-q", "code.py")
+    (repo / "notes.txt").write_text("a user's file\n")  # untracked, not code: clean
+    assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, False)
+    (repo / "new_module.py").write_text("y = 1\n")  # untracked code the package may import
+    assert provenance.git_revision([repo / "sweeps"], checkout=repo) == (rev, True)
 
 
 def _reproduce_setup(tmp_path: Path, monkeypatch):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 import os
 import subprocess
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from importlib import metadata
 from pathlib import Path
 
@@ -45,14 +45,16 @@ def git_revision(
         if rev.returncode != 0:
             return None, None
         top = _git(here, "rev-parse", "--show-toplevel")
-        status = _git(here, "status", "--porcelain=v1", "-z", "--untracked-files=no")
+        status = _git(here, "status", "--porcelain=v1", "-z", "--untracked-files=all")
     except (OSError, subprocess.SubprocessError):
         return None, None
     if status.returncode != 0 or top.returncode != 0:
         return rev.stdout.strip(), None
     root = Path(top.stdout.strip()).resolve()
     skip = [Path(p).resolve() for p in ignore] + [root / name for name in OUTPUT_FOLDERS]
-    changed = _porcelain_paths(status.stdout)
+    # untracked files count where they are code (a new module the package may import), not
+    # a user's notes or data beside the checkout (git-ignored files never count)
+    changed = _porcelain_paths(status.stdout, untracked=lambda path: path.endswith(".py"))
     dirty = any(not _inside(root / path, skip) for path in changed)
     return rev.stdout.strip(), dirty
 
@@ -71,8 +73,9 @@ def _git(cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(["git", *args], cwd=cwd, capture_output=True, text=True, timeout=10)
 
 
-def _porcelain_paths(text: str) -> list[str]:
-    """Paths of ``git status --porcelain=v1 -z`` (both sides of a rename)."""
+def _porcelain_paths(text: str, untracked: Callable[[str], bool] = lambda path: True) -> list[str]:
+    """Paths of ``git status --porcelain=v1 -z`` (both sides of a rename); untracked ones
+    (``??``) only where ``untracked(path)``."""
     entries = text.split("\0")
     paths: list[str] = []
     i = 0
@@ -82,6 +85,8 @@ def _porcelain_paths(text: str) -> list[str]:
         if len(entry) < 4:
             continue
         code, path = entry[:2], entry[3:]
+        if code == "??" and not untracked(path):
+            continue
         paths.append(path)
         if "R" in code or "C" in code:  # the next entry is the original path
             if i < len(entries) and entries[i]:
