@@ -301,6 +301,18 @@ BAD_SPECS = [
         "grid",
         ["altitude", "detection_accuracy", "pairs", "jammer_power_w", "softmax_beta"],
     ),
+    (  # a valid setting that is not an axis: it was "unknown axis 'mission_time_s'"
+        "scenario setting as an axis",
+        TINY.replace("detection_accuracy = [0.3, 0.6]", "mission_time_s = [120.0, 240.0]"),
+        "grid",
+        ["'mission_time_s' is a scenario setting, not a grid axis", "[scenario]", "one spec"],
+    ),
+    (
+        "learner setting as an axis",
+        TINY.replace("detection_accuracy = [0.3, 0.6]", "batch_size = [16, 32]"),
+        "grid",
+        ["'batch_size' is a learner setting", "[learner]"],
+    ),
     (  # a key written below [grid]: it was "grid.algorithms.0: Input should be a number"
         "top-level key below [grid]",
         TINY.replace('algorithms = ["ma_sd3", "greedy"]\n', "").replace(

@@ -832,3 +832,25 @@ def test_cli_dry_run_refuses_a_results_path_that_is_a_file(tmp_path):
     )
     assert result.exit_code == 2 and "error: --results: " in result.output, result.output
     assert "is a file" in result.output and a_file.read_text() == ""
+
+
+def test_cli_dry_run_of_a_read_only_results_folder_warns_and_estimates(tmp_path, monkeypatch):
+    """A dry run only reads: on a read-only (committed, shared) folder it said "cannot be
+    written" and stopped; it now warns that the run would be refused and estimates."""
+    from uavsearch import results as results_module
+    from uavsearch.errors import UserInputError
+
+    def read_only(path, field):
+        raise UserInputError(field, f"{path} cannot be written: Read-only file system")
+
+    monkeypatch.setattr(results_module, "check_writable", read_only)
+    _, path = _spec(tmp_path)
+    folder = tmp_path / "res"
+    folder.mkdir()
+    cmd = ["sweep", str(path), "--scale", "smoke", "--results", str(folder)]
+    result = runner.invoke(app, [*cmd, "--dry-run"])
+    assert result.exit_code == 0, result.output
+    assert "warning: the run would be refused: " in result.output
+    assert "cells:" in result.output
+    result = runner.invoke(app, cmd)  # the run itself is refused
+    assert result.exit_code == 2 and "cannot be written" in result.output

@@ -129,6 +129,18 @@ def _check_axis_names(grid: Any, section_keys: set[str], unknown: bool = True) -
             continue
         hint = did_you_mean(axis, [*AXES, *section_keys])
         message = f"unknown axis {axis!r}; {hint}allowed axes: {', '.join(AXES)}"
+        section = (
+            "scenario"
+            if axis in ScenarioConfig.model_fields
+            else "learner"
+            if axis in LearnerConfig.model_fields
+            else None
+        )
+        if section is not None and axis not in section_keys:
+            message = (
+                f"{axis!r} is a {section} setting, not a grid axis (the grid crosses only "
+                f"{', '.join(AXES)}): fix it in [{section}], one spec per value"
+            )
         if axis in section_keys:
             message += (
                 f" ({axis!r} {_MISPLACED}: TOML reads every key after a [table] header into "

@@ -97,8 +97,15 @@ def sweep(
         count = spec.cell_count(scale)
         cells = None if dry_run and count > max_cells else spec.cells(scale, max_cells=max_cells)
         from uavsearch import results as results_module
+        from uavsearch.errors import UserInputError
 
-        results_module.check_writable(target, "results")
+        try:
+            results_module.check_writable(target, "results")
+        except UserInputError as exc:
+            if not (dry_run and Path(target).is_dir()):
+                raise
+            # a dry run only reads (a committed or shared read-only folder): say it, go on
+            typer.echo(f"warning: the run would be refused: {exc}", err=True)
         typer.echo(
             f"{spec.name} ({spec_file}, spec {spec.spec_hash()}) at scale {scale}: "
             f"{count:,} cells -> {target}",
