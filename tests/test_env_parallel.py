@@ -20,6 +20,15 @@ def test_parallel_seed():
     parallel_seed_test(lambda: parallel_env())
 
 
+def test_a_non_integer_seed_is_refused():
+    """reset(seed=1.5) ran seed 1's episode (int(1.5)) under another name."""
+    env = parallel_env()
+    for bad in (1.5, "3", True):
+        with pytest.raises(UserInputError, match="seed: must be an integer"):
+            env.reset(seed=bad)
+    env.reset(seed=np.int64(3))  # numpy integers are integers
+
+
 def test_spaces_and_state():
     env = parallel_env(pairs=3)
     obs, infos = env.reset(seed=0)

@@ -63,6 +63,8 @@ def test_a_train_checkpoint_folder_of_a_stack_needs_the_cell(tmp_path: Path):
         load_policy(tmp_path / "ck")
     policy = load_policy(tmp_path / "ck", cell_id=cells[1])
     assert policy.config.cell_id() == cells[1] and policy.finished
+    sim = CliRunner().invoke(app, ["simulate", "--checkpoint", str(tmp_path / "ck")])
+    assert sim.exit_code == 2 and "error: --cell: " in sim.output, sim.output  # was cell_id
 
 
 def test_simulate_a_checkpoint_replays_the_final_evaluation_and_refuses_mixups(tmp_path: Path):

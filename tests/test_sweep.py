@@ -823,6 +823,26 @@ def test_a_kept_checkpoint_of_the_launch_device_is_resumed(tmp_path, monkeypatch
     assert not any(out.glob("_checkpoints*"))
 
 
+def test_an_unreadable_checkpoint_moves_aside_and_the_cell_starts_afresh(tmp_path, monkeypatch):
+    """A truncated checkpoint failed the cell on every launch and every retry (the cell was
+    stuck); it moves to _damaged/ with its reason and the cell trains afresh to the rows of
+    an uninterrupted run."""
+    spec, _ = _spec(tmp_path, ONE_LEARNER)
+    clean = tmp_path / "clean"
+    sweep.run_sweep(spec, "smoke", clean, backend="serial", progress=False)
+    out = tmp_path / "res"
+    cell_id = _interrupt_after_first_checkpoint(spec, out, monkeypatch)
+    path = out / "_checkpoints" / cell_id / "checkpoint.pt"
+    path.write_bytes(path.read_bytes()[:100])  # truncated
+    summary = sweep.run_sweep(spec, "smoke", out, backend="serial", progress=False)
+    assert summary.ok and summary.finished == [cell_id] and not summary.failed
+    assert "its unreadable checkpoint moved to _damaged/" in summary.checkpoints_moved[cell_id]
+    pd.testing.assert_frame_equal(_table(out), _table(clean))
+    (aside,) = out.glob(f"_damaged/*-checkpoint/_checkpoints/{cell_id}")
+    assert (aside / "checkpoint.pt").stat().st_size == 100
+    assert "not a readable checkpoint" in (aside / "reason.txt").read_text()
+
+
 def test_cli_dry_run_refuses_a_results_path_that_is_a_file(tmp_path):
     _, path = _spec(tmp_path)
     a_file = tmp_path / "a-file"

@@ -502,6 +502,19 @@ def test_train_set_option(tmp_path: Path):
         (["--set", "gamma=0.9", "--set", "gamma=0.8"], "gamma is given twice"),
         # true/false for a number: it was taken as 1/0 (the same cell as update_every=1)
         (["--set", "update_every=true"], "update_every='true': must be a valid integer"),
+        # the field of a cross-field check and of a list element, not learner:config / .0
+        (["--set", "buffer_size=1"], "--set: buffer_size=1: must be >= batch_size (16)"),
+        (["--set", "hidden_sizes=64,x"], "--set: hidden_sizes="),
+        (["--set", "hidden_sizes="], "hidden_sizes: no value after '='"),
+        # gym: recipes and uavsearch-only settings made new cells with the same rows
+        (
+            ["--task", "gym:Pendulum-v1", "--algo", "td3", "--recipe", "v3"],
+            "the learning recipes apply to task 'uavsearch' only",
+        ),
+        (
+            ["--task", "gym:Pendulum-v1", "--algo", "td3", "--set", "codec=ranked"],
+            "codec='ranked': applies to task 'uavsearch' only",
+        ),
     ):
         bad = invoke("train", "--algo", "ma_td3", "--scale", "smoke", "--results",
                      str(tmp_path / "bad"), *args)  # fmt: skip

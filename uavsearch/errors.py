@@ -63,6 +63,11 @@ def from_pydantic(
         hint = did_you_mean(str(first.get("loc", ("",))[-1]), names)
         return UserInputError(field, f"unknown field; {hint}allowed: {', '.join(names)}")
     value = first.get("input")
+    if first.get("type") == "value_error" and not first.get("loc"):
+        # a model check across fields: "Value error, <field>: <message>" names its field
+        name, sep, rest = msg.removeprefix("Value error, ").partition(": ")
+        if sep and name.isidentifier():
+            return UserInputError(f"{source}:{name}" if source else name, rest)
     if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
         msg = "must be " + msg[len("Input should be ") :]
     if isinstance(value, int | float | str) and len(str(value)) <= 40 and ", got " not in msg:

@@ -140,6 +140,10 @@ class LearnerConfig(BaseModel):
     def _check_importance_sampling(self) -> LearnerConfig:
         if self.importance_sampling and self.target_noise == 0:
             raise ValueError("importance_sampling needs target_noise > 0 (the density divides)")
+        if self.buffer_size < self.batch_size:  # every minibatch would repeat the same rows
+            raise ValueError(
+                f"buffer_size: must be >= batch_size ({self.batch_size}), got {self.buffer_size}"
+            )
         return self
 
     @classmethod

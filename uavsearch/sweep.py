@@ -136,7 +136,8 @@ class SweepSummary:
         if self.checkpoints_moved:
             lines.append(
                 f"  {len(self.checkpoints_moved)} partly-done cells had a checkpoint of another "
-                "device (a checkpoint resumes only on the device it was written on):"
+                "device (a checkpoint resumes only on the device it was written on) or one that "
+                "does not read back:"
             )
             lines += _first_ten(self.checkpoints_moved)
         for cell_id, error in sorted(self.failed.items()):
@@ -1283,6 +1284,24 @@ def _checkpoint_device(path: Path, cell_id: str) -> str | None:
     return str(learner.get("device", "cpu")) if isinstance(learner, dict) else None
 
 
+def _move_unreadable_checkpoint(root: Path, live: Path, cell_id: str) -> Path | None:
+    """A checkpoint that does not read back (truncated, another format) moves with its folder
+    to ``_damaged/<utc stamp>-checkpoint/_checkpoints/<cell_id>/`` with a ``reason.txt``, as a
+    damaged part does (never deleted); returns where, None if it reads (or there is none)."""
+    try:
+        train.read_checkpoint(live / train.CHECKPOINT_NAME, cell_id, mmap=True)
+    except UserInputError as exc:
+        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+        target = root / results.DAMAGED_DIR / f"{stamp}-checkpoint" / "_checkpoints" / cell_id
+        if target.exists():  # the same cell twice in one second: keep both
+            target = target.with_name(f"{cell_id}-{uuid.uuid4().hex[:8]}")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(live, target)
+        (target / "reason.txt").write_text(exc.message + "\n")
+        return target
+    return None
+
+
 def _match_checkpoints_to_device(
     root: Path, pending: Sequence[RunConfig], device: str
 ) -> dict[str, str]:
@@ -1297,6 +1316,9 @@ def _match_checkpoints_to_device(
         cell_id = cfg.cell_id()
         live = root / "_checkpoints" / cell_id
         notes = []
+        aside = _move_unreadable_checkpoint(root, live, cell_id)
+        if aside is not None:  # every retry would fail on it: the cell starts afresh
+            notes.append(f"its unreadable checkpoint moved to {aside.relative_to(root)}")
         saved = _checkpoint_device(live / train.CHECKPOINT_NAME, cell_id)
         if saved is not None and saved != device:
             target = root / f"_checkpoints_{saved}" / cell_id

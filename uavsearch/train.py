@@ -69,6 +69,9 @@ UNUSED_SETTINGS: dict[str, tuple[str, ...]] = {
     "ddpg": _DDPG_UNUSED,
 }
 
+#: LearnerConfig fields only the uavsearch task reads (its action codec, observation, warm-up)
+UAVSEARCH_ONLY_SETTINGS = ("codec", "observation", "warmup")
+
 #: Columns of ``RunResult.diagnostics``: one row per evaluation point of a seed (issue 8, item 1).
 #: ``saturated_share_d<i>``: share of the deterministic eval actions with |a| > 0.99 in proxy
 #: dim i (NaN for baselines and for dims a learner does not output; ma_sd3_tp's 3 values are
@@ -335,6 +338,13 @@ class RunConfig(BaseModel):
             raise UserInputError(
                 next(iter(scenario_kw)), "scenario settings apply to task 'uavsearch' only"
             )
+        if gym and (recipe or "paper") != "paper":  # its warm-up, codec and observation
+            raise UserInputError(
+                "recipe", "the learning recipes apply to task 'uavsearch' only (use paper)"
+            )
+        uavsearch_only = [k for k in learner_kw if k in UAVSEARCH_ONLY_SETTINGS]
+        if gym and uavsearch_only:  # nothing reads them: a new cell with the same rows
+            raise UserInputError(uavsearch_only[0], "applies to task 'uavsearch' only")
         unused = [k for k in learner_kw if k in UNUSED_SETTINGS.get(algorithm, ())]
         if unused:
             users = sorted(
@@ -1021,8 +1031,11 @@ def read_checkpoint(
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu", mmap=mmap)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
+        reason = str(exc) or type(exc).__name__
         raise UserInputError(
-            "checkpoint_dir", f"{path} is not a readable checkpoint ({exc})"
+            "checkpoint_dir",
+            f"{path} is not a readable checkpoint ({reason}); a damaged file: delete it (or "
+            "move it aside) to start the run afresh",
         ) from None
     if not isinstance(payload, dict) or "format" not in payload or "cell_id" not in payload:
         raise UserInputError("checkpoint_dir", f"{path} is not a uavsearch run checkpoint")

@@ -80,7 +80,13 @@ def simulate_cmd(
         else:
             from uavsearch.policy import load_policy
 
-            trained = load_policy(checkpoint, cell)
+            try:
+                trained = load_policy(checkpoint, cell)
+            except UserInputError as exc:  # the option names, not load_policy's arguments
+                field = {"cell_id": "cell", "checkpoint_dir": "checkpoint"}.get(exc.field)
+                if field is None:
+                    raise
+                raise UserInputError(field, exc.message) from None
             assert trained.config.scenario is not None
             scenario = trained.config.scenario.model_copy(update=overrides)  # the env checks it
             rows = trained.evaluate(seeds, scenario)

@@ -578,7 +578,7 @@ def _build_config(
             **settings,
         )
     except UserInputError as exc:
-        name = exc.field.removeprefix("learner:")
+        name = exc.field.removeprefix("learner:").split(".")[0]  # hidden_sizes.0: the list
         if name in settings:  # name the --set item the value came from
             raise UserInputError("set", f"{name}={settings[name]!r}: {exc.message}") from None
         if name == "budget":  # the option it came from
@@ -596,8 +596,10 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
     for item in items:
         name, sep, text = item.partition("=")
         name = name.strip().replace("-", "_")
-        if not sep or not name or not text.strip():
+        if not sep or not name:
             raise UserInputError("set", f"expected FIELD=VALUE, got {item!r}")
+        if not text.strip():
+            raise UserInputError("set", f"{name}: no value after '=' in {item!r}")
         if name not in LearnerConfig.model_fields:
             hint = did_you_mean(name, LearnerConfig.model_fields)
             allowed = ", ".join(LearnerConfig.model_fields)

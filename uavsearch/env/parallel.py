@@ -80,6 +80,9 @@ class SearchParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
         """New episode; ``seed`` seeds it and the seeds of later unseeded resets."""
         if seed is not None:
+            if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+                # int(1.5) would run seed 1's episode under another name
+                raise UserInputError("seed", f"must be an integer, got {seed!r}")
             self._seed_base, self._unseeded = int(seed) & _MASK64, 0
             episode_seed = int(seed)
         else:  # a deterministic, well-mixed successor of the last explicit seed
