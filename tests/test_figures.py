@@ -881,6 +881,10 @@ def test_reproduce_from_another_folder_uses_the_checkouts_results(tmp_path, monk
     assert result.exit_code == 0, result.output
     assert f"in {checkout / 'results' / 'quick'}" in result.output
     assert " 0 to run)" in result.output  # the committed cells
+    spec = str(checkout / "sweeps" / "accuracy.toml")  # sweep's default is the same folder
+    result = _cli(["sweep", spec, "--scale", "quick", "--dry-run"])
+    assert result.exit_code == 0 and " 0 to run)" in result.output, result.output
+    assert f"in {checkout / 'results' / 'quick'}" in result.output
     # and the committed figures (their records name results/quick of this checkout) accept
     # these results as theirs from here too: a real run would not be refused
     figures._check_same_dataset_as_the_folder(

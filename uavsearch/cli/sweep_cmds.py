@@ -24,7 +24,8 @@ def sweep(
         None,
         "--results",
         help="Results dataset folder (default results/<scale>/, shared by every spec of a "
-        "scale so shared cells are computed once). On a cluster: shared storage.",
+        "scale so shared cells are computed once, beside sweeps/ as reproduce's: in the working "
+        "directory if it has sweeps/, else in the checkout). On a cluster: shared storage.",
     ),
     address: str | None = typer.Option(
         None,
@@ -91,7 +92,13 @@ def sweep(
         if nodes < 1:
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
-        target = results_dir if results_dir is not None else Path("results") / scale
+        from uavsearch.figures import default_project_root
+
+        # reproduce's default too: from another folder the checkout's committed results are
+        # found (they were retrained into ./results/<scale>)
+        target = (
+            results_dir if results_dir is not None else default_project_root() / "results" / scale
+        )
         # the run's cells and their errors before any output; a dry run may show a grid above
         # --max-cells, which it only counts
         count = spec.cell_count(scale)
