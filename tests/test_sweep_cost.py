@@ -130,6 +130,11 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 1)
     m.warmup_lengths[(_key(jammer="off"), False)] = 40.0
     assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 0)
+    # a short budget: the measured scenario ends inside its warm-up; one whose warm-up length
+    # is not measured is "not known", not counted as untrained (it was, and then trained)
+    short = RunConfig.from_scale("ma_td3", "paper", 0, budget=20)
+    unknown = RunConfig.from_scale("ma_td3", "paper", 0, budget=20, pairs=2)
+    assert cost.warmup_outlasts_budget([[short], [unknown]], m) == (1, 2, 1)
 
 
 def test_the_reference_cells_are_scaled_to_the_current_code(tmp_path):

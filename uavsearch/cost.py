@@ -891,8 +891,9 @@ def cost_lines(
     if no_length:
         lines.append(
             f"  ({no_length:,} learner cells have a scenario whose warm-up episode length is "
-            "not measured: counted at the reference cells' rate; `python "
-            "benchmarks/warmup_lengths.py <spec.toml>` measures it)"
+            "not measured: costed at the reference cells' rate, and whether they end inside "
+            "their warm-up is not known; `python benchmarks/warmup_lengths.py <spec.toml>` in "
+            "the checkout measures it)"
         )
     keys = {_recipe_key(stack[0]) for stack in stacks} if m.calibration else set()
     scaled = {k[0]: f for k, f in m.calibration.items() if k in keys}
@@ -911,9 +912,9 @@ def warmup_outlasts_budget(
 ) -> tuple[int, int, int]:
     """(learner cells whose predicted training env steps stay within their warm-up, learner
     cells, cells at another scale than their reference whose scenario has no measured warm-up
-    length): paper-recipe learner cells costed from their reference cells
-    (:func:`predicted_env_steps`); other recipes are costed from their own parts and not
-    counted."""
+    length: whether those end inside it is not known, so they are not in the first count):
+    paper-recipe learner cells costed from their reference cells (:func:`predicted_env_steps`);
+    other recipes are costed from their own parts and not counted."""
     untrained = learners = unmeasured = 0
     for i, stack in enumerate(stacks):
         cfg = stack[0]
@@ -923,15 +924,16 @@ def warmup_outlasts_budget(
         learners += copies
         if _own_recipe_cells(cfg, m) is not None or cfg.min_env_steps is not None:
             continue  # another recipe, or a floor of env steps past the warm-up
-        steps = predicted_env_steps(cfg, m)
-        if steps is not None and steps <= cfg.learner.warmup_steps:
-            untrained += copies
         ref = m.reference.get(cfg.algorithm)
         other_scale = ref is not None and cfg.scale != str(ref.get("scale", "quick"))
         if other_scale and (_cell_scenario(cfg), cfg.algorithm == "ma_sd3_tp") not in (
             m.warmup_lengths
         ):
-            unmeasured += copies
+            unmeasured += copies  # its steps come from another scenario's episodes: unknown
+            continue
+        steps = predicted_env_steps(cfg, m)
+        if steps is not None and steps <= cfg.learner.warmup_steps:
+            untrained += copies
     return untrained, learners, unmeasured
 
 
