@@ -574,3 +574,22 @@ def test_a_baseline_says_it_does_not_train_and_shows_its_evaluation_only(tmp_pat
     lines = [line for line in res.output.splitlines() if line.startswith("greedy seed 0:")]
     assert len(lines) == 2 and all(", eval u " in line for line in lines)
     assert not any("steps/s" in line or "train u" in line for line in lines)
+
+
+def test_results_folders_that_would_not_read_back_are_refused(tmp_path: Path):
+    """A partition folder of another dataset (its rows read back as that algorithm) and a
+    folder of other files (pd.read_parquet then failed on them) were accepted."""
+    nest = tmp_path / "nest" / "algorithm=ma_td3"
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "ext.toml").write_text("")
+    for folder, words in ((nest, "named like a partition folder"), (other, "holds other files")):
+        res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--results", str(folder))
+        assert res.exit_code == 2 and "--results" in res.output and words in res.output
+    assert not nest.exists() and sorted(p.name for p in other.iterdir()) == ["ext.toml"]
+    ok = tmp_path / "ok"
+    res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--results", str(ok), "--quiet")
+    assert res.exit_code == 0, res.output
+    res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seed", "1", "--results",
+                 str(ok), "--quiet")  # fmt: skip
+    assert res.exit_code == 0, res.output  # a results folder is one

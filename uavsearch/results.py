@@ -443,6 +443,36 @@ def move_damaged(dataset_dir: str | os.PathLike[str], damaged: Mapping[str, str]
     return target
 
 
+def check_results_dir(path: str | os.PathLike[str], field: str = "results") -> Path:
+    """Raise :class:`UserInputError` unless ``path`` can hold a results dataset that
+    ``pd.read_parquet`` reads back: not a ``key=value`` folder (a partition of another dataset:
+    its rows would be read with that key's value), and an existing folder holds only the
+    layout (``algorithm=<name>/``, ``_*`` and hidden entries). Then :func:`check_writable`."""
+    target = Path(path).expanduser()
+    if "=" in target.resolve().name:
+        raise UserInputError(
+            field,
+            f"{target} is named like a partition folder ({target.resolve().name}): inside "
+            "another dataset its rows would read back with that value; give the dataset's own "
+            "folder",
+        )
+    if target.is_dir():
+        other = sorted(
+            p.name
+            for p in target.iterdir()
+            if not p.name.startswith(("_", "."))
+            and not (p.is_dir() and p.name.startswith(f"{PARTITION_COLUMN}="))
+        )
+        if other:
+            shown = ", ".join(other[:3]) + (f" and {len(other) - 3} more" if len(other) > 3 else "")
+            raise UserInputError(
+                field,
+                f"{target} holds other files ({shown}), which pd.read_parquet would try to read "
+                "as parts; give an empty folder or a results folder",
+            )
+    return check_writable(target, field)
+
+
 def check_writable(path: str | os.PathLike[str], field: str) -> Path:
     """Raise :class:`UserInputError` (field ``field``) unless a folder can be written at
     ``path``: it is a folder, or can be made in its nearest existing parent. Probes with a

@@ -222,7 +222,7 @@ def run_cells(
     device = resolve_device(device, backend, address)
     t0 = time.perf_counter()
     root = Path(results_dir).expanduser().resolve()
-    results.check_writable(root, "results")
+    results.check_results_dir(root, "results")
     if backend == "ray":
         joined = address or os.environ.get("RAY_ADDRESS") or None
         if joined is not None:

@@ -108,6 +108,14 @@ def user_errors(interrupt_hint: str | None = None) -> Iterator[None]:
         raise typer.Exit(code=EXIT_INTERRUPTED) from None
 
 
+def check_results_dir(path: Path, field: str) -> None:
+    """:func:`uavsearch.results.check_results_dir` (a results dataset's folder), imported here
+    so ``--help`` stays fast."""
+    from uavsearch.results import check_results_dir as library_check
+
+    library_check(path, field)
+
+
 def check_writable(path: Path, field: str) -> None:
     """Refuse, before any work, a folder that cannot be created or written (creates nothing).
 

@@ -107,7 +107,7 @@ def sweep(
         from uavsearch.errors import UserInputError
 
         try:
-            results_module.check_writable(target, "results")
+            results_module.check_results_dir(target, "results")
         except UserInputError as exc:
             if not (dry_run and Path(target).is_dir()):
                 raise

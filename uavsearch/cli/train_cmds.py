@@ -14,7 +14,13 @@ from typing import Any, get_origin
 
 import typer
 
-from uavsearch.cli._common import EXIT_INTERRUPTED, check_writable, table_console, user_errors
+from uavsearch.cli._common import (
+    EXIT_INTERRUPTED,
+    check_results_dir,
+    check_writable,
+    table_console,
+    user_errors,
+)
 from uavsearch.errors import UserInputError, did_you_mean
 
 #: Exit status of a run that diverged (not a user-input error, so not 2).
@@ -166,7 +172,7 @@ def train(
                 err=True,
             )
         # every output location is checked before any work: a run is never lost at the end
-        check_writable(results_dir, "results")
+        check_results_dir(results_dir, "results")
         if checkpoint_dir is not None:
             check_writable(checkpoint_dir, "checkpoint")
             _check_checkpoint_outside(checkpoint_dir, results_dir)
