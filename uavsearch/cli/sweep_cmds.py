@@ -24,8 +24,8 @@ def sweep(
         None,
         "--results",
         help="Results dataset folder (default results/<scale>/, shared by every spec of a "
-        "scale so shared cells are computed once, beside sweeps/ as reproduce's: in the working "
-        "directory if it has sweeps/, else in the checkout). On a cluster: shared storage.",
+        "scale so shared cells are computed once; beside the sweeps/ folder that holds the "
+        "spec, else in the working directory). On a cluster: shared storage.",
     ),
     address: str | None = typer.Option(
         None,
@@ -92,13 +92,10 @@ def sweep(
         if nodes < 1:
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
-        from uavsearch.figures import default_project_root
-
-        # reproduce's default too: from another folder the checkout's committed results are
-        # found (they were retrained into ./results/<scale>)
-        target = (
-            results_dir if results_dir is not None else default_project_root() / "results" / scale
-        )
+        # beside the spec's sweeps/ folder (as reproduce's): a checkout's spec run from another
+        # folder finds that checkout's committed results (they were retrained in ./results)
+        root = _project_root(spec_file)
+        target = results_dir if results_dir is not None else root / "results" / scale
         # the run's cells and their errors before any output; a dry run may show a grid above
         # --max-cells, which it only counts
         count = spec.cell_count(scale)
@@ -146,6 +143,15 @@ def sweep(
 
 #: the dry run's N-node estimate without --nodes
 DRY_RUN_NODES = 4
+
+
+def _project_root(spec_file: Path) -> Path:
+    """The folder holding the ``sweeps/`` folder the spec lies in (``sweeps/x.toml``,
+    ``sweeps/recipe_v3_tuned/x.toml``), else the working directory."""
+    for folder in Path(spec_file).resolve().parents:
+        if folder.name == "sweeps":
+            return folder.parent
+    return Path(".")
 
 
 def _bad(field: str, message: str) -> Exception:
