@@ -578,6 +578,27 @@ def test_the_manifest_names_the_revisions_that_trained_the_cells(tmp_path, spec_
     assert sum(r["cells"] for r in revisions) == len(cells)
 
 
+def test_convergence_of_two_scenarios_names_the_axis(tmp_path):
+    """Cells of two pair counts: the scenario check speaks before seed_means' generic "2 cells
+    would be averaged as one seed"."""
+    root = tmp_path / "results"
+    write_convergence_dataset(root)
+    rows = results.load(root)
+    other = rows.assign(pairs=2, cell_id=rows["cell_id"] + "-k2")
+    with pytest.raises(ResultsError, match="needs one pairs across its cells, found 2, 4"):
+        figures.convergence_data(pd.concat([rows, other], ignore_index=True))
+
+
+def test_a_reproduce_dry_run_refuses_what_the_run_refuses(tmp_path):
+    """A results folder holding other files: the run refused it, its dry run estimated."""
+    folder = tmp_path / "res"
+    folder.mkdir()
+    (folder / "notes.txt").write_text("mine\n")
+    result = _cli(["reproduce", "accuracy", "--scale", "smoke", "--results", str(folder),
+                   "--out", str(tmp_path / "figs"), "--dry-run"])  # fmt: skip
+    assert result.exit_code == 2 and "holds other files (notes.txt)" in result.output
+
+
 def test_other_spec_and_empty_folder_fail(tmp_path, spec_cells):
     root = tmp_path / "results"
     write_accuracy_dataset(root, accuracy_cells(tag="other"))

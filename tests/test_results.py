@@ -362,6 +362,8 @@ def test_summary_keeps_runs_of_another_budget_apart(tmp_path: Path):
     info = results.summary(tmp_path)
     assert [(g["seeds"], g["run"]["budget"]) for g in info["groups"]] == [([0], 2), ([0], 4)]
     assert "budget 2, eval" in results.format_summary(info)
+    headers = [c.header for c in results.summary_table(info).columns]
+    assert "run" in headers and "config" not in headers  # one config hash: no column for it
 
 
 def test_summary_lists_unreadable_parts(tmp_path: Path):

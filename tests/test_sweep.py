@@ -840,7 +840,8 @@ def test_an_unreadable_checkpoint_moves_aside_and_the_cell_starts_afresh(tmp_pat
     pd.testing.assert_frame_equal(_table(out), _table(clean))
     (aside,) = out.glob(f"_damaged/*-checkpoint/_checkpoints/{cell_id}")
     assert (aside / "checkpoint.pt").stat().st_size == 100
-    assert "not a readable checkpoint" in (aside / "reason.txt").read_text()
+    reason = (aside / "reason.txt").read_text()
+    assert "not a readable checkpoint" in reason and "delete it" not in reason  # done already
 
 
 def test_cli_dry_run_refuses_a_results_path_that_is_a_file(tmp_path):

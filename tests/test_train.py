@@ -191,6 +191,35 @@ def test_a_resumed_run_records_the_code_that_trained_each_part(tmp_path: Path):
     assert json.loads(results.cells(tmp_path / "res")["trained_by"][0]) == resumed.trained_by
 
 
+def test_a_gym_run_resumed_by_other_code_records_it_for_its_cut_last_episode(
+    tmp_path: Path, monkeypatch
+):
+    """A gym budget is env steps: the code that trained only the last, budget-cut episode
+    (no episode completed) was left out of trained_by."""
+    from uavsearch import provenance
+
+    cfg = RunConfig.from_scale(
+        "td3", "smoke", 0, "gym:Pendulum-v1", budget=350, eval_every=350, checkpoint_every=1
+    )
+    monkeypatch.setattr(provenance, "git_revision_cached", lambda: ("AAAA", False))
+    episode = train._GymLoop._train_episode
+    calls = []
+
+    def stop_at_the_second(self):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return episode(self)
+
+    monkeypatch.setattr(train._GymLoop, "_train_episode", stop_at_the_second)
+    with pytest.raises(KeyboardInterrupt):
+        run(cfg, checkpoint_dir=tmp_path)
+    monkeypatch.setattr(train._GymLoop, "_train_episode", episode)
+    monkeypatch.setattr(provenance, "git_revision_cached", lambda: ("BBBB", False))
+    resumed = run(cfg, checkpoint_dir=tmp_path)
+    assert [e["revision"] for e in resumed.trained_by] == ["AAAA", "BBBB"]
+
+
 def test_finished_checkpoint_returns_without_recomputing(tmp_path: Path, monkeypatch):
     cfg = RunConfig.from_scale("ma_td3", "smoke", 0)
     first = run(cfg, checkpoint_dir=tmp_path)

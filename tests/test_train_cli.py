@@ -503,7 +503,13 @@ def test_train_set_option(tmp_path: Path):
         # true/false for a number: it was taken as 1/0 (the same cell as update_every=1)
         (["--set", "update_every=true"], "update_every='true': must be a valid integer"),
         # the field of a cross-field check and of a list element, not learner:config / .0
-        (["--set", "buffer_size=1"], "--set: buffer_size=1: must be >= batch_size (16)"),
+        (["--set", "buffer_size=1"], "--set: buffer_size=1: must be >= batch_size, got"),
+        (
+            ["--set", "batch_size=60000"],
+            "--set: batch_size=60000: must be <= buffer_size, got "
+            "buffer_size 5000 < batch_size 60000",
+        ),  # the item given, not learner:buffer_size
+        (["--set", "typo="], "unknown learner field 'typo'"),
         (["--set", "hidden_sizes=64,x"], "--set: hidden_sizes="),
         (["--set", "hidden_sizes="], "hidden_sizes: no value after '='"),
         # gym: recipes and uavsearch-only settings made new cells with the same rows

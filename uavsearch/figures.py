@@ -676,6 +676,8 @@ def convergence_data(
     evals = episodes[episodes["phase"] == "eval"]
     if evals.empty:
         raise ResultsError("results", "the convergence cells have no evaluation episodes")
+    # one scenario: said before seed_means would name two cells of one seed
+    fixed = {c: _single_value(episodes, c, "convergence") for c in SCENARIO_AXES}
     algorithms = _ordered(evals["algorithm"].unique())
     learners = [a for a in algorithms if not _is_baseline(a)]
     baselines = [a for a in algorithms if _is_baseline(a)]
@@ -693,7 +695,6 @@ def convergence_data(
         stats.seed_means(final[final["algorithm"].isin(baselines)], by=["algorithm"]),
         by=["algorithm"],
     )
-    fixed = {c: _single_value(episodes, c, "convergence") for c in SCENARIO_AXES}
     baseline_refs = []
     for row in base_table.itertuples():
         baseline_refs.append(

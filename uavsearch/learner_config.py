@@ -142,7 +142,8 @@ class LearnerConfig(BaseModel):
             raise ValueError("importance_sampling needs target_noise > 0 (the density divides)")
         if self.buffer_size < self.batch_size:  # every minibatch would repeat the same rows
             raise ValueError(
-                f"buffer_size: must be >= batch_size ({self.batch_size}), got {self.buffer_size}"
+                f"buffer_size: must be >= batch_size, got buffer_size {self.buffer_size} < "
+                f"batch_size {self.batch_size}"
             )
         return self
 

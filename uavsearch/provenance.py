@@ -30,7 +30,8 @@ OUTPUT_FOLDERS = ("figures", "results")
 def git_revision(
     ignore: Iterable[str | os.PathLike[str]] = (), checkout: str | os.PathLike[str] | None = None
 ) -> tuple[str | None, bool | None]:
-    """(``git rev-parse HEAD``, whether tracked files differ from it) of this checkout.
+    """(``git rev-parse HEAD``, whether tracked files differ from it or untracked ``.py``
+    files exist) of this checkout.
 
     Changed files inside the ``ignore`` folders, and inside the checkout's output folders
     ``figures/`` and ``results/`` (:data:`OUTPUT_FOLDERS`), do not count as dirty: a command's

@@ -741,7 +741,10 @@ def summary_table(info: Mapping[str, Any]):  # -> rich.table.Table
     tasks = any(g["task"] != "uavsearch" for g in groups)
     shown = [(g["algorithm"], g["task"], _scenario_text(g), g["scale"], g["softmax_beta"],
               g.get("recipe", "")) for g in groups]  # fmt: skip
-    configs = len(set(map(str, shown))) < len(shown)
+    hashes: dict[str, set[str]] = {}
+    for row, g in zip(shown, groups, strict=True):
+        hashes.setdefault(str(row), set()).add(g["config_hash"])
+    configs = any(len(h) > 1 for h in hashes.values())  # rows that only the hash tells apart
     with_config = [(*row, g["config_hash"]) for row, g in zip(shown, groups, strict=True)]
     runs = len(set(map(str, with_config))) < len(shown)  # only the run settings tell them apart
     names = ["algorithm", *(["task"] if tasks else []), "scenario", "scale", "recipe", "beta",

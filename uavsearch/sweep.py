@@ -1288,16 +1288,23 @@ def _move_unreadable_checkpoint(root: Path, live: Path, cell_id: str) -> Path | 
     """A checkpoint that does not read back (truncated, another format) moves with its folder
     to ``_damaged/<utc stamp>-checkpoint/_checkpoints/<cell_id>/`` with a ``reason.txt``, as a
     damaged part does (never deleted); returns where, None if it reads (or there is none)."""
+    path = live / train.CHECKPOINT_NAME
     try:
-        train.read_checkpoint(live / train.CHECKPOINT_NAME, cell_id, mmap=True)
-    except UserInputError as exc:
+        train.read_checkpoint(path, cell_id, mmap=True)
+    except UserInputError:
+        try:  # mmap needs torch's zip format: a file without it may still read (and resume)
+            train.read_checkpoint(path, cell_id)
+        except UserInputError as exc:
+            reason = exc.message.removesuffix(train.DAMAGED_ADVICE)
+        else:
+            return None
         stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
         target = root / results.DAMAGED_DIR / f"{stamp}-checkpoint" / "_checkpoints" / cell_id
         if target.exists():  # the same cell twice in one second: keep both
             target = target.with_name(f"{cell_id}-{uuid.uuid4().hex[:8]}")
         target.parent.mkdir(parents=True, exist_ok=True)
         os.replace(live, target)
-        (target / "reason.txt").write_text(exc.message + "\n")
+        (target / "reason.txt").write_text(reason + "\n")
         return target
     return None
 

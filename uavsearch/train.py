@@ -614,6 +614,7 @@ class _Loop:
         self.t0 = time.perf_counter()
         self.trained_before: list[dict[str, Any]] = []  # from a resumed checkpoint
         self.trained_from = 0  # training episodes done when this process took over
+        self.trained_from_steps = 0  # and env steps (a gym run's last episode is cut)
         self.learner: Any = None
         self.last_train = math.nan
         self.last_eval = math.nan
@@ -794,7 +795,8 @@ class _Loop:
         history = [dict(entry) for entry in self.trained_before]
         if history and (
             {k: history[-1].get(k) for k in here} == here
-            or self.train_episodes_done == self.trained_from
+            or (self.train_episodes_done, self.env_steps)
+            == (self.trained_from, self.trained_from_steps)
         ):
             return history  # resumed under the same code, or nothing trained since
         return [*history, {**here, "from_train_episode": self.trained_from}]
@@ -1015,6 +1017,11 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
     unknown = [{"revision": None, "dirty": None, "from_train_episode": 0}]
     target.trained_before = list(payload.get("trained_by") or unknown)
     target.trained_from = target.train_episodes_done
+    target.trained_from_steps = target.env_steps
+
+
+#: what the error of an unreadable checkpoint advises (a sweep moves it aside itself)
+DAMAGED_ADVICE = "; a damaged file: delete it (or move it aside) to start the run afresh"
 
 
 def read_checkpoint(
@@ -1033,9 +1040,7 @@ def read_checkpoint(
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
         reason = str(exc) or type(exc).__name__
         raise UserInputError(
-            "checkpoint_dir",
-            f"{path} is not a readable checkpoint ({reason}); a damaged file: delete it (or "
-            "move it aside) to start the run afresh",
+            "checkpoint_dir", f"{path} is not a readable checkpoint ({reason}){DAMAGED_ADVICE}"
         ) from None
     if not isinstance(payload, dict) or "format" not in payload or "cell_id" not in payload:
         raise UserInputError("checkpoint_dir", f"{path} is not a uavsearch run checkpoint")

@@ -457,7 +457,7 @@ def reproduce(
         if dry_run:  # the real run's checks first: a dry run that passes, runs
             from uavsearch import results
 
-            results.check_writable(target_dir, "results")
+            results.check_results_dir(target_dir, "results")
             results.check_writable(out_dir, "out")
             split = backend == "ray" and sweep.resolve_device(device, backend, address) == "cpu"
             _reproduce_dry_run(

@@ -92,8 +92,8 @@ def sweep(
         if nodes < 1:
             raise _bad("nodes", f"must be >= 1, got {nodes}")
         spec = load_spec(spec_file)
-        # beside the spec's sweeps/ folder (as reproduce's): a checkout's spec run from another
-        # folder finds that checkout's committed results (they were retrained in ./results)
+        # beside the spec's sweeps/ folder: a checkout's spec run from another folder finds
+        # that checkout's committed results (they were retrained in ./results)
         root = _project_root(spec_file)
         target = results_dir if results_dir is not None else root / "results" / scale
         # the run's cells and their errors before any output; a dry run may show a grid above

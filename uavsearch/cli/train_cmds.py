@@ -585,6 +585,10 @@ def _build_config(
         )
     except UserInputError as exc:
         name = exc.field.removeprefix("learner:").split(".")[0]  # hidden_sizes.0: the list
+        if name == "buffer_size" and name not in settings and "batch_size" in settings:
+            got = exc.message.partition(", got ")[2]  # the setting given of the two that clash
+            item = f"batch_size={settings['batch_size']!r}"
+            raise UserInputError("set", f"{item}: must be <= buffer_size, got {got}") from None
         if name in settings:  # name the --set item the value came from
             raise UserInputError("set", f"{name}={settings[name]!r}: {exc.message}") from None
         if name == "budget":  # the option it came from
@@ -604,12 +608,12 @@ def parse_learner_settings(items: list[str]) -> dict[str, Any]:
         name = name.strip().replace("-", "_")
         if not sep or not name:
             raise UserInputError("set", f"expected FIELD=VALUE, got {item!r}")
-        if not text.strip():
-            raise UserInputError("set", f"{name}: no value after '=' in {item!r}")
         if name not in LearnerConfig.model_fields:
             hint = did_you_mean(name, LearnerConfig.model_fields)
             allowed = ", ".join(LearnerConfig.model_fields)
             raise UserInputError("set", f"unknown learner field {name!r}; {hint}allowed: {allowed}")
+        if not text.strip():
+            raise UserInputError("set", f"{name}: no value after '=' in {item!r}")
         if name in out:
             raise UserInputError("set", f"{name} is given twice")
         value = _setting_value(text.strip())
