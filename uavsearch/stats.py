@@ -191,7 +191,8 @@ def paired_test(
 
     ``treatment``, ``baseline`` [S] > 0, matched by seed. With fewer than 2 pairs, or both arms
     one value repeated over the seeds (deterministic policies: one comparison, n = 1), every
-    test statistic is NaN. All-zero differences give p = 1 (no evidence of any difference).
+    test statistic is NaN. All-zero differences give p = 1 (no evidence of any difference),
+    also where both arms are one and the same value.
     """
     a = _as_1d(treatment, "treatment")
     b = _as_1d(baseline, "baseline")
