@@ -26,7 +26,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from uavsearch.errors import UserInputError, from_pydantic
+from uavsearch.errors import UserInputError, from_pydantic, value_error_field
 
 #: The largest seed of a run or an episode, the same for every command (a signed 32-bit integer:
 #: what the Parquet ``seed`` column holds and every generator accepts).
@@ -358,10 +358,7 @@ class ScenarioConfig(BaseModel):
 
 def _scenario_error(exc: ValidationError) -> UserInputError:
     """Our range checks carry ``field: message``; pydantic's own errors go via from_pydantic."""
-    first = exc.errors()[0]
-    if first.get("type") == "value_error":
-        msg = str(first.get("ctx", {}).get("error", first.get("msg", "")))
-        field, _, message = msg.partition(": ")
-        if message:
-            return UserInputError(field, message)
+    named = value_error_field(exc.errors()[0])
+    if named is not None:
+        return UserInputError(*named)
     return from_pydantic(exc, allowed=ScenarioConfig.model_fields)

@@ -7,7 +7,8 @@ Every layer raises :class:`UserInputError` (or a subclass) for bad input; the CL
 from __future__ import annotations
 
 import difflib
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 #: how every refusal to replace an output ends (figures, claims, reproduce, ablation)
 OVERWRITE_HINT = "pass --overwrite to replace it, or choose another --out"
@@ -44,6 +45,16 @@ def did_you_mean(name: str, allowed: Iterable[str]) -> str:
     return f"did you mean {close[0]!r}? " if close else ""
 
 
+def value_error_field(error: Mapping[str, Any]) -> tuple[str, str] | None:
+    """(field, message) of a pydantic ``value_error`` raised as ``"field: message"`` (our range
+    and cross-field checks), else None. ``error``: one entry of ``ValidationError.errors()``."""
+    if error.get("type") != "value_error":
+        return None
+    text = str(error.get("ctx", {}).get("error", error.get("msg", "")))
+    field, _, message = text.partition(": ")
+    return (field, message) if message else None
+
+
 def from_pydantic(
     exc: Exception, source: str = "", allowed: Iterable[str] | None = None
 ) -> UserInputError:
@@ -63,11 +74,9 @@ def from_pydantic(
         hint = did_you_mean(str(first.get("loc", ("",))[-1]), names)
         return UserInputError(field, f"unknown field; {hint}allowed: {', '.join(names)}")
     value = first.get("input")
-    if first.get("type") == "value_error" and not first.get("loc"):
-        # a model check across fields: "Value error, <field>: <message>" names its field
-        name, sep, rest = msg.removeprefix("Value error, ").partition(": ")
-        if sep and name.isidentifier():
-            return UserInputError(f"{source}:{name}" if source else name, rest)
+    named = None if first.get("loc") else value_error_field(first)
+    if named is not None and named[0].isidentifier():  # a model check across fields names one
+        return UserInputError(f"{source}:{named[0]}" if source else named[0], named[1])
     if msg.startswith("Input should be "):  # the house style: "must be ..., got <value>"
         msg = "must be " + msg[len("Input should be ") :]
     if isinstance(value, int | float | str) and len(str(value)) <= 40 and ", got " not in msg:

@@ -63,9 +63,7 @@ def run_stack(
     stop_on_divergence: bool = False,
 ) -> list[_train.RunResult]:
     """Train the uavsearch runs ``cfgs`` (same stack key) together; see ``train.run_stack``."""
-    stack = _Stack(cfgs, checkpoint_dirs)
-    stack.stop_on_divergence = stop_on_divergence
-    return stack.run(progress, on_seed_done)
+    return _Stack(cfgs, checkpoint_dirs, stop_on_divergence).run(progress, on_seed_done)
 
 
 # ----------------------------------------------------------------------------- one seed
@@ -128,7 +126,12 @@ class _Seed(_train._Loop):
 class _Stack:
     """S seeds of one stack key: a training env of S rows, one stacked learner."""
 
-    def __init__(self, cfgs: Sequence[_train.RunConfig], folders: Sequence[Path | None]) -> None:
+    def __init__(
+        self,
+        cfgs: Sequence[_train.RunConfig],
+        folders: Sequence[Path | None],
+        stop_on_divergence: bool = False,
+    ) -> None:
         self.cfgs = list(cfgs)
         cfg = self.cfg = self.cfgs[0]
         assert cfg.scenario is not None  # RunConfig fills it for task uavsearch
@@ -145,7 +148,7 @@ class _Stack:
         self.gamma = math.nan if lc is None else float(lc.gamma)
         self.reward_scale = 1.0 if lc is None else float(lc.reward_scale)
         self._eval_envs: dict[int, BatchedSearchEnv] = {}
-        self.stop_on_divergence = False  # raise at the first diverged seed (run_stack's flag)
+        self.stop_on_divergence = stop_on_divergence  # raise at the first diverged seed
         probe = self._env(1)
         self.n_agents, self.obs_dim, self.state_dim = probe.n_agents, probe.obs_dim, probe.state_dim
         self.action_dim = TRAJECTORY_ACTION_DIM if self.trajectory_only else probe.action_dim

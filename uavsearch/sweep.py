@@ -688,13 +688,10 @@ def _run_serial(
                         continue
                 else:
                     error = ""
-                    for cfg in job:
-                        if cfg.cell_id() in summary.finished:  # written before a retry
-                            continue
-                        wall = out["cell_wall_s"].get(cfg.cell_id(), 0.0)
-                        summary.finished.append(cfg.cell_id())
-                        summary.cell_wall_s[cfg.cell_id()] = wall
-                        tracker.finished(cfg, wall)
+                    for cfg in job:  # cells the ledger held already (another launch wrote them)
+                        cell_id = cfg.cell_id()
+                        wall = out["cell_wall_s"].get(cell_id, 0.0)
+                        written({"cell_done": cell_id, "cell_wall_s": wall})
                 break
             if not error:
                 continue
@@ -1272,41 +1269,37 @@ def _checkpoint_folders(root: Path) -> list[Path]:
     return [root / "_checkpoints", *(root / f"_checkpoints_{d}" for d in SWEEP_DEVICES)]
 
 
-def _checkpoint_device(path: Path, cell_id: str) -> str | None:
-    """The device type a learner checkpoint of ``cell_id`` was written on; None without one
-    (an unreadable one is left for the trial to report). Memory-mapped: the header is read,
-    not the replay buffer (hundreds of MB at paper scale)."""
+def _read_checkpoint_header(path: Path, cell_id: str) -> tuple[dict[str, Any] | None, str | None]:
+    """(the checkpoint of ``cell_id`` at ``path`` or None without one, why it does not read
+    back or None). Memory-mapped: the header is read, not the replay buffer (hundreds of MB at
+    paper scale); a file mmap cannot open (not torch's zip format) is read in full."""
     try:
-        payload = train.read_checkpoint(path, cell_id, mmap=True)
-    except UserInputError:  # unreadable or another run's: the trial reports it
-        return None
+        return train.read_checkpoint(path, cell_id, mmap=True), None
+    except UserInputError:
+        try:
+            return train.read_checkpoint(path, cell_id), None
+        except UserInputError as exc:
+            return None, exc.message.removesuffix(train.DAMAGED_ADVICE)
+
+
+def _checkpoint_device(payload: dict[str, Any] | None) -> str | None:
+    """The device type a learner checkpoint was written on; None without one."""
     learner = None if payload is None else payload.get("learner")
     return str(learner.get("device", "cpu")) if isinstance(learner, dict) else None
 
 
-def _move_unreadable_checkpoint(root: Path, live: Path, cell_id: str) -> Path | None:
+def _move_unreadable_checkpoint(root: Path, live: Path, cell_id: str, reason: str) -> Path:
     """A checkpoint that does not read back (truncated, another format) moves with its folder
     to ``_damaged/<utc stamp>-checkpoint/_checkpoints/<cell_id>/`` with a ``reason.txt``, as a
-    damaged part does (never deleted); returns where, None if it reads (or there is none)."""
-    path = live / train.CHECKPOINT_NAME
-    try:
-        train.read_checkpoint(path, cell_id, mmap=True)
-    except UserInputError:
-        try:  # mmap needs torch's zip format: a file without it may still read (and resume)
-            train.read_checkpoint(path, cell_id)
-        except UserInputError as exc:
-            reason = exc.message.removesuffix(train.DAMAGED_ADVICE)
-        else:
-            return None
-        stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
-        target = root / results.DAMAGED_DIR / f"{stamp}-checkpoint" / "_checkpoints" / cell_id
-        if target.exists():  # the same cell twice in one second: keep both
-            target = target.with_name(f"{cell_id}-{uuid.uuid4().hex[:8]}")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(live, target)
-        (target / "reason.txt").write_text(reason + "\n")
-        return target
-    return None
+    damaged part does (never deleted); returns where."""
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    target = root / results.DAMAGED_DIR / f"{stamp}-checkpoint" / "_checkpoints" / cell_id
+    if target.exists():  # the same cell twice in one second: keep both
+        target = target.with_name(f"{cell_id}-{uuid.uuid4().hex[:8]}")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    os.replace(live, target)
+    (target / "reason.txt").write_text(reason + "\n")
+    return target
 
 
 def _match_checkpoints_to_device(
@@ -1323,10 +1316,11 @@ def _match_checkpoints_to_device(
         cell_id = cfg.cell_id()
         live = root / "_checkpoints" / cell_id
         notes = []
-        aside = _move_unreadable_checkpoint(root, live, cell_id)
-        if aside is not None:  # every retry would fail on it: the cell starts afresh
+        payload, unreadable = _read_checkpoint_header(live / train.CHECKPOINT_NAME, cell_id)
+        if unreadable is not None:  # every retry would fail on it: the cell starts afresh
+            aside = _move_unreadable_checkpoint(root, live, cell_id, unreadable)
             notes.append(f"its unreadable checkpoint moved to {aside.relative_to(root)}")
-        saved = _checkpoint_device(live / train.CHECKPOINT_NAME, cell_id)
+        saved = _checkpoint_device(payload)
         if saved is not None and saved != device:
             target = root / f"_checkpoints_{saved}" / cell_id
             shutil.rmtree(target, ignore_errors=True)  # an older one of that device
@@ -1335,7 +1329,8 @@ def _match_checkpoints_to_device(
             notes.append(f"its {saved} checkpoint moved to {target.relative_to(root)}")
         kept = root / f"_checkpoints_{device}" / cell_id
         if not (live / train.CHECKPOINT_NAME).exists():
-            if _checkpoint_device(kept / train.CHECKPOINT_NAME, cell_id) == device:
+            kept_payload, _ = _read_checkpoint_header(kept / train.CHECKPOINT_NAME, cell_id)
+            if _checkpoint_device(kept_payload) == device:
                 shutil.rmtree(live, ignore_errors=True)
                 live.parent.mkdir(parents=True, exist_ok=True)
                 os.replace(kept, live)

@@ -42,7 +42,7 @@ from uavsearch.agents import (
 from uavsearch.atomic import atomic_file
 from uavsearch.baselines import BASELINES
 from uavsearch.config import PRESETS, SEED_MAX, ScenarioConfig
-from uavsearch.errors import DivergenceError, UserInputError, from_pydantic
+from uavsearch.errors import DivergenceError, UserInputError, from_pydantic, value_error_field
 from uavsearch.learner_config import RECIPE_FIELDS
 from uavsearch.schedule import floor_reached
 
@@ -613,8 +613,9 @@ class _Loop:
         self.wall_offset = 0.0
         self.t0 = time.perf_counter()
         self.trained_before: list[dict[str, Any]] = []  # from a resumed checkpoint
-        self.trained_from = 0  # training episodes done when this process took over
-        self.trained_from_steps = 0  # and env steps (a gym run's last episode is cut)
+        # (training episodes, env steps) done when this process took over: a gym run's last,
+        # budget-cut episode trains steps but completes no episode
+        self.trained_from = (0, 0)
         self.learner: Any = None
         self.last_train = math.nan
         self.last_eval = math.nan
@@ -795,11 +796,10 @@ class _Loop:
         history = [dict(entry) for entry in self.trained_before]
         if history and (
             {k: history[-1].get(k) for k in here} == here
-            or (self.train_episodes_done, self.env_steps)
-            == (self.trained_from, self.trained_from_steps)
+            or (self.train_episodes_done, self.env_steps) == self.trained_from
         ):
             return history  # resumed under the same code, or nothing trained since
-        return [*history, {**here, "from_train_episode": self.trained_from}]
+        return [*history, {**here, "from_train_episode": self.trained_from[0]}]
 
 
 def make_gym_env(env_id: str) -> Any:
@@ -1016,8 +1016,7 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
     # checkpoints from before the record: which code trained their episodes is not known
     unknown = [{"revision": None, "dirty": None, "from_train_episode": 0}]
     target.trained_before = list(payload.get("trained_by") or unknown)
-    target.trained_from = target.train_episodes_done
-    target.trained_from_steps = target.env_steps
+    target.trained_from = (target.train_episodes_done, target.env_steps)
 
 
 #: what the error of an unreadable checkpoint advises (a sweep moves it aside itself)
@@ -1060,12 +1059,8 @@ def read_checkpoint(
 
 def _run_config_error(exc: ValidationError) -> UserInputError:
     first = exc.errors()[0]
-    if first.get("type") == "value_error":
-        error = first.get("ctx", {}).get("error")
-        if isinstance(error, UserInputError):
-            return UserInputError(error.field, error.message)
-        msg = str(error if error is not None else first.get("msg", ""))
-        field_name, _, message = msg.partition(": ")
-        if message:
-            return UserInputError(field_name, message)
-    return from_pydantic(exc)
+    error = first.get("ctx", {}).get("error")
+    if first.get("type") == "value_error" and isinstance(error, UserInputError):
+        return UserInputError(error.field, error.message)
+    named = value_error_field(first)
+    return UserInputError(*named) if named is not None else from_pydantic(exc)
