@@ -13,7 +13,7 @@ must be identical (checked). Writes ``train_stacked.json`` (key ``stacked_seeds_
 
     python benchmarks/bench_train.py [--scale quick] [--algos ma_sd3,greedy,...] [--seed 0]
     python benchmarks/bench_train.py --stacked [--algos ma_sd3] [--seeds 10] [--episodes 120]
-        [--threads 1[,2]] [--seq-threads 1] [--recipe v3 [--tuned]]
+        [--threads 1[,2]] [--seq-threads 1] [--split 2] [--recipe v3 [--tuned]] [--label L]
 
 ``--threads`` (a stack per entry) / ``--seq-threads`` set the torch threads of the stack and of
 the sequential runs;
@@ -39,6 +39,7 @@ import numpy as np
 import torch
 
 from uavsearch import train
+from uavsearch.provenance import git_revision
 from uavsearch.runtime import keep_freed_memory
 
 GOAL_S = (15.0, 30.0)
@@ -264,8 +265,8 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
         + (f"; {flags}" if flags else "")
         + ")",
         "",
-        f"Machine: {info['cpu_count']} cores, torch {info['torch']}, numpy {info['numpy']}, "
-        "1-min load average before/after "
+        f"{_commit(info)}Machine: {info['cpu_count']} cores, torch {info['torch']}, "
+        f"numpy {info['numpy']}, 1-min load average before/after "
         f"{_loads(info)} (the cores are shared, so both sides are slowed by other jobs). "
         "The same configs run one after another through "
         "`train.run` and together through one `train.run_stack`, side by side in one process; "
@@ -311,7 +312,39 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
             if best.get("processes", 1) > 1
             else f"{best.get('threads_stacked', 1)} threads in the stack)."
         )
+    by_algorithm = best_by_algorithm(runs)
+    if len(by_algorithm) > 1:
+        lines += [
+            "",
+            "Per learner, its best row in this run: "
+            + "; ".join(
+                f"{a} {r['stacked_seeds_ratio']:.2f}x "
+                f"({'reaches' if r['stacked_seeds_ratio'] >= STACKED_GOAL else 'below'} "
+                f"{STACKED_GOAL:.0f}x)"
+                for a, r in by_algorithm.items()
+            )
+            + ".",
+        ]
     return "\n".join(lines) + "\n"
+
+
+def best_by_algorithm(runs: list[dict]) -> dict[str, dict]:
+    """Each algorithm's row of the largest ratio, in the order the algorithms ran."""
+    best: dict[str, dict] = {}
+    for r in runs:
+        a = r["algorithm"]
+        if a not in best or r["stacked_seeds_ratio"] > best[a]["stacked_seeds_ratio"]:
+            best[a] = r
+    return best
+
+
+def _commit(info: dict) -> str:
+    """'Commit abc1234 (uncommitted changes). ' from ``info['git']``, '' when not recorded."""
+    git = info.get("git") or {}
+    if not git.get("revision"):
+        return ""
+    dirty = " (uncommitted changes" + (f": {git['note']}" if git.get("note") else "") + ")"
+    return f"Commit {git['revision'][:7]}{dirty if git.get('dirty') else ''}. "
 
 
 def _loads(info: dict) -> str:
@@ -330,12 +363,16 @@ def stacked_tag(args: argparse.Namespace) -> str:
         parts.append("split" + "+".join(map(str, args.split)))
     if args.recipe:
         parts.append(args.recipe + ("_tuned" if args.tuned else ""))
+    if args.label:
+        parts.append(args.label)
     return "_".join(parts)
 
 
 def main_stacked(args: argparse.Namespace) -> None:
     runs = []
     load_before = os.getloadavg()
+    # the code measured: results written into --out do not count as a change of it
+    revision, dirty = git_revision(ignore=[args.out])
     for algorithm in args.algos.split(","):
         measured = measure_stacked(
             algorithm,
@@ -362,6 +399,7 @@ def main_stacked(args: argparse.Namespace) -> None:
         runs += measured
     info = machine()
     info["load_average_1m_before_after"] = [load_before[0], os.getloadavg()[0]]
+    info["git"] = {"revision": revision, "dirty": dirty}
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = {
@@ -377,6 +415,9 @@ def main_stacked(args: argparse.Namespace) -> None:
         payload["stacked_seeds_ratio"] = min(one)
     if split:
         payload["split_stacked_seeds_ratio"] = max(split)
+    payload["best_stacked_seeds_ratio_by_algorithm"] = {
+        a: r["stacked_seeds_ratio"] for a, r in best_by_algorithm(runs).items()
+    }
     tag = stacked_tag(args)
     (out / f"{tag}.json").write_text(json.dumps(payload, indent=2) + "\n")
     (out / f"{tag}.md").write_text(stacked_markdown(runs, info, tag))
@@ -418,7 +459,14 @@ def main() -> None:
     parser.add_argument(
         "--tuned", action="store_true", help="--stacked: with the committed tuned settings"
     )
+    parser.add_argument(
+        "--label",
+        default="",
+        help="--stacked: appended to the result files' stem (e.g. a repeat of the same options)",
+    )
     args = parser.parse_args()
+    if args.label and not args.label.replace("-", "").isalnum():
+        parser.error(f"--label: letters, digits and '-' only, got {args.label!r}")
     if any(k < 1 or k > args.seeds for k in args.split):
         parser.error(f"--split: each K must be in 1..{args.seeds} (the seeds), got {args.split}")
     keep_freed_memory()  # as every training entry point does (uavsearch/runtime.py)

@@ -116,9 +116,10 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     quiet = RunConfig.from_scale("ma_td3", "paper", 0, jammer_power_w=0.0)
     assert cost.predicted_env_steps(quiet, m) == pytest.approx(10_000 + (2000 - 250) * 60)
     assert cost.predicted_env_steps(paper, m) == pytest.approx(8000)
-    # a scenario with no reference cell of its own: the (upper) median over all of them
+    # a scenario with no reference cell of its own: the median over all of them (of two, their
+    # mean: 22 steps per warm-up episode, 40 after)
     other = RunConfig.from_scale("ma_td3", "paper", 0, pairs=2)
-    assert cost.predicted_env_steps(other, m) == pytest.approx(10_000 + (2000 - 250) * 60)
+    assert cost.predicted_env_steps(other, m) == pytest.approx(10_000 + (2000 - 10_000 / 22) * 40)
     # warmup_lengths.json (benchmarks/warmup_lengths.py) gives the warm-up's episode length
     # of a scenario; the steps after warm-up stay the reference cells'
     m.warmup_lengths[(_key(), False)] = 8.0  # 1250 warm-up episodes, then 750 of 20 steps
@@ -126,7 +127,7 @@ def test_paper_cells_count_their_warmup_at_the_uniform_action_episode_length(tmp
     # the key is the whole scenario: a jammer turned off is another scenario (its uniform-action
     # episodes last ~40 steps, not ~4), and the dry run says its warm-up length is unmeasured
     off = RunConfig.from_scale("ma_td3", "paper", 0, jammer="off")
-    assert cost.predicted_env_steps(off, m) == pytest.approx(10_000 + (2000 - 250) * 60)
+    assert cost.predicted_env_steps(off, m) == pytest.approx(10_000 + (2000 - 10_000 / 22) * 40)
     assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 1)
     m.warmup_lengths[(_key(jammer="off"), False)] = 40.0
     assert cost.warmup_outlasts_budget([[paper], [off]], m) == (0, 2, 0)
@@ -343,6 +344,26 @@ def test_recipe_costs_are_scaled_by_the_stacks_retimed_now(tmp_path):
     row["cell_ids"] = [v3.cell_id(), "0" * 16]
     (tmp_path / "bench" / "stack_costs.json").write_text(json.dumps({"stacks": [row]}))
     assert not cost.load_measurements(tmp_path / "bench", tmp_path / "ref").calibration
+
+
+def test_a_stack_costs_its_slowest_seeds_wall(tmp_path):
+    """Each seed's clock stops at its own last row; the stack (and so each of its seeds'
+    alone-equivalent cost) runs until its last seed ends. Another stack of the same cell, or a
+    seed trained alone, is not pooled into it."""
+    _bench(tmp_path, ratio=3.0)
+    v3 = RunConfig.from_scale("ma_td3", "quick", 0, recipe="v3", budget=240, eval_every=20)
+    seeds = [v3.model_copy(update={"seed": s}) for s in range(4)]
+    for cfg, wall in zip(seeds[:3], (60.0, 90.0, 72.0), strict=True):
+        _write_part(tmp_path / "ref", cfg, wall_s=wall, train=3, stack_seeds=[0, 1, 2])
+    _write_part(tmp_path / "ref", seeds[3], wall_s=30.0, train=3)  # alone: its own wall
+    m = cost.load_measurements(tmp_path / "bench", tmp_path / "ref", calibrate=False)
+    gain = cost._gain("ma_td3", "quick", 3, m)
+    stacked = 90.0 * gain / 3 / 3  # s per episode alone, from the slowest seed
+    costs = [m.part_costs[c.cell_id()] for c in seeds]
+    assert costs == pytest.approx([stacked] * 3 + [10.0])
+    # the cell's cost: the median of its four parts (the stack's three, then the lone seed)
+    assert cost.cell_seconds(seeds[0], m)[0] == pytest.approx(240 * stacked)
+    assert cost._median([1.0, 2.0, 4.0, 10.0]) == 3.0  # an even count: the middle two's mean
 
 
 def test_an_untimed_baseline_is_costed_from_its_parts(tmp_path):

@@ -49,7 +49,9 @@ A learning recipe changes the cost per episode (recipe v3's episodes run ~60-90 
 the paper recipe's 4-6), so a learner cell whose recipe (its RECIPE_FIELDS and
 RECIPE_SCALE_FIELDS) differs from the reference cell's is costed from the committed parts of
 ``results/quick`` with the same algorithm, scale and recipe instead: their measured wall
-seconds (a stacked part's wall time is its stack's, so it is multiplied by r(n) / n) for
+seconds (a stacked part's wall time is its stack's, the largest ``wall_s`` of the parts that
+trained together, since each seed's clock stops at its own last row; it is multiplied by
+r(n) / n) for
 ``budget`` training episodes (:meth:`PartCost.seconds`: up to the part's own episodes its own
 clock at that episode plus its final evaluation; beyond them the part's total plus its second half's seconds per
 episode for each further episode, plus the updates of the steps past warm-up the part never
@@ -77,6 +79,7 @@ import functools
 import json
 import math
 import os
+import statistics
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -420,6 +423,11 @@ def recipe_signature(learner: dict[str, Any] | None) -> str:
     return json.dumps(key, sort_keys=True)
 
 
+#: the stack a part trained in: (its stack key, the seeds that trained together)
+_Stack = tuple[str, tuple[int, ...]]
+_Rows = list[tuple[int, float, int]]  # a part's (episode, wall s, env steps) rows
+
+
 def _scan_parts(m: Measurements, reference_results: Path) -> None:
     """One pass over the committed parts: each timed algorithm's reference cell (the first
     paper-recipe part: the cell the reproduction timed, a folder may also hold recipe runs) and
@@ -427,6 +435,7 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
     from uavsearch import results
 
     parts = sorted(reference_results.glob("algorithm=*/part-*.parquet"))
+    read: list[tuple[dict[str, Any], dict[str, Any], _Rows, float, _Stack | None]] = []
     for part in parts:
         with contextlib.suppress(KeyError, TypeError, ValueError, AttributeError, OSError):
             meta = results.read_metadata(part)
@@ -439,7 +448,23 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             rows, wall = part_rows(part, "train" if learner else "eval")
             if wall <= 0 or not rows or config.get("task", "uavsearch") != "uavsearch":
                 continue
+            stack: _Stack | None = None
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                stack = _stack_of(meta, config)
+            read.append((meta, config, rows, wall, stack))
+    # a stack ends with its last seed: each seed's clock stops at its own last row, so a stack
+    # costs its slowest seed's wall (the median seed's undercounted it by 2-8 %)
+    stack_walls: dict[_Stack, float] = {}
+    for _, _, _, wall, stack in read:
+        if stack is not None:
+            stack_walls[stack] = max(wall, stack_walls.get(stack, 0.0))
+    for meta, config, rows, wall, stack in read:
+        with contextlib.suppress(KeyError, TypeError, ValueError, AttributeError):
+            learner = config.get("learner")
+            algorithm = str(config["algorithm"])
             scale = str(config["scale"])
+            if stack is not None:
+                wall = stack_walls[stack]
             # every seed of a stack records the stack's elapsed time; baselines gain nothing
             n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
             gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
@@ -457,10 +482,17 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
                     m.reference_rates.setdefault(algorithm, []).append((scenario, rates))
             m.recipe_cells.setdefault(key, []).append(cost)
             m.part_costs[str(meta["cell_id"])] = cost.per_episode
-            stack = RunConfig.model_validate(config).stack_key()
-            m.same_cell_costs.setdefault(stack, []).append(cost)
+            if stack is not None:
+                m.same_cell_costs.setdefault(stack[0], []).append(cost)
     if m.recipe_cells:
         m.sources.append(str(reference_results))
+
+
+def _stack_of(meta: dict[str, Any], config: dict[str, Any]) -> _Stack:
+    """The stack a committed part trained in: its stack key and the seeds that trained
+    together (a part without ``stack_seeds`` trained alone)."""
+    seeds = (meta.get("cell_meta") or {}).get("stack_seeds") or [config["seed"]]
+    return RunConfig.model_validate(config).stack_key(), tuple(int(s) for s in seeds)
 
 
 def stack_gain(stack: Sequence[RunConfig], m: Measurements) -> float | None:
@@ -942,8 +974,8 @@ def _cores(n: int) -> str:
 
 
 def _median(values: Sequence[float]) -> float:
-    ordered = sorted(values)
-    return ordered[len(ordered) // 2]
+    """The median (of an even count, the mean of the middle two)."""
+    return float(statistics.median(values))
 
 
 def _eval_episodes(config: dict[str, Any]) -> int:
