@@ -13,7 +13,8 @@ must be identical (checked). Writes ``train_stacked.json`` (key ``stacked_seeds_
 
     python benchmarks/bench_train.py [--scale quick] [--algos ma_sd3,greedy,...] [--seed 0]
     python benchmarks/bench_train.py --stacked [--algos ma_sd3] [--seeds 10] [--episodes 120]
-        [--threads 1[,2]] [--seq-threads 1] [--split 2] [--recipe v3 [--tuned]] [--label L]
+        [--threads 1[,2]] [--seq-threads 1] [--split 2] [--recipe v3 [--tuned]] [--repeats N]
+        [--label L]
 
 ``--threads`` (a stack per entry) / ``--seq-threads`` set the torch threads of the stack and of
 the sequential runs;
@@ -281,13 +282,18 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
         "| updates/s stacked | ratio | same rows |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    repeated = any(r.get("repeat", 0) > 0 for r in runs)
+    if repeated:  # which repeat a row is, first
+        lines[-2] = "| repeat " + lines[-2]
+        lines[-1] = "|---" + lines[-1]
     for r in runs:
         recipe = r.get("recipe", "default") + (" (tuned)" if r.get("tuned") else "")
         threads = f"{r.get('threads_sequential', 1)} / {r.get('threads_stacked', 1)}"
         if r.get("processes", 1) > 1:
             threads += f" ({r['processes']} stacks, a process each)"
         lines.append(
-            f"| {r['algorithm']} | {recipe} | {threads} | {r['seeds']} "
+            (f"| {r.get('repeat', 0) + 1} " if repeated else "")
+            + f"| {r['algorithm']} | {recipe} | {threads} | {r['seeds']} "
             f"| {r['episodes_per_seed']} | {r['env_steps']} "
             f"| {r['updates']} | {r['sequential_s']:.1f} | {r['stacked_s']:.1f} "
             f"| {r['sequential_env_steps_per_s']:.0f} | {r['stacked_env_steps_per_s']:.0f} "
@@ -313,14 +319,21 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
             else f"{best.get('threads_stacked', 1)} threads in the stack)."
         )
     by_algorithm = best_by_algorithm(runs)
-    if len(by_algorithm) > 1:
+    repeats = max(len(r["ratios"]) for r in by_algorithm.values())
+    if len(by_algorithm) > 1 or repeats > 1:
+        over = f"the median of {repeats} repeats" if repeats > 1 else "in this run"
         lines += [
             "",
-            "Per learner, its best row in this run: "
+            f"Per learner, its best way of stacking ({over}): "
             + "; ".join(
-                f"{a} {r['stacked_seeds_ratio']:.2f}x "
-                f"({'reaches' if r['stacked_seeds_ratio'] >= STACKED_GOAL else 'below'} "
-                f"{STACKED_GOAL:.0f}x)"
+                f"{a} {r['stacked_seeds_ratio']:.2f}x"
+                + (
+                    f" ({', '.join(f'{x:.2f}' for x in r['ratios'])})"
+                    if len(r["ratios"]) > 1
+                    else ""
+                )
+                + f" {'reaches' if r['stacked_seeds_ratio'] >= STACKED_GOAL else 'below'} "
+                f"{STACKED_GOAL:.0f}x"
                 for a, r in by_algorithm.items()
             )
             + ".",
@@ -329,12 +342,23 @@ def stacked_markdown(runs: list[dict], info: dict, tag: str = "train_stacked") -
 
 
 def best_by_algorithm(runs: list[dict]) -> dict[str, dict]:
-    """Each algorithm's row of the largest ratio, in the order the algorithms ran."""
-    best: dict[str, dict] = {}
+    """Each algorithm's best way of stacking (threads, processes), by its median ratio over
+    the repeats (``--repeats``), in the order the algorithms ran: ``{"stacked_seeds_ratio":
+    median, "ratios": [each repeat's], "threads_stacked", "processes"}``."""
+    ratios: dict[tuple[str, int, int], list[float]] = {}
     for r in runs:
-        a = r["algorithm"]
-        if a not in best or r["stacked_seeds_ratio"] > best[a]["stacked_seeds_ratio"]:
-            best[a] = r
+        key = (r["algorithm"], r.get("threads_stacked", 1), r.get("processes", 1))
+        ratios.setdefault(key, []).append(r["stacked_seeds_ratio"])
+    best: dict[str, dict] = {}
+    for (a, threads, processes), values in ratios.items():
+        row = {
+            "stacked_seeds_ratio": statistics.median(values),
+            "ratios": values,
+            "threads_stacked": threads,
+            "processes": processes,
+        }
+        if a not in best or row["stacked_seeds_ratio"] > best[a]["stacked_seeds_ratio"]:
+            best[a] = row
     return best
 
 
@@ -373,7 +397,8 @@ def main_stacked(args: argparse.Namespace) -> None:
     load_before = os.getloadavg()
     # the code measured: results written into --out do not count as a change of it
     revision, dirty = git_revision(ignore=[args.out])
-    for algorithm in args.algos.split(","):
+    rounds = [(rep, a) for rep in range(args.repeats) for a in args.algos.split(",")]
+    for rep, algorithm in rounds:  # round-robin: the host's drift spreads over the learners
         measured = measure_stacked(
             algorithm,
             args.scale,
@@ -387,6 +412,7 @@ def main_stacked(args: argparse.Namespace) -> None:
             split=args.split,
         )
         for r in measured:
+            r["repeat"] = rep
             print(
                 f"{algorithm:10s} sequential {r['sequential_s']:7.1f} s  stacked "
                 f"({r['threads_stacked']} threads, {r['processes']} process(es)) "
@@ -460,6 +486,12 @@ def main() -> None:
         "--tuned", action="store_true", help="--stacked: with the committed tuned settings"
     )
     parser.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="--stacked: measure every learner this many times, round-robin (medians reported)",
+    )
+    parser.add_argument(
         "--label",
         default="",
         help="--stacked: appended to the result files' stem (e.g. a repeat of the same options)",
@@ -467,6 +499,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.label and not args.label.replace("-", "").isalnum():
         parser.error(f"--label: letters, digits and '-' only, got {args.label!r}")
+    if args.repeats < 1:
+        parser.error(f"--repeats: must be >= 1, got {args.repeats}")
     if any(k < 1 or k > args.seeds for k in args.split):
         parser.error(f"--split: each K must be in 1..{args.seeds} (the seeds), got {args.split}")
     keep_freed_memory()  # as every training entry point does (uavsearch/runtime.py)
