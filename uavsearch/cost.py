@@ -465,7 +465,7 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             scale = str(config["scale"])
             if stack is not None:
                 wall = stack_walls[stack]
-            # every seed of a stack records the stack's elapsed time; baselines gain nothing
+            # the stack's wall shared over its n seeds; baselines gain nothing from stacking
             n = len((meta.get("cell_meta") or {}).get("stack_seeds") or [0])
             gain = (_gain(algorithm, scale, n, m) or 1.0) if learner else 1.0
             key = (algorithm, scale, recipe_signature(learner))
