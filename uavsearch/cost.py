@@ -453,7 +453,8 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
                 stack = _stack_of(meta, config)
             read.append((meta, config, rows, wall, stack))
     # a stack ends with its last seed: each seed's clock stops at its own last row, so a stack
-    # costs its slowest seed's wall (the median seed's undercounted it by 2-8 %)
+    # costs its slowest seed's wall (its middle seed's was 0.82-0.99 of it, median 0.95, over
+    # the 74 learner stacks of results/quick)
     stack_walls: dict[_Stack, float] = {}
     for _, _, _, wall, stack in read:
         if stack is not None:
