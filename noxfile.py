@@ -48,9 +48,9 @@ def typecheck(session: nox.Session) -> None:
 
 @nox.session(python=PYTHON)
 def bench(session: nox.Session) -> None:
-    """Environment, learner-update, training, Ray-overhead and sweep-stack benchmarks, the
-    reproduction goal from the committed results, update cost vs stack size; rewrites
-    BENCHMARKS.md."""
+    """Environment, learner-update, training, stacked-seeds, Ray-overhead and sweep-stack
+    benchmarks, the reproduction goal from the committed results, update cost vs stack size;
+    rewrites BENCHMARKS.md."""
     _install(session, "test,bench")
     scripts = (
         "bench_env.py",
@@ -63,6 +63,13 @@ def bench(session: nox.Session) -> None:
     )
     for script in scripts:  # bench_stacks: the dry run's calibration (~13 min on 2 cores)
         session.run("python", f"benchmarks/{script}")
+    # issue 9's goal: 10 seeds as two 5-seed stacks vs 10 sequential runs, every learner but
+    # MA-SD3-TP (whose 85 episodes are ~13 s of work), 3 repeats round-robin (~54 min)
+    session.run(
+        "python", "benchmarks/bench_train.py", "--stacked",
+        "--algos", "ma_sd3,ma_td3,ma_ddpg,sd3_joint", "--recipe", "v3", "--tuned",
+        "--episodes", "85", "--split", "2", "--repeats", "3", "--label", "repeats3",
+    )  # fmt: skip
     # the reference cells retimed, and the paper-scale check of the cost model (~15 min)
     session.run("python", "benchmarks/bench_reference.py", "--paper-check")
     session.run("python", "benchmarks/reproduce_goal.py")  # from the committed results
