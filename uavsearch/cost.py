@@ -192,9 +192,12 @@ class PartCost:
 
 #: the columns of a part that its cost is read from
 PART_COLUMNS = ("phase", "episode", "wall_s", "env_steps")
+_Rows = list[tuple[int, float, int]]  # a part's (episode, wall s, env steps) rows
+#: the stack a part trained in: (its stack key, the seeds that trained together)
+_Stack = tuple[str, tuple[int, ...]]
 
 
-def part_rows(path: Path, phase: str = "train") -> tuple[list[tuple[int, float, int]], float]:
+def part_rows(path: Path, phase: str = "train") -> tuple[_Rows, float]:
     """A part's ``phase`` rows as (episode, wall s, env steps) in episode order, and its whole
     wall time (the largest ``wall_s`` of any row; 0 for none): what :func:`part_cost` reads."""
     import pyarrow.parquet as pq
@@ -209,9 +212,7 @@ def part_rows(path: Path, phase: str = "train") -> tuple[list[tuple[int, float, 
     return sorted(rows, key=lambda r: (r[0], r[1])), wall
 
 
-def part_cost(
-    train_rows: list[tuple[int, float, int]], total_s: float, scale: float, learner: dict
-) -> PartCost:
+def part_cost(train_rows: _Rows, total_s: float, scale: float, learner: dict) -> PartCost:
     """A learner part's :class:`PartCost` from its training rows (episode, wall s, env steps),
     the part's whole wall time and ``scale`` = r(n) / n (alone-equivalent)."""
     rows = sorted(train_rows)
@@ -423,19 +424,18 @@ def recipe_signature(learner: dict[str, Any] | None) -> str:
     return json.dumps(key, sort_keys=True)
 
 
-#: the stack a part trained in: (its stack key, the seeds that trained together)
-_Stack = tuple[str, tuple[int, ...]]
-_Rows = list[tuple[int, float, int]]  # a part's (episode, wall s, env steps) rows
-
-
 def _scan_parts(m: Measurements, reference_results: Path) -> None:
-    """One pass over the committed parts: each timed algorithm's reference cell (the first
+    """One read of the committed parts: each timed algorithm's reference cell (the first
     paper-recipe part: the cell the reproduction timed, a folder may also hold recipe runs) and
     the per-episode measured costs by recipe (module docstring)."""
     from uavsearch import results
 
     parts = sorted(reference_results.glob("algorithm=*/part-*.parquet"))
     read: list[tuple[dict[str, Any], dict[str, Any], _Rows, float, _Stack | None]] = []
+    # a stack ends with its last seed: each seed's clock stops at its own last row, so a stack
+    # costs its slowest seed's wall (its middle seed's was 0.82-0.99 of it, median 0.95, over
+    # the 74 learner stacks of results/quick)
+    stack_walls: dict[_Stack, float] = {}
     for part in parts:
         with contextlib.suppress(KeyError, TypeError, ValueError, AttributeError, OSError):
             meta = results.read_metadata(part)
@@ -451,14 +451,8 @@ def _scan_parts(m: Measurements, reference_results: Path) -> None:
             stack: _Stack | None = None
             with contextlib.suppress(KeyError, TypeError, ValueError):
                 stack = _stack_of(meta, config)
+                stack_walls[stack] = max(wall, stack_walls.get(stack, 0.0))
             read.append((meta, config, rows, wall, stack))
-    # a stack ends with its last seed: each seed's clock stops at its own last row, so a stack
-    # costs its slowest seed's wall (its middle seed's was 0.82-0.99 of it, median 0.95, over
-    # the 74 learner stacks of results/quick)
-    stack_walls: dict[_Stack, float] = {}
-    for _, _, _, wall, stack in read:
-        if stack is not None:
-            stack_walls[stack] = max(wall, stack_walls.get(stack, 0.0))
     for meta, config, rows, wall, stack in read:
         with contextlib.suppress(KeyError, TypeError, ValueError, AttributeError):
             learner = config.get("learner")
