@@ -1,4 +1,5 @@
 import os
+import signal
 
 import pytest
 from hypothesis import settings
@@ -11,6 +12,13 @@ if os.environ.get("CI"):
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+
+# A shell without job control starts a background job (`cmd &`, `nohup cmd &`) with SIGINT
+# ignored, and Python then never raises KeyboardInterrupt, in this process or in the children
+# it starts (an ignored signal stays ignored across exec). The Ctrl-C tests need Python's own
+# handler: restore it, so the suite passes however it was launched.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(autouse=True)
