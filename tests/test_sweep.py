@@ -244,9 +244,12 @@ def test_a_results_folder_takes_one_launch_at_a_time(tmp_path):
     assert pd.read_parquet(out)["cell_id"].nunique() == 2  # the lock file is not a part
 
 
-def test_trial_threads_follow_cpus_per_trial_and_are_restored(tmp_path):
+def test_trial_threads_follow_cpus_per_trial_and_are_restored(tmp_path, monkeypatch):
     import torch
 
+    from uavsearch import cost
+
+    monkeypatch.setattr(cost, "available_cores", lambda: 2)  # serial: at most the cores
     spec, _ = _spec(tmp_path, SMALL.format(seeds=1).replace('"ma_sd3", ', ""))
     out = tmp_path / "res"
     before = torch.get_num_threads()
@@ -339,6 +342,12 @@ def test_cli_serial_smoke_uses_results_scale_by_default(tmp_path, monkeypatch):
             SMALL.format(seeds=1),
             ["--cpus-per-trial", "4096", "--dry-run"],
             ["--cpus-per-trial", "CPUs of the local Ray", "got 4096"],
+        ),
+        # the serial backend trains here: more threads than cores was taken silently
+        (
+            SMALL.format(seeds=1),
+            ["--backend", "serial", "--cpus-per-trial", "4096"],
+            ["--cpus-per-trial", "CPUs of this machine", "got 4096"],
         ),
     ],
 )
@@ -484,7 +493,16 @@ def test_dry_run_names_the_split_and_costs_it(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("args", "split"), [([], True), (["--backend", "serial"], False), (["--device", "cuda"], False)]
+    ("args", "split"),
+    [
+        ([], True),
+        (["--backend", "serial"], False),
+        (["--device", "cuda"], False),
+        # one trial at a time, or one 2-CPU trial on 2 cores: the run does not split either
+        # (the dry run used to split and cost 2 trials whatever these said)
+        (["--max-concurrent", "1"], False),
+        (["--cpus-per-trial", "2"], False),
+    ],
 )
 def test_cli_dry_run_splits_only_where_the_run_would(tmp_path, monkeypatch, args, split):
     from uavsearch import cost
@@ -503,6 +521,58 @@ def test_cli_dry_run_splits_only_where_the_run_would(tmp_path, monkeypatch, args
     res = runner.invoke(app, [*cmd[:1], str(one), *cmd[2:], *args])
     assert res.exit_code == 0, res.output
     assert ("(split into 2 trials on this machine's 2 cores, 1 CPU each)" in res.output) is split
+
+
+def test_a_cell_of_more_seeds_than_a_stack_holds_is_cut_into_even_stacks(monkeypatch):
+    from uavsearch import train
+    from uavsearch.train import RunConfig
+
+    assert sweep.DRY_RUN_SEEDS == train.MAX_STACK_SEEDS  # the dry run costs the run's stacks
+    monkeypatch.setattr(train, "MAX_STACK_SEEDS", 4)
+    cells = [RunConfig.from_scale("greedy", "smoke", s) for s in (9, 0, 3, 1, 2, 8, 4, 5, 7, 6)]
+    other = [RunConfig.from_scale("greedy", "smoke", s, detection_accuracy=0.3) for s in (0, 1)]
+    stacks = sweep.group_stacks(cells + other)
+    assert [[c.seed for c in s] for s in stacks] == [[0, 1, 2, 3], [4, 5, 6], [7, 8, 9], [0, 1]]
+    assert len({sweep.stack_key(c) for s in stacks[:3] for c in s}) == 1
+
+
+def test_dry_run_costs_the_trials_the_run_would_run_at_once(tmp_path):
+    """Trials at once as the run forms them: the serial backend one stack after another (and no
+    cluster), --max-concurrent and --cpus-per-trial fewer trials than cores."""
+    from uavsearch import cost
+    from uavsearch.train import RunConfig
+
+    m = cost.load_measurements()
+    stacks = [
+        [RunConfig.from_scale("ma_td3", "quick", s, detection_accuracy=rho) for s in range(2)]
+        for rho in (0.3, 0.6)
+    ]
+    cells = [c for stack in stacks for c in stack]
+    one_at_a_time = cost.format_duration(cost.estimate(stacks, m, workers=1, split=False).seconds)
+    two_at_a_time = cost.format_duration(cost.estimate(stacks, m, workers=2).seconds)
+    assert one_at_a_time != two_at_a_time
+
+    def here(**options):
+        lines = sweep.cells_dry_run_lines(cells, tmp_path / "none", 2, 4, **options)
+        return next(line for line in lines if "this machine" in line), lines
+
+    line, _ = here()
+    assert line == f"  this machine (2 cores, 1 per trial): {two_at_a_time}"
+    line, lines = here(split=False, serial=True)
+    assert line.endswith(f"one stack at a time): {one_at_a_time}")
+    assert "  4-node cluster (8 cores): - (the serial backend joins no cluster: --backend ray)" in (
+        lines
+    )
+    line, _ = here(max_concurrent=1)
+    assert (
+        line
+        == f"  this machine (2 cores, 1 per trial, 1 at once (--max-concurrent)): {one_at_a_time}"
+    )
+    line, lines = here(cpus_per_trial=2)
+    assert line == f"  this machine (2 cores, 2 per trial): {one_at_a_time}"
+    assert any("costed at one torch thread's speed" in line for line in lines)
+    assert cost.concurrent_trials(8, 3) == 2 and cost.concurrent_trials(2, 4) == 1
+    assert cost.concurrent_trials(8, 1, max_concurrent=3) == 3
 
 
 @pytest.mark.ray

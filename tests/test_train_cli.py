@@ -382,7 +382,9 @@ def test_seeds_parse_ranges_and_lists():
     ("value", "needle"),
     [("a-b", "not a seed list"), ("-3", "not a seed list"), ("5-2", "is empty"),
      ("0-3,2", "given twice"), ("0-5000", "at most 1000 seeds"),
-     ("0--2", "not a seed list"), ("+1-3", "not a seed list")],
+     ("0--2", "not a seed list"), ("+1-3", "not a seed list"),
+     # int() takes these: "1_0" trained seed 10, an Arabic-Indic three seed 3
+     ("1_0", "not a seed list"), ("0-1_0", "not a seed list"), ("\u0663", "not a seed list")],
 )  # fmt: skip
 def test_bad_seed_lists_exit_2(tmp_path: Path, value: str, needle: str):
     res = invoke("train", "--algo", "greedy", "--scale", "smoke", "--seeds", value,

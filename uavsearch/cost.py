@@ -64,8 +64,9 @@ the current code, 2 at a time; the factor is their per-episode cost over the com
 parts'). Without such
 parts the reference formula is used and the estimate names the recipe as unmeasured (likely an
 underestimate). A stack of n seeds costs ``sum(t) / r(n)``. Wall time with
-W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = this machine's cores
-(one CPU per trial), or N times that for an N-node cluster of such machines, the stacks first
+W parallel trials: ``max(sum of stack costs / W, longest stack)``; W = the trials that run at
+once on this machine's cores (:func:`concurrent_trials`: one CPU per trial by default; 1 for the
+serial backend), or on N times them for an N-node cluster of such machines, the stacks first
 split as a Ray sweep on CPUs splits them (``sweep.fill_workers``: until there are W, then while
 that lowers this wall time); one GPU runs the stacks one after another. Check: the quick
 reproduction's cells sum to 6394 s, / 2 cores = 3197 s against the measured 3237 s sweep
@@ -864,6 +865,13 @@ def format_duration(seconds: float | None) -> str:
     return f"{minutes}m{secs:02d}s" if minutes else f"{secs}s"
 
 
+def concurrent_trials(cpus: int, cpus_per_trial: int = 1, max_concurrent: int | None = None) -> int:
+    """Trials of ``cpus_per_trial`` CPUs that run at once on ``cpus`` CPUs of same-size nodes
+    (at least 1), at most ``max_concurrent``: as a Ray sweep forms its trials."""
+    trials = max(1, cpus // max(1, cpus_per_trial))
+    return trials if max_concurrent is None else max(1, min(trials, max_concurrent))
+
+
 def cost_lines(
     stacks: Sequence[Sequence[RunConfig]],
     *,
@@ -872,19 +880,46 @@ def cost_lines(
     multiplicity: Sequence[int] | None = None,
     m: Measurements | None = None,
     split: bool = True,
+    cpus_per_trial: int = 1,
+    max_concurrent: int | None = None,
+    serial: bool = False,
 ) -> list[str]:
-    """The dry run's estimate lines: this machine, one GPU, an N-node cluster (``split``: as
-    a Ray sweep on CPUs, whose too few stacks are split to fill the cores)."""
+    """The dry run's estimate lines: this machine, one GPU, an N-node cluster of such machines
+    (``split``: as a Ray sweep on CPUs, whose too few stacks are split to fill the cores).
+
+    Trials at once: :func:`concurrent_trials` of the cores (``cpus_per_trial``,
+    ``max_concurrent``); ``serial`` (the serial backend): one stack at a time, and no cluster.
+    A stack is costed at one thread's speed whatever its ``cpus_per_trial``."""
     m = committed_measurements() if m is None else m
-    here = estimate(stacks, m, workers=cores, multiplicity=multiplicity, split=split)
+    workers = 1 if serial else concurrent_trials(cores, cpus_per_trial, max_concurrent)
+    here = estimate(stacks, m, workers=workers, multiplicity=multiplicity, split=split)
     gpu = estimate(stacks, m, workers=1, device="cuda", multiplicity=multiplicity)
-    cluster = estimate(stacks, m, workers=cores * nodes, multiplicity=multiplicity, split=split)
     lines = ["estimated wall time (uavsearch/cost.py, from benchmarks/results/):"]
-    for label, est in (
-        (f"this machine ({_cores(cores)}, 1 per trial)", here),
+    if serial:
+        trials = "the serial backend: one stack at a time"
+    else:
+        trials = f"{cpus_per_trial} per trial"
+        if workers < concurrent_trials(cores, cpus_per_trial):
+            trials += f", {workers} at once (--max-concurrent)"
+    rows: list[tuple[str, Estimate | None]] = [
+        (f"this machine ({_cores(cores)}, {trials})", here),
         ("one GPU (stacks one after another)", gpu),
-        (f"{nodes}-node cluster ({_cores(cores * nodes)})", cluster),
-    ):
+    ]
+    cluster_label = f"{nodes}-node cluster ({_cores(cores * nodes)})"
+    if serial:
+        rows.append((cluster_label, None))
+    else:
+        cluster_workers = concurrent_trials(cores * nodes, cpus_per_trial, max_concurrent)
+        cluster = estimate(
+            stacks, m, workers=cluster_workers, multiplicity=multiplicity, split=split
+        )
+        if cluster_workers < concurrent_trials(cores * nodes, cpus_per_trial):
+            cluster_label = cluster_label[:-1] + f", {cluster_workers} at once (--max-concurrent))"
+        rows.append((cluster_label, cluster))
+    for label, est in rows:
+        if est is None:
+            lines.append(f"  {label}: - (the serial backend joins no cluster: --backend ray)")
+            continue
         text = format_duration(est.seconds)
         if est.seconds is None:
             text += f" ({est.why})"
@@ -894,6 +929,11 @@ def cost_lines(
                     f"{format_duration(est.known_s)}"
                 )
         lines.append(f"  {label}: {text}")
+    if cpus_per_trial > 1:
+        lines.append(
+            f"  (each stack costed at one torch thread's speed: its {cpus_per_trial} threads may "
+            "make it faster; measured, 10 MA-SD3 seeds ran 1.3x faster with 2 threads than with 1)"
+        )
     if here.no_stack_gain:
         lines.append(
             f"  (no stacked-seeds measurement for {here.no_stack_gain}: those stacks are costed "

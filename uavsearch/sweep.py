@@ -315,11 +315,26 @@ def stack_key(cfg: RunConfig) -> str:
 
 
 def group_stacks(cells: Sequence[RunConfig]) -> list[list[RunConfig]]:
-    """Cells grouped by :func:`stack_key`, seeds ascending, groups in first-seen order."""
+    """Cells grouped by :func:`stack_key`, seeds ascending, groups in first-seen order; a group
+    of more than ``train.MAX_STACK_SEEDS`` seeds is cut into that many stacks or fewer, of
+    consecutive seeds and sizes that differ by at most one (a seed's rows do not depend on its
+    stack)."""
+    from uavsearch.train import MAX_STACK_SEEDS
+
     groups: dict[str, list[RunConfig]] = {}
     for cfg in cells:
         groups.setdefault(stack_key(cfg), []).append(cfg)
-    return [sorted(group, key=lambda c: c.seed) for group in groups.values()]
+    stacks = []
+    for group in groups.values():
+        group.sort(key=lambda c: c.seed)
+        parts = math.ceil(len(group) / MAX_STACK_SEEDS)
+        q, r = divmod(len(group), parts)
+        start = 0
+        for i in range(parts):
+            size = q + (i < r)
+            stacks.append(group[start : start + size])
+            start += size
+    return stacks
 
 
 def fill_workers(
@@ -407,8 +422,9 @@ def _split_by_cost(
 
 #: grid points a dry run above ``--max-cells`` costs (evenly strided), standing for the rest
 DRY_RUN_POINTS = 64
-#: seeds per costed stack in that dry run: a larger seed count is costed as shares of its seeds
-DRY_RUN_SEEDS = 1_000
+#: seeds per costed stack in that dry run: a larger seed count is costed as shares of its seeds,
+#: as the run cuts it into stacks (:func:`group_stacks`)
+DRY_RUN_SEEDS = 1_000  # = train.MAX_STACK_SEEDS (tested)
 
 
 def dry_run_text(
@@ -418,11 +434,17 @@ def dry_run_text(
     max_cells: int | None,
     nodes: int,
     split: bool = True,
+    *,
+    cpus_per_trial: int = 1,
+    max_concurrent: int | None = None,
+    serial: bool = False,
 ) -> str:
     """What ``sweep --dry-run`` prints: cells (finished / damaged / to run), stacks and the
     estimated wall time (:mod:`uavsearch.cost`). Reads the results folder, writes nothing. A
     spec above ``max_cells`` is counted and estimated from its axes without building it.
-    ``split``: the run would split too few stacks to fill the cores (a Ray sweep on CPUs)."""
+    ``split``: the run would split too few stacks to fill the cores (a Ray sweep on CPUs);
+    ``cpus_per_trial``, ``max_concurrent`` and ``serial`` (the serial backend) as the run's
+    options: they set how many trials run at once (:func:`cost.cost_lines`)."""
     count = spec.cell_count(scale)
     cores = cost.available_cores()
     lines = []
@@ -458,10 +480,27 @@ def dry_run_text(
             f"stacks: {n_stacks:,} of {seeds:,} seeds (costed from {len(chosen):,} of the "
             f"{points:,} grid points, evenly spaced{of_seeds})"
         )
-        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, multiplicity=multiplicity)
+        lines += cost.cost_lines(
+            stacks,
+            cores=cores,
+            nodes=nodes,
+            multiplicity=multiplicity,
+            cpus_per_trial=cpus_per_trial,
+            max_concurrent=max_concurrent,
+            serial=serial,
+        )
         return "\n".join(lines)
     cells = spec.cells(scale, max_cells=None)
-    lines += cells_dry_run_lines(cells, results_dir, cores, nodes, split=split)
+    lines += cells_dry_run_lines(
+        cells,
+        results_dir,
+        cores,
+        nodes,
+        split=split,
+        cpus_per_trial=cpus_per_trial,
+        max_concurrent=max_concurrent,
+        serial=serial,
+    )
     return "\n".join(lines)
 
 
@@ -472,10 +511,14 @@ def cells_dry_run_lines(
     nodes: int,
     *,
     split: bool = True,
+    cpus_per_trial: int = 1,
+    max_concurrent: int | None = None,
+    serial: bool = False,
 ) -> list[str]:
     """The dry run of a list of cells (one spec's, or ``reproduce``'s union of specs): finished /
     damaged / to run in ``results_dir``, the stacks to run and their estimated wall time
-    (``split``: as a Ray sweep on CPUs forms its trials, :func:`fill_workers`)."""
+    (``split``: as a Ray sweep on CPUs forms its trials, :func:`fill_workers`; the other
+    options as in :func:`dry_run_text`)."""
     lines = []
     root = Path(results_dir).expanduser()
     scan = results.scan(root, [c.cell_id() for c in cells]) if root.is_dir() else results.Scan()
@@ -493,18 +536,30 @@ def cells_dry_run_lines(
         seeds = "seed" if size_text == "1" else "seeds"
         lines.append(f"stacks: {len(stacks):,} to run, {size_text} {seeds} each")
         trials = len(stacks)
-        if split:
-            trials = len(fill_workers(stacks, cores, cost.stack_seconds))
+        workers = cost.concurrent_trials(cores, cpus_per_trial, max_concurrent)
+        if split and not serial:
+            trials = len(fill_workers(stacks, workers, cost.stack_seconds))
         if trials > len(stacks):
+            cpus = f"{cpus_per_trial} CPU" + ("s" if cpus_per_trial > 1 else "")
+            at_once = f", {workers} at once" if workers < cores // cpus_per_trial else ""
             lines[-1] += (
-                f" (split into {trials} trials on this machine's {cores} cores, 1 CPU each)"
+                f" (split into {trials} trials on this machine's {cores} cores, {cpus} each"
+                f"{at_once})"
             )
     else:
         lines.append("stacks: none to run")
     for cell_id, why in sorted(scan.damaged.items())[:5]:
         lines.append(f"  damaged {cell_id}: {_last_line(why)}")
     if stacks:
-        lines += cost.cost_lines(stacks, cores=cores, nodes=nodes, split=split)
+        lines += cost.cost_lines(
+            stacks,
+            cores=cores,
+            nodes=nodes,
+            split=split and not serial,
+            cpus_per_trial=cpus_per_trial,
+            max_concurrent=max_concurrent,
+            serial=serial,
+        )
     return lines
 
 
@@ -1121,6 +1176,13 @@ def check_options(
         raise UserInputError("max_failures", f"must be >= 0, got {max_failures}")
     if address is not None and backend == "serial":
         raise UserInputError("address", "only the ray backend joins a cluster; drop --address")
+    if backend == "serial" and cpus_per_trial > cost.available_cores():
+        raise UserInputError(
+            "cpus_per_trial",
+            f"must be <= the {cost.available_cores()} CPUs of this machine (the serial backend "
+            f"trains here, one stack at a time, with that many torch threads), got "
+            f"{cpus_per_trial}",
+        )
     if address is not None and not address.strip():
         raise UserInputError("address", "must be 'auto' or host:port of a Ray head node")
     if address is not None and address != "auto":

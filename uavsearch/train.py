@@ -110,6 +110,9 @@ DIAGNOSTIC_COLUMNS: tuple[str, ...] = (
 EVAL_SEED_BASE = 1_000_000
 _TRAIN_SEED_BASE = 1 << 24  # training reset seeds are >= this, so never an eval seed
 CHECKPOINT_NAME = "checkpoint.pt"
+#: the most seeds one stack trains: ``train --seeds`` refuses more, a sweep trains a cell's
+#: seeds beyond it as several stacks (``sweep.group_stacks``)
+MAX_STACK_SEEDS = 1_000
 _CHECKPOINT_FORMAT = 2  # 2: per-seed checkpoints of the stacked loop
 
 

@@ -469,6 +469,8 @@ def reproduce(
                 split,
                 out_dir,
                 overwrite,
+                max_concurrent=max_concurrent,
+                serial=backend == "serial",
             )
             return
         record = run_reproduce(
@@ -541,6 +543,9 @@ def _reproduce_dry_run(
     split: bool,
     out_dir: Path,
     overwrite: bool,
+    *,
+    max_concurrent: int | None = None,
+    serial: bool = False,
 ) -> None:
     from uavsearch import cost
     from uavsearch.sweep import cells_dry_run_lines
@@ -556,7 +561,15 @@ def _reproduce_dry_run(
     specs = ", ".join(str(path) for path in spec_files.values())
     typer.echo(f"reproduce {target} at scale {scale}: the sweeps {specs}")
     cores = cost.available_cores()
-    lines = cells_dry_run_lines(list(cells.values()), results_dir, cores, nodes, split=split)
+    lines = cells_dry_run_lines(
+        list(cells.values()),
+        results_dir,
+        cores,
+        nodes,
+        split=split,
+        max_concurrent=max_concurrent,
+        serial=serial,
+    )
     typer.echo("\n".join(lines))
     typer.echo(
         "(rendering the figures and claims once the cells are trained is not counted: seconds)"

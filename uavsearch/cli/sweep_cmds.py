@@ -117,7 +117,18 @@ def sweep(
         )
         if dry_run:  # the real run's checks came first: a dry run that passes, runs
             split = backend == "ray" and device == "cpu"  # as run_cells forms its trials
-            typer.echo(sweep_module.dry_run_text(spec, scale, target, max_cells, nodes, split))
+            text = sweep_module.dry_run_text(
+                spec,
+                scale,
+                target,
+                max_cells,
+                nodes,
+                split,
+                cpus_per_trial=cpus_per_trial,
+                max_concurrent=max_concurrent,
+                serial=backend == "serial",
+            )
+            typer.echo(text)
             return
         assert cells is not None  # not a dry run: spec.cells refused a grid above --max-cells
         try:

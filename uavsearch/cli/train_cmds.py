@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any, get_origin
 
@@ -281,32 +282,30 @@ def _skip_finished(cfgs: list[Any], results_dir: Path) -> list[Any]:
     return [c for c in cfgs if c.cell_id() not in finished]
 
 
-#: at most this many seeds in one ``--seeds`` list
-MAX_SEEDS = 1000
+_DIGITS = re.compile(r"[0-9]+")
 
 
 def parse_seeds(text: str) -> list[int]:
     """``"0-9"`` or ``"0,2,5-7"`` -> sorted distinct seeds; bad text raises UserInputError."""
     from uavsearch.config import SEED_MAX
+    from uavsearch.train import MAX_STACK_SEEDS
 
     seeds: list[int] = []
     for part in text.replace(" ", "").split(","):
         low, dash, high = part.partition("-")
-        try:
-            first = int(low)
-            last = int(high) if dash else first
-            if high.startswith(("-", "+")) or low.startswith("+"):  # "0--2": not a range
-                raise ValueError(part)
-        except ValueError:
+        # ASCII digits only: int() would also take "1_0" (10), "+1" and other scripts' digits
+        if not _DIGITS.fullmatch(low) or (dash and not _DIGITS.fullmatch(high)):
             raise UserInputError(
                 "seeds", f"{text!r} is not a seed list; use e.g. 0-9 or 0,2,5-7 (seeds >= 0)"
-            ) from None
+            )
+        first = int(low)
+        last = int(high) if dash else first
         if last < first:
             raise UserInputError("seeds", f"range {part} is empty; write low-high, e.g. 0-9")
         if last > SEED_MAX:
             raise UserInputError("seeds", f"seeds must be in 0..{SEED_MAX}, got {last}")
-        if last - first + 1 + len(seeds) > MAX_SEEDS:
-            raise UserInputError("seeds", f"at most {MAX_SEEDS} seeds in one stack")
+        if last - first + 1 + len(seeds) > MAX_STACK_SEEDS:
+            raise UserInputError("seeds", f"at most {MAX_STACK_SEEDS} seeds in one stack")
         seeds.extend(range(first, last + 1))
     repeated = sorted({s for s in seeds if seeds.count(s) > 1})
     if repeated:
