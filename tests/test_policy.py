@@ -67,6 +67,20 @@ def test_a_train_checkpoint_folder_of_a_stack_needs_the_cell(tmp_path: Path):
     assert sim.exit_code == 2 and "error: --cell: " in sim.output, sim.output  # was cell_id
 
 
+def test_an_unreadable_checkpoint_is_one_line_without_torchs_unsafe_advice(tmp_path: Path):
+    """torch's weights-only error embeds its advice to load with weights_only=False (arbitrary
+    code execution) over several lines; the run's advice to delete the file is not a policy's."""
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_text("garbage\n")
+    with pytest.raises(UserInputError) as info:
+        load_policy(garbage)
+    message = info.value.message
+    assert message == f"{garbage} is not a readable checkpoint (Unsupported operand 103)"
+    with pytest.raises(UserInputError) as info:  # a run is told what to do with it
+        train.read_checkpoint(garbage, None)
+    assert info.value.message.endswith(train.DAMAGED_ADVICE) and "\n" not in info.value.message
+
+
 def test_simulate_a_checkpoint_replays_the_final_evaluation_and_refuses_mixups(tmp_path: Path):
     from typer.testing import CliRunner
 
@@ -98,3 +112,32 @@ def test_simulate_a_checkpoint_replays_the_final_evaluation_and_refuses_mixups(t
     assert (
         alone.exit_code == 2 and "--cell: picks the cell of a --checkpoint folder" in alone.output
     )
+
+
+def test_a_scenario_whose_observations_do_not_fit_the_policy_is_named(tmp_path: Path):
+    """Another grid or observation setting changes the observation sizes: a UserInputError
+    naming them (it was a ValueError of the learner's shape check)."""
+    cfg = RunConfig.from_scale("ma_td3", "smoke", 0, budget=1, warmup_steps=6, batch_size=4)
+    train.run(cfg, checkpoint_dir=tmp_path)
+    policy = load_policy(tmp_path)
+    assert cfg.scenario is not None
+    other = cfg.scenario.model_copy(update={"cells_per_side": cfg.scenario.cells_per_side + 2})
+    with pytest.raises(
+        UserInputError, match="obs_dim .* differs from the trained scenario in"
+    ) as e:
+        policy.evaluate([0], other)
+    assert e.value.field == "scenario" and "cells_per_side" in e.value.message
+
+
+def test_simulate_refuses_a_gym_checkpoint_in_one_line(tmp_path: Path):
+    from typer.testing import CliRunner
+
+    from uavsearch.cli import app
+
+    cfg = RunConfig.from_scale("td3", "smoke", 0, task="gym:Pendulum-v1", budget=2)
+    train.run(cfg, checkpoint_dir=tmp_path)
+    res = CliRunner().invoke(app, ["simulate", "--checkpoint", str(tmp_path)])
+    assert res.exit_code == 2 and res.output.startswith(
+        "error: --checkpoint: a gym:Pendulum-v1 run"
+    )
+    assert res.output.count("\n") == 1, res.output

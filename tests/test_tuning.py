@@ -282,3 +282,39 @@ def test_tune_learner_refuses_bad_values_before_ray_starts(monkeypatch, options,
             "ma_td3", "smoke", recipe_fields=recipe_settings("v3", "smoke"), **kwargs
         )
     assert info.value.field == field and words in info.value.message, info.value
+
+
+def test_a_trial_reports_the_mean_of_every_seeds_evaluation_at_one_episode(monkeypatch):
+    """The seeds of a stack reach an episode at their own pace: the score ASHA sees at episode e
+    is the mean of each seed's own evaluation at e (a faster seed's later one was averaged in,
+    labelled with the slower seed's episode)."""
+    import math
+    import types
+
+    from ray import tune
+
+    from uavsearch import train
+
+    reports = []
+    monkeypatch.setattr(tune, "report", lambda metrics: reports.append(metrics))
+    cfgs = [types.SimpleNamespace(seed=100), types.SimpleNamespace(seed=101)]
+    monkeypatch.setattr(tuning, "trial_configs", lambda config: cfgs)
+    # (seed, episodes done, last evaluation): seed 100 runs two episodes ahead of seed 101
+    order = [(100, 1, 0.9), (100, 2, 0.8), (100, 3, 0.7), (101, 1, 0.5), (101, 2, 0.3),
+             (101, 3, 0.1), (100, 4, math.nan)]  # fmt: skip
+
+    def run_stack(cfgs_, progress, stop_on_divergence):
+        for seed, done, value in order:
+            progress(types.SimpleNamespace(seed=seed, train_episodes_done=done, last_eval=value))
+        rows = {100: 0.7, 101: 0.1}
+        return [
+            types.SimpleNamespace(
+                episodes=[{"phase": "eval", "train_episodes_done": 3, "avg_uncertainty": v}]
+            )
+            for v in rows.values()
+        ]
+
+    monkeypatch.setattr(train, "run_stack", run_stack)
+    tuning._trial({"cpus": 1, "eval_every": 1, "budget": 3})
+    got = [(r["train_episodes"], round(r[tuning.METRIC], 6)) for r in reports]
+    assert got == [(1, 0.7), (2, 0.55), (3, 0.4), (3, 0.4)]  # the last one: the final score

@@ -71,7 +71,28 @@ class TrainedPolicy:
                 f"the policy was trained with {trained.pairs} pairs (its networks' sizes); "
                 f"got {scenario.pairs}",
             )
-        return BatchedSearchEnv(scenario or trained, batch_size, **settings)
+        env = BatchedSearchEnv(scenario or trained, batch_size, **settings)
+        spec = self.learner.spec
+        sizes = {
+            "obs_dim": (env.obs_dim, spec.obs_dim),
+            "state_dim": (env.state_dim, spec.state_dim),
+        }
+        wrong = [
+            f"{name} {got} (the networks take {want})"
+            for name, (got, want) in sizes.items()
+            if got != want
+        ]
+        if scenario is not None and wrong:
+            differ = [
+                k for k, v in scenario.model_dump().items() if trained.model_dump().get(k) != v
+            ]
+            raise UserInputError(
+                "scenario",
+                f"its observations do not fit the policy: {', '.join(wrong)}; it differs from "
+                f"the trained scenario in {', '.join(differ) or 'nothing named'} (keep the "
+                "grid and the observation settings the policy was trained with)",
+            )
+        return env
 
     def evaluate(
         self, seeds: Sequence[int], scenario: ScenarioConfig | None = None
@@ -133,7 +154,10 @@ def load_policy(
     policy of its last checkpoint (``finished`` False). Baselines have no networks: refused.
     """
     path = _checkpoint_file(Path(checkpoint), cell_id)
-    payload = train.read_checkpoint(path, None)
+    try:
+        payload = train.read_checkpoint(path, None)
+    except UserInputError as exc:  # its advice (delete it to start afresh) is for a run
+        raise UserInputError(exc.field, exc.message.removesuffix(train.DAMAGED_ADVICE)) from None
     if payload is None:
         raise UserInputError("checkpoint", f"{path} does not exist")
     cfg = train.RunConfig.model_validate_json(payload["config"])

@@ -1026,6 +1026,17 @@ def restore_progress(target: Any, payload: Mapping[str, Any]) -> None:
 DAMAGED_ADVICE = "; a damaged file: delete it (or move it aside) to start the run afresh"
 
 
+def _load_error_reason(exc: Exception) -> str:
+    """One line of why ``torch.load`` failed: its weights-only unpickler's own reason (not the
+    advice around it to load with ``weights_only=False``, which would run the file's code)."""
+    text = str(exc)
+    marker = "WeightsUnpickler error:"
+    if marker in text:
+        text = text.split(marker, 1)[1]
+    line = next((ln.strip() for ln in text.splitlines() if ln.strip()), type(exc).__name__)
+    return line if len(line) <= 200 else line[:197] + "..."
+
+
 def read_checkpoint(
     path: Path | None, cell_id: str | None, *, mmap: bool = False
 ) -> dict[str, Any] | None:
@@ -1040,7 +1051,7 @@ def read_checkpoint(
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu", mmap=mmap)
     except Exception as exc:  # noqa: BLE001 - any unreadable file is the same user error
-        reason = str(exc) or type(exc).__name__
+        reason = _load_error_reason(exc)
         raise UserInputError(
             "checkpoint_dir", f"{path} is not a readable checkpoint ({reason}){DAMAGED_ADVICE}"
         ) from None

@@ -315,20 +315,26 @@ def _trial(config: dict[str, Any]) -> None:
 
     _limit_torch_threads(int(config["cpus"]))
     cfgs = trial_configs(config)
-    last: dict[int, tuple[int, float]] = {}
+    every = int(config["eval_every"])
+    # each seed's evaluation at each evaluated episode not reported yet: the seeds of a stack
+    # reach an episode at their own pace, so the mean at episode e waits for every seed's own
+    # evaluation at e (a seed's latest evaluation may be from a later episode)
+    evals: dict[int, dict[int, float]] = {cfg.seed: {} for cfg in cfgs}
     reported = [-1]
 
     def progress(p: Any) -> None:
-        if math.isnan(p.last_eval):
+        done = p.train_episodes_done
+        if math.isnan(p.last_eval) or done % every or done <= reported[0]:
             return
-        last[p.seed] = (p.train_episodes_done, p.last_eval)
-        if len(last) < len(cfgs):
-            return
-        done = min(v[0] for v in last.values())
-        if done > reported[0] and done % int(config["eval_every"]) == 0:
-            reported[0] = done
-            mean = sum(v[1] for v in last.values()) / len(last)
-            tune.report({METRIC: mean, "train_episodes": done})
+        evals[p.seed][done] = p.last_eval
+        complete = set.intersection(*(set(e) for e in evals.values()))
+        for episode in sorted(complete):
+            reported[0] = episode
+            values = [e.pop(episode) for e in evals.values()]
+            tune.report({METRIC: sum(values) / len(values), "train_episodes": episode})
+        for e in evals.values():  # an episode below a reported one is never reported
+            for episode in [x for x in e if x <= reported[0]]:
+                del e[episode]
 
     # a diverged seed fails the trial at once (its metric needs every seed)
     results = train.run_stack(cfgs, progress=progress, stop_on_divergence=True)

@@ -87,7 +87,12 @@ def simulate_cmd(
                 if field is None:
                     raise
                 raise UserInputError(field, exc.message) from None
-            assert trained.config.scenario is not None
+            if trained.config.scenario is None:  # a Gymnasium run's checkpoint
+                raise UserInputError(
+                    "checkpoint",
+                    f"a {trained.config.task} run: simulate runs uavsearch policies only "
+                    "(evaluate it with load_policy and gymnasium.make)",
+                )
             scenario = trained.config.scenario.model_copy(update=overrides)  # the env checks it
             rows = trained.evaluate(seeds, scenario)
             done = "finished" if trained.finished else "not finished"
