@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -201,6 +202,16 @@ def test_claims_cli(dataset, tmp_path):
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     assert "MA-DDPG" in result.output and (out / "claims.md").is_file()
+    assert "warning" not in result.output
+    # a missing cell is said on the terminal too (it was only a count inside claims.md)
+    part = sorted(root.glob("algorithm=ma_sd3/part-*.parquet"))[0]
+    gappy = tmp_path / "gappy"
+    shutil.copytree(root, gappy)
+    (gappy / part.relative_to(root)).unlink()
+    args = ["claims", "--results", str(gappy), "--out", str(tmp_path / "g"), "--sweeps"]
+    result = CliRunner().invoke(app, [*args, str(spec.parent)])
+    assert result.exit_code == 0, result.output
+    assert "warning: the claims leave out 1 missing or damaged cells (accuracy 1)" in result.output
     empty = tmp_path / "empty"
     empty.mkdir()
     result = CliRunner().invoke(

@@ -507,3 +507,40 @@ def test_claims_run_from_any_working_directory(tmp_path, monkeypatch):
     data = json.loads((tmp_path / "figs" / "claims.json").read_text())
     checkout = Path(__file__).resolve().parents[1]
     assert Path(data["specs"]["accuracy"]["path"]) == checkout / "sweeps" / "accuracy.toml"
+
+
+def test_a_figure_is_written_whole_or_not_at_all(tmp_path, spec_cells):  # noqa: F811
+    """A figure's png, pdf and manifest go in together: a target that cannot be replaced (here
+    a folder named accuracy.pdf) is refused before any is written (the png used to be replaced,
+    then an IsADirectoryError traceback)."""
+    quick = tmp_path / "quick"
+    spec_cells["accuracy"] = write_accuracy_dataset(quick)
+    spec = _spec_file(tmp_path, "accuracy")
+    out = tmp_path / "figs"
+    (out / "accuracy.pdf").mkdir(parents=True)
+    with pytest.raises(UserInputError, match="accuracy.pdf is a folder") as info:
+        figures.render("accuracy", quick, out, spec, "quick", overwrite=True)
+    assert info.value.field == "out"
+    assert sorted(p.name for p in out.iterdir()) == ["accuracy.pdf"]  # no png, no temp file
+
+
+def test_write_files_leaves_no_temp_file_when_a_write_fails(tmp_path, monkeypatch):
+    from uavsearch import atomic
+
+    (tmp_path / "a.txt").write_text("old a")
+    real = os.replace
+    calls = []
+
+    def failing(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise OSError("disk full")
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", failing)
+    with pytest.raises(OSError, match="disk full"):
+        atomic.write_files({tmp_path / "a.txt": b"new a", tmp_path / "b.txt": b"new b"})
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt"]  # no .b.txt.*.tmp left
+    monkeypatch.setattr(atomic.os, "replace", real)
+    atomic.write_files({tmp_path / "a.txt": b"A", tmp_path / "b.txt": b"B"})
+    assert (tmp_path / "a.txt").read_bytes() == b"A" and (tmp_path / "b.txt").read_bytes() == b"B"

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 
 from uavsearch import provenance, stats
+from uavsearch.atomic import write_files
 from uavsearch.errors import OVERWRITE_HINT, UserInputError
 
 #: Recipe elements -> the LearnerConfig fields that make them up. Removing an element sets its
@@ -290,7 +291,6 @@ def write_table(
     out.mkdir(parents=True, exist_ok=True)
     md, js = out / "ablation.md", out / "ablation.json"
     rev, dirty = provenance.git_revision()
-    md.write_text(table_markdown(table, scenario_text))
     payload = {
         **table.to_json(),
         "results_dir": None if results_dir is None else str(results_dir),
@@ -299,5 +299,6 @@ def write_table(
         "git_dirty": dirty,
         "versions": provenance.package_versions(("uavsearch", "torch", "numpy", "ray")),
     }
-    js.write_text(json.dumps(payload, indent=2, sort_keys=True, default=float) + "\n")
+    text = json.dumps(payload, indent=2, sort_keys=True, default=float) + "\n"
+    write_files({md: table_markdown(table, scenario_text).encode(), js: text.encode()})
     return [md, js]

@@ -2,7 +2,8 @@
 
 Readers (pyarrow datasets, ``torch.load``, ``finished_cells``) never see half a file, and names
 starting with ``.`` are skipped by dataset readers. Used for Parquet parts (results) and run
-checkpoints (train).
+checkpoints (train); :func:`write_files` writes a figure's, the claims' or the ablation table's
+files as one set.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import os
 import signal
 import tempfile
 import threading
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -91,6 +92,40 @@ def _atomic_file(target: Path) -> Iterator[Any]:
             tmp.unlink()
         raise
     fsync_dir(target.parent)
+
+
+def write_files(contents: Mapping[Path, bytes]) -> None:
+    """Write every ``path: bytes`` of ``contents`` or none of them (as far as a file system
+    allows: every file goes to a temp file first, then all are renamed in order, the last one
+    last, with a Ctrl-C held until they are in place). A target that is a folder is refused
+    before anything is written (``UserInputError`` of field ``out``)."""
+    from uavsearch.errors import UserInputError
+
+    for target in contents:
+        if target.is_dir():
+            raise UserInputError("out", f"{target} is a folder; it would be replaced by a file")
+    temps: list[tuple[Path, Path]] = []
+    try:
+        for target, blob in contents.items():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+            temps.append((Path(name), target))
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(blob)
+                handle.flush()
+                os.chmod(handle.fileno(), file_mode())
+                os.fsync(handle.fileno())
+        with deferred_interrupts():
+            while temps:
+                tmp, target = temps[0]
+                os.replace(tmp, target)
+                temps.pop(0)
+    finally:
+        for tmp, _ in temps:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
+    for folder in dict.fromkeys(target.parent for target in contents):
+        fsync_dir(folder)
 
 
 def file_mode() -> int:

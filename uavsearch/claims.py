@@ -29,6 +29,7 @@ from typing import Any
 import pandas as pd
 
 from uavsearch import figures, results, stats
+from uavsearch.atomic import write_files
 from uavsearch.errors import ResultsError, UserInputError
 
 TREATMENT = "ma_sd3"
@@ -637,14 +638,14 @@ def write_claims(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     md = out / "claims.md"
-    md.write_text(claims_markdown(report))
+    md_bytes = claims_markdown(report).encode()
     js = out / "claims.json"
     payload = report.to_dict()
-    payload["claims_md_sha256"] = hashlib.sha256(md.read_bytes()).hexdigest()
+    payload["claims_md_sha256"] = hashlib.sha256(md_bytes).hexdigest()
     payload["code_revision"] = revision
     payload["package_versions"] = figures.package_versions()
     text = json.dumps(figures.json_safe(payload), indent=2, sort_keys=True, allow_nan=False)
-    js.write_text(text + "\n")
+    write_files({md: md_bytes, js: (text + "\n").encode()})  # both or neither
     return md, js
 
 

@@ -39,6 +39,7 @@ from matplotlib.ticker import FuncFormatter
 from mpl_toolkits.mplot3d.axes3d import Axes3D
 
 from uavsearch import provenance, results, stats
+from uavsearch.atomic import write_files
 from uavsearch.errors import OVERWRITE_HINT, ResultsError, UserInputError
 
 FIGURES = ("convergence", "accuracy", "pairs", "jammer", "beta", "trajectory")
@@ -1658,11 +1659,12 @@ def render(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = {ext: out / f"{name}.{ext}" for ext in blobs}
-    for ext, blob in blobs.items():
-        paths[ext].write_bytes(blob)
     manifest_path = out / f"{name}.json"
     text = json.dumps(json_safe(manifest), indent=2, sort_keys=True, allow_nan=False)
-    manifest_path.write_text(text + "\n")
+    # all or none, the manifest last: a figure never stands beside another one's manifest
+    write_files(
+        {**{paths[ext]: blob for ext, blob in blobs.items()}, manifest_path: (text + "\n").encode()}
+    )
     return RenderedFigure(name, paths["png"], paths["pdf"], manifest_path, data)
 
 
@@ -1869,9 +1871,9 @@ def render_diagnostics(
     }
     out.mkdir(parents=True, exist_ok=True)
     paths = {ext: out / f"diagnostics.{ext}" for ext in blobs}
-    for ext, blob in blobs.items():
-        paths[ext].write_bytes(blob)
     manifest_path = out / "diagnostics.json"
     text = json.dumps(json_safe(manifest), indent=2, sort_keys=True, allow_nan=False)
-    manifest_path.write_text(text + "\n")
+    write_files(
+        {**{paths[ext]: blob for ext, blob in blobs.items()}, manifest_path: (text + "\n").encode()}
+    )
     return RenderedFigure("diagnostics", paths["png"], paths["pdf"], manifest_path, data)

@@ -211,6 +211,15 @@ def claims(
         md, js = claims_module.write_claims(report, out_dir, overwrite=overwrite)
     table_console().print(claims_module.rich_table(report))
     typer.echo(f"wrote {md}, {js}")
+    gaps = {sweep: n for sweep, n in report.missing_cells.items() if n}
+    if gaps:  # the claims use the cells there are (a figure refuses without --allow-missing)
+        counts = ", ".join(f"{sweep} {n}" for sweep, n in gaps.items())
+        typer.echo(
+            f"warning: the claims leave out {sum(gaps.values())} missing or damaged cells "
+            f"({counts}); `uavsearch results --results {results_dir} --spec <the sweep's spec>` "
+            "names them",
+            err=True,
+        )
 
 
 def reproduce_cells(
