@@ -216,8 +216,8 @@ def claims(
         counts = ", ".join(f"{sweep} {n}" for sweep, n in gaps.items())
         typer.echo(
             f"warning: the claims leave out {sum(gaps.values())} missing or damaged cells "
-            f"({counts}); `uavsearch results --results {results_dir} --spec <the sweep's spec>` "
-            "names them",
+            f"({counts}); `uavsearch results --results {results_dir} --spec <the sweep's spec> "
+            f"--scale {scale}` names them",
             err=True,
         )
 
