@@ -54,6 +54,10 @@ CASES = [
     ("ASHA grace above the budget", "tune --algo ma_td3 --scale smoke --budget 4 --grace 9"),
     ("tuning on reporting seeds", "tune --algo ma_td3 --scale smoke --seeds 0-2"),
     ("ASHA grace without ASHA", "tune --algo ma_td3 --scale smoke --scheduler fifo --grace 1"),
+    (
+        "ASHA grace before the first evaluation",
+        "tune --algo ma_td3 --scale smoke --budget 40 --eval-every 10 --grace 5",
+    ),
     ("negative search seed", "tune --algo ma_td3 --scale smoke --search-seed -1"),
     ("tuning seed above the largest", "tune --algo ma_td3 --scale smoke --seeds 4294967296"),
     (

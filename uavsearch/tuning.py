@@ -394,8 +394,10 @@ def trial_space(
     (each value of a choice) must build, and the searcher must be installed
     (:class:`UserInputError` otherwise).
 
-    The first trial is the recipe itself (the same start point for every learner), so the
-    search never reports a choice worse than the untuned recipe on its own seeds."""
+    The first trial is the recipe itself (the same start point for every learner), so a
+    search whose trials all run to the end never reports a choice worse than the untuned recipe
+    on its own seeds; with ASHA the recipe's trial may itself be stopped at a rung, and the
+    choice is then the best of the trials that ran to the end."""
     if searcher == "optuna" and importlib.util.find_spec("optuna") is None:
         # Ray's OptunaSearch imports without optuna and only asserts once constructed
         raise UserInputError(
@@ -452,6 +454,10 @@ def tune_learner(
         raise UserInputError("trials", f"must be >= 1, got {trials}")
     if grace_period is not None and not 1 <= grace_period <= budget:
         raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
+    if grace_period is not None and grace_period < eval_every:
+        raise UserInputError(
+            "grace", f"must be >= eval_every ({eval_every}): ASHA judges at evaluations only"
+        )
     from uavsearch import sweep
 
     start, fixed = trial_space(

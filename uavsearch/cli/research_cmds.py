@@ -185,6 +185,12 @@ def tune(
         tuning.check_search(search, scheduler)
         if grace is not None and scheduler != "asha":
             raise UserInputError("grace", "applies to --scheduler asha only")
+        if grace is not None and grace < eval_every:  # it was raised to eval_every silently
+            raise UserInputError(
+                "grace",
+                f"must be >= --eval-every ({eval_every}): ASHA judges a trial at its "
+                f"evaluations only, got {grace}",
+            )
         # where train --tuned reads ($UAVSEARCH_TUNED_DIR or sweeps/tuned)
         target = (
             out if out is not None else (tuning.tuned_dir() or tuning.TUNED_DIR) / (f"{scale}.toml")
