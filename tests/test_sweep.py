@@ -527,8 +527,8 @@ def test_a_cell_of_more_seeds_than_a_stack_holds_is_cut_into_even_stacks(monkeyp
     from uavsearch import train
     from uavsearch.train import RunConfig
 
-    assert sweep.DRY_RUN_SEEDS == train.MAX_STACK_SEEDS  # the dry run costs the run's stacks
     monkeypatch.setattr(train, "MAX_STACK_SEEDS", 4)
+    assert sweep.even_stacks(10) == (3, 3, 1)  # what the dry run of a huge seed count costs
     cells = [RunConfig.from_scale("greedy", "smoke", s) for s in (9, 0, 3, 1, 2, 8, 4, 5, 7, 6)]
     other = [RunConfig.from_scale("greedy", "smoke", s, detection_accuracy=0.3) for s in (0, 1)]
     stacks = sweep.group_stacks(cells + other)

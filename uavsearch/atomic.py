@@ -76,20 +76,29 @@ def atomic_file(target: Path) -> Iterator[Any]:
 
 
 @contextlib.contextmanager
-def _atomic_file(target: Path) -> Iterator[Any]:
+def _temp_beside(target: Path) -> Iterator[tuple[Any, Path]]:
+    """A ``.``-prefixed temp file next to ``target`` opened for writing, and its path; flushed,
+    given ``open()``'s mode and fsynced when the block ends."""
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    tmp = Path(tmp_name)
+    with os.fdopen(fd, "wb") as handle:
+        yield handle, Path(tmp_name)
+        handle.flush()
+        os.chmod(handle.fileno(), file_mode())  # mkstemp's 0600 would hide it from others
+        os.fsync(handle.fileno())
+
+
+@contextlib.contextmanager
+def _atomic_file(target: Path) -> Iterator[Any]:
+    tmp: Path | None = None
     try:
-        with os.fdopen(fd, "wb") as handle:
+        with _temp_beside(target) as (handle, tmp):
             yield handle
-            handle.flush()
-            os.chmod(handle.fileno(), file_mode())  # mkstemp's 0600 would hide it from others
-            os.fsync(handle.fileno())
         os.replace(tmp, target)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
         raise
     fsync_dir(target.parent)
 
@@ -107,14 +116,9 @@ def write_files(contents: Mapping[Path, bytes]) -> None:
     temps: list[tuple[Path, Path]] = []
     try:
         for target, blob in contents.items():
-            target.parent.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-            temps.append((Path(name), target))
-            with os.fdopen(fd, "wb") as handle:
+            with _temp_beside(target) as (handle, tmp):
+                temps.append((tmp, target))
                 handle.write(blob)
-                handle.flush()
-                os.chmod(handle.fileno(), file_mode())
-                os.fsync(handle.fileno())
         with deferred_interrupts():
             while temps:
                 tmp, target = temps[0]

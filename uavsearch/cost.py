@@ -872,6 +872,14 @@ def concurrent_trials(cpus: int, cpus_per_trial: int = 1, max_concurrent: int | 
     return trials if max_concurrent is None else max(1, min(trials, max_concurrent))
 
 
+def limited_text(cpus: int, cpus_per_trial: int, workers: int) -> str:
+    """ ", N at once (--max-concurrent)" where ``--max-concurrent`` holds ``workers`` below
+    what the CPUs allow, else ""."""
+    if workers < concurrent_trials(cpus, cpus_per_trial):
+        return f", {workers} at once (--max-concurrent)"
+    return ""
+
+
 def cost_lines(
     stacks: Sequence[Sequence[RunConfig]],
     *,
@@ -898,24 +906,20 @@ def cost_lines(
     if serial:
         trials = "the serial backend: one stack at a time"
     else:
-        trials = f"{cpus_per_trial} per trial"
-        if workers < concurrent_trials(cores, cpus_per_trial):
-            trials += f", {workers} at once (--max-concurrent)"
+        trials = f"{cpus_per_trial} per trial{limited_text(cores, cpus_per_trial, workers)}"
     rows: list[tuple[str, Estimate | None]] = [
         (f"this machine ({_cores(cores)}, {trials})", here),
         ("one GPU (stacks one after another)", gpu),
     ]
-    cluster_label = f"{nodes}-node cluster ({_cores(cores * nodes)})"
-    if serial:
-        rows.append((cluster_label, None))
-    else:
+    cluster: Estimate | None = None
+    limit = ""
+    if not serial:
         cluster_workers = concurrent_trials(cores * nodes, cpus_per_trial, max_concurrent)
         cluster = estimate(
             stacks, m, workers=cluster_workers, multiplicity=multiplicity, split=split
         )
-        if cluster_workers < concurrent_trials(cores * nodes, cpus_per_trial):
-            cluster_label = cluster_label[:-1] + f", {cluster_workers} at once (--max-concurrent))"
-        rows.append((cluster_label, cluster))
+        limit = limited_text(cores * nodes, cpus_per_trial, cluster_workers)
+    rows.append((f"{nodes}-node cluster ({_cores(cores * nodes)}{limit})", cluster))
     for label, est in rows:
         if est is None:
             lines.append(f"  {label}: - (the serial backend joins no cluster: --backend ray)")

@@ -72,6 +72,8 @@ class TrainedPolicy:
                 f"got {scenario.pairs}",
             )
         env = BatchedSearchEnv(scenario or trained, batch_size, **settings)
+        if scenario is None:  # the run's own scenario fits its networks
+            return env
         spec = self.learner.spec
         sizes = {
             "obs_dim": (env.obs_dim, spec.obs_dim),
@@ -82,7 +84,7 @@ class TrainedPolicy:
             for name, (got, want) in sizes.items()
             if got != want
         ]
-        if scenario is not None and wrong:
+        if wrong:
             differ = [
                 k for k, v in scenario.model_dump().items() if trained.model_dump().get(k) != v
             ]

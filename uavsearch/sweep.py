@@ -316,25 +316,30 @@ def stack_key(cfg: RunConfig) -> str:
 
 def group_stacks(cells: Sequence[RunConfig]) -> list[list[RunConfig]]:
     """Cells grouped by :func:`stack_key`, seeds ascending, groups in first-seen order; a group
-    of more than ``train.MAX_STACK_SEEDS`` seeds is cut into that many stacks or fewer, of
-    consecutive seeds and sizes that differ by at most one (a seed's rows do not depend on its
-    stack)."""
-    from uavsearch.train import MAX_STACK_SEEDS
-
+    of more than ``train.MAX_STACK_SEEDS`` seeds is cut as :func:`even_stacks` says (a seed's
+    rows do not depend on its stack)."""
     groups: dict[str, list[RunConfig]] = {}
     for cfg in cells:
         groups.setdefault(stack_key(cfg), []).append(cfg)
     stacks = []
     for group in groups.values():
         group.sort(key=lambda c: c.seed)
-        parts = math.ceil(len(group) / MAX_STACK_SEEDS)
-        q, r = divmod(len(group), parts)
+        parts, q, r = even_stacks(len(group))
         start = 0
         for i in range(parts):
             size = q + (i < r)
             stacks.append(group[start : start + size])
             start += size
     return stacks
+
+
+def even_stacks(seeds: int) -> tuple[int, int, int]:
+    """How a cell's ``seeds`` are cut into stacks of consecutive seeds, at most
+    ``train.MAX_STACK_SEEDS`` each: (stacks, q, r), the first r of q + 1 seeds, the rest of q
+    (counted, not listed: a dry run may cost a seed count far too large to build)."""
+    parts = math.ceil(seeds / train.MAX_STACK_SEEDS)
+    q, r = divmod(seeds, parts)
+    return parts, q, r
 
 
 def fill_workers(
@@ -422,9 +427,6 @@ def _split_by_cost(
 
 #: grid points a dry run above ``--max-cells`` costs (evenly strided), standing for the rest
 DRY_RUN_POINTS = 64
-#: seeds per costed stack in that dry run: a larger seed count is costed as shares of its seeds,
-#: as the run cuts it into stacks (:func:`group_stacks`)
-DRY_RUN_SEEDS = 1_000  # = train.MAX_STACK_SEEDS (tested)
 
 
 def dry_run_text(
@@ -460,10 +462,9 @@ def dry_run_text(
         # each chosen point stands for its share of the grid (the shares sum to its size): a
         # cell's cost depends on its scenario (at paper scale most never end their warm-up)
         share = [points // len(chosen) + (i < points % len(chosen)) for i in range(len(chosen))]
-        # a huge seed count: its seeds as `parts` stacks of q + 1 (r of them) and q seeds,
-        # each costed from the first seeds (the counts add up to the seeds exactly)
-        parts = math.ceil(seeds / DRY_RUN_SEEDS)
-        q, r = divmod(seeds, parts)
+        # a huge seed count: its seeds as the run's `parts` stacks of q + 1 (r of them) and q
+        # seeds, each costed from the first seeds (the counts add up to the seeds exactly)
+        parts, q, r = even_stacks(seeds)
         sizes = [(None, 1)] if parts == 1 else [(q + 1, r), (q, parts - r)]
         stacks, multiplicity = [], []
         for algorithm in spec.algorithms_for(scale):
@@ -541,7 +542,7 @@ def cells_dry_run_lines(
             trials = len(fill_workers(stacks, workers, cost.stack_seconds))
         if trials > len(stacks):
             cpus = f"{cpus_per_trial} CPU" + ("s" if cpus_per_trial > 1 else "")
-            at_once = f", {workers} at once" if workers < cores // cpus_per_trial else ""
+            at_once = cost.limited_text(cores, cpus_per_trial, workers)
             lines[-1] += (
                 f" (split into {trials} trials on this machine's {cores} cores, {cpus} each"
                 f"{at_once})"
