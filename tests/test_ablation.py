@@ -177,3 +177,24 @@ def test_ablation_refuses_to_replace_another_table_before_running(tmp_path):
     with pytest.raises(UserInputError, match="without a readable ablation.json"):
         ab.check_overwrite(out, "ma_sd3", "quick", "v3", range(5))
     ab.check_overwrite(out, "ma_td3", "smoke", "v1", [0, 1], overwrite=True)
+
+
+def test_ablation_refuses_a_table_made_from_another_results_folder(tmp_path):
+    """The same learner, scale, recipe and seeds from another results folder is another table
+    (as for figures and claims); a table from before the folder was recorded is kept usable."""
+    import json
+
+    out = tmp_path / "out"
+    out.mkdir()
+    (tmp_path / "a").mkdir()
+    table = {"algorithm": "ma_sd3", "scale": "quick", "recipe": "v3",
+             "per_seed": [{"variant": "recipe", "seed": s} for s in range(2)]}  # fmt: skip
+    (out / "ablation.md").write_text("# table\n")
+    (out / "ablation.json").write_text(json.dumps({**table, "results_dir": str(tmp_path / "a")}))
+    ab.check_overwrite(out, "ma_sd3", "quick", "v3", [0, 1], results_dir=tmp_path / "a")
+    with pytest.raises(UserInputError, match="results folder") as info:
+        ab.check_overwrite(out, "ma_sd3", "quick", "v3", [0, 1], results_dir=tmp_path / "b")
+    assert info.value.field == "out" and "--overwrite" in info.value.message
+    ab.check_overwrite(out, "ma_sd3", "quick", "v3", [0, 1], True, tmp_path / "b")
+    (out / "ablation.json").write_text(json.dumps(table))  # no folder recorded (older tables)
+    ab.check_overwrite(out, "ma_sd3", "quick", "v3", [0, 1], results_dir=tmp_path / "b")

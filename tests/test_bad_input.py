@@ -58,6 +58,7 @@ CASES = [
         "ASHA grace before the first evaluation",
         "tune --algo ma_td3 --scale smoke --budget 40 --eval-every 10 --grace 5",
     ),
+    ("no trials at once", "tune --algo ma_td3 --scale smoke --max-concurrent 0"),
     ("negative search seed", "tune --algo ma_td3 --scale smoke --search-seed -1"),
     ("tuning seed above the largest", "tune --algo ma_td3 --scale smoke --seeds 4294967296"),
     (

@@ -151,6 +151,13 @@ def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monke
     target = tmp_path / "tuned" / "smoke.toml"  # where train --tuned reads
     written = tomllib.loads(target.read_text())
     assert set(written) == {"meta", "ma_td3"} and written["meta"]["recipe"] == "v1"
+    # the search's record: every trial (here one: the recipe's point), and the code that ran it
+    result = written["ma_td3"]["result"]
+    assert [row["train_episodes"] for row in result["table"]] == [2]
+    assert result["table"][0][tuning.METRIC] == result["best_avg_uncertainty"]
+    assert result["table"][0]["gamma"] == written["ma_td3"]["gamma"]
+    assert isinstance(result["code_revision"], str) and "code_dirty" in result
+    assert "table" not in tuning.tuned_settings("smoke", "ma_td3", "v1")  # not a setting
     second = runner.invoke(app, [*args, "--algo", "ma_td3,ma_ddpg"])
     assert second.exit_code == 0, second.output
     assert "ma_td3: kept from" in second.output and "tuning ma_td3" not in second.output
@@ -159,6 +166,9 @@ def test_the_tune_command_writes_after_every_learner_and_resumes(tmp_path, monke
     other = runner.invoke(app, [*args, "--algo", "ma_sd3", "--trials", "2"])
     assert other.exit_code == 2 and "another search" in other.output  # budgets must match
     assert "trials 1 in the file, 2 here" in other.output and "--overwrite" in other.output
+    # trials at once change which ones ASHA stops: another search too
+    serial = runner.invoke(app, [*args, "--algo", "ma_sd3", "--max-concurrent", "1"])
+    assert serial.exit_code == 2 and "max_concurrent none in the file, 1 here" in serial.output
     # re-tuning every learner of the file with another search replaced it silently (the help
     # said a new search needs another --out): refused too, unless --overwrite
     again = [*args[:-4], "--trials", "2", "--algo", "ma_td3,ma_ddpg"]
@@ -318,3 +328,41 @@ def test_a_trial_reports_the_mean_of_every_seeds_evaluation_at_one_episode(monke
     tuning._trial({"cpus": 1, "eval_every": 1, "budget": 3})
     got = [(r["train_episodes"], round(r[tuning.METRIC], 6)) for r in reports]
     assert got == [(1, 0.7), (2, 0.55), (3, 0.4), (3, 0.4)]  # the last one: the final score
+
+
+def test_a_cell_keeps_the_recipe_name_it_was_trained_under_when_the_tuned_file_changes(
+    tmp_path, monkeypatch
+):
+    """The recipe label is written with the part: a later tune that changes the tuned file
+    must not rename the same cells' "v3 tuned" (to "v3 +2" here; parts without the label are
+    still named from their learner config)."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    from uavsearch import results
+    from uavsearch.train import run
+
+    tuned = tmp_path / "tuned"
+    tuned.mkdir()
+    meta = {"scale": "smoke", "recipe": "v3", "trials": 1}
+    tuning.write_tuned(tuned / "smoke.toml", meta, {"ma_td3": {"gamma": 0.9, "update_every": 2}})
+    monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tuned))
+    cfg = RunConfig.from_scale("ma_td3", "smoke", 0, recipe="v3", tuned=True, budget=2,
+                               eval_every=2, eval_episodes=1)  # fmt: skip
+    out = tmp_path / "res"
+    results.write_cell(out, run(cfg))
+    assert list(results.cells(out)["recipe"]) == ["v3 tuned"]
+    # a new search chose other values: the cell keeps its name, in cells() and the summary
+    tuning.write_tuned(tuned / "smoke.toml", meta, {"ma_td3": {"gamma": 0.95, "update_every": 1}})
+    relabelled = tuning.infer_recipe("ma_td3", "smoke", cfg.learner.to_dict())
+    assert relabelled == "v3 +2"  # what reading the learner config now names it
+    assert list(results.cells(out)["recipe"]) == ["v3 tuned"]
+    assert [g["recipe"] for g in results.summary(out)["groups"]] == ["v3 tuned"]
+    # a part from before the label was recorded: named from its learner config, as before
+    part = next(out.glob("algorithm=ma_td3/part-*.parquet"))
+    table = pq.read_table(part)
+    old = json.loads(table.schema.metadata[results.METADATA_KEY])
+    del old["recipe"]
+    pq.write_table(table.replace_schema_metadata({results.METADATA_KEY: json.dumps(old)}), part)
+    assert list(results.cells(out)["recipe"]) == [relabelled]

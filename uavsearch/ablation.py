@@ -248,8 +248,10 @@ def check_overwrite(
     recipe: str,
     seeds: Sequence[int],
     overwrite: bool = False,
+    results_dir: str | Path | None = None,
 ) -> None:
-    """Refuse to replace an ablation table of another learner, scale, recipe or seed set.
+    """Refuse to replace an ablation table of another learner, scale, recipe, seed set or
+    results folder (``results_dir``, when given and recorded; as figures and claims do).
 
     Called before any cell runs, so a refused command costs nothing. ``ablation.md`` without
     its ``ablation.json`` is refused too (where it came from is unknown). Raises
@@ -274,6 +276,15 @@ def check_overwrite(
     recorded, asked = _recorded_seeds(record), sorted(int(s) for s in seeds)
     if recorded is not None and recorded != asked:
         differs.append(f"seeds {recorded} (not {asked})")
+    folder = record.get("results_dir")
+    if (
+        results_dir is not None
+        and folder is not None  # tables from before the folder was recorded: unknown, kept
+        and not provenance.same_folder(
+            folder, results_dir, record.get("results_dir_in_checkout"), out
+        )
+    ):
+        differs.append(f"results folder {folder!r} (not {str(results_dir)!r})")
     if differs:
         raise UserInputError(
             "out", f"{js} holds the ablation of {', '.join(differs)}; {OVERWRITE_HINT}"
@@ -294,6 +305,9 @@ def write_table(
     payload = {
         **table.to_json(),
         "results_dir": None if results_dir is None else str(results_dir),
+        "results_dir_in_checkout": (
+            None if results_dir is None else provenance.checkout_path(results_dir)
+        ),
         "scenario": scenario_text,
         "git_revision": rev,
         "git_dirty": dirty,

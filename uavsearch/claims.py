@@ -28,7 +28,7 @@ from typing import Any
 
 import pandas as pd
 
-from uavsearch import figures, results, stats
+from uavsearch import figures, provenance, results, stats
 from uavsearch.atomic import write_files
 from uavsearch.errors import ResultsError, UserInputError
 
@@ -140,7 +140,7 @@ class ClaimsReport:
     def to_dict(self) -> dict[str, Any]:
         return {
             "results_dir": self.results_dir,
-            "results_dir_in_checkout": figures.checkout_path(self.results_dir),
+            "results_dir_in_checkout": provenance.checkout_path(self.results_dir),
             "scale": self.scale,
             "specs": self.specs,
             "treatment": TREATMENT,

@@ -1346,7 +1346,7 @@ def build_manifest(
         "spec": spec,
         "scale": inputs.scale,
         "results_dir": str(inputs.results_dir),
-        "results_dir_in_checkout": checkout_path(inputs.results_dir),
+        "results_dir_in_checkout": provenance.checkout_path(inputs.results_dir),
         "metric": METRIC_TEXT,
         "episodes_used": (
             "one evaluation episode (illustration)"
@@ -1377,49 +1377,6 @@ def build_manifest(
 
 
 # ----------------------------------------------------------------------------- overwriting
-
-
-def _checkout_root(path: str | Path) -> Path | None:
-    """The root of the git checkout (a ``.git`` folder or worktree file) holding ``path``."""
-    p = Path(path).resolve()
-    return next((root for root in (p, *p.parents) if (root / ".git").exists()), None)
-
-
-def checkout_path(path: str | Path) -> str | None:
-    """``path`` relative to the root of the git checkout that holds it (POSIX), else None.
-
-    Recorded beside ``results_dir`` so that outputs committed from one checkout (e.g. run from
-    a worktree with an absolute ``--results``) still match the same folder of a fresh clone."""
-    root = _checkout_root(path)
-    return None if root is None else Path(path).resolve().relative_to(root).as_posix()
-
-
-def _same_folder(
-    recorded: str | None,
-    current: str | Path,
-    recorded_in_checkout: str | None = None,
-    out_dir: str | Path | None = None,
-) -> bool:
-    """Same results folder: the same path, or (``recorded_in_checkout``) the same folder of the
-    checkout that holds the outputs (``out_dir``): committed outputs and their committed results
-    travel together into a clone; another checkout's folder of that name is not the same."""
-    if recorded_in_checkout is not None and out_dir is not None:
-        root = _checkout_root(current)
-        if (
-            root is not None
-            and root == _checkout_root(out_dir)
-            and recorded_in_checkout == Path(current).resolve().relative_to(root).as_posix()
-        ):
-            return True
-    if recorded is None:
-        return False
-    a, b = Path(recorded), Path(current)
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return a.exists() and b.exists() and a.samefile(b)
-    except OSError:
-        return False
 
 
 def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
@@ -1523,7 +1480,7 @@ def _same_dataset(
     """Whether an output record was made from ``results_dir`` at ``scale``: the same scale and
     the same folder (same path, or every Parquet part the record read is there unchanged)."""
     return record.get("scale") == scale and (
-        _same_folder(
+        provenance.same_folder(
             record.get("results_dir"), results_dir, record.get("results_dir_in_checkout"), out
         )
         or _same_parts(record.get("parquet_parts"), results_dir)
@@ -1864,7 +1821,7 @@ def render_diagnostics(
         else {"path": str(spec_path), "sha256": sha256_file(Path(spec_path))},
         "scale": scale,
         "results_dir": str(results_dir),
-        "results_dir_in_checkout": checkout_path(results_dir),
+        "results_dir_in_checkout": provenance.checkout_path(results_dir),
         "package_versions": package_versions(),
         "caption": caption,
         "data": data,

@@ -99,3 +99,49 @@ def _porcelain_paths(text: str, untracked: Callable[[str], bool] = lambda path: 
 def _inside(path: Path, folders: list[Path]) -> bool:
     resolved = path.resolve()
     return any(resolved == f or f in resolved.parents for f in folders)
+
+
+# ----------------------------------------------------------------------------- folders
+
+
+def checkout_root(path: str | os.PathLike[str]) -> Path | None:
+    """The root of the git checkout (a ``.git`` folder or worktree file) holding ``path``."""
+    p = Path(path).resolve()
+    return next((root for root in (p, *p.parents) if (root / ".git").exists()), None)
+
+
+def checkout_path(path: str | os.PathLike[str]) -> str | None:
+    """``path`` relative to the root of the git checkout that holds it (POSIX), else None.
+
+    Recorded beside ``results_dir`` so that outputs committed from one checkout (e.g. run from
+    a worktree with an absolute ``--results``) still match the same folder of a fresh clone."""
+    root = checkout_root(path)
+    return None if root is None else Path(path).resolve().relative_to(root).as_posix()
+
+
+def same_folder(
+    recorded: str | None,
+    current: str | os.PathLike[str],
+    recorded_in_checkout: str | None = None,
+    out_dir: str | os.PathLike[str] | None = None,
+) -> bool:
+    """Same results folder: the same path, or (``recorded_in_checkout``) the same folder of the
+    checkout that holds the outputs (``out_dir``): committed outputs and their committed results
+    travel together into a clone; another checkout's folder of that name is not the same."""
+    if recorded_in_checkout is not None and out_dir is not None:
+        root = checkout_root(current)
+        if (
+            root is not None
+            and root == checkout_root(out_dir)
+            and recorded_in_checkout == Path(current).resolve().relative_to(root).as_posix()
+        ):
+            return True
+    if recorded is None:
+        return False
+    a, b = Path(recorded), Path(current)
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False

@@ -573,7 +573,7 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
 
     Columns: ``cell_id``, ``algorithm``, ``seed``, ``task``, ``scale``, ``recipe`` (as the
     ``results`` summary names it: ``paper``, ``v3``, ``v3 tuned``, ``v3 +1`` ...; ``-`` for a
-    baseline), the run's settings (``budget``, ``eval_every``, ...), then every scenario and
+    baseline; named when the cell was written, against the tuned file then in use), the run's settings (``budget``, ``eval_every``, ...), then every scenario and
     learner setting as ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON
     text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3
     cells of one recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])``
@@ -598,7 +598,7 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
             "seed": int(config.get("seed", -1)),
             "task": config.get("task", "uavsearch"),
             "scale": config.get("scale", ""),
-            "recipe": infer_recipe(algorithm, str(config.get("scale", "")), config.get("learner")),
+            "recipe": _recipe_label(meta, algorithm),
         }
         nested = {"scenario": config.get("scenario") or {}, "learner": config.get("learner") or {}}
         for key, value in config.items():
@@ -616,6 +616,16 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
     if frame.empty:
         return pd.DataFrame(columns=["cell_id", "algorithm", "seed", "task", "scale", "recipe"])
     return frame.sort_values(["algorithm", "seed", "cell_id"]).reset_index(drop=True)
+
+
+def _recipe_label(meta: Mapping[str, Any], algorithm: str) -> str:
+    """The recipe a part was trained with, as named when it was written (its ``recipe``
+    metadata); parts written before that was recorded are named from their learner config
+    against the current tuned file (:func:`uavsearch.tuning.infer_recipe`)."""
+    if isinstance(meta.get("recipe"), str):
+        return str(meta["recipe"])
+    config = meta.get("config") or {}
+    return infer_recipe(algorithm, str(config.get("scale", "")), config.get("learner"))
 
 
 def _cell_value(value: Any) -> Any:
@@ -654,7 +664,7 @@ def summary(
                 **{c: first[c] for c in _SUMMARY_COLUMNS if c not in ("cell_id", "phase")},
                 "train_episodes": int(phases.get("train", 0)),
                 "eval_episodes": int(phases.get("eval", 0)),
-                "learner": (meta.get("config") or {}).get("learner"),
+                "recipe": _recipe_label(meta, part.parent.name.split("=", 1)[1]),
                 "run": {k: (meta.get("config") or {}).get(k) for k in _RUN_SETTINGS},
             }
         )
@@ -676,7 +686,7 @@ def summary(
                 "jammer_power_w": float(row["jammer_power_w"]),
                 "softmax_beta": float(row["softmax_beta"]),
                 "config_hash": row["config_hash"],
-                "recipe": infer_recipe(row["algorithm"], row["scale"], row["learner"]),
+                "recipe": row["recipe"],
                 "run": row["run"],
                 "seeds": [],
                 "train_episodes": 0,
@@ -838,11 +848,17 @@ def _check_cell_id(cell_id: str) -> None:
 
 
 def _metadata(config: RunConfig, cell_meta: Mapping[str, Any] | None) -> dict[str, Any]:
+    stored = json.loads(config.model_dump_json())
     return {
         "schema_version": SCHEMA_VERSION,
         "cell_id": config.cell_id(),
         "algorithm": config.algorithm,
-        "config": json.loads(config.model_dump_json()),
+        "config": stored,
+        # named now, against the tuned file in use when it was trained: a later tune that
+        # changes the file must not relabel this cell (parts without it are named on read)
+        "recipe": infer_recipe(
+            config.algorithm, str(stored.get("scale", "")), stored.get("learner")
+        ),
         "cell_meta": dict(cell_meta or {}),
         "versions": _package_versions(),
         "git": _git_revision(),

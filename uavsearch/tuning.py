@@ -27,6 +27,7 @@ import importlib.util
 import logging
 import math
 import os
+import re
 import shutil
 import tempfile
 import tomllib
@@ -221,7 +222,14 @@ def _toml_value(value: Any) -> str:
         return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(value, list | tuple):
         return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, Mapping):  # an inline table (rows of a list)
+        items = (f"{_toml_key(k)} = {_toml_value(v)}" for k, v in value.items())
+        return "{ " + ", ".join(items) + " }" if value else "{}"
     raise TypeError(f"cannot write {value!r} to TOML")
+
+
+def _toml_key(key: str) -> str:
+    return key if re.fullmatch(r"[A-Za-z0-9_-]+", key) else _toml_value(str(key))
 
 
 def write_tuned(
@@ -438,6 +446,7 @@ def tune_learner(
     search_seed: int = 0,
     grace_period: int | None = None,
     cpus_per_trial: int = 1,
+    max_concurrent: int | None = None,
     storage: Path | None = None,
 ) -> TuneOutcome:
     """Search :func:`search_space` for ``algorithm`` with Ray Tune; return the best trial.
@@ -445,8 +454,13 @@ def tune_learner(
     ``recipe_fields`` are the recipe's values (the sampled ones win; the first trial evaluates
     the recipe's own values of the searched fields); ``grace_period`` is ASHA's
     first rung in episodes (default a quarter of the budget; a recipe that imitates a heuristic
-    early should not be judged before the imitation ends); ``storage`` is where Tune keeps its
-    own state (default: a temporary folder, removed after the search).
+    early should not be judged before the imitation ends); ``max_concurrent`` caps the trials
+    run at once (default: as many as the CPUs hold). ASHA is asynchronous: a trial is judged at
+    a rung against the trials that reached it before, so with several trials at once which
+    ones it stops depends on their timing, and two runs of one search can choose differently;
+    ``max_concurrent=1`` (or the ``fifo`` scheduler) makes the choice a function of the
+    search alone. ``storage`` is where Tune keeps its own state (default: a temporary folder,
+    removed after the search).
     """
     seeds = check_tuning_seeds(seeds)
     check_search(searcher, scheduler)
@@ -454,6 +468,8 @@ def tune_learner(
         raise UserInputError("trials", f"must be >= 1, got {trials}")
     if grace_period is not None and not 1 <= grace_period <= budget:
         raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
+    if max_concurrent is not None and max_concurrent < 1:
+        raise UserInputError("max-concurrent", f"must be >= 1, got {max_concurrent}")
     if grace_period is not None and grace_period < eval_every:
         raise UserInputError(
             "grace", f"must be >= eval_every ({eval_every}): ASHA judges at evaluations only"
@@ -517,6 +533,7 @@ def tune_learner(
                 num_samples=trials,
                 search_alg=search_alg,
                 scheduler=sched,
+                max_concurrent_trials=max_concurrent,
             ),
             run_config=tune.RunConfig(
                 name=name,

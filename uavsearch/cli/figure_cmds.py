@@ -274,7 +274,7 @@ def run_reproduce(
     (:func:`merge_timing`).
     """
     from uavsearch import claims as claims_module
-    from uavsearch import figures, results
+    from uavsearch import figures, provenance, results
 
     t_start = time.perf_counter()
     cells, spec_files = reproduce_cells(target, scale, sweeps_dir)
@@ -309,7 +309,7 @@ def run_reproduce(
         "backend": backend,
         "device": summary.device,
         "results_dir": str(results_dir),
-        "results_dir_in_checkout": figures.checkout_path(results_dir),
+        "results_dir_in_checkout": provenance.checkout_path(results_dir),
         "cells": len(cells),
         "cells_skipped": summary.skipped,
         "cells_finished_now": len(summary.finished),

@@ -40,13 +40,15 @@ def ablation(
     overwrite: bool = typer.Option(
         False,
         "--overwrite",
-        help="Replace an ablation table in --out of another learner, scale, recipe or seeds.",
+        help="Replace an ablation table in --out of another learner, scale, recipe, seeds "
+        "or results folder.",
     ),
 ) -> None:
     """The recipe with each element removed in turn, on the default scenario, with CIs and tests.
 
     Runs (or resumes) every variant x seed cell, then writes OUT/ablation.md and ablation.json.
-    A table already in OUT made for another learner, scale, recipe or seed set is refused
+    A table already in OUT made for another learner, scale, recipe, seed set or results
+    folder is refused
     before anything runs (--overwrite replaces it).
     """
     with user_errors(interrupt_hint="re-run the same command to resume"):
@@ -58,7 +60,7 @@ def ablation(
         seed_list = parse_seeds(seeds)
         variant_cells = ab.cells(algorithm, scale, seed_list, recipe)
         target = results_dir if results_dir is not None else Path("results") / f"ablation-{scale}"
-        ab.check_overwrite(out_dir, algorithm, scale, recipe, seed_list, overwrite)
+        ab.check_overwrite(out_dir, algorithm, scale, recipe, seed_list, overwrite, target)
         check_writable(target, "results")
         check_writable(out_dir, "out")
         flat = [c for cfgs in variant_cells.values() for c in cfgs]
@@ -121,6 +123,13 @@ def tune(
         "--grace",
         help="ASHA's first rung in episodes (default a quarter of the budget).",
     ),
+    max_concurrent: int | None = typer.Option(
+        None,
+        "--max-concurrent",
+        help="Trials at once (default: one per CPU). ASHA judges a trial against those that "
+        "reached its rung first, so with several at once its stops depend on timing; 1 makes "
+        "the search repeatable.",
+    ),
     out: Path | None = typer.Option(
         None, "--out", help="Tuned settings file (default sweeps/tuned/<scale>.toml)."
     ),
@@ -180,6 +189,8 @@ def tune(
             raise UserInputError(
                 "eval-every", f"must be in 1..{budget} (the budget), got {eval_every}"
             )
+        if max_concurrent is not None and max_concurrent < 1:
+            raise UserInputError("max-concurrent", f"must be >= 1, got {max_concurrent}")
         if grace is not None and not 1 <= grace <= budget:
             raise UserInputError("grace", f"must be in 1..{budget} (the budget), got {grace}")
         tuning.check_search(search, scheduler)
@@ -214,6 +225,8 @@ def tune(
         }
         if scheduler == "asha":  # the first rung ASHA uses
             meta["grace_episodes"] = max(eval_every, budget // 4 if grace is None else grace)
+        if max_concurrent is not None:  # ASHA's stops depend on it (files without: none given)
+            meta["max_concurrent"] = max_concurrent
         chosen: dict[str, dict] = {}
         if target.exists() and not target.is_file():
             raise UserInputError("out", f"{target} is a folder; give a .toml file")
@@ -233,6 +246,7 @@ def tune(
                     "scheduler",
                     "search_seed",
                     "grace_episodes",
+                    "max_concurrent",
                     "space",
                 )
                 if before.get(k) != meta.get(k)
@@ -283,6 +297,7 @@ def tune(
                 scheduler=scheduler,
                 search_seed=search_seed,
                 grace_period=grace,
+                max_concurrent=max_concurrent,
             )
             chosen[name] = {
                 **recipe_fields,
@@ -291,6 +306,9 @@ def tune(
                     "best_avg_uncertainty": outcome.best_metric,
                     "trials": outcome.trials,
                     "trials_stopped_early": outcome.trials_stopped_early,
+                    **_code_revision(),
+                    # every trial, best first: its point, its last score, where it stopped
+                    "table": outcome.table,
                 },
             }
             typer.echo(f"  best {outcome.best_metric:.4f}: {outcome.best}", err=True)
@@ -298,6 +316,17 @@ def tune(
         if not names:
             tuning.write_tuned(target, meta, chosen)
         typer.echo(str(target))
+
+
+def _code_revision() -> dict[str, object]:
+    """The commit that ran a learner's search (and whether the checkout differed from it)."""
+    from uavsearch import provenance
+
+    revision, dirty = provenance.git_revision()
+    out: dict[str, object] = {"code_revision": revision or "unknown"}
+    if dirty is not None:
+        out["code_dirty"] = dirty
+    return out
 
 
 def _change(key: str, old: object, new: object) -> str:
