@@ -51,12 +51,15 @@ CASES = [
     ("episodes above the largest", "train --algo ma_td3 --episodes 2000000000"),
     ("tuned settings for a baseline", "train --algo greedy --tuned"),
     ("no tuned settings at that scale", "train --algo ma_td3 --scale smoke --recipe v3 --tuned"),
-    ("ASHA grace above the budget", "tune --algo ma_td3 --scale smoke --budget 4 --grace 9"),
+    (
+        "ASHA grace above the budget",
+        "tune --algo ma_td3 --scale smoke --scheduler asha --budget 4 --grace 9",
+    ),
     ("tuning on reporting seeds", "tune --algo ma_td3 --scale smoke --seeds 0-2"),
     ("ASHA grace without ASHA", "tune --algo ma_td3 --scale smoke --scheduler fifo --grace 1"),
     (
         "ASHA grace before the first evaluation",
-        "tune --algo ma_td3 --scale smoke --budget 40 --eval-every 10 --grace 5",
+        "tune --algo ma_td3 --scale smoke --scheduler asha --budget 40 --eval-every 10 --grace 5",
     ),
     ("no trials at once", "tune --algo ma_td3 --scale smoke --max-concurrent 0"),
     ("negative search seed", "tune --algo ma_td3 --scale smoke --search-seed -1"),

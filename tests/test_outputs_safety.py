@@ -544,3 +544,32 @@ def test_write_files_leaves_no_temp_file_when_a_write_fails(tmp_path, monkeypatc
     monkeypatch.setattr(atomic.os, "replace", real)
     atomic.write_files({tmp_path / "a.txt": b"A", tmp_path / "b.txt": b"B"})
     assert (tmp_path / "a.txt").read_bytes() == b"A" and (tmp_path / "b.txt").read_bytes() == b"B"
+
+
+def test_a_relative_results_folder_means_the_folder_it_named_when_recorded(tmp_path, monkeypatch):
+    """A record keeps the resolved folder: the same relative --results from another working
+    directory is another dataset (it replaced figures, claims and ablation tables), and the same
+    folder under another name is the same one (an ablation refused it)."""
+    from uavsearch import ablation
+
+    for name in ("X", "Y"):
+        (tmp_path / name / "res").mkdir(parents=True)
+    out = tmp_path / "out"
+    out.mkdir()
+    monkeypatch.chdir(tmp_path / "X")
+    (out / "jammer.json").write_text(
+        json.dumps({**provenance.folder_record("res"), "scale": "smoke"})
+    )
+    table = {"algorithm": "ma_sd3", "scale": "smoke", "recipe": "v3", "per_seed": []}
+    (out / "ablation.json").write_text(json.dumps({**table, **provenance.folder_record("res")}))
+    (out / "ablation.md").write_text("# table\n")
+    figures.check_overwrite(out, ["jammer"], "res", "smoke")
+    ablation.check_overwrite(out, "ma_sd3", "smoke", "v3", [], results_dir="res")
+    monkeypatch.chdir(tmp_path / "Y")
+    with pytest.raises(UserInputError, match="was made from res"):
+        figures.check_overwrite(out, ["jammer"], "res", "smoke")
+    with pytest.raises(UserInputError, match="results folder 'res'"):
+        ablation.check_overwrite(out, "ma_sd3", "smoke", "v3", [], results_dir="res")
+    monkeypatch.chdir(tmp_path)
+    figures.check_overwrite(out, ["jammer"], "X/res", "smoke")
+    ablation.check_overwrite(out, "ma_sd3", "smoke", "v3", [], results_dir="X/res")

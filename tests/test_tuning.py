@@ -72,6 +72,12 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
     scratch = tmp_path / "scratch"
     scratch.mkdir()
     monkeypatch.setattr(tuning.tempfile, "tempdir", str(scratch))
+    from ray.tune.search import basic_variant
+
+    made, real = [], basic_variant.BasicVariantGenerator
+    monkeypatch.setattr(  # Tune ignores max_concurrent_trials for a generator: the cap is its own
+        basic_variant, "BasicVariantGenerator", lambda **kw: made.append(kw) or real(**kw)
+    )
     outcome = tuning.tune_learner(
         "ma_td3",
         "smoke",
@@ -81,9 +87,14 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
         # v1 sets actor_preact_penalty, which the search also samples: the sample wins
         recipe_fields=recipe_settings("v1", "smoke"),
         seeds=(100, 101),
-        scheduler="fifo",
+        # the opt-in scheduler, one trial at a time (the repeatable form of ASHA); the default
+        # fifo runs in the tune command's test below
+        scheduler="asha",
+        grace_period=1,
+        max_concurrent=1,
     )
     assert outcome.trials == 2
+    assert [kw["max_concurrent"] for kw in made] == [1]
     # Tune's state went to a temporary folder, removed after the search: nothing in the
     # working directory (it used to leave ./results/_tune-search)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scratch"]
@@ -101,7 +112,12 @@ def test_tune_learner_runs_a_ray_search(tmp_path, monkeypatch):
         tuning.SEARCH_SPACE
     )
     assert 0.0 < outcome.best_metric <= 1.0
-    assert outcome.table[0][tuning.METRIC] == outcome.best_metric
+    # the choice is the best trial that ran to the end (a trial ASHA stopped reports a
+    # partway score, never chosen); the first trial always reaches the end
+    complete = [r for r in outcome.table if r["train_episodes"] == 2]
+    assert start in [{k: row[k] for k in searched} for row in complete]
+    assert min(r[tuning.METRIC] for r in complete) == outcome.best_metric
+    assert outcome.trials_stopped_early == 2 - len(complete)
     with pytest.raises(UserInputError, match="search"):
         tuning.tune_learner(
             "ma_td3", "smoke", trials=1, budget=1, eval_every=1, recipe_fields={}, searcher="x"

@@ -281,7 +281,11 @@ def check_overwrite(
         results_dir is not None
         and folder is not None  # tables from before the folder was recorded: unknown, kept
         and not provenance.same_folder(
-            folder, results_dir, record.get("results_dir_in_checkout"), out
+            folder,
+            results_dir,
+            record.get("results_dir_in_checkout"),
+            out,
+            record.get("results_dir_resolved"),
         )
     ):
         differs.append(f"results folder {folder!r} (not {str(results_dir)!r})")
@@ -304,10 +308,7 @@ def write_table(
     rev, dirty = provenance.git_revision()
     payload = {
         **table.to_json(),
-        "results_dir": None if results_dir is None else str(results_dir),
-        "results_dir_in_checkout": (
-            None if results_dir is None else provenance.checkout_path(results_dir)
-        ),
+        **({"results_dir": None} if results_dir is None else provenance.folder_record(results_dir)),
         "scenario": scenario_text,
         "git_revision": rev,
         "git_dirty": dirty,

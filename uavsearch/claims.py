@@ -139,8 +139,7 @@ class ClaimsReport:
 
     def to_dict(self) -> dict[str, Any]:
         return {
-            "results_dir": self.results_dir,
-            "results_dir_in_checkout": provenance.checkout_path(self.results_dir),
+            **provenance.folder_record(self.results_dir),
             "scale": self.scale,
             "specs": self.specs,
             "treatment": TREATMENT,

@@ -1345,8 +1345,7 @@ def build_manifest(
         "training_revisions": training_revisions(inputs.results_dir, cells),
         "spec": spec,
         "scale": inputs.scale,
-        "results_dir": str(inputs.results_dir),
-        "results_dir_in_checkout": provenance.checkout_path(inputs.results_dir),
+        **provenance.folder_record(inputs.results_dir),
         "metric": METRIC_TEXT,
         "episodes_used": (
             "one evaluation episode (illustration)"
@@ -1481,7 +1480,11 @@ def _same_dataset(
     the same folder (same path, or every Parquet part the record read is there unchanged)."""
     return record.get("scale") == scale and (
         provenance.same_folder(
-            record.get("results_dir"), results_dir, record.get("results_dir_in_checkout"), out
+            record.get("results_dir"),
+            results_dir,
+            record.get("results_dir_in_checkout"),
+            out,
+            record.get("results_dir_resolved"),
         )
         or _same_parts(record.get("parquet_parts"), results_dir)
     )
@@ -1820,8 +1823,7 @@ def render_diagnostics(
         if spec_path is None
         else {"path": str(spec_path), "sha256": sha256_file(Path(spec_path))},
         "scale": scale,
-        "results_dir": str(results_dir),
-        "results_dir_in_checkout": provenance.checkout_path(results_dir),
+        **provenance.folder_record(results_dir),
         "package_versions": package_versions(),
         "caption": caption,
         "data": data,

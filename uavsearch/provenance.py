@@ -119,15 +119,32 @@ def checkout_path(path: str | os.PathLike[str]) -> str | None:
     return None if root is None else Path(path).resolve().relative_to(root).as_posix()
 
 
+def folder_record(path: str | os.PathLike[str]) -> dict[str, str | None]:
+    """What an output records of the results folder it was made from: ``results_dir`` as given,
+    ``results_dir_resolved`` (absolute: a relative path names another folder from another
+    working directory) and ``results_dir_in_checkout`` (:func:`checkout_path`)."""
+    return {
+        "results_dir": str(path),
+        "results_dir_resolved": str(Path(path).resolve()),
+        "results_dir_in_checkout": checkout_path(path),
+    }
+
+
 def same_folder(
     recorded: str | None,
     current: str | os.PathLike[str],
     recorded_in_checkout: str | None = None,
     out_dir: str | os.PathLike[str] | None = None,
+    recorded_resolved: str | None = None,
 ) -> bool:
     """Same results folder: the same path, or (``recorded_in_checkout``) the same folder of the
     checkout that holds the outputs (``out_dir``): committed outputs and their committed results
-    travel together into a clone; another checkout's folder of that name is not the same."""
+    travel together into a clone; another checkout's folder of that name is not the same.
+
+    The path compared is ``recorded_resolved`` (:func:`folder_record`) where the record has it;
+    older records hold only the path as given, read from the current working directory."""
+    if recorded_resolved is not None:
+        recorded = recorded_resolved
     if recorded_in_checkout is not None and out_dir is not None:
         root = checkout_root(current)
         if (

@@ -7,7 +7,11 @@ Fairness rules (DESIGN.md decision 8), enforced here rather than by convention:
 - trials train on *tuning seeds* (:data:`TUNING_SEEDS`, 100 and up) that are disjoint from the
   reporting seeds of the sweep specs (0-99): :func:`check_tuning_seeds` refuses an overlap;
 - the metric is the mean over the tuning seeds of the final-evaluation average uncertainty
-  (lower is better), reported to Tune after every evaluation so ASHA can stop weak trials early.
+  (lower is better), reported to Tune after every evaluation so ASHA (opt-in) can stop weak
+  trials early. The default scheduler is FIFO, every trial to its whole budget: on the quick
+  search of recipe v3 (4 points, 2 tuning seeds) ASHA's rung at half the budget stopped the
+  point that ranked first at the end for MA-SD3 and MA-TD3, and which trials it stopped
+  depended on which reached the rung first (docs/recipe_tuning.md).
 
 The chosen settings are written to ``sweeps/tuned/<scale>.toml`` (one table per learner plus a
 ``[meta]`` table that records the budget and the recipe the search started from);
@@ -442,7 +446,7 @@ def tune_learner(
     scenario: Mapping[str, Any] | None = None,
     seeds: Sequence[int] = TUNING_SEEDS,
     searcher: str = "random",
-    scheduler: str = "asha",
+    scheduler: str = "fifo",
     search_seed: int = 0,
     grace_period: int | None = None,
     cpus_per_trial: int = 1,
@@ -511,7 +515,12 @@ def tune_learner(
         else:
             from ray.tune.search.basic_variant import BasicVariantGenerator
 
-            search_alg = BasicVariantGenerator(random_state=search_seed, points_to_evaluate=[start])
+            # Tune ignores max_concurrent_trials for a generator (it warns): the cap goes here
+            search_alg = BasicVariantGenerator(
+                random_state=search_seed,
+                points_to_evaluate=[start],
+                max_concurrent=max_concurrent or 0,
+            )
         sched: Any = None
         if scheduler == "asha":
             from ray.tune.schedulers import ASHAScheduler
@@ -533,7 +542,8 @@ def tune_learner(
                 num_samples=trials,
                 search_alg=search_alg,
                 scheduler=sched,
-                max_concurrent_trials=max_concurrent,
+                # a Searcher (Optuna) takes the cap here; the random generator took it above
+                max_concurrent_trials=max_concurrent if searcher == "optuna" else None,
             ),
             run_config=tune.RunConfig(
                 name=name,

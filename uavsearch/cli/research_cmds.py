@@ -116,7 +116,13 @@ def tune(
         "100-102", "--seeds", help="Tuning seeds (>= 100; disjoint from reporting seeds)."
     ),
     search: str = typer.Option("random", "--search", help="random or optuna (Ray Tune search)."),
-    scheduler: str = typer.Option("asha", "--scheduler", help="asha or fifo."),
+    scheduler: str = typer.Option(
+        "fifo",
+        "--scheduler",
+        help="fifo (every trial runs its whole budget) or asha (stops trials at rungs from "
+        "their partway score: cheaper, and with several trials at once its stops depend on "
+        "timing; see docs/recipe_tuning.md).",
+    ),
     search_seed: int = typer.Option(0, "--search-seed", help="Seed of the search algorithm."),
     grace: int | None = typer.Option(
         None,
