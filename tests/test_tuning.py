@@ -357,6 +357,7 @@ def test_a_cell_keeps_the_recipe_name_it_was_trained_under_when_the_tuned_file_c
     import pyarrow.parquet as pq
 
     from uavsearch import results
+    from uavsearch.errors import ResultsError
     from uavsearch.train import run
 
     tuned = tmp_path / "tuned"
@@ -375,6 +376,15 @@ def test_a_cell_keeps_the_recipe_name_it_was_trained_under_when_the_tuned_file_c
     assert relabelled == "v3 +2"  # what reading the learner config now names it
     assert list(results.cells(out)["recipe"]) == ["v3 tuned"]
     assert [g["recipe"] for g in results.summary(out)["groups"]] == ["v3 tuned"]
+    # a spec's tuned cells are now other cells: a figure says it holds them under other settings
+    from uavsearch import figures
+
+    retuned = RunConfig.from_scale("ma_td3", "smoke", 0, recipe="v3", tuned=True, budget=2,
+                                   eval_every=2, eval_episodes=1)  # fmt: skip
+    assert retuned.cell_id() != cfg.cell_id()
+    with pytest.raises(ResultsError, match="1 of them are here with other learner settings"):
+        figures.select_cells(results.load(out), [retuned], "here",
+                             folder_identities=lambda: figures._folder_identities(out))  # fmt: skip
     # a part from before the label was recorded: named from its learner config, as before
     part = next(out.glob("algorithm=ma_td3/part-*.parquet"))
     table = pq.read_table(part)

@@ -213,6 +213,41 @@ def _describe_cell(cell: Any) -> dict[str, Any]:
     return out
 
 
+def _identity(cell: Mapping[str, Any]) -> tuple[Any, ...]:
+    """(algorithm, seed, *scenario axes) of a described cell: what stays when only learner
+    settings change."""
+    return (cell["algorithm"], cell["seed"], *(cell.get(k) for k in SCENARIO_AXES))
+
+
+def _folder_identities(root: Path) -> set[tuple[Any, ...]]:
+    """:func:`_identity` of every finished cell of a results folder, from its parts' metadata."""
+    table = results.cells(root, strict=False)
+    columns = [f"scenario.{k}" for k in SCENARIO_AXES]
+    if table.empty or any(c not in table for c in columns):
+        return set()
+    return {
+        (row["algorithm"], int(row["seed"]), *(row[c] for c in columns))
+        for row in table.to_dict("records")
+    }
+
+
+def _other_settings(
+    missing: Sequence[Mapping[str, Any]],
+    folder_identities: Callable[[], set[tuple[Any, ...]]] | None,
+) -> str:
+    """The part of a missing-cells message that says how many of them the folder holds under
+    other learner settings ("" if none or unknown)."""
+    identities = folder_identities() if folder_identities is not None else set()
+    twins = sum(_identity(m) in identities for m in missing)
+    if not twins:
+        return ""
+    return (
+        f"; {twins} of them are here with other learner settings (the same learner, seed and "
+        "scenario: was the tuned file, the recipe or a setting changed after they were "
+        "trained? a sweep would train them anew beside the old ones)"
+    )
+
+
 def select_cells(
     episodes: pd.DataFrame,
     expected: Sequence[Any],
@@ -220,14 +255,17 @@ def select_cells(
     allow_missing: bool = False,
     folder_cells: int | None = None,
     damaged: Mapping[str, str] | None = None,
+    folder_identities: Callable[[], set[tuple[Any, ...]]] | None = None,
 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
     """Rows of the expected cells; raise if none match, or (unless allowed) some are missing.
 
     ``expected``: RunConfig-like objects with ``cell_id()``; ``where`` names the results folder,
     spec and scale in messages; ``folder_cells``: how many cells the folder holds in all (for
     the message when none match); ``damaged``: cell id -> why its part is damaged (its rows
-    must not be in ``episodes``: such a cell is missing, with the reason). Returns the rows and
-    the descriptions of missing cells.
+    must not be in ``episodes``: such a cell is missing, with the reason);
+    ``folder_identities``: (algorithm, seed, *scenario axes) of every cell the folder holds,
+    read only to explain missing cells that the folder holds under other learner settings
+    (a changed tuned file or recipe). Returns the rows and the descriptions of missing cells.
     """
     damaged = damaged or {}
     if not expected:
@@ -244,10 +282,11 @@ def select_cells(
     )
     if not matched:
         held = len(present) if folder_cells is None else folder_cells
+        other = _other_settings([_describe_cell(c) for c in wanted.values()], folder_identities)
         raise ResultsError(
             "results",
             f"{where}: none of the spec's {len(wanted)} cells are in this folder "
-            f"(it holds {held} other cells: another spec or scale?){why}; "
+            f"(it holds {held} other cells: another spec or scale?){why}{other}; "
             "run `uavsearch sweep` for this spec first",
         )
     missing = sorted(
@@ -271,8 +310,9 @@ def select_cells(
         more = f" and {len(missing) - 5} more" if len(missing) > 5 else ""
         raise ResultsError(
             "results",
-            f"{where}: {len(missing)} of {len(wanted)} cells have no results ({shown}{more}){why}; "
-            "finish the sweep (it resumes) or pass --allow-missing",
+            f"{where}: {len(missing)} of {len(wanted)} cells have no results ({shown}{more})"
+            f"{why}{_other_settings(missing, folder_identities)}; finish the sweep (it resumes) "
+            "or pass --allow-missing",
         )
     rows = episodes[episodes["cell_id"].isin(matched)].reset_index(drop=True)
     return rows, missing
@@ -310,7 +350,13 @@ def load_inputs(
         else:
             raise
     rows, missing = select_cells(
-        episodes, cells, where, allow_missing, len(scan.finished), scan.damaged
+        episodes,
+        cells,
+        where,
+        allow_missing,
+        len(scan.finished),
+        scan.damaged,
+        folder_identities=lambda: _folder_identities(root),
     )
     return FigureInputs(
         root, scale, Path(spec_path), rows, _cell_table(rows), missing, scenarios_by_point(cells)

@@ -577,8 +577,10 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
     learner setting as ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON
     text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3
     cells of one recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])``
-    then ``.query("recipe == 'v3 tuned'")``. Unreadable parts raise (``strict``) or are skipped
-    with a warning.
+    then ``.query("recipe == 'v3 tuned'")`` (a learner whose tuned choice is the recipe's own
+    point keeps the recipe's name: its tuned cells are the recipe's cells; one spec's cells are
+    :func:`uavsearch.figures.final_evaluation`). Unreadable parts raise (``strict``) or are
+    skipped with a warning.
     """
     root = _dataset_root(dataset_dir)
     rows = []
