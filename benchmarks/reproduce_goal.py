@@ -26,7 +26,7 @@ import json
 import statistics
 from pathlib import Path
 
-from uavsearch import cost, figures, results
+from uavsearch import cost, provenance, results
 from uavsearch.cli.figure_cmds import reproduce_cells
 from uavsearch.sweep import group_stacks, stack_key
 
@@ -130,8 +130,8 @@ def measure_floor(results_dir: Path, sweeps_dir: Path, before: dict[str, float])
     est = cost.estimate(stacks, cost.committed_measurements(), workers=CORES)
     ran = ran_stacks(results_dir, cells, done)
     return {
-        "results_dir": figures.checkout_path(results_dir) or str(results_dir),
-        "sweeps_dir": figures.checkout_path(sweeps_dir) or str(sweeps_dir),
+        "results_dir": provenance.checkout_path(results_dir) or str(results_dir),
+        "sweeps_dir": provenance.checkout_path(sweeps_dir) or str(sweeps_dir),
         "cells": len(cells),
         "cells_measured": len(done),
         "learners": rows,
@@ -252,7 +252,7 @@ def main() -> None:
     parser.add_argument("--floor-sweeps", type=Path, default=ROOT / "sweeps" / "steps_floor")
     args = parser.parse_args()
     info = measure(args.results)
-    info["results_dir"] = figures.checkout_path(args.results) or str(args.results)
+    info["results_dir"] = provenance.checkout_path(args.results) or str(args.results)
     if args.floor_results.is_dir():
         before = {r["algorithm"]: r["steps_per_run_before"] for r in info["learners"]}
         info["floor"] = measure_floor(args.floor_results, args.floor_sweeps, before)

@@ -86,6 +86,8 @@ CASES = [
     ("no such results folder", "results --results missing"),
     ("no results folder given", "results"),
     ("unknown scale without a spec", "results --results missing --scale huge"),
+    ("a scale without a spec", "results --results missing --scale smoke"),
+    ("several at once, serially", "sweep missing.toml --backend serial --max-concurrent 3"),
     ("unknown figure", "figure nosuch --results missing"),
     ("no such results folder", "figure accuracy --results missing --out figs"),
     ("--seed on a sweep figure", "figure accuracy --results missing --seed 1"),

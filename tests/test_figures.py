@@ -807,7 +807,7 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
             "--backend",
             "serial",
             "--max-concurrent",
-            "2",
+            "1",
             "--device",
             "auto",
         ]
@@ -820,7 +820,7 @@ def test_reproduce_runs_the_union_once_then_every_figure(tmp_path, monkeypatch):
     # unique scenario points: rho 0.4, K 2, P_J 0 and the shared rho 0.6 / K 4 / 0.15 W point
     # (in all four specs) -> 4 points x 2 algorithms x 2 seeds, + ma_sd3 beta 0.1 x 2 seeds
     assert len(ids) == len(set(ids)) == 4 * 2 * 2 + 2
-    assert options["max_concurrent"] == 2 and options["backend"] == "serial"
+    assert options["max_concurrent"] == 1 and options["backend"] == "serial"
     for name in figures.FIGURES:
         assert (out / f"{name}.png").is_file() and (out / f"{name}.json").is_file()
     assert (out / "claims.md").is_file()

@@ -1177,6 +1177,12 @@ def check_options(
         raise UserInputError("max_failures", f"must be >= 0, got {max_failures}")
     if address is not None and backend == "serial":
         raise UserInputError("address", "only the ray backend joins a cluster; drop --address")
+    if max_concurrent is not None and max_concurrent > 1 and backend == "serial":
+        raise UserInputError(
+            "max_concurrent",
+            f"the serial backend trains one stack at a time, got {max_concurrent}; use "
+            "--backend ray to run several at once",
+        )
     if backend == "serial" and cpus_per_trial > cost.available_cores():
         raise UserInputError(
             "cpus_per_trial",

@@ -407,7 +407,9 @@ def results_cmd(
     spec_file: Path | None = typer.Option(
         None, "--spec", help="Sweep spec (sweeps/X.toml): also list its missing cells."
     ),
-    scale: str = typer.Option("quick", "--scale", help="Scale of --spec's cells."),
+    scale: str | None = typer.Option(
+        None, "--scale", help="Scale of --spec's cells (default quick; needs --spec)."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Summarise a results folder: cells, seeds per group, episodes, failed and missing cells.
@@ -429,8 +431,13 @@ def results_cmd(
 
         from uavsearch.train import SCALES
 
-        if scale not in SCALES:  # also without --spec: a typo is not silently ignored
+        if scale is not None and scale not in SCALES:  # a typo is not silently ignored
             raise UserInputError("scale", f"must be one of {', '.join(SCALES)}, got {scale!r}")
+        if scale is not None and spec_file is None:  # the summary lists every scale's groups
+            raise UserInputError(
+                "scale", "applies with --spec only (the summary shows every scale's groups)"
+            )
+        scale = scale or "quick"
         expected = None
         if spec_file is not None:
             from uavsearch.spec import load_spec
