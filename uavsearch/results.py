@@ -573,9 +573,10 @@ def cells(dataset_dir: str | os.PathLike[str], strict: bool = True) -> pd.DataFr
 
     Columns: ``cell_id``, ``algorithm``, ``seed``, ``task``, ``scale``, ``recipe`` (as the
     ``results`` summary names it: ``paper``, ``v3``, ``v3 tuned``, ``v3 +1`` ...; ``-`` for a
-    baseline; named when the cell was written, against the tuned file then in use), the run's settings (``budget``, ``eval_every``, ...), then every scenario and
-    learner setting as ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON
-    text), ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3
+    baseline; named when the cell was written, against the tuned file then in use), the run's
+    settings (``budget``, ``eval_every``, ...), then every scenario and learner setting as
+    ``scenario.<field>`` / ``learner.<field>`` (lists and tuples as JSON text),
+    ``code_revision`` and ``code_dirty`` (the commit that trained it). E.g. the MA-SD3
     cells of one recipe: ``df.merge(results.cells(root), on=["cell_id", "algorithm", "seed"])``
     then ``.query("recipe == 'v3 tuned'")`` (a learner whose tuned choice is the recipe's own
     point keeps the recipe's name: its tuned cells are the recipe's cells; one spec's cells are

@@ -473,7 +473,7 @@ def tune_learner(
     if grace_period is not None and not 1 <= grace_period <= budget:
         raise UserInputError("grace", f"must be in 1..budget ({budget}), got {grace_period}")
     if max_concurrent is not None and max_concurrent < 1:
-        raise UserInputError("max-concurrent", f"must be >= 1, got {max_concurrent}")
+        raise UserInputError("max_concurrent", f"must be >= 1, got {max_concurrent}")
     if grace_period is not None and grace_period < eval_every:
         raise UserInputError(
             "grace", f"must be >= eval_every ({eval_every}): ASHA judges at evaluations only"
