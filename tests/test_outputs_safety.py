@@ -573,3 +573,9 @@ def test_a_relative_results_folder_means_the_folder_it_named_when_recorded(tmp_p
     monkeypatch.chdir(tmp_path)
     figures.check_overwrite(out, ["jammer"], "X/res", "smoke")
     ablation.check_overwrite(out, "ma_sd3", "smoke", "v3", [], results_dir="X/res")
+
+
+def test_a_spec_in_the_working_directory_is_named_with_its_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert figures._spec_key("acc.toml") == f"{tmp_path.name}/acc.toml"  # was "/acc.toml"
+    assert figures._spec_key("sweeps/accuracy.toml") == "sweeps/accuracy.toml"

@@ -374,3 +374,20 @@ def test_python_entry_points_take_a_spec_file_or_a_loaded_spec_and_a_run_config(
         json.loads(cell.model_dump_json())
     )
     assert results.expected_episode_rows(cell) is not None
+
+
+def test_ray_workers_get_the_tuned_folder_in_use(monkeypatch, tmp_path):
+    """A part names its recipe against the tuned file in use where it is written (a trial, on
+    any node of a cluster): the driver's UAVSEARCH_TUNED_DIR travels in the runtime env."""
+    import types
+
+    from uavsearch import sweep, tuning
+
+    calls = []
+    fake = types.SimpleNamespace(init=lambda **kw: calls.append(kw))
+    monkeypatch.setenv(tuning.TUNED_DIR_ENV, str(tmp_path))
+    sweep._init_ray(fake, "10.0.0.1:6379")
+    assert calls[0]["runtime_env"]["env_vars"][tuning.TUNED_DIR_ENV] == str(tmp_path)
+    monkeypatch.delenv(tuning.TUNED_DIR_ENV)
+    sweep._init_ray(fake, "10.0.0.1:6379")
+    assert tuning.TUNED_DIR_ENV not in calls[1]["runtime_env"]["env_vars"]

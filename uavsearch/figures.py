@@ -1439,9 +1439,10 @@ def _same_parts(recorded_parts: Any, current: str | Path) -> bool:
 def _spec_key(path: str | Path) -> str:
     """A spec's identity across checkouts: its folder's name and its file name
     (``sweeps/accuracy.toml`` and ``sweeps/recipe_v3_tuned/accuracy.toml`` differ; the same
-    spec rendered from a worktree elsewhere does not)."""
+    spec rendered from a worktree elsewhere does not). A bare file name is in the working
+    directory: its folder is that directory's name (it read ``/acc.toml``)."""
     p = Path(path)
-    return f"{p.parent.name}/{p.name}"
+    return f"{p.parent.name or p.resolve().parent.name}/{p.name}"
 
 
 def _recorded_specs(record: Mapping[str, Any]) -> dict[str, str]:

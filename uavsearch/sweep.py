@@ -940,7 +940,12 @@ def _init_ray(ray: Any, address: str | None) -> None:
     local Ray with every core; either way the workers can import uavsearch."""
     address = address or os.environ.get("RAY_ADDRESS") or None
     path = os.pathsep.join(p for p in (_PACKAGE_ROOT, os.environ.get("PYTHONPATH", "")) if p)
-    runtime_env = {"env_vars": {"PYTHONPATH": path}}
+    env_vars = {"PYTHONPATH": path}
+    from uavsearch.tuning import TUNED_DIR_ENV
+
+    if os.environ.get(TUNED_DIR_ENV):  # a part names its recipe against the tuned file in use
+        env_vars[TUNED_DIR_ENV] = os.environ[TUNED_DIR_ENV]
+    runtime_env = {"env_vars": env_vars}
     options: dict[str, Any] = dict(
         runtime_env=runtime_env, log_to_driver=False, logging_level=logging.WARNING
     )
