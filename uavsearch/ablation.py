@@ -280,13 +280,7 @@ def check_overwrite(
     if (
         results_dir is not None
         and folder is not None  # tables from before the folder was recorded: unknown, kept
-        and not provenance.same_folder(
-            folder,
-            results_dir,
-            record.get("results_dir_in_checkout"),
-            out,
-            record.get("results_dir_resolved"),
-        )
+        and not provenance.same_folder(record, results_dir, out)
     ):
         differs.append(f"results folder {folder!r} (not {str(results_dir)!r})")
     if differs:

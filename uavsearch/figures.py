@@ -1526,13 +1526,7 @@ def _same_dataset(
     """Whether an output record was made from ``results_dir`` at ``scale``: the same scale and
     the same folder (same path, or every Parquet part the record read is there unchanged)."""
     return record.get("scale") == scale and (
-        provenance.same_folder(
-            record.get("results_dir"),
-            results_dir,
-            record.get("results_dir_in_checkout"),
-            out,
-            record.get("results_dir_resolved"),
-        )
+        provenance.same_folder(record, results_dir, out)
         or _same_parts(record.get("parquet_parts"), results_dir)
     )
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import functools
 import os
 import subprocess
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from importlib import metadata
 from pathlib import Path
+from typing import Any
 
 
 def package_versions(names: Iterable[str]) -> dict[str, str]:
@@ -131,20 +132,19 @@ def folder_record(path: str | os.PathLike[str]) -> dict[str, str | None]:
 
 
 def same_folder(
-    recorded: str | None,
+    record: Mapping[str, Any],
     current: str | os.PathLike[str],
-    recorded_in_checkout: str | None = None,
     out_dir: str | os.PathLike[str] | None = None,
-    recorded_resolved: str | None = None,
 ) -> bool:
-    """Same results folder: the same path, or (``recorded_in_checkout``) the same folder of the
-    checkout that holds the outputs (``out_dir``): committed outputs and their committed results
-    travel together into a clone; another checkout's folder of that name is not the same.
+    """Whether an output's ``record`` (its :func:`folder_record` keys) names the results folder
+    ``current``: the same path, or (``results_dir_in_checkout``) the same folder of the checkout
+    that holds the outputs (``out_dir``): committed outputs and their committed results travel
+    together into a clone; another checkout's folder of that name is not the same.
 
-    The path compared is ``recorded_resolved`` (:func:`folder_record`) where the record has it;
-    older records hold only the path as given, read from the current working directory."""
-    if recorded_resolved is not None:
-        recorded = recorded_resolved
+    The path compared is ``results_dir_resolved`` where the record has it; older records hold
+    only ``results_dir`` as given, read from the current working directory."""
+    recorded = record.get("results_dir_resolved") or record.get("results_dir")
+    recorded_in_checkout = record.get("results_dir_in_checkout")
     if recorded_in_checkout is not None and out_dir is not None:
         root = checkout_root(current)
         if (
